@@ -43,7 +43,8 @@ DEFAULTS: dict = {
         "output_every": 100,
         "precision": "f64",
         "stability": {"check_every": 100, "early_leak_time": 0.05,
-                      "max_speed_over_c": 2.0, "ke_growth_factor": 10.0},
+                      "max_speed_over_c": 2.0, "ke_growth_factor": 10.0,
+                      "max_ghost_fraction": 0.5},
     },
     "observables": {"record": [], "probes": []},
 }

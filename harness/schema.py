@@ -133,6 +133,8 @@ CASE_SCHEMA: dict = {
                         "max_speed_over_c": _pos("a speed above this many sound speeds is a blow-up, > 0"),
                         "ke_growth_factor": {"type": "number", "exclusiveMinimum": 1.0,
                                              "description": "kinetic energy above this times the initial energy budget is a blow-up, > 1"},
+                        "max_ghost_fraction": {"type": "number", "exclusiveMinimum": 0.0, "maximum": 1.0,
+                                               "description": "more fluid than this fraction lost to ghosts is a blow-up, in (0, 1]"},
                     },
                 },
             },

@@ -1,0 +1,56 @@
+# emps-bench: make-style entry points. Everything runs inside .venv, which
+# `make setup` creates and fills from pyproject.toml (native modules included).
+PY      ?= python3
+VENV    ?= .venv
+VPY     := $(VENV)/bin/python
+EMPS    := $(VENV)/bin/emps
+STAMP   := $(VENV)/.installed
+PROFILE ?= full
+NATIVE_SRC := $(wildcard CMakeLists.txt impls/*/src/CMakeLists.txt impls/*/src/*.cpp impls/*/src/*.hpp impls/*/src/*.h impls/*/src/*.cu impls/*/src/*.cuh)
+
+.PHONY: setup bench test test-fast kernel-bench check gpu-check table1 table2 scaling report matrix clean
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml $(NATIVE_SRC)
+	test -x $(VPY) || $(PY) -m venv $(VENV)
+	$(VPY) -m pip install -q --upgrade pip
+	$(VPY) -m pip install -q "scikit-build-core>=0.10" "pybind11>=2.12"
+	$(VPY) -m pip install -q --no-build-isolation -e ".[all,test]"
+	touch $(STAMP)
+
+## the main job: a real benchmark of the default case on every implementation this machine can run
+bench: setup
+	$(EMPS) bench default
+
+## the test suite (what CI runs)
+test: setup
+	$(VPY) -m pytest
+
+test-fast: setup
+	$(VPY) -m pytest -m "not slow"
+
+kernel-bench: setup
+	$(VPY) -m pytest tests/bench --benchmark-only -p no:randomly -m kernel_bench
+
+check: setup
+	$(EMPS) check dam_break_2d --impls python,cpp,openmp,numba,taichi-cpu --steps 100 --skip-unavailable
+
+## on a machine with an NVIDIA GPU
+gpu-check: setup
+	$(VPY) -m harness.gpu_check --out results/gpu-check
+
+table1: setup
+	$(EMPS) bench table1 --profile $(PROFILE)
+table2: setup
+	$(EMPS) bench table2 --profile $(PROFILE)
+scaling: setup
+	$(EMPS) bench scaling --profile $(PROFILE)
+report: setup
+	$(EMPS) report
+
+matrix: setup
+	$(EMPS) matrix --update-readme README.md
+
+clean:
+	rm -rf build $(VENV) .pytest_cache

@@ -1,0 +1,232 @@
+"""`emps`: the command line of emps-bench.
+
+  emps list                                  implementations, available or why not
+  emps info CASE [--set k=v ...]             particle counts, n0, lambda, steps, Courant numbers (JSON)
+  emps run CASE --impl NAME [options]        one run, one record in results/
+  emps check CASE --impls a,b,... [--steps N]    agreement (exit 1 on disagreement)
+  emps validate CASE --impl NAME             front against Martin & Moyce, plot under reports/
+Further subcommands (bench, report, sweep, render) come from harness modules
+that register themselves through add_parser(subparsers).
+
+Exit status: 0 ok; 1 disagreement / failed run; 2 bad input or unavailable
+implementation (no record written).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+from pathlib import Path
+
+import impls
+from impls.base import Unavailable
+
+from .case import CaseError, load_case
+
+PLUGINS = ("harness.bench", "harness.report", "harness.sweep", "harness.render")
+
+
+def _case_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("case", help="case name in cases/ or a path to a .toml file")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE",
+                   help="override any case field, e.g. --set run.dt=5e-4 (repeatable)")
+
+
+def _run_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--steps", type=int, default=None, help="number of steps (default: end_time / dt)")
+    p.add_argument("--threads", type=int, default=1, help="threads for threaded CPU implementations")
+    p.add_argument("--precision", choices=["f64", "f32"], default=None,
+                   help="floating-point precision (default: the case's run.precision)")
+    p.add_argument("--strict", action="store_true",
+                   help="dt beyond the stability limits (Cc > 1, Cu > 0.2) is an error, not a warning")
+
+
+def cmd_list(args) -> int:
+    rows = []
+    for name, spec in impls.REGISTRY.items():
+        ok, reason, _ = impls.availability(name)
+        rows.append({"name": name, "available": ok, "reason": reason, "device": spec.device,
+                     "precisions": list(spec.precisions), "threads": spec.threads,
+                     "description": spec.description})
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return 0
+    for r in rows:
+        state = "available" if r["available"] else f"unavailable: {r['reason']}"
+        print(f"{r['name']:18s} {r['device']:4s} {'/'.join(r['precisions']):8s} "
+              f"{'threads' if r['threads'] else '       '}  {state}")
+    return 0
+
+
+def case_info(case) -> dict:
+    from .params import derive_params, lattice_constants
+    from .runner import build_scene_cached
+    from .stability import courant
+    scene = build_scene_cached(case)
+    p = derive_params(case)
+    n0, lam_l02, nn = lattice_constants(case.dim, case.data["physics"]["influence_radius"])
+    lim = courant(case, scene.blocks)
+    return {
+        "case": case.name, "hash": case.hash, "overrides": case.overrides,
+        "dimension": case.dim, "spacing_m": case.spacing,
+        "particles": {k: v for k, v in scene.counts.items() if k != "lattice"},
+        "n0": n0, "lambda_m2": p.lam, "lambda_over_l0_sq": lam_l02, "lattice_neighbours": nn,
+        "re_m": p.re, "A1": p.A1, "A2": p.A2, "A3": p.A3,
+        "dt_s": case.dt, "end_time_s": case.data["run"]["end_time"], "steps": case.n_steps,
+        "output_every": case.output_every,
+        "Cc": lim.Cc, "Cu_estimated": lim.Cu_est, "u_estimated_m_s": lim.u_est,
+        "c_over_u_estimated": lim.c_over_u_est, "warnings": lim.warnings,
+        "domain_m": {"min": list(p.domain_min), "max": list(p.domain_max)},
+        "observables": case.observables,
+    }
+
+
+def cmd_info(args) -> int:
+    case = load_case(args.case, args.overrides)
+    info = case_info(case)
+    if case.name == "marin_obstacle_3d":
+        paper = {0.04: 36014, 0.03: 68505, 0.02: 181298}
+        info["paper_particles"] = paper.get(round(case.spacing, 6))
+    print(json.dumps(info, indent=2))
+    return 0
+
+
+def cmd_run(args) -> int:
+    from .runner import RunConfig, run_case
+    case = load_case(args.case, args.overrides)
+    cfg = RunConfig(impl=args.impl, steps=args.steps, threads=args.threads, precision=args.precision,
+                    repeat=args.repeat, warmup_steps=args.warmup, strict=args.strict,
+                    progress=not args.no_progress and sys.stderr.isatty() or args.progress,
+                    record=not args.no_record)
+    res = run_case(case, cfg)
+    rec = res.record
+    t = rec["timings"]
+    ps = t.get("per_step_s", {})
+    print(f"{rec['impl']['name']} on {case.name}: status {rec['status']}"
+          + (f" ({rec['failure']['detector']} at step {rec['failure']['step']}: {rec['failure']['detail']})"
+             if rec["failure"] else ""))
+    print(f"  particles {rec['particles']['total']:,}, steps {rec['steps']}/{rec['steps_requested']}, "
+          f"precision {rec['impl']['precision']}, threads {rec['impl']['threads']}")
+    if ps:
+        print(f"  per step {ps['median'] * 1e3:.3f} ms (median; p25 {ps['p25'] * 1e3:.3f}, "
+              f"p75 {ps['p75'] * 1e3:.3f}), {t['ns_per_particle_step']:.1f} ns/particle-step")
+    print(f"  setup {t.get('setup_s', 0):.3f} s, compile {t.get('compile_s', 0):.3f} s, "
+          f"solver {t['solver_s'].get('median', 0):.3f} s, output {t['output_s']:.3f} s")
+    if res.path:
+        print(f"  record {rec['id']} -> {res.path}")
+    return 0 if rec["status"] == "ok" else 1
+
+
+def cmd_check(args) -> int:
+    from .check import check
+    case = load_case(args.case, args.overrides)
+    names = [n.strip() for n in args.impls.split(",") if n.strip()]
+    res = check(case, names, args.steps, threads=args.threads, skip_unavailable=args.skip_unavailable)
+    print(res.table())
+    print("AGREE" if res.ok else "DISAGREE")
+    return 0 if res.ok else 1
+
+
+def cmd_validate(args) -> int:
+    from .runner import RunConfig, run_case
+    from .validate import front_error, plot_front, probe_error
+    case = load_case(args.case, args.overrides)
+    if "front" not in case.observables and "probes" not in case.observables:
+        raise CaseError(f"observables.record: case '{case.name}' records neither 'front' nor 'probes'; "
+                        "nothing to validate")
+    cfg = RunConfig(impl=args.impl, steps=args.steps, threads=args.threads, precision=args.precision,
+                    progress=sys.stderr.isatty(), record=not args.no_record)
+    res = run_case(case, cfg)
+    rec, s = res.record, res.series
+    out = {"impl": args.impl, "case": case.name, "status": rec["status"], "record": rec["id"]}
+    reports = Path(args.reports) / "validation"
+    if "front" in case.observables:
+        err = front_error(s, rec["observables"]["front_Zmax"])
+        out["front"] = {k: v for k, v in err.items() if k != "points"}
+        png = plot_front({f"{args.impl} ({rec['impl']['precision']})": s},
+                         reports / f"{case.name}__{args.impl}__front.png",
+                         title=f"{case.name}: water front, {args.impl}")
+        out["plot"] = str(png)
+        print(f"front vs Martin & Moyce (n^2 = 2), {err['n_points']} points "
+              f"({err.get('excluded_beyond_wall', 0)} beyond the far wall left out): "
+              f"RMS {err['rms']:.4f}, max {err['max']:.4f}, mean {err.get('mean', float('nan')):+.4f} (in Z)")
+        for pt in err["points"]:
+            print(f"  T {pt['T']:5.2f}  Z_exp {pt['Z_exp']:5.2f}  Z_sim {pt['Z_sim']:5.2f}")
+    if "probes" in case.observables:
+        out["probes"] = probe_error(s, case.data["observables"]["probes"])
+        for name, e in out["probes"].items():
+            print(f"probe {name}: RMS {e['rms_m']:.4f} m, max {e['max_m']:.4f} m over {e['n_points']} outputs")
+    if args.json:
+        print(json.dumps(out, indent=2))
+    return 0 if rec["status"] == "ok" else 1
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="emps", description="EMPS cross-implementation benchmark harness")
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("list", help="implementations, available or why not")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_list)
+
+    p = sub.add_parser("info", help="case summary as JSON")
+    _case_args(p)
+    p.set_defaults(func=cmd_info)
+
+    p = sub.add_parser("run", help="run a case on one implementation and write a record")
+    _case_args(p)
+    p.add_argument("--impl", required=True)
+    _run_args(p)
+    p.add_argument("--repeat", type=int, default=1, help="repeat the timed run (median and spread)")
+    p.add_argument("--warmup", type=int, default=None, help="warm-up steps before timing")
+    p.add_argument("--no-record", action="store_true", help="do not write a record")
+    p.add_argument("--progress", action="store_true", help="progress bar even when not a terminal")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("check", help="agreement between implementations (spec section 5)")
+    _case_args(p)
+    p.add_argument("--impls", required=True, help="comma-separated; the first is the reference")
+    p.add_argument("--steps", type=int, default=1)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--skip-unavailable", action="store_true",
+                   help="skip unavailable implementations (with the reason) instead of failing")
+    p.set_defaults(func=cmd_check)
+
+    p = sub.add_parser("validate", help="compare with experiments (Martin & Moyce front; MARIN probes)")
+    _case_args(p)
+    p.add_argument("--impl", required=True)
+    _run_args(p)
+    p.add_argument("--reports", default="reports", help="folder for the plot")
+    p.add_argument("--no-record", action="store_true")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_validate)
+
+    for mod in PLUGINS:
+        try:
+            m = importlib.import_module(mod)
+        except ModuleNotFoundError as exc:
+            if exc.name == mod:
+                continue
+            raise
+        m.add_parser(sub)
+    return ap
+
+
+def main(argv=None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (CaseError, Unavailable, impls.UnknownImplementation, ValueError) as exc:
+        print(f"emps: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("emps: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

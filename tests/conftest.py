@@ -1,0 +1,59 @@
+"""Shared fixtures. Every implementation test is written once and run for every
+registered implementation through the `impl` fixture; an implementation that is
+unavailable here is skipped with its reason (never silently)."""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+import impls  # noqa: E402
+from impls.base import State  # noqa: E402
+
+ALL_IMPLS = list(impls.REGISTRY)
+FAST_IMPLS = [n for n in ALL_IMPLS if not impls.REGISTRY[n].slow]
+
+
+def require(name: str):
+    ok, reason, cls = impls.availability(name)
+    if not ok:
+        pytest.skip(f"{name} unavailable: {reason}")
+    return cls
+
+
+@pytest.fixture(params=ALL_IMPLS)
+def impl(request):
+    """Every implementation, the python reference included."""
+    require(request.param)
+    return request.param
+
+
+@pytest.fixture(params=[n for n in ALL_IMPLS if n != "python"])
+def other_impl(request):
+    """Every implementation but the reference."""
+    require(request.param)
+    return request.param
+
+
+@pytest.fixture(autouse=True)
+def _isolated_results(tmp_path, monkeypatch):
+    """Records written by tests go to a temporary folder, never to results/."""
+    monkeypatch.setenv("EMPS_RESULTS_DIR", str(tmp_path / "results"))
+    monkeypatch.chdir(ROOT)
+    yield
+
+
+def initial_state(scene) -> State:
+    return State(scene.pos.copy(), scene.vel.copy(), np.zeros(scene.n), scene.types.copy())
+
+
+def threads_for(name: str) -> int:
+    return min(2, os.cpu_count() or 1) if impls.REGISTRY[name].threads else 1

@@ -1,0 +1,68 @@
+"""Oracles for the neighbour search and one step: brute-force O(N^2)."""
+
+import numpy as np
+import pytest
+
+from harness.case import load_case
+from harness.oracle import neighbour_sets, step
+from harness.params import derive_params
+from harness.scene import build_scene
+from impls.base import FLUID, GHOST, Options, State
+
+from conftest import initial_state, require, threads_for
+
+
+def random_scene(dim: int, seed: int, n_fluid: int = 150):
+    """A still tank with fluid particles at jittered random lattice sites,
+    random velocities and a few ghosts."""
+    rng = np.random.default_rng(seed)
+    case = load_case(f"dam_break_{dim}d", ["geometry.spacing=0.05"])
+    scene = build_scene(case)
+    st = initial_state(scene)
+    fluid = np.nonzero(st.types == FLUID)[0]
+    l0 = scene.l0
+    st.pos[fluid] += rng.uniform(-0.3, 0.3, size=(len(fluid), dim)) * l0
+    st.vel[fluid] = rng.normal(0, 0.5, size=(len(fluid), dim))
+    ghosts = rng.choice(fluid, size=max(1, len(fluid) // 20), replace=False)
+    st.types[ghosts] = GHOST
+    st.vel[ghosts] = 0.0
+    return case, st
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_bucket_search_equals_brute_force(dim, seed):
+    cls = require("python")
+    case, st = random_scene(dim, seed)
+    p = derive_params(case)
+    solver = cls(p, Options())
+    solver.load(st)
+    solver.make_buckets()
+    brute = neighbour_sets(st.pos, st.types, p.re)
+    for i in range(len(st.types)):
+        if st.types[i] == GHOST:
+            continue
+        got = {j for j, *_ in solver.neighbours(i)}
+        assert got == brute[i], f"particle {i}"
+    assert sum(len(s) for s in brute) > 10 * len(brute)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_one_step_matches_brute_force_oracle(impl, dim):
+    """Every implementation's step on a random scene equals the O(N^2) oracle."""
+    cls = require(impl)
+    case, st = random_scene(dim, seed=7)
+    p = derive_params(case)
+    solver = cls(p, Options(threads=threads_for(impl)))
+    solver.load(st.copy())
+    solver.prepare()
+    solver.advance(1)
+    solver.synchronize()
+    got = solver.state()
+    want = step(p, st)
+    assert np.array_equal(got.types, want.types)
+    assert np.abs(got.pos - want.pos).max() < 1e-12
+    assert np.abs(got.vel - want.vel).max() < 1e-9
+    scale = max(1.0, np.abs(want.prs).max())
+    assert np.abs(got.prs - want.prs).max() < 1e-9 * scale
+    solver.close()

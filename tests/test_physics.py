@@ -1,0 +1,61 @@
+"""Physical oracles: hydrostatic pressure in a tank at rest; the python
+reference's dam-break front against Martin & Moyce (1952)."""
+
+import numpy as np
+import pytest
+
+from harness.case import load_case
+from harness.runner import RunConfig, run_case
+from harness.validate import front_error
+
+from conftest import require, threads_for
+
+# Measured (python reference, this project's still_tank_2d): the time-averaged
+# layer pressure lies within about 6% of rho g h over the lower two thirds of the
+# column; we assert 10%, and max speed below 5% of sqrt(2 g H).
+HYDRO_TOL = 0.10
+
+
+@pytest.mark.slow
+def test_still_tank_hydrostatic(impl):
+    require(impl)
+    case = load_case("still_tank_2d")
+    res = run_case(case, RunConfig(impl=impl, threads=threads_for(impl), record=False))
+    rec = res.record
+    assert rec["status"] == "ok", rec["failure"]
+    s = res.series
+    assert s["n_fluid"][-1] == rec["particles"]["fluid"], "no particle may be lost"
+    assert s["n_ghost"][-1] == 0
+    H = 0.32
+    late = [u for u, t in zip(s["u_max"], s["t"]) if t >= 1.0]
+    assert max(late) < 0.05 * np.sqrt(2 * 9.8 * H)
+    prof = rec["observables"]["hydrostatic"]
+    z, p = np.array(prof["z"]), np.array(prof["p"])
+    surface = 0.30 + 0.02 / 2          # top fluid site + l0/2
+    depth = surface - z
+    deep = depth > H / 3
+    rel = np.abs(p[deep] - 1000 * 9.8 * depth[deep]) / (1000 * 9.8 * depth[deep])
+    print(f"{impl}: hydrostatic relative error by layer (deep two thirds): "
+          f"max {rel.max():.3f}, mean {rel.mean():.3f}; late max speed {max(late):.4f} m/s")
+    assert rel.max() < HYDRO_TOL
+
+
+# Measured for the python reference on dam_break_2d (dt = 1e-4, to t = 0.4 s):
+# see the test's printout; the assertion leaves a margin over the measured value.
+FRONT_RMS_TOL = 0.25
+
+
+@pytest.mark.slow
+def test_python_dam_break_2d_front():
+    case = load_case("dam_break_2d", ["run.end_time=0.4"])
+    res = run_case(case, RunConfig(impl="python", record=False))
+    assert res.record["status"] == "ok"
+    s = res.series
+    x = np.array(s["front_x"])
+    assert np.all(np.diff(x) >= -1e-9), "the front must advance monotonically"
+    assert x[-1] > x[0] + 0.5
+    err = front_error(s, res.record["observables"]["front_Zmax"])
+    print(f"python dam_break_2d front vs Martin & Moyce: RMS {err['rms']:.4f}, max {err['max']:.4f}, "
+          f"{err['n_points']} points")
+    assert err["n_points"] >= 10
+    assert err["rms"] < FRONT_RMS_TOL
