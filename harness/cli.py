@@ -25,7 +25,7 @@ from impls.base import Unavailable
 
 from .case import CaseError, load_case
 
-PLUGINS = ("harness.bench", "harness.report", "harness.sweep", "harness.render")
+PLUGINS = ("harness.bench", "harness.report", "harness.sweep", "harness.render", "harness.matrix")
 
 
 def _case_args(p: argparse.ArgumentParser) -> None:

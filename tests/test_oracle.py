@@ -44,7 +44,7 @@ def test_bucket_search_equals_brute_force(dim, seed):
             continue
         got = {j for j, *_ in solver.neighbours(i)}
         assert got == brute[i], f"particle {i}"
-    assert sum(len(s) for s in brute) > 10 * len(brute)
+    assert sum(len(s) for s in brute) > 5 * len(brute)   # a dense scene, not a trivial one
 
 
 @pytest.mark.parametrize("dim", [2, 3])

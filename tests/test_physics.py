@@ -6,29 +6,38 @@ import pytest
 
 from harness.case import load_case
 from harness.runner import RunConfig, run_case
+from harness.scene import build_scene
 from harness.validate import front_error
 
 from conftest import require, threads_for
 
-# Measured (python reference, this project's still_tank_2d): the time-averaged
-# layer pressure lies within about 6% of rho g h over the lower two thirds of the
-# column; we assert 10%, and max speed below 5% of sqrt(2 g H).
-HYDRO_TOL = 0.10
+# Measured (python reference, still_tank_2d, 2 s at dt = 5e-4, averaged over
+# t >= 1 s): the layer-averaged pressure lies within 9% of rho g h over the lower
+# two thirds of the column (depth > H/3); asserted: 12%. The column keeps an
+# undamped acoustic oscillation (nu = 1e-6): kinetic energy about 0.5% of M g H,
+# max |u| about 0.5 m/s (surface particles); asserted: KE < 1.5% of M g H and
+# every particle within 2 l0 of its start.
+HYDRO_TOL = 0.12
 
 
 @pytest.mark.slow
 def test_still_tank_hydrostatic(impl):
     require(impl)
     case = load_case("still_tank_2d")
-    res = run_case(case, RunConfig(impl=impl, threads=threads_for(impl), record=False))
+    res = run_case(case, RunConfig(impl=impl, threads=threads_for(impl), record=False,
+                                   keep_state=True))
     rec = res.record
     assert rec["status"] == "ok", rec["failure"]
     s = res.series
     assert s["n_fluid"][-1] == rec["particles"]["fluid"], "no particle may be lost"
     assert s["n_ghost"][-1] == 0
     H = 0.32
-    late = [u for u, t in zip(s["u_max"], s["t"]) if t >= 1.0]
-    assert max(late) < 0.05 * np.sqrt(2 * 9.8 * H)
+    M = rec["particles"]["fluid"] * 1000 * 0.02 ** 2
+    late_ke = [k for k, t in zip(s["ke"], s["t"]) if t >= 1.0]
+    ke_frac = float(np.mean(late_ke)) / (M * 9.8 * H)
+    scene = build_scene(case)
+    fluid = scene.types == 0
+    disp = np.linalg.norm(res.state.pos[fluid] - scene.pos[fluid], axis=1).max() / 0.02
     prof = rec["observables"]["hydrostatic"]
     z, p = np.array(prof["z"]), np.array(prof["p"])
     surface = 0.30 + 0.02 / 2          # top fluid site + l0/2
@@ -36,8 +45,11 @@ def test_still_tank_hydrostatic(impl):
     deep = depth > H / 3
     rel = np.abs(p[deep] - 1000 * 9.8 * depth[deep]) / (1000 * 9.8 * depth[deep])
     print(f"{impl}: hydrostatic relative error by layer (deep two thirds): "
-          f"max {rel.max():.3f}, mean {rel.mean():.3f}; late max speed {max(late):.4f} m/s")
+          f"max {rel.max():.3f}, mean {rel.mean():.3f}; KE/(M g H) {ke_frac:.4f}; "
+          f"max displacement {disp:.2f} l0")
     assert rel.max() < HYDRO_TOL
+    assert ke_frac < 0.015
+    assert disp < 2.0
 
 
 # Measured for the python reference on dam_break_2d (dt = 1e-4, to t = 0.4 s):

@@ -31,5 +31,5 @@ def load_cuda():
         except Exception as exc:
             reason += f": {exc}"
         raise Unavailable(reason)
-    from .cuda_solver import NumbaCudaSolver
+    from .gpu_solver import NumbaCudaSolver
     return NumbaCudaSolver

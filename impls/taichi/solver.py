@@ -74,6 +74,29 @@ def _dir_listing(d: str) -> dict:
     return out
 
 
+MANIFEST = "emps-manifest.json"
+
+
+def _read_manifest() -> dict:
+    import json
+    try:
+        with open(os.path.join(cache_dir(), MANIFEST)) as f:
+            return json.load(f)
+    except (OSError, ValueError):
+        return {}
+
+
+def _write_manifest(man: dict) -> None:
+    import json
+    path = os.path.join(cache_dir(), MANIFEST)
+    try:
+        with open(path + ".tmp", "w") as f:
+            json.dump(man, f, indent=0)
+        os.replace(path + ".tmp", path)
+    except OSError:
+        pass
+
+
 # --- the one Taichi runtime of this process ----------------------------------
 class _Runtime:
     key = None            # (arch, precision, threads, fast_math) of the live ti.init
@@ -618,13 +641,31 @@ class _TaichiSolver(Solver):
         self._times = times
         self._fresh = False
         after = _dir_listing(cache_dir())
-        # Taichi writes new cache entries at ti.reset()/exit, not at compile time,
-        # so within this process a cold compile is seen by its time: a warm
-        # (offline cache hit) prepare loads the kernels in well under a second.
-        self._cache_warm = self._prepare_s < 1.0
-        self._cache_note = (f"prepare {self._prepare_s:.3f} s; warm if < 1 s (offline-cache "
-                            f"hits load in ~0.1 s, a cold compile takes seconds); cache dir "
-                            f"{len(before)} files before, {len(after)} after")
+        # Taichi writes its offline-cache files (*.tic) at ti.reset()/exit, not at
+        # compile time, and its keys depend on the field shapes and the SNode-tree
+        # id (the order solvers are created in a process). So: warm when an
+        # earlier process prepared the same signature (manifest beside the
+        # cache) and its .tic files are still there; the prepare time is recorded
+        # too (a cold CPU compile takes seconds, a warm load a fraction).
+        sig = self._signature()
+        man = _read_manifest()
+        tics = sum(1 for f in before if f.endswith(".tic"))
+        self._cache_warm = bool(sig in man.get("seen", {}) and tics > 0)
+        man.setdefault("seen", {})[sig] = time.strftime("%Y-%m-%dT%H:%M:%S")
+        _write_manifest(man)
+        self._cache_note = (f"warm = same kernel signature prepared by an earlier process and "
+                            f"its cache present (manifest {MANIFEST}); prepare {self._prepare_s:.3f} s; "
+                            f"{tics} .tic files before, {sum(1 for f in after if f.endswith('.tic'))} now "
+                            f"(Taichi adds new ones at exit)")
+
+    def _signature(self) -> str:
+        import hashlib
+        with open(__file__, "rb") as f:
+            src = hashlib.sha256(f.read()).hexdigest()[:12]
+        return "|".join(str(v) for v in (
+            ti.__version__, src, self.ARCH, self.options.precision, self.fast_math, self.TUNED,
+            self.phase_timing, self.threads if self.ARCH == "cpu" else 0, self.n, self.nb,
+            self._k.tree.id))
 
     def _step_once(self, timing: bool):
         k = self._k

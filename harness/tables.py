@@ -1,0 +1,358 @@
+"""Shared helpers for `emps bench` and `emps report`: record -> flat row,
+stale-record filtering, best-record selection, the side-by-side comparison
+table of one case on one machine, Amdahl/Gustafson fits, Markdown tables.
+
+A record is *current* when its case hash equals the hash of the current case
+file with the same overrides; everything else is stale and is never mixed in.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+from typing import Iterable, Optional
+
+import numpy as np
+
+# The paper's figures (EMPS-SPEC section 7).
+PAPER_TABLE1 = {  # label -> solver time for dam_break_3d, 1 s
+    "C++": 200.54, "Python": 47540.92, "Taichi 1 core": 200.51, "Taichi 6 cores": 38.87,
+    "OpenMP 6 cores": 38.60, "Taichi GPU": 23.58, "CUDA": 9.64,
+}
+PAPER_MACHINE = "Intel i5-9400F; GeForce RTX 3060 Ti"
+PAPER_TABLE2 = {  # spacing -> particles, serial, parallel (6 cores), parallel speed-up, GPU speed-up
+    0.04: {"particles": 36014, "serial_s": 1214.80, "parallel_s": 216.21, "parallel_x": 5.85,
+           "gpu_x": 9.61},
+    0.03: {"particles": 68505, "serial_s": 2921.88, "parallel_s": 552.34, "parallel_x": 5.82,
+           "gpu_x": 11.60},
+    0.02: {"particles": 181298, "serial_s": 11640.41, "parallel_s": 2200.46, "parallel_x": 5.82,
+           "gpu_x": 17.20},
+}
+PAPER_AMDAHL_P = 0.998
+
+
+def paper_label(impl: str, threads: int) -> Optional[str]:
+    """The paper's Table 1 row an implementation/variant stands beside."""
+    if impl == "python":
+        return "Python"
+    if impl in ("cpp", "cpp-classic"):
+        return "C++"
+    if impl in ("taichi-cpu", "taichi-cpu-tuned"):
+        return "Taichi 1 core" if threads == 1 else "Taichi 6 cores"
+    if impl == "openmp" and threads > 1:
+        return "OpenMP 6 cores"
+    if impl in ("taichi-gpu", "taichi-gpu-tuned"):
+        return "Taichi GPU"
+    if impl in ("cuda", "cuda-classic"):
+        return "CUDA"
+    return None
+
+
+@functools.lru_cache(maxsize=256)
+def _current_hash(name: str, overrides_json: str) -> Optional[str]:
+    from .case import CaseError, load_case
+    try:
+        return load_case(name, json.loads(overrides_json)).hash
+    except (CaseError, OSError, ValueError):
+        return None
+
+
+def current_hash(name: str, overrides: dict | None) -> Optional[str]:
+    return _current_hash(name, json.dumps(overrides or {}, sort_keys=True))
+
+
+def is_current(rec: dict) -> bool:
+    c = rec.get("case", {})
+    h = current_hash(c.get("name", ""), c.get("overrides") or {})
+    return h is not None and h == c.get("hash")
+
+
+def split_current(records: Iterable[dict]) -> tuple[list[dict], list[dict]]:
+    cur, stale = [], []
+    for r in records:
+        (cur if is_current(r) else stale).append(r)
+    return cur, stale
+
+
+def memory_per_particle(info: dict, n: int) -> Optional[float]:
+    """Bytes per particle from an implementation's info(), if it reports one."""
+    if not isinstance(info, dict) or not n:
+        return None
+    for k, v in info.items():
+        if "bytes_per_particle" in k and isinstance(v, (int, float)):
+            return float(v)
+    for k, v in info.items():
+        kl = k.lower()
+        if isinstance(v, (int, float)) and "bytes" in kl and ("mem" in kl or "alloc" in kl
+                                                               or "device" in kl or "state" in kl):
+            return float(v) / n
+    return None
+
+
+def machine_label(rec: dict) -> str:
+    m = rec.get("machine", {})
+    if rec.get("impl", {}).get("device") == "gpu" and m.get("gpus"):
+        return f"{m['gpus'][0]['name']} (host {m.get('cpu_model', '?')})"
+    return m.get("cpu_model", "?")
+
+
+def row(rec: dict) -> dict:
+    """One flat row per record, every figure the reports use."""
+    t = rec.get("timings", {}) or {}
+    ps = t.get("per_step_s", {}) or {}
+    so = t.get("solver_s", {}) or {}
+    tags = rec.get("tags", {}) or {}
+    imp = rec.get("impl", {})
+    m = rec.get("machine", {})
+    n = rec.get("particles", {}).get("total")
+    phases = t.get("phases_s") or {}
+    steps = rec.get("steps") or 0
+    full = rec.get("case", {}).get("steps_full")
+    extrap = bool(t.get("full_run_extrapolated", steps < (full or 0)))
+    med = ps.get("median")
+    if not extrap and so.get("median") is not None:
+        run_s, run_lo, run_hi = so.get("median"), so.get("min"), so.get("max")
+    elif med is not None and full:
+        run_s = med * full
+        run_lo, run_hi = ps.get("p25", med) * full, ps.get("p75", med) * full
+    else:
+        run_s = run_lo = run_hi = None
+    ptot = sum(v for v in phases.values() if isinstance(v, (int, float)))
+    nb = phases.get("neighbour_build")
+    return {
+        "record_id": rec.get("id"),
+        "source": rec.get("_source"),
+        "date": rec.get("date"),
+        "status": rec.get("status"),
+        "machine_id": m.get("machine_id"),
+        "machine": machine_label(rec),
+        "cpu_model": m.get("cpu_model"),
+        "gpu": (m.get("gpus") or [{}])[0].get("name") if imp.get("device") == "gpu" else None,
+        "cores": m.get("logical_cores"),
+        "impl": imp.get("name"),
+        "device": imp.get("device"),
+        "threads": imp.get("threads"),
+        "precision": imp.get("precision"),
+        "phase_timing": bool((imp.get("extra") or {}).get("phase_timing")),
+        "case": rec.get("case", {}).get("name"),
+        "case_hash": rec.get("case", {}).get("hash"),
+        "dim": rec.get("case", {}).get("dim"),
+        "spacing": rec.get("case", {}).get("spacing"),
+        "particles": n,
+        "steps": steps,
+        "steps_full": full,
+        "repeat": rec.get("repeat"),
+        "extrapolated": extrap,
+        "ms_per_step": med * 1e3 if med is not None else None,
+        "ms_p25": ps.get("p25") * 1e3 if ps.get("p25") is not None else None,
+        "ms_p75": ps.get("p75") * 1e3 if ps.get("p75") is not None else None,
+        "ms_min": ps.get("min") * 1e3 if ps.get("min") is not None else None,
+        "ms_max": ps.get("max") * 1e3 if ps.get("max") is not None else None,
+        "ns_per_particle_step": t.get("ns_per_particle_step"),
+        "run_s": run_s, "run_s_lo": run_lo, "run_s_hi": run_hi,
+        "solver_s_median": so.get("median"), "solver_s_min": so.get("min"),
+        "solver_s_max": so.get("max"), "solver_repeats": so.get("n"),
+        "neighbour_share": (nb / ptot) if (nb is not None and ptot > 0) else None,
+        "bytes_per_particle": memory_per_particle(imp.get("info") or {}, n or 0),
+        "profile": tags.get("profile"),
+        "bench": tags.get("bench"),
+        "group": tags.get("group"),
+        "impl_version": tags.get("impl_version"),
+    }
+
+
+def frame(records: Iterable[dict]):
+    import pandas as pd
+    rows = [row(r) for r in records]
+    cols = list(row({}).keys())
+    return pd.DataFrame(rows, columns=cols)
+
+
+def _pref(r) -> tuple:
+    """Best record of a group: full profile, not extrapolated, most steps, latest."""
+    return (r.get("profile") == "full", not r.get("extrapolated"), r.get("steps") or 0,
+            r.get("repeat") or 0, r.get("date") or "")
+
+
+def best(df, keys: list[str]):
+    """One row per group of `keys`: the preferred record (see _pref)."""
+    if df.empty:
+        return df
+    order = sorted(range(len(df)), key=lambda i: _pref(df.iloc[i].to_dict()), reverse=True)
+    d = df.iloc[order]
+    return d.drop_duplicates(subset=keys, keep="first").sort_index()
+
+
+IMPL_ORDER = ["python", "cpp-classic", "cpp", "openmp", "numba", "taichi-cpu", "taichi-cpu-tuned",
+              "taichi-gpu", "taichi-gpu-tuned", "numba-cuda", "cuda-classic", "cuda"]
+
+
+def impl_rank(name: str) -> int:
+    return IMPL_ORDER.index(name) if name in IMPL_ORDER else len(IMPL_ORDER)
+
+
+def comparison(df):
+    """Side-by-side table of one case on one machine (rows: impl x threads x precision):
+    ratios against cpp and python, cpp-classic/cpp, openmp 1T/NT, parallel efficiency,
+    Amdahl P from the 1-thread neighbour-build share."""
+    import pandas as pd
+    if df.empty:
+        return df
+    timed = df[~df["phase_timing"]]
+    phased = df[df["phase_timing"]]
+    d = best(timed, ["machine_id", "impl", "threads", "precision"]).copy()
+    d["_r"] = d["impl"].map(impl_rank)
+    d = d.sort_values(["_r", "threads", "precision"]).drop(columns="_r")
+
+    def ref(name, thr=1, prec="f64"):
+        s = d[(d["impl"] == name) & (d["threads"] == thr) & (d["precision"] == prec)]
+        return s.iloc[0] if len(s) else None
+
+    cpp, py = ref("cpp"), ref("python")
+    out = []
+    for _, r in d.iterrows():
+        x = r.to_dict()
+        ms = x["ms_per_step"]
+        x["speedup_vs_cpp"] = cpp["ms_per_step"] / ms if cpp is not None and ms else None
+        x["speedup_vs_python"] = py["ms_per_step"] / ms if py is not None and ms else None
+        one = ref(x["impl"], 1, x["precision"])
+        if x["threads"] and x["threads"] > 1 and one is not None and ms:
+            s = one["ms_per_step"] / ms
+            x["speedup_vs_1T"] = s
+            x["parallel_efficiency"] = s / x["threads"]
+            x["amdahl_P_from_speedup"] = amdahl_fit([1, x["threads"]], [1.0, s])
+        else:
+            x["speedup_vs_1T"] = x["parallel_efficiency"] = x["amdahl_P_from_speedup"] = None
+        ph = phased[(phased["impl"] == x["impl"]) & (phased["threads"] == 1)
+                    & (phased["precision"] == x["precision"])]
+        share = ph["neighbour_share"].dropna()
+        if share.empty and x["threads"] == 1 and x["neighbour_share"] is not None:
+            share = pd.Series([x["neighbour_share"]])
+        x["amdahl_P_from_phases"] = (1.0 - float(share.iloc[0])) if not share.empty else None
+        out.append(x)
+    res = pd.DataFrame(out)
+    return res
+
+
+def ratios(cmp) -> dict:
+    """cpp-classic / cpp and openmp 1T / NT from a comparison() table."""
+    out = {}
+    if cmp is None or cmp.empty:
+        return out
+
+    def ms(name, thr=1):
+        s = cmp[(cmp["impl"] == name) & (cmp["threads"] == thr) & (cmp["precision"] == "f64")]
+        return float(s.iloc[0]["ms_per_step"]) if len(s) else None
+
+    a, b = ms("cpp-classic"), ms("cpp")
+    if a and b:
+        out["cpp-classic / cpp"] = a / b
+    om = cmp[(cmp["impl"] == "openmp") & (cmp["precision"] == "f64")]
+    if len(om) > 1:
+        nt = int(om["threads"].max())
+        one, many = ms("openmp", 1), ms("openmp", nt)
+        if one and many:
+            out[f"openmp 1T / {nt}T"] = one / many
+            out[f"openmp {nt}T efficiency"] = one / many / nt
+    return out
+
+
+def amdahl(n, P):
+    n = np.asarray(n, float)
+    return 1.0 / ((1.0 - P) + P / n)
+
+
+def gustafson(n, P):
+    n = np.asarray(n, float)
+    return (1.0 - P) + P * n
+
+
+def amdahl_fit(threads, speedups) -> Optional[float]:
+    """Least-squares P in [0, 1] for S(n) = 1 / ((1 - P) + P / n), fitted on 1/S
+    (linear in P: 1/S = 1 - P (1 - 1/n))."""
+    n = np.asarray(threads, float)
+    s = np.asarray(speedups, float)
+    ok = (n > 1) & np.isfinite(s) & (s > 0)
+    if not ok.any():
+        return None
+    x = 1.0 - 1.0 / n[ok]
+    y = 1.0 - 1.0 / s[ok]
+    P = float(np.dot(x, y) / np.dot(x, x))
+    return min(1.0, max(0.0, P))
+
+
+def gustafson_fit(threads, scaled) -> Optional[float]:
+    n = np.asarray(threads, float)
+    s = np.asarray(scaled, float)
+    ok = (n > 1) & np.isfinite(s)
+    if not ok.any():
+        return None
+    x = n[ok] - 1.0
+    P = float(np.dot(x, s[ok] - 1.0) / np.dot(x, x))
+    return min(1.0, max(0.0, P))
+
+
+# --- formatting ---------------------------------------------------------------
+
+def fnum(x, fmt="{:.3g}", none="-") -> str:
+    if x is None:
+        return none
+    try:
+        if isinstance(x, float) and not math.isfinite(x):
+            return none
+    except TypeError:
+        return str(x)
+    try:
+        import pandas as pd
+        if pd.isna(x):
+            return none
+    except (ImportError, TypeError, ValueError):
+        pass
+    return fmt.format(x)
+
+
+def fsec(x) -> str:
+    if x is None:
+        return "-"
+    return fnum(x, "{:,.2f}") if x < 1e4 else fnum(x, "{:,.0f}")
+
+
+def md_table(rows: list[list], headers: list[str]) -> str:
+    def esc(v):
+        return str(v).replace("|", "\\|").replace("\n", " ")
+    lines = ["| " + " | ".join(esc(h) for h in headers) + " |",
+             "|" + "|".join("---" for _ in headers) + "|"]
+    for r in rows:
+        lines.append("| " + " | ".join(esc(v) for v in r) + " |")
+    return "\n".join(lines)
+
+
+def text_table(rows: list[list], headers: list[str]) -> str:
+    cells = [[str(h) for h in headers]] + [[str(v) for v in r] for r in rows]
+    w = [max(len(c[i]) for c in cells) for i in range(len(headers))]
+    out = []
+    for k, c in enumerate(cells):
+        out.append("  ".join(v.rjust(w[i]) if i else v.ljust(w[i]) for i, v in enumerate(c)))
+        if k == 0:
+            out.append("  ".join("-" * x for x in w))
+    return "\n".join(out)
+
+
+def comparison_rows(cmp) -> tuple[list[list], list[str]]:
+    headers = ["implementation", "threads", "prec", "steps", "ms/step (median)", "p25-p75 ms",
+               "ns/particle-step", "x cpp", "x python", "x 1T", "par. eff.", "Amdahl P (phases)",
+               "B/particle", "record"]
+    rows = []
+    for _, r in cmp.iterrows():
+        ext = " (extrapolated)" if r["extrapolated"] else ""
+        rows.append([
+            r["impl"], r["threads"], r["precision"], f"{r['steps']}/{r['steps_full']}{ext}",
+            fnum(r["ms_per_step"], "{:.2f}"),
+            f"{fnum(r['ms_p25'], '{:.2f}')}-{fnum(r['ms_p75'], '{:.2f}')}",
+            fnum(r["ns_per_particle_step"], "{:.0f}"),
+            fnum(r.get("speedup_vs_cpp"), "{:.2f}"), fnum(r.get("speedup_vs_python"), "{:.0f}"),
+            fnum(r.get("speedup_vs_1T"), "{:.2f}"), fnum(r.get("parallel_efficiency"), "{:.0%}"),
+            fnum(r.get("amdahl_P_from_phases"), "{:.3f}"),
+            fnum(r.get("bytes_per_particle"), "{:.0f}"), r["record_id"]])
+    return rows, headers

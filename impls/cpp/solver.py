@@ -1,0 +1,89 @@
+"""Python wrapper of the C++ EMPS solvers (`cpp-classic`, `cpp`, `openmp`) in emps_cpp.
+
+The state lives in the C++ object: load() copies the harness's arrays in once,
+advance(n) runs n steps in C++ with the GIL released, state() copies float64 arrays
+out (harness particle order). Scheme: EMPS-SPEC section 2, in src/classic.cpp
+(cpp-classic) and src/emps_tuned.hpp (cpp, openmp). Deviations: none (see there).
+Options: `options.threads` (openmp only), `options.precision` f64 | f32, and in
+`options.extra`: schedule ("static", "dynamic,64", "guided", ...: the OpenMP loop
+schedule), eager_final_pressure (bool: compute step 8 every step, not only at the last
+step of each advance call), list_cap (initial neighbour-list slots per particle).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from impls.base import Options, Params, Solver, State
+
+from . import import_module
+
+# measured on the 2-core development machine (see tests/bench and the issue notes)
+DEFAULT_SCHEDULE = "static"
+
+
+def params_dict(p: Params) -> dict:
+    return {
+        "dim": p.dim, "l0": p.l0, "re": p.re, "n0": p.n0, "lam": p.lam, "A1": p.A1, "A2": p.A2,
+        "A3": p.A3, "rho_fluid": p.rho_fluid, "rho_wall": p.rho_wall, "nu": p.nu, "c": p.c,
+        "g": [float(x) for x in p.g], "dt": p.dt, "restitution": p.restitution, "rlim": p.rlim,
+        "viscosity": bool(p.viscosity), "collision": bool(p.collision), "gravity": bool(p.gravity),
+        "domain_min": [float(x) for x in p.domain_min],
+        "domain_max": [float(x) for x in p.domain_max],
+    }
+
+
+class CppSolver(Solver):
+    variant = "cpp"
+
+    def __init__(self, params: Params, options: Options):
+        super().__init__(params, options)
+        mod = import_module()
+        extra = dict(options.extra or {})
+        opts = {"schedule": str(extra.get("schedule", DEFAULT_SCHEDULE))}
+        if extra.get("eager_final_pressure"):
+            opts["eager_final_pressure"] = "1"
+        if "list_cap" in extra:
+            opts["list_cap"] = str(int(extra["list_cap"]))
+        threads = int(options.threads or 1) if self.variant == "openmp" else 1
+        self._sim = mod.Sim(self.variant, options.precision, params_dict(params), threads, opts)
+
+    def load(self, state: State) -> None:
+        self._sim.load(np.ascontiguousarray(state.pos, dtype=np.float64),
+                       np.ascontiguousarray(state.vel, dtype=np.float64),
+                       np.ascontiguousarray(state.prs, dtype=np.float64),
+                       np.ascontiguousarray(state.types, dtype=np.int8))
+
+    def advance(self, nsteps: int) -> None:
+        self._sim.advance(int(nsteps))
+
+    def state(self) -> State:
+        pos, vel, prs, typ = self._sim.state()
+        return State(pos=pos, vel=vel, prs=prs, types=typ)
+
+    def phase_times(self) -> dict:
+        t = dict(self._sim.phase_times())
+        t.pop("steps", None)
+        return t
+
+    def info(self) -> dict:
+        return dict(self._sim.info())
+
+    # micro-benchmarks (tests/bench): one kernel `reps` times on the current state
+    def kernel(self, name: str, reps: int = 1) -> float:
+        return self._sim.kernel(name, reps)
+
+    def memory_bytes(self) -> int:
+        return int(self._sim.memory_bytes())
+
+
+_CLASSES: dict = {}
+
+
+def make_solver_class(variant: str):
+    if variant not in _CLASSES:
+        name = {"cpp-classic": "CppClassicSolver", "cpp": "CppTunedSolver",
+                "openmp": "OpenMPSolver"}[variant]
+        _CLASSES[variant] = type(name, (CppSolver,), {"variant": variant,
+                                                       "__doc__": f"emps_cpp variant {variant}"})
+    return _CLASSES[variant]

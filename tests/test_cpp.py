@@ -1,0 +1,185 @@
+"""cpp-specific tests of emps_cpp (cpp-classic, cpp, openmp). The generic agreement
+tests of every implementation are in test_agreement.py; here: what only the C++
+family has (one source for cpp and openmp, thread-count independence, the classic
+bucket padding check, float32, info / phase times) and the long runs of issue 3
+(the classic code's particle-count log on dam_break_3d; cpp vs openmp fronts)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from harness.case import load_case
+from harness.params import derive_params
+from harness.scene import build_scene
+from impls.base import GHOST, Options
+
+from conftest import initial_state, require
+
+PUBLISHED_LOG = {1400: 19134, 1500: 19132, 1600: 19126, 1700: 19126,
+                 1800: 19124, 1900: 19124, 2000: 19122, 2100: 19121}
+# Ours reproduces the log exactly (cpp, cpp-classic, openmp; see the issue notes). The
+# number is chaotic after the impact (any change of summation order may move single
+# particles), so the assertion allows a few particles (0.03 % of 19,136).
+LOG_TOLERANCE = 6
+
+
+def _solver(name, case, threads=1, precision="f64", extra=None, state=None):
+    cls = require(name)
+    s = cls(derive_params(case), Options(threads=threads, precision=precision, extra=extra or {}))
+    s.load(state if state is not None else initial_state(build_scene(case)))
+    s.prepare()
+    return s
+
+
+def _front(st, l0):
+    m = (st.types == 0) & (st.pos[:, -1] < -l0 / 2 + 2 * l0)
+    return float(st.pos[m, 0].max() + l0 / 2) if m.any() else float("nan")
+
+
+def test_module_info():
+    require("cpp")
+    import emps_cpp
+    case = load_case("dam_break_2d")
+    info = _solver("cpp", case).info()
+    for key in ("compiler", "flags", "variant", "precision", "threads", "openmp_version",
+                "memory_bytes"):
+        assert key in info, key
+    assert "-O3" in info["flags"] and "fast-math" not in info["flags"]
+    assert info["variant"] == "cpp" and info["threads"] == 1
+    if emps_cpp.has_openmp:
+        assert isinstance(emps_cpp.openmp_version, int)
+    else:
+        ok, reason, _ = __import__("impls").availability("openmp")
+        assert not ok and "OpenMP" in reason
+
+
+@pytest.mark.parametrize("name", ["cpp-classic", "cpp", "openmp"])
+def test_phase_times(name):
+    case = load_case("dam_break_2d")
+    s = _solver(name, case, threads=2 if name == "openmp" else 1)
+    s.advance(5)
+    t = s.phase_times()
+    for key in ("neighbour_build", "viscosity", "collision", "pressure", "gradient", "move", "total"):
+        assert key in t and t[key] >= 0, key
+    assert t["total"] > 0
+    assert sum(v for k, v in t.items() if k != "total") <= t["total"] * 1.01 + 1e-4
+
+
+def test_openmp_is_cpp_bit_for_bit():
+    """One source: openmp at 1 and 2 threads computes exactly what cpp computes (every
+    particle's sums run in the same order whatever the thread)."""
+    require("openmp")
+    case = load_case("dam_break_2d")
+    ref = _solver("cpp", case)
+    ref.advance(200)
+    a = ref.state()
+    for threads, sched in ((1, "static"), (2, "static"), (2, "dynamic,16")):
+        s = _solver("openmp", case, threads=threads, extra={"schedule": sched})
+        s.advance(200)
+        b = s.state()
+        assert np.array_equal(a.pos, b.pos) and np.array_equal(a.vel, b.vel)
+        assert np.array_equal(a.prs, b.prs) and np.array_equal(a.types, b.types)
+
+
+def test_lazy_final_pressure_equals_eager():
+    """Step 8 computed only at the end of advance() gives the same state as every step."""
+    case = load_case("dam_break_2d")
+    a = _solver("cpp", case)
+    b = _solver("cpp", case, extra={"eager_final_pressure": True})
+    for n in (1, 7, 50):
+        a.advance(n)
+        b.advance(n)
+        sa, sb = a.state(), b.state()
+        assert np.array_equal(sa.pos, sb.pos) and np.array_equal(sa.prs, sb.prs)
+
+
+@pytest.mark.parametrize("cells_per_re", ["1", "2", "3"])
+def test_cell_subdivision_agrees(cells_per_re):
+    case = load_case("dam_break_2d")
+    ref = _solver("cpp-classic", case)
+    ref.advance(100)
+    s = _solver("cpp", case, extra={"cells_per_re": cells_per_re})
+    s.advance(100)
+    a, b = ref.state(), s.state()
+    assert np.array_equal(a.types, b.types)
+    assert np.abs(a.pos - b.pos).max() < 1e-9
+
+
+def test_classic_padding_check_rebuilds():
+    """cpp-classic builds its padded buckets once per step; a particle that moves more
+    than the padding (0.1 re) forces a rebuild, so the search stays exact."""
+    require("python")
+    case = load_case("dam_break_2d")
+    st = initial_state(build_scene(case))
+    rng = np.random.default_rng(3)
+    fluid = st.types == 0
+    st.vel[fluid] = rng.uniform(-1, 1, size=(int(fluid.sum()), 2)) * 8.0   # 8 m/s * 1e-4 s < pad
+    p = derive_params(case, dt=1e-3)                                         # 8 mm > 4.2 mm pad
+    from impls.python.solver import PythonSolver
+    ref = PythonSolver(p, Options())
+    ref.load(st.copy())
+    ref.advance(1)
+    cls = require("cpp-classic")
+    s = cls(p, Options())
+    s.load(st.copy())
+    s.advance(1)
+    assert s.info()["rebuilds"] > 1
+    a, b = ref.state(), s.state()
+    assert np.array_equal(a.types, b.types)
+    assert np.abs(a.pos - b.pos).max() < 1e-12
+
+
+@pytest.mark.parametrize("name", ["cpp-classic", "cpp"])
+def test_float32_observables(name):
+    """float32 is a separate configuration: compared through observables only."""
+    case = load_case("dam_break_2d")
+    l0 = case.spacing
+    a = _solver(name, case)
+    b = _solver(name, case, precision="f32")
+    for _ in range(3):
+        a.advance(500)
+        b.advance(500)
+        sa, sb = a.state(), b.state()
+        assert sb.pos.dtype == np.float64
+        assert abs(_front(sa, l0) - _front(sb, l0)) < 1.0 * l0
+        assert abs(int((sa.types == GHOST).sum()) - int((sb.types == GHOST).sum())) <= 7
+
+
+@pytest.mark.slow
+def test_cpp_openmp_fronts_dam_break_2d():
+    """cpp vs openmp (2 threads) over the whole dam_break_2d: fronts within 1 l0."""
+    require("openmp")
+    case = load_case("dam_break_2d")
+    l0, every = case.spacing, case.output_every
+    a = _solver("cpp", case)
+    b = _solver("openmp", case, threads=2)
+    worst = 0.0
+    for _ in range(case.n_steps // every):
+        a.advance(every)
+        b.advance(every)
+        sa, sb = a.state(), b.state()
+        worst = max(worst, abs(_front(sa, l0) - _front(sb, l0)))
+        assert abs(int((sa.types == GHOST).sum()) - int((sb.types == GHOST).sum())) <= 0.01 * len(sa.types)
+    print(f"cpp vs openmp(2): largest front difference {worst / l0:.3f} l0")
+    assert worst <= l0
+
+
+@pytest.mark.slow
+def test_particle_count_log_dam_break_3d():
+    """cpp over dam_break_3d at dt = 5e-4 (2,100 steps): non-ghost particles at steps
+    1400 .. 2100 against the classic explicit-MPS code's published log."""
+    case = load_case("dam_break_3d", ["run.dt=5e-4", "run.end_time=1.05"])
+    assert case.n_steps == 2100
+    s = _solver("cpp", case)
+    done, rows = 0, []
+    for k in sorted(PUBLISHED_LOG):
+        s.advance(k - done)
+        done = k
+        live = int((s.state().types != GHOST).sum())
+        rows.append((k, live, PUBLISHED_LOG[k]))
+    print("step  ours  published  diff")
+    for k, ours, pub in rows:
+        print(f"{k:5d} {ours:6d} {pub:9d} {ours - pub:+5d}")
+    for k, ours, pub in rows:
+        assert abs(ours - pub) <= LOG_TOLERANCE, (k, ours, pub)
