@@ -17,8 +17,12 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import os
 import sys
 from pathlib import Path
+
+# Taichi prints a banner on stdout at import; keep stdout clean for --json output.
+os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "0")
 
 import impls
 from impls.base import Unavailable
@@ -100,8 +104,16 @@ def cmd_run(args) -> int:
                     repeat=args.repeat, warmup_steps=args.warmup, strict=args.strict,
                     progress=not args.no_progress and sys.stderr.isatty() or args.progress,
                     record=not args.no_record)
+    if args.snapshots:
+        from .render import parse_snapshots, snapshot_run_dir
+        cfg.snapshot_every = parse_snapshots(args.snapshots)
+        cfg.snapshot_dir = str(snapshot_run_dir(case.name, args.impl))
+        cfg.tags = {**cfg.tags, "snapshots": cfg.snapshot_dir}
     res = run_case(case, cfg)
     rec = res.record
+    if cfg.snapshot_dir:
+        from .render import finish_snapshots
+        print(f"  snapshots -> {finish_snapshots(cfg.snapshot_dir, rec)}")
     t = rec["timings"]
     ps = t.get("per_step_s", {})
     print(f"{rec['impl']['name']} on {case.name}: status {rec['status']}"
@@ -184,6 +196,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-record", action="store_true", help="do not write a record")
     p.add_argument("--progress", action="store_true", help="progress bar even when not a terminal")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--snapshots", default=None, metavar="every=N",
+                   help="write VTK snapshots (position, velocity, pressure, type) every N steps "
+                        "under reports/snapshots/ (git-ignored); `emps render DIR` draws them")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("check", help="agreement between implementations (spec section 5)")

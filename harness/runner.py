@@ -50,6 +50,8 @@ class RunConfig:
     keep_state: bool = False             # return the final State in the result
     extra: dict = field(default_factory=dict)
     tags: dict = field(default_factory=dict)   # e.g. {"profile": "table1"}
+    snapshot_every: int = 0              # > 0: write a VTK snapshot every N steps (first repeat)
+    snapshot_dir: Optional[str] = None   # where (harness.render.write_snapshot)
 
 
 @dataclass
@@ -201,8 +203,11 @@ def run_case(case: Case, cfg: RunConfig) -> RunResult:
             timings["warmup_steps"] = warm
             solver.load(state0.copy())
         # event steps: outputs and checks
+        snap = cfg.snapshot_every if cfg.snapshot_dir and cfg.snapshot_every > 0 else 0
         events = sorted(set(range(0, n_steps + 1, out_every)) | set(range(0, n_steps + 1, check_every))
-                        | {n_steps})
+                        | {n_steps} | (set(range(0, n_steps + 1, snap)) if snap else set()))
+        if snap:
+            from .render import write_snapshot
         for rep in range(cfg.repeat):
             first = rep == 0
             if rep > 0:
@@ -214,6 +219,8 @@ def run_case(case: Case, cfg: RunConfig) -> RunResult:
                 t0 = time.perf_counter()
                 st = solver.state()
                 observer.record(0, st)
+                if snap:
+                    write_snapshot(cfg.snapshot_dir, 0, 0.0, st, params.dim)
                 output_s += time.perf_counter() - t0
             for ev in events[1:]:
                 while cur < ev:
@@ -237,6 +244,8 @@ def run_case(case: Case, cfg: RunConfig) -> RunResult:
                 if is_out:
                     observer.record(ev, st)
                 bad = monitor.check(ev, st) if (ev % check_every == 0 or ev == n_steps) else None
+                if snap and (ev % snap == 0 or ev == n_steps):
+                    write_snapshot(cfg.snapshot_dir, ev, ev * params.dt, st, params.dim)
                 output_s += time.perf_counter() - t0
                 steps_done = ev
                 if bad:

@@ -504,9 +504,9 @@ class NumbaCudaSolver(Solver):
             "threads_per_block": TPB,
             "variant": "cell lists (GPU counting sort, cells sorted by index), thread per particle",
             "prepare_s": self._prepare_s,
-            "cache_warm": None if cache is None else (cache["misses"] == 0 and cache["hits"] > 0),
+            "cache_warm": None if cache is None else cache["misses"] == 0,
             "cache_warm_rule": "Numba dispatcher stats: warm when every kernel was loaded from "
-                               "the on-disk cache (hits > 0, misses == 0)",
+                               "the on-disk cache (misses == 0; hits == 0 as well: already compiled in this process)",
             "cache_stats": cache,
             "kernel_launches_per_step": 23 if self.params.collision else 21,
             "phase_timing": self.phase_timing,

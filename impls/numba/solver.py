@@ -17,6 +17,12 @@ after the corrector), so the search is exact. One jitted driver runs n steps
 without returning to Python (phase timing, options.extra['phase_timing'],
 drives the stages from Python instead).
 
+Threading: numba's default layer (omp here) unless NUMBA_THREADING_LAYER or
+options.extra['threading_layer'] (e.g. 'workqueue') says otherwise; only the
+first parallel region of a process fixes it, info() says which one ran. On an
+oversubscribed machine the omp layer's spinning barriers can make 2 threads
+slower than 1; workqueue degrades less.
+
 Deviations from the spec: none in the arithmetic; 2D runs as 3D with y = 0.
 """
 
@@ -334,6 +340,9 @@ class NumbaSolver(Solver):
         req = max(1, int(options.threads or 1))
         self.threads = min(req, numba.config.NUMBA_NUM_THREADS)
         self.threads_requested = req
+        layer = options.extra.get("threading_layer")
+        if layer:   # effective only before the first parallel region of the process
+            numba.config.THREADING_LAYER = str(layer)
         self._times = {k: 0.0 for k in PHASES}
         self.ns = -1
         self._prepare_s = None
@@ -443,9 +452,9 @@ class NumbaSolver(Solver):
             "fastmath": False,
             "variant": "cell lists (counting sort), prange over particles in cell order",
             "prepare_s": self._prepare_s,
-            "cache_warm": None if cache is None else (cache["misses"] == 0 and cache["hits"] > 0),
+            "cache_warm": None if cache is None else cache["misses"] == 0,
             "cache_warm_rule": "Numba dispatcher stats: warm when every kernel signature was "
-                               "loaded from the on-disk cache (hits > 0, misses == 0)",
+                               "loaded from the on-disk cache (misses == 0; hits == 0 as well: already compiled in this process)",
             "cache_stats": cache,
             "cache_dir": numba.config.CACHE_DIR or os.path.join(os.path.dirname(__file__), "__pycache__"),
             "buckets": [self.geo.nbx, self.geo.nby, self.geo.nbz],

@@ -24,8 +24,8 @@ import time
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 sys.path.insert(0, ROOT)
 
-CASES = [("dam_break_3d", []), ("marin_obstacle_3d", []),
-         ("marin_obstacle_3d", ["geometry.spacing=0.02"])]
+CASES = [("marin_obstacle_3d", ["geometry.spacing=0.02"]), ("dam_break_3d", []),
+         ("marin_obstacle_3d", [])]
 
 
 def _import_harness():

@@ -16,7 +16,7 @@ Two variants, one kernel body each (`tuned` is a compile-time switch):
   ti.loop_config(serialize=True) as the paper's Algorithm 2; neighbours by a
   3x3x3 bucket walk.
 - tuned (tuned=True): the paper's suggested optimisations. Cell lists by a
-  parallel counting sort (atomic counts, chunked prefix sum, atomic scatter,
+  parallel counting sort (atomic counts, 3-level prefix sum, atomic scatter,
   then each cell sorted by particle index so the neighbour order, and so the
   rounding, is deterministic and equals the reference's); the x-neighbour
   cells of a row are contiguous in the sorted array, so the neighbour loop is
@@ -49,7 +49,7 @@ from impls.base import FLUID, GHOST, WALL, Options, Params, Solver, State, Unava
  F_GX, F_GY, F_GZ, F_MINX, F_MINY, F_MINZ, F_MAXX, F_MAXY, F_MAXZ, F_DB) = range(22)
 (I_N, I_NBX, I_NBY, I_NBZ, I_NB, I_YD, I_VISC, I_COLL, I_NCHUNK) = range(9)
 N_CF, N_CI = 24, 12
-CHUNK = 128                       # cells per chunk of the tuned prefix sum
+CHUNK = 32                        # fan-in of the tuned prefix sum's levels
 
 # neighbour-loop modes
 M_VISC, M_COLL, M_N, M_PMIN, M_GRAD = range(5)
@@ -173,6 +173,7 @@ class _Kernels:
             self.cnt = scal(ti.i32, nb)
             self.start = scal(ti.i32, nb + 1)
             self.chunk = scal(ti.i32, nchunk)
+            self.chunk2 = scal(ti.i32, (nchunk + CHUNK - 1) // CHUNK)
             self.cell = scal(ti.i32, n)
             self.slot = scal(ti.i32, n)
             self.sidx = scal(ti.i32, n)
@@ -298,20 +299,35 @@ class _Kernels:
                     cid = (c[2] * nby + c[1]) * nbx + c[0]
                     self.slot[i] = ti.atomic_add(self.cnt[cid], 1)
                 self.cell[i] = cid
+            # exclusive prefix sum of cnt into start, three levels of CHUNK
+            # (parallel chunk sums, parallel sums of chunk sums, a short serial
+            # scan, then two parallel down-sweeps): no long serial chain on a GPU
             nch = self.ci[I_NCHUNK]
-            for ch in range(nch):                     # chunk sums
+            nsc = (nch + CHUNK - 1) // CHUNK
+            for ch in range(nch):
                 s = 0
                 for b in range(ch * CHUNK, ti.min((ch + 1) * CHUNK, nb)):
                     s += self.cnt[b]
                 self.chunk[ch] = s
-            for _ in range(1):                        # scan of the chunk sums (short)
+            for sc in range(nsc):
                 s = 0
-                for ch in range(nch):
+                for ch in range(sc * CHUNK, ti.min((sc + 1) * CHUNK, nch)):
+                    s += self.chunk[ch]
+                self.chunk2[sc] = s
+            for _ in range(1):
+                s = 0
+                for sc in range(nsc):
+                    t = self.chunk2[sc]
+                    self.chunk2[sc] = s
+                    s += t
+                self.start[nb] = s
+            for sc in range(nsc):
+                s = self.chunk2[sc]
+                for ch in range(sc * CHUNK, ti.min((sc + 1) * CHUNK, nch)):
                     t = self.chunk[ch]
                     self.chunk[ch] = s
                     s += t
-                self.start[nb] = s
-            for ch in range(nch):                     # exclusive prefix within chunks
+            for ch in range(nch):
                 s = self.chunk[ch]
                 for b in range(ch * CHUNK, ti.min((ch + 1) * CHUNK, nb)):
                     self.start[b] = s

@@ -2,14 +2,16 @@
 // twice into the module emps_cpp: tuned_serial.cpp (no OpenMP: the pragmas are inert,
 // variant `cpp`) and tuned_omp.cpp (-fopenmp: the same loops run in parallel over
 // particles, variant `openmp`). Templated on the real type (double, float) and the
-// dimension (2D runs 3x3 cells, 3D 3x3x3).
+// dimension (2D runs 3x3 cells, 3D 3x3x3, with the default cells_per_re = 1).
 // Scheme: EMPS-SPEC section 2, steps 1-8 in order, with these speed devices (none
 // changes the numerics beyond the summation order of the neighbour sums):
 // - SoA arrays; walls stored first and sorted by cell once (walls never move), fluid
-//   after them, re-sorted by a counting sort into cells of width re after every position
+//   after them, re-sorted by a serial counting sort into cells of width re / M (option
+//   cells_per_re = M, default 1: measured no faster at 2 or 3) after every position
 //   update (start of step = previous post-corrector build, after the predictor, after
 //   the corrector); ghosts are dropped from the arrays at the build that follows;
-// - precomputed stencil: 9 (2D: 3) rows of 3 cells, each row one contiguous index range;
+// - precomputed stencil: (2M+1)^(d-1) rows of 2M+1 cells, each row one contiguous index
+//   range (M = 1: 9 rows of 3 cells in 3D, 3 in 2D);
 // - one neighbour list (j, r_ij, r^2, w) per fluid particle at the predicted positions,
 //   built once and reused by collision, pressure and both gradient passes;
 // - wall pressure: a wall's wall-wall number density is constant (walls never move and
@@ -69,7 +71,7 @@ public:
             hi[a] = Real(p.dmax[a]);
         }
         auto it = opts.find("cells_per_re");
-        M = it != opts.end() ? std::stoi(it->second) : 2;
+        M = it != opts.end() ? std::stoi(it->second) : 1;
         if (M < 1 || M > 4) throw std::invalid_argument("cells_per_re: allowed 1 .. 4");
         // cell width re / M with a relative margin far above the rounding of the cell index
         cw = p.re / M * (1.0 + 1e-6);
@@ -79,7 +81,8 @@ public:
         it = opts.find("schedule");
         sched = it != opts.end() ? it->second : std::string("static");
         it = opts.find("list_cap");
-        cap = it != opts.end() ? std::stoi(it->second) : (D == 3 ? 64 : 24);
+        // slots per particle: a lattice has 32 (2D: 12) neighbours; grown when exceeded
+        cap = it != opts.end() ? std::stoi(it->second) : (D == 3 ? 48 : 20);
     }
 
     void load(const double* pos, const double* vel, const double* prs, const int8_t* typ,
@@ -142,6 +145,7 @@ public:
             Xt[a].assign(capn, Real(0));
             Ut[a].assign(capn, Real(0));
             Ac[a].assign(capn, Real(0));
+            Uc[a].assign(capn, Real(0));
         }
         Pr.assign(capn, Real(0));
         ids.assign(capn, 0);
@@ -199,6 +203,7 @@ public:
             for (int a = 0; a < D; ++a) {
                 Xt[a][k] = X[a][k];
                 Ut[a][k] = U[a][k];
+                Uc[a][k] = U[a][k];
             }
         }
         // static wall-wall number density and pressure
@@ -289,7 +294,7 @@ public:
     std::size_t memory_bytes() const override {
         std::size_t b = vbytes(pos0) + vbytes(vel0) + vbytes(prs0) + vbytes(typ0);
         for (int a = 0; a < D; ++a)
-            b += vbytes(X[a]) + vbytes(U[a]) + vbytes(Xt[a]) + vbytes(Ut[a]) + vbytes(Ac[a]) +
+            b += vbytes(X[a]) + vbytes(U[a]) + vbytes(Xt[a]) + vbytes(Ut[a]) + vbytes(Uc[a]) + vbytes(Ac[a]) +
                  vbytes(nl_d[a]);
         b += vbytes(Pr) + vbytes(ids) + vbytes(idt) + vbytes(cell) + vbytes(cellt) + vbytes(gh);
         b += vbytes(cnt) + vbytes(wcs) + vbytes(fcs) + vbytes(wcells) + vbytes(wact);
@@ -302,8 +307,8 @@ public:
         std::string g;
         for (int a = 0; a < D; ++a) g += (a ? "x" : "") + std::to_string(nb[a]);
         return {{"layout", "SoA, walls static first, fluid counting-sorted by cell"},
-                {"search", "cell lists (counting sort, width re), 3 rebuilds per step, neighbour "
-                           "list at the predicted positions"},
+                {"search", "cell lists (counting sort, width re/cells_per_re), 2 rebuilds per step, "
+                           "neighbour list at the predicted positions"},
                 {"cells", g},
                 {"cell_width_m", std::to_string(cw)},
                 {"cells_per_re", std::to_string(M)},
@@ -331,7 +336,7 @@ private:
     std::vector<double> pos0, vel0, prs0;
     std::vector<int8_t> typ0;
     // working SoA arrays: [0, nw) walls, [nw, nw + nf) live fluid sorted by cell
-    std::vector<Real> X[D], U[D], Xt[D], Ut[D], Ac[D], Pr;
+    std::vector<Real> X[D], U[D], Xt[D], Ut[D], Uc[D], Ac[D], Pr;
     std::vector<int> ids, idt, cell, cellt, cnt, wcs, fcs, wcells;
     std::vector<int8_t> gh, wact;
     std::vector<Real> nww, pst;
@@ -562,10 +567,10 @@ private:
                     for (int a = 0; a < D; ++a) un[a] -= nl_d[a][base + q] * f;
                 }
             }
-            for (int a = 0; a < D; ++a) Ac[a][k] = un[a];
+            for (int a = 0; a < D; ++a) Uc[a][k] = un[a];
         }
         if (dry) return;
-        for (int a = 0; a < D; ++a) std::copy(Ac[a].begin() + fb, Ac[a].begin() + fe, U[a].begin() + fb);
+        for (int a = 0; a < D; ++a) U[a].swap(Uc[a]);   // walls are in both arrays
     }
 
     // pressure of the walls: constant when no fluid is within the 27 (9) cells

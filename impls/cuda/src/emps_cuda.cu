@@ -553,15 +553,16 @@ __global__ void c_corr(DP<T> P, T* pos, T* vel, T* prs, int8_t* typ, const T* ac
 }
 
 // ================================================================ host side
-template <class T> static T* dalloc(size_t count) {
-  void* p = nullptr;
-  CK(cudaMalloc(&p, std::max<size_t>(count, 1) * sizeof(T)));
-  return static_cast<T*>(p);
-}
-
+// Device allocations of one engine; freed together (destructors cannot throw, so
+// cudaFree's status is not checked there).
 struct DevFree {
   std::vector<void*> ptrs;
-  void add(void* p) { ptrs.push_back(p); }
+  template <class T> T* alloc(size_t count) {
+    void* p = nullptr;
+    CK(cudaMalloc(&p, std::max<size_t>(count, 1) * sizeof(T)));
+    ptrs.push_back(p);
+    return static_cast<T*>(p);
+  }
   void release() {
     for (void* p : ptrs) cudaFree(p);
     ptrs.clear();
@@ -623,12 +624,9 @@ template <class T> class ClassicEngine : public Engine {
     mem_.release();
     n_ = n;
     const size_t n3 = 3 * (size_t)n;
-    pos_ = dalloc<T>(n3); vel_ = dalloc<T>(n3); vel2_ = dalloc<T>(n3); acc_ = dalloc<T>(n3);
-    xb_ = dalloc<T>(n3); prs_ = dalloc<T>(n); typ_ = dalloc<int8_t>(n);
-    nxt_ = dalloc<int>(n); bfst_ = dalloc<int>(P_.ncell); flags_ = dalloc<int>(3);
-    for (void* p : {(void*)pos_, (void*)vel_, (void*)vel2_, (void*)acc_, (void*)xb_, (void*)prs_,
-                    (void*)typ_, (void*)nxt_, (void*)bfst_, (void*)flags_})
-      mem_.add(p);
+    pos_ = mem_.alloc<T>(n3); vel_ = mem_.alloc<T>(n3); vel2_ = mem_.alloc<T>(n3); acc_ = mem_.alloc<T>(n3);
+    xb_ = mem_.alloc<T>(n3); prs_ = mem_.alloc<T>(n); typ_ = mem_.alloc<int8_t>(n);
+    nxt_ = mem_.alloc<int>(n); bfst_ = mem_.alloc<int>(P_.ncell); flags_ = mem_.alloc<int>(3);
     std::vector<T> h(n3);
     for (size_t k = 0; k < n3; ++k) h[k] = T(pos[k]);
     CK(cudaMemcpy(pos_, h.data(), n3 * sizeof(T), cudaMemcpyHostToDevice));
@@ -751,16 +749,12 @@ template <class T> class TunedEngine : public Engine {
     mem_.release();
     n_ = n;
     tpp_ = op_.tpp > 0 ? op_.tpp : auto_tpp(n);
-    Pa_ = dalloc<V4<T>>(n); Pb_ = dalloc<V4<T>>(n); Va_ = dalloc<V4<T>>(n); Vb_ = dalloc<V4<T>>(n);
-    Pbuild_ = dalloc<V4<T>>(n); tP_ = dalloc<V4<T>>(n); tV_ = dalloc<V4<T>>(n);
-    prs_ = dalloc<T>(n); tp_ = dalloc<T>(n);
-    orig_ = dalloc<int>(n); to_ = dalloc<int>(n); cell_ = dalloc<int>(n); rank_ = dalloc<int>(n);
-    perm_ = dalloc<int>(n); cnt_ = dalloc<int>(P_.ncell + 1); cs_ = dalloc<int>(P_.ncell + 2);
-    flags_ = dalloc<int>(3);
-    for (void* p : {(void*)Pa_, (void*)Pb_, (void*)Va_, (void*)Vb_, (void*)Pbuild_, (void*)tP_,
-                    (void*)tV_, (void*)prs_, (void*)tp_, (void*)orig_, (void*)to_, (void*)cell_,
-                    (void*)rank_, (void*)perm_, (void*)cnt_, (void*)cs_, (void*)flags_})
-      mem_.add(p);
+    Pa_ = mem_.alloc<V4<T>>(n); Pb_ = mem_.alloc<V4<T>>(n); Va_ = mem_.alloc<V4<T>>(n); Vb_ = mem_.alloc<V4<T>>(n);
+    Pbuild_ = mem_.alloc<V4<T>>(n); tP_ = mem_.alloc<V4<T>>(n); tV_ = mem_.alloc<V4<T>>(n);
+    prs_ = mem_.alloc<T>(n); tp_ = mem_.alloc<T>(n);
+    orig_ = mem_.alloc<int>(n); to_ = mem_.alloc<int>(n); cell_ = mem_.alloc<int>(n); rank_ = mem_.alloc<int>(n);
+    perm_ = mem_.alloc<int>(n); cnt_ = mem_.alloc<int>(P_.ncell + 1); cs_ = mem_.alloc<int>(P_.ncell + 2);
+    flags_ = mem_.alloc<int>(3);
     std::vector<V4<T>> hp(n), hv(n);
     std::vector<T> hpr(n);
     std::vector<int> ho(n);
@@ -981,6 +975,12 @@ template <class T> class TunedEngine : public Engine {
 std::unique_ptr<Engine> make_engine(const SimParams& p, const SimOptions& o) {
   if (o.block < 32 || o.block > 1024 || o.block % 32)
     throw std::invalid_argument("emps_cuda: block must be a multiple of 32 in [32, 1024]");
+  if (!(o.tpp == 0 || o.tpp == 1 || o.tpp == 2 || o.tpp == 4 || o.tpp == 8 || o.tpp == 16))
+    throw std::invalid_argument("emps_cuda: tpp must be 0 (automatic), 1, 2, 4, 8 or 16");
+  if (o.cell_div < 0 || o.cell_div > 3)
+    throw std::invalid_argument("emps_cuda: cell_div must be 0 (automatic), 1, 2 or 3");
+  if (o.chunk < 1) throw std::invalid_argument("emps_cuda: chunk must be >= 1");
+  if (!(o.pad > 0.0 && o.pad < 1.0)) throw std::invalid_argument("emps_cuda: pad must be in (0, 1)");
   if (o.variant == "cuda-classic") {
     if (o.f32) return std::unique_ptr<Engine>(new ClassicEngine<float>(p, o));
     return std::unique_ptr<Engine>(new ClassicEngine<double>(p, o));

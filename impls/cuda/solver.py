@@ -1,0 +1,83 @@
+"""Python side of the CUDA solvers `cuda-classic` and `cuda` (module emps_cuda).
+
+Scheme: ../../shared/EMPS-SPEC.md section 2; the kernels are in src/emps_cuda.cu.
+`cuda-classic`: one thread per particle, one kernel per stage, linked-list buckets
+(atomicExch) of width 1.1 re, rebuilt when a particle moved more than 0.1 re since the
+build. `cuda`: particles sorted by cell, fused kernels, state resident on the GPU, the
+step loop replayed as a CUDA graph. Both keep the harness's particle order in state().
+
+Options (options.extra) for `cuda`: deterministic (default True: the order inside each
+cell is by original index, so results never depend on atomic ordering; False keeps the
+atomic order of the counting sort), tpp (threads per particle, 1/2/4/8/16; default by
+size), cell_div (1 or 2 cells per 1.1 re; default 1), pad (0.1), chunk (steps per graph,
+16), graph (True), conditional (True: rebuilds in conditional graph nodes), block (128).
+`cuda-classic` takes pad and block.
+
+Deviations from the spec: none in the arithmetic; neighbour sums are taken in a different
+order than the Python reference (rounding-level differences). The end-of-step pressure
+(spec step 8) is computed once at the end of each advance() call: it is an output only,
+and the next step recomputes the pressure before using it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from impls.base import Options, Params, Solver, State
+
+
+class CudaSolver(Solver):
+    VARIANT = "cuda"
+    _OPTION_KEYS = ("deterministic", "tpp", "cell_div", "pad", "chunk", "graph", "conditional",
+                    "block", "device")
+
+    def __init__(self, params: Params, options: Options):
+        super().__init__(params, options)
+        import emps_cuda
+        if options.precision not in ("f64", "f32"):
+            raise ValueError(f"precision: '{options.precision}'; allowed: f64, f32")
+        p = params
+        pd = {"dim": p.dim, "l0": p.l0, "re": p.re, "n0": p.n0, "A1": p.A1, "A2": p.A2,
+              "A3": p.A3, "rho_fluid": p.rho_fluid, "rho_wall": p.rho_wall, "dt": p.dt,
+              "restitution": p.restitution, "rlim": p.rlim, "viscosity": bool(p.viscosity),
+              "collision": bool(p.collision), "g": list(p.g),
+              "domain_min": list(p.domain_min), "domain_max": list(p.domain_max)}
+        od = {"variant": self.VARIANT, "precision": options.precision}
+        extra = dict(options.extra or {})
+        for k in self._OPTION_KEYS:
+            if k in extra:
+                od[k] = extra[k]
+        self._engine = emps_cuda.Engine(pd, od)
+        self._n = 0
+
+    def load(self, state: State) -> None:
+        self._n = len(state.types)
+        self._engine.load(np.ascontiguousarray(state.pos, dtype=np.float64),
+                          np.ascontiguousarray(state.vel, dtype=np.float64),
+                          np.ascontiguousarray(state.prs, dtype=np.float64),
+                          np.ascontiguousarray(state.types, dtype=np.int8))
+
+    def prepare(self) -> None:
+        self._engine.prepare()
+
+    def advance(self, nsteps: int) -> None:
+        self._engine.advance(int(nsteps))
+
+    def synchronize(self) -> None:
+        self._engine.synchronize()
+
+    def state(self) -> State:
+        pos, vel, prs, types = self._engine.state()
+        return State(pos=pos, vel=vel, prs=prs, types=types)
+
+    def info(self) -> dict:
+        import emps_cuda
+        d = dict(self._engine.info())
+        try:
+            d["device"] = emps_cuda.device_info().get("name")
+        except Exception:  # noqa: BLE001 - info must not fail
+            pass
+        return d
+
+    def close(self) -> None:
+        self._engine = None

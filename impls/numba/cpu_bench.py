@@ -1,0 +1,80 @@
+"""CPU timing of the Taichi and Numba solvers side by side (issue 4; not an
+implementation). Solvers of one thread count are created together and timed in
+interleaved rounds (each round: every solver advances --chunk steps, clock read
+after synchronize), so machine noise hits them alike; median ms per step.
+    python3 impls/numba/cpu_bench.py [--case dam_break_3d] [--threads 1,2]
+        [--impls taichi-cpu,taichi-cpu-tuned,numba,openmp] [--python-steps 2]
+"""
+
+import argparse
+import os
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
+
+
+def main():
+    from harness.case import load_case
+    from harness.params import derive_params
+    from harness.scene import build_scene
+    import impls
+    from impls.base import Options, State
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--case", default="dam_break_3d")
+    ap.add_argument("--set", action="append", default=[])
+    ap.add_argument("--threads", default="1,2")
+    ap.add_argument("--impls", default="taichi-cpu,taichi-cpu-tuned,numba,openmp")
+    ap.add_argument("--chunk", type=int, default=10)
+    ap.add_argument("--rounds", type=int, default=7)
+    ap.add_argument("--python-steps", type=int, default=2)
+    a = ap.parse_args()
+    c = load_case(a.case, a.set)
+    sc = build_scene(c)
+    p = derive_params(c)
+    st0 = State(sc.pos.copy(), sc.vel.copy(), np.zeros(sc.n), sc.types.copy())
+    print(f"case {a.case} {a.set} N={sc.n}  cpus={os.cpu_count()}")
+    rows = []
+    for th in [int(x) for x in a.threads.split(",")]:
+        solvers = {}
+        for nm in a.impls.split(","):
+            ok, why, cls = impls.availability(nm)
+            if not ok:
+                print(f"  {nm}: unavailable ({why})")
+                continue
+            sv = cls(p, Options(threads=th))
+            sv.load(st0.copy())
+            t0 = time.perf_counter()
+            sv.prepare()
+            prep = time.perf_counter() - t0
+            sv.advance(2)
+            sv.synchronize()
+            solvers[nm] = (sv, prep, [])
+        for _ in range(a.rounds):
+            for nm, (sv, _, ts) in solvers.items():
+                if hasattr(sv, "_ensure"):
+                    sv._ensure()       # taichi: re-init outside the clock if another solver reset it
+                t0 = time.perf_counter()
+                sv.advance(a.chunk)
+                sv.synchronize()
+                ts.append((time.perf_counter() - t0) / a.chunk * 1e3)
+        for nm, (sv, prep, ts) in solvers.items():
+            rows.append((nm, th, float(np.median(ts)), min(ts), prep, sv.info().get("cache_warm")))
+            print(f"  {nm:18s} threads={th}  ms/step median {np.median(ts):8.3f}  min {min(ts):8.3f}"
+                  f"  prepare {prep:6.2f} s  cache_warm {sv.info().get('cache_warm')}", flush=True)
+            sv.close()
+    if a.python_steps:
+        from impls.python.solver import PythonSolver
+        r = PythonSolver(p, Options())
+        r.load(st0.copy())
+        r.advance(1)
+        t0 = time.perf_counter()
+        r.advance(a.python_steps)
+        print(f"  python             threads=1  ms/step {1e3 * (time.perf_counter() - t0) / a.python_steps:8.1f}"
+              f"  ({a.python_steps} steps)")
+
+
+if __name__ == "__main__":
+    main()

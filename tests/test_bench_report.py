@@ -1,0 +1,188 @@
+"""emps bench (make-style, resumable) and emps report (everything from the records).
+
+Fast: the pure-Python reference on tiny step counts (and small spacings)."""
+
+import copy
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from harness.case import load_case
+from harness.cli import main
+from harness.results import append_record, load_records
+from harness.runner import RunConfig, run_case
+
+ROOT = Path(__file__).resolve().parent.parent
+
+REPORT_FILES = ["README.md", "table1.csv", "table2.csv", "comparison.csv", "scaling.csv",
+                "front_rms.csv", "records.csv", "figure4_front.png", "figure6_probes.png",
+                "figure7_speedup.png", "figure8_scaling.png", "figureA1_resolution.png"]
+
+
+def _csv(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def _bench_cmd(*args):
+    return [sys.executable, "-m", "harness.cli", "bench", *args]
+
+
+def _count(res_dir: Path) -> int:
+    p = res_dir / "records"
+    return sum(1 for f in p.glob("*.jsonl") for line in f.read_text().splitlines() if line.strip()) \
+        if p.is_dir() else 0
+
+
+@pytest.fixture(scope="module")
+def report_dir(tmp_path_factory):
+    """A small set of real records (python), then `emps report` over them."""
+    res = tmp_path_factory.mktemp("results")
+    out = tmp_path_factory.mktemp("reports")
+    old = os.environ.get("EMPS_RESULTS_DIR")
+    os.environ["EMPS_RESULTS_DIR"] = str(res)
+    try:
+        # Table 1 / default: dam_break_3d, 1 measured step (extrapolated to 10,000)
+        assert main(["bench", "default", "--profile", "quick", "--impls", "python",
+                     "--steps", "1"]) == 0
+        # Figure A1 / Figure 4 style front series: 2D resolution study, 100 steps
+        assert main(["bench", "resolution", "--profile", "quick", "--impls", "python",
+                     "--case", "dam_break_2d", "--steps", "100"]) == 0
+        # Table 2 / Figure 6 style: the MARIN case at a coarse spacing, a few steps
+        case = load_case("marin_obstacle_3d", {"geometry.spacing": 0.1})
+        run_case(case, RunConfig(impl="python", steps=20, warmup_steps=0,
+                                 tags={"profile": "quick", "bench": "table2", "group": "table2"}))
+        # a stale record: same run, a case hash that is no longer the current one
+        recs = load_records(res)
+        st = copy.deepcopy(recs[0])
+        st.pop("_source", None)
+        st["id"] = "stale0000000"
+        st["case"]["hash"] = "0" * 16
+        append_record(st, next((res / "records").glob("*.jsonl")))
+        assert main(["report", "--results", str(res), "--out", str(out)]) == 0
+    finally:
+        if old is None:
+            os.environ.pop("EMPS_RESULTS_DIR", None)
+        else:
+            os.environ["EMPS_RESULTS_DIR"] = old
+    return res, out
+
+
+def test_report_writes_every_table_and_figure(report_dir):
+    res, out = report_dir
+    for name in REPORT_FILES:
+        p = out / name
+        assert p.is_file() and p.stat().st_size > 0, name
+    for png in out.glob("*.png"):
+        assert png.stat().st_size < 400_000, png  # modest dpi: the repo stays small
+    md = (out / "README.md").read_text()
+    for heading in ("Table 1", "Table 2", "Figure 4", "Figure 6", "Figure 7", "Figure 8",
+                    "Figure A1"):
+        assert heading in md
+
+
+def test_table_cells_trace_back_to_records(report_dir):
+    res, out = report_dir
+    recs = {r["id"]: r for r in load_records(res)}
+    t1 = _csv(out / "table1.csv")
+    py = [r for r in t1 if r["implementation"] == "python" and r["status"] == "run"]
+    assert len(py) == 1
+    rec = recs[py[0]["record_id"]]
+    assert rec["case"]["name"] == "dam_break_3d" and rec["impl"]["name"] == "python"
+    med = rec["timings"]["per_step_s"]["median"]
+    assert float(py[0]["ms_per_step"]) == pytest.approx(med * 1e3, rel=1e-5)
+    assert float(py[0]["solver_s"]) == pytest.approx(med * 10000, rel=1e-5)
+    assert float(py[0]["ns_per_particle_step"]) == pytest.approx(
+        rec["timings"]["ns_per_particle_step"], rel=1e-5)
+    assert py[0]["extrapolated"] == "True"
+    assert float(py[0]["paper_solver_s"]) == 47540.92
+    assert py[0]["machine"] == rec["machine"]["cpu_model"]
+    # implementations without a record here appear as "not run here: reason"
+    notrun = [r for r in t1 if r["status"] == "not run"]
+    assert notrun and all(r["reason"].startswith("not run here") for r in notrun)
+    md = (out / "README.md").read_text()
+    assert rec["id"] in md and "†" in md
+    assert rec["machine"]["machine_id"] in md
+    # Table 2: ours particle count, traced to its record
+    t2 = _csv(out / "table2.csv")
+    assert len(t2) == 1
+    r2 = recs[t2[0]["serial_record"]]
+    assert int(t2[0]["particles"]) == r2["particles"]["total"]
+    assert float(t2[0]["spacing"]) == r2["case"]["spacing"] == 0.1
+    # front RMS rows come from the resolution records
+    fr = _csv(out / "front_rms.csv")
+    assert {float(r["spacing"]) for r in fr if r["case"] == "dam_break_2d"} == {0.1, 0.08, 0.06, 0.05}
+    for r in fr:
+        assert recs[r["record_id"]]["case"]["spacing"] == float(r["spacing"])
+
+
+def test_stale_records_are_ignored(report_dir):
+    res, out = report_dir
+    ids = {r["record_id"] for r in _csv(out / "records.csv")}
+    assert "stale0000000" not in ids
+    md = (out / "README.md").read_text()
+    assert "1 stale records ignored" in md and "stale0000000" in md
+
+
+def test_bench_skips_what_exists(tmp_path):
+    args = ["resolution", "--profile", "quick", "--impls", "python", "--case", "dam_break_2d",
+            "--steps", "10"]
+    assert main(["bench", *args]) == 0
+    n = len(load_records())
+    assert n == 4
+    assert main(["bench", *args]) == 0
+    assert len(load_records()) == n           # nothing re-run
+    assert main(["bench", *args, "--force"]) == 0
+    assert len(load_records()) == 2 * n       # --force runs everything again
+    # a different profile is a different key
+    assert main(["bench", *args[:2], "full", *args[3:], "--dry-run"]) == 0
+
+
+def test_interrupted_bench_runs_only_what_is_missing(tmp_path):
+    res = Path(os.environ["EMPS_RESULTS_DIR"])
+    env = {**os.environ, "EMPS_RESULTS_DIR": str(res), "PYTHONPATH": str(ROOT)}
+    args = ["resolution", "--profile", "quick", "--impls", "python", "--case", "dam_break_2d",
+            "--steps", "300"]
+    proc = subprocess.Popen(_bench_cmd(*args), cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    t0 = time.time()
+    while _count(res) < 1 and time.time() - t0 < 120 and proc.poll() is None:
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    done = _count(res)
+    assert 1 <= done < 4, f"killed after {done} of 4 runs"
+    out = subprocess.run(_bench_cmd(*args), cwd=ROOT, env=env, capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert f"{4 - done} run, {done} up to date, 0 failed" in out.stdout
+    assert _count(res) == 4
+    again = subprocess.run(_bench_cmd(*args), cwd=ROOT, env=env, capture_output=True, text=True,
+                           timeout=300)
+    assert "0 run, 4 up to date" in again.stdout
+
+
+def test_snapshots_and_render(tmp_path, monkeypatch):
+    pytest.importorskip("meshio")
+    from harness.render import render, snapshot_run_dir, write_snapshot, finish_snapshots
+    case = load_case("dam_break_2d", {"geometry.spacing": 0.05})
+    d = snapshot_run_dir(case.name, "python", root=tmp_path)
+    res = run_case(case, RunConfig(impl="python", steps=20, warmup_steps=0, snapshot_every=10,
+                                   snapshot_dir=str(d), record=False))
+    finish_snapshots(d, res.record)
+    vtus = sorted(d.glob("step_*.vtu"))
+    assert [p.name for p in vtus] == ["step_0000000.vtu", "step_0000010.vtu", "step_0000020.vtu"]
+    import meshio
+    m = meshio.read(str(vtus[-1]))
+    assert m.points.shape == (res.record["particles"]["total"], 3)
+    assert {"velocity", "pressure", "type", "speed"} <= set(m.point_data)
+    files = render(d, gif=True)
+    assert len(files) == 4 and files[-1].suffix == ".gif"
+    assert json.loads((d / "meta.json").read_text())["snapshots"] == 3

@@ -1,0 +1,206 @@
+"""cuda-specific tests of emps_cuda (cuda-classic, cuda). The generic agreement tests
+of every implementation are in test_agreement.py; here: that the CUDA sources compile
+for sm_90 with nvcc (no GPU needed; skipped only when nvcc is absent), that an installed
+project with nvcc has emps_cuda, the error path, and, on a GPU, agreement with the
+Python reference, determinism, original particle order and float32. GPU tests skip
+with the reason from impls.availability (CI has no GPU)."""
+
+from __future__ import annotations
+
+import importlib.metadata
+import importlib.util
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import impls
+from harness.case import load_case
+from harness.params import derive_params
+from harness.scene import build_scene
+from impls.base import Options
+
+from conftest import initial_state
+
+SRC = Path(__file__).resolve().parent.parent / "impls" / "cuda" / "src"
+NVCC = shutil.which("nvcc")
+HOT_KERNELS = ("k_visc_pred", "k_coll_pres", "k_grad_corr", "c_visc", "c_coll", "c_pres", "c_grad")
+
+
+def _gpu(name):
+    ok, reason, cls = impls.availability(name)
+    if not ok:
+        pytest.skip(f"{name} unavailable: {reason}")
+    return cls
+
+
+@pytest.mark.skipif(NVCC is None, reason="nvcc not found on PATH: the CUDA sources cannot be compiled here")
+def test_cuda_sources_compile_for_sm90(tmp_path):
+    """nvcc compiles emps_cuda.cu with the project's flags into sm_90 code; every hot
+    kernel is there in float64 and float32, with no stack frame or register spills."""
+    obj = tmp_path / "emps_cuda.o"
+    cmd = [NVCC, "-std=c++17", "-O3", "-lineinfo", "--expt-relaxed-constexpr",
+           "-gencode=arch=compute_90,code=[sm_90,compute_90]", "-Xptxas=-v", "-c",
+           str(SRC / "emps_cuda.cu"), "-o", str(obj)]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-4000:]
+    assert obj.stat().st_size > 100_000
+    entries, cur = [], None
+    for line in p.stderr.splitlines():
+        m = re.search(r"Compiling entry function '(\w+)' for 'sm_90'", line)
+        if m:
+            cur = m.group(1)
+            continue
+        m = re.search(r"(\d+) bytes stack frame, (\d+) bytes spill stores, (\d+) bytes spill loads", line)
+        if m and cur:
+            entries.append((cur, *m.groups()))
+            cur = None
+    names = [e[0] for e in entries]
+    for k in HOT_KERNELS:
+        for t in ("d", "f"):   # mangled template argument: double / float
+            assert any(k in n and f"I{t}" in n for n in names), f"{k}<{t}> missing from the sm_90 build"
+    for name, stack, st, ld in entries:
+        if any(k in name for k in HOT_KERNELS):
+            assert (int(stack), int(st), int(ld)) == (0, 0, 0), f"{name}: stack/spills {stack}/{st}/{ld}"
+
+
+def _project_installed() -> bool:
+    try:
+        importlib.metadata.distribution("emps-bench")
+        return True
+    except importlib.metadata.PackageNotFoundError:
+        return False
+
+
+@pytest.mark.skipif(NVCC is None, reason="nvcc not found on PATH: emps_cuda is not expected to be built")
+def test_emps_cuda_built_when_nvcc_present():
+    if not _project_installed():
+        pytest.skip("the project is not pip-installed here (source checkout only)")
+    assert importlib.util.find_spec("emps_cuda") is not None, (
+        "nvcc is on PATH and the project is installed, but emps_cuda was not built: see the "
+        "'emps_cuda:' lines of the CMake output")
+
+
+def _module():
+    if importlib.util.find_spec("emps_cuda") is None:
+        pytest.skip("emps_cuda not built (no nvcc when the project was installed)")
+    import emps_cuda
+    return emps_cuda
+
+
+def _params_dict(case_name="dam_break_2d"):
+    p = derive_params(load_case(case_name))
+    return {"dim": p.dim, "l0": p.l0, "re": p.re, "n0": p.n0, "A1": p.A1, "A2": p.A2, "A3": p.A3,
+            "rho_fluid": p.rho_fluid, "rho_wall": p.rho_wall, "dt": p.dt,
+            "restitution": p.restitution, "rlim": p.rlim, "viscosity": p.viscosity,
+            "collision": p.collision, "g": list(p.g), "domain_min": list(p.domain_min),
+            "domain_max": list(p.domain_max)}
+
+
+def test_unavailable_reason_is_given():
+    ok, reason, _ = impls.availability("cuda")
+    if ok:
+        pytest.skip("a CUDA device is available here")
+    assert reason and ("not built" in reason or "no CUDA device" in reason), reason
+
+
+def test_bad_options_raise_value_error():
+    mod = _module()
+    for bad in ({"tpp": 3}, {"cell_div": 7}, {"chunk": 0}, {"pad": 0.0}, {"variant": "cuda-x"},
+                {"block": 100}):
+        od = {"variant": "cuda", **bad}
+        with pytest.raises(ValueError):
+            mod.Engine(_params_dict(), od)
+
+
+def test_cuda_errors_carry_the_cuda_message():
+    mod = _module()
+    count, reason = mod.device_count()
+    if count > 0:
+        with pytest.raises(mod.CudaError, match="CUDA error cudaErrorInvalidDevice"):
+            mod.Engine(_params_dict(), {"variant": "cuda", "device": count + 5})
+    else:
+        assert reason.startswith("cudaGetDeviceCount")
+        with pytest.raises(mod.CudaError, match="CUDA error cuda"):
+            mod.Engine(_params_dict(), {"variant": "cuda"})
+
+
+# ------------------------------------------------------------------ GPU
+def _run(name, case, steps, precision="f64", extra=None):
+    cls = _gpu(name)
+    s = cls(derive_params(case), Options(precision=precision, extra=extra or {}))
+    s.load(initial_state(build_scene(case)))
+    s.prepare()
+    s.advance(steps)
+    s.synchronize()
+    st = s.state()
+    info = s.info()
+    s.close()
+    return st, info
+
+
+@pytest.fixture(scope="module")
+def python_ref_2d():
+    case = load_case("dam_break_2d")
+    out = {}
+    cls = impls.solver_class("python")
+    s = cls(derive_params(case), Options())
+    s.load(initial_state(build_scene(case)))
+    s.advance(1)
+    out[1] = s.state()
+    s.advance(19)
+    out[20] = s.state()
+    return case, out
+
+
+@pytest.mark.gpu
+@pytest.mark.parametrize("name,extra", [("cuda-classic", {}), ("cuda", {}),
+                                        ("cuda", {"deterministic": False}),
+                                        ("cuda", {"tpp": 1, "cell_div": 2}),
+                                        ("cuda", {"graph": False}),
+                                        ("cuda", {"conditional": False})])
+def test_gpu_agrees_with_python_2d(python_ref_2d, name, extra):
+    _gpu(name)
+    case, ref = python_ref_2d
+    for steps, tol in ((1, 1e-12), (20, 1e-9)):
+        st, _ = _run(name, case, steps, extra=extra)
+        assert np.array_equal(st.types, ref[steps].types)
+        assert np.max(np.abs(st.pos - ref[steps].pos)) < tol
+
+
+@pytest.mark.gpu
+def test_gpu_deterministic_mode_is_bitwise_repeatable():
+    _gpu("cuda")
+    case = load_case("dam_break_3d", ["geometry.spacing=0.04"])
+    a, info = _run("cuda", case, 200)
+    b, _ = _run("cuda", case, 200)
+    assert info["deterministic"].startswith("yes")
+    assert np.array_equal(a.pos, b.pos) and np.array_equal(a.vel, b.vel) and np.array_equal(a.prs, b.prs)
+
+
+@pytest.mark.gpu
+def test_gpu_state_keeps_original_order():
+    _gpu("cuda")
+    case = load_case("dam_break_3d", ["geometry.spacing=0.04"])
+    scene = build_scene(case)
+    st, _ = _run("cuda", case, 0)
+    assert np.array_equal(st.pos, scene.pos) and np.array_equal(st.types, scene.types)
+    st, info = _run("cuda", case, 50)
+    walls = scene.types == 1
+    assert np.array_equal(st.pos[walls], scene.pos[walls])   # walls never move
+    assert int(info["rebuilds"]) >= 0
+
+
+@pytest.mark.gpu
+@pytest.mark.parametrize("name", ["cuda-classic", "cuda"])
+def test_gpu_float32_runs(name):
+    _gpu(name)
+    case = load_case("dam_break_2d")
+    st, info = _run(name, case, 200, precision="f32")
+    assert info["precision"] == "f32"
+    assert not np.isnan(st.pos).any()
+    ref, _ = _run(name, case, 200)
+    assert np.max(np.abs(st.pos - ref.pos)) < 0.1 * derive_params(case).l0

@@ -1,0 +1,116 @@
+"""Taichi-specific tests (issue 4): agreement of both variants with the python
+reference, state untouched by prepare(), re-initialisation of the one Taichi
+runtime for another precision / thread count, float32, phase timing, info(),
+and taichi-gpu unavailable (with the reason) on a machine without CUDA."""
+
+import numpy as np
+import pytest
+
+ti = pytest.importorskip("taichi")
+
+import impls  # noqa: E402
+from harness.case import load_case  # noqa: E402
+from harness.params import derive_params  # noqa: E402
+from harness.scene import build_scene  # noqa: E402
+from impls.base import Options, State, Unavailable  # noqa: E402
+from impls.python.solver import PythonSolver  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def case2d():
+    c = load_case("dam_break_2d")
+    sc = build_scene(c)
+    p = derive_params(c)
+    return p, State(sc.pos.copy(), sc.vel.copy(), np.zeros(sc.n), sc.types.copy())
+
+
+@pytest.fixture(scope="module")
+def ref2d(case2d):
+    p, s = case2d
+    r = PythonSolver(p, Options())
+    r.load(s.copy())
+    out = {}
+    for n in (1, 20):
+        r.advance(n - (1 if n == 20 else 0))
+        out[n] = r.state()
+    return out
+
+
+def _run(name, p, s, steps, **opt):
+    sv = impls.solver_class(name)(p, Options(**opt))
+    sv.load(s.copy())
+    sv.prepare()
+    sv.advance(steps)
+    st = sv.state()
+    return sv, st
+
+
+@pytest.mark.parametrize("name", ["taichi-cpu", "taichi-cpu-tuned"])
+def test_agrees_with_python_f64(name, case2d, ref2d):
+    p, s = case2d
+    sv = impls.solver_class(name)(p, Options(threads=2))
+    sv.load(s.copy())
+    sv.prepare()
+    st = sv.state()                     # prepare() leaves the state unchanged
+    assert np.array_equal(st.pos, s.pos) and np.array_equal(st.vel, s.vel)
+    sv.advance(1)
+    o = sv.state()
+    assert np.abs(o.pos - ref2d[1].pos).max() < 1e-12
+    sv.advance(19)
+    o = sv.state()
+    assert np.abs(o.pos - ref2d[20].pos).max() < 1e-10
+    assert np.array_equal(o.types, ref2d[20].types)
+    assert o.pos.dtype == np.float64 and o.types.dtype == np.int8 and o.pos.shape == s.pos.shape
+    sv.close()
+
+
+def test_reinit_keeps_other_solvers(case2d, ref2d):
+    """A solver of another precision / thread count resets Taichi; the first
+    solver keeps its state and goes on as if uninterrupted."""
+    p, s = case2d
+    a = impls.solver_class("taichi-cpu")(p, Options(threads=1))
+    a.load(s.copy())
+    a.advance(10)
+    b = impls.solver_class("taichi-cpu-tuned")(p, Options(precision="f32", threads=2))
+    b.load(s.copy())
+    b.advance(5)
+    a.advance(10)                       # re-initialises f64 / 1 thread, rebuilds a's fields
+    assert np.abs(a.state().pos - ref2d[20].pos).max() < 1e-10
+    assert a.info()["evictions"] >= 1
+    b.advance(5)                        # and back again
+    ob = b.state()
+    assert np.isfinite(ob.pos).all()
+    assert np.abs(ob.pos - ref2d[20].pos).max() < 1e-4      # f32: observables only
+    a.close()
+    b.close()
+
+
+@pytest.mark.parametrize("name", ["taichi-cpu", "taichi-cpu-tuned"])
+def test_phase_timing_same_result(name, case2d, ref2d):
+    p, s = case2d
+    sv, st = _run(name, p, s, 20, extra={"phase_timing": True})
+    assert np.abs(st.pos - ref2d[20].pos).max() < 1e-10
+    pt = sv.phase_times()
+    assert set(pt) >= {"neighbour_build", "pressure"} and all(v > 0 for v in pt.values())
+    sv.close()
+
+
+def test_info_fields(case2d):
+    p, s = case2d
+    sv, _ = _run("taichi-cpu-tuned", p, s, 1, extra={"fast_math": True})
+    info = sv.info()
+    for k in ("variant", "taichi", "arch", "precision", "threads", "fast_math", "cache_warm",
+              "prepare_s", "offline_cache"):
+        assert k in info
+    assert info["fast_math"] is True and info["variant"] == "tuned"
+    assert isinstance(info["cache_warm"], bool)
+    sv.close()
+
+
+def test_gpu_unavailable_without_cuda():
+    ok, reason, _ = impls.availability("taichi-gpu")
+    if ok:
+        pytest.skip("a CUDA GPU is present")
+    assert "CUDA" in reason or "cuda" in reason
+    with pytest.raises(Unavailable):
+        impls.solver_class("taichi-gpu-tuned")
