@@ -271,7 +271,7 @@ class SweepResult:
 def run_sweep(sw: Sweep, *, dry_run: bool = False, repeat: Optional[int] = None,
               log: Optional[Callable[[str], None]] = None, threshold: float = INACCURATE_FRONT_RMS,
               write_summary: bool = True) -> SweepResult:
-    from .runner import RunConfig, run_case, validate_config
+    from .runner import RunConfig, RunError, run_case, validate_config
     log = log or (lambda s: None)
     repeat = sw.repeat if repeat is None else repeat
     pts = sw.points()
@@ -285,7 +285,7 @@ def run_sweep(sw: Sweep, *, dry_run: bool = False, repeat: Optional[int] = None,
     entries = []
     sid = sw.id
     for n, (p, case) in enumerate(zip(pts, cases), 1):
-        spec = impls.get(p.impl)
+        impls.get(p.impl)
         precision = p.precision or case.data["run"]["precision"]
         steps = case.n_steps if sw.steps is None else sw.steps
         key = run_key(case.hash, p.impl, precision, p.threads, p.extra, steps, minfo["machine_id"])
@@ -313,7 +313,7 @@ def run_sweep(sw: Sweep, *, dry_run: bool = False, repeat: Optional[int] = None,
             entries.append(Entry(p, case, "unavailable", message=str(exc)))
             log(f"{tag}: unavailable: {exc}")
             continue
-        except CaseError as exc:   # memory refusal, --strict, ...
+        except (CaseError, RunError) as exc:   # memory refusal, --strict, f32 on an f64-only impl...
             entries.append(Entry(p, case, "refused", message=str(exc)))
             log(f"{tag}: refused: {exc}")
             continue
@@ -910,6 +910,8 @@ def measured_boundary(res: SweepResult) -> list[dict]:
     return out
 
 
+DETECTOR_CODE = {"early_leak": "L", "mass_leak": "M", "speed_above_sound": "S", "nonfinite": "N",
+                 "energy_blowup": "E", "exception": "X"}
 CLASS_STYLE = {"stable": ("o", "tab:green"), "inaccurate": ("s", "tab:orange"),
                "unstable": ("x", "tab:red"), "error": ("*", "k")}
 
@@ -917,7 +919,8 @@ CLASS_STYLE = {"stable": ("o", "tab:green"), "inaccurate": ("s", "tab:orange"),
 def plot_stability(res: SweepResult, path: Path, title: str) -> Path:
     plt = _plt()
     nus = sorted({e.point.labels["physics.kinematic_viscosity"] for e in res.entries})
-    fig, axes = plt.subplots(1, len(nus), figsize=(4.2 * len(nus), 4.4), squeeze=False, sharey=True)
+    fig, axes = plt.subplots(1, len(nus), figsize=(max(4.2 * len(nus), 8), 5.0), squeeze=False,
+                             sharey=True)
     e0 = res.entries[0]
     l0 = e0.case.spacing
     u_est = None
@@ -935,9 +938,9 @@ def plot_stability(res: SweepResult, path: Path, title: str) -> Path:
             mk, col = CLASS_STYLE.get(cls, ("+", "grey"))
             ax.scatter([e.case.dt], [e.case.data["physics"]["sound_speed"]], marker=mk, c=col, s=50)
             if cls == "unstable":
-                ax.annotate(f"{(e.metrics.get('detector') or '?')[:6]}\n@{e.metrics.get('step')}",
-                            (e.case.dt, e.case.data["physics"]["sound_speed"]), fontsize=5,
-                            xytext=(3, -8), textcoords="offset points")
+                ax.annotate(DETECTOR_CODE.get(e.metrics.get("detector"), "?"),
+                            (e.case.dt, e.case.data["physics"]["sound_speed"]), fontsize=6,
+                            xytext=(2, 3), textcoords="offset points", color="tab:red")
         x = np.geomspace(min(dts) / 1.5, max(dts) * 1.5, 50)
         ax.plot(x, l0 / x, "b-", lw=1, label="Cc = c dt / l0 = 1 (Eq. 15)")
         ax.plot(x, 0.05 * l0 / x, "b:", lw=0.8, label="Cc = 0.05")
@@ -958,9 +961,12 @@ def plot_stability(res: SweepResult, path: Path, title: str) -> Path:
     axes[0][0].set_ylabel("sound speed c, m/s")
     for cls, (mk, col) in CLASS_STYLE.items():
         axes[0][-1].scatter([], [], marker=mk, c=col, label=cls)
-    axes[0][-1].legend(fontsize=6, loc="lower left")
+    h, lab = axes[0][-1].get_legend_handles_labels()
+    lab = lab + ["detector: " + ", ".join(f"{v} {k}" for k, v in DETECTOR_CODE.items())]
+    h = h + [plt.Line2D([], [], ls="none")]
+    fig.legend(h, lab, fontsize=7, loc="lower center", ncol=5, frameon=False)
     fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -1049,9 +1055,20 @@ def stability_findings(res: SweepResult, bnd: list) -> list[str]:
             f"- Unstable although the estimated Cu <= 0.2: {len(cu_un_under)}" + (f": {pts(cu_un_under)}" if cu_un_under else "") + ".",
             f"- Unstable inside both stated limits: {len(both_ok_un)}" + (f": {pts(both_ok_un)}" if both_ok_un else "") + "."]
     if lo and hi:
-        out += [f"- Where Cc decides (Cu est <= 0.2 at the first unstable dt), the measured critical Cc lies "
-                f"between {min(lo):.3g} and {max(hi):.3g} (per (nu, c): last finished Cc {', '.join(f'{x:.3g}' for x in lo)}; "
-                f"first unstable Cc {', '.join(f'{x:.3g}' for x in hi)})."]
+        br = [f"c {b['c']:g}, nu {b['nu']:g}: ({b['max_Cc_finished']:.3g}, {b['min_Cc_unstable']:.3g}]"
+              for b in bnd if b["max_Cc_finished"] and b["min_Cc_unstable"]
+              and b["Cu_est_at_min_unstable"] is not None and b["Cu_est_at_min_unstable"] <= 0.2]
+        common = (f"a common critical Cc in ({max(lo):.3g}, {min(hi):.3g}]" if max(lo) < min(hi) else
+                  f"no single critical Cc fits every group (largest finished {max(lo):.3g} > smallest "
+                  f"unstable {min(hi):.3g}): the boundary is not a pure Cc line")
+        out += [f"- Where Cc decides (estimated Cu <= 0.2 at the first unstable dt), the critical Cc per "
+                f"(c, nu) lies in (last finished, first unstable]: {'; '.join(br)}. Over all of them: {common}; "
+                f"median bracket ({float(np.median(lo)):.3g}, {float(np.median(hi)):.3g}]."]
+    mcu = [e.metrics.get("max_Cu") for e in fin if e.metrics.get("max_Cu") is not None]
+    if mcu:
+        out += [f"- Largest measured Cu = u_max dt / l0 in a finished run: {max(mcu):.3g} "
+                f"(the stated limit is 0.2; runs with measured Cu > 0.2 that finished: "
+                f"{sum(x > 0.2 for x in mcu)})."]
     _ = both_over_fin
     return out
 

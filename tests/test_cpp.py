@@ -18,10 +18,13 @@ from conftest import initial_state, require
 
 PUBLISHED_LOG = {1400: 19134, 1500: 19132, 1600: 19126, 1700: 19126,
                  1800: 19124, 1900: 19124, 2000: 19122, 2100: 19121}
-# Ours reproduces the log exactly (cpp, cpp-classic, openmp; see the issue notes). The
-# number is chaotic after the impact (any change of summation order may move single
-# particles), so the assertion allows a few particles (0.03 % of 19,136).
-LOG_TOLERANCE = 6
+# Ours reproduces the log exactly (cpp, cpp-classic, cpp with 2 or 3 cells per re: the
+# summation-order differences between them stay far below what moves a particle across
+# the domain boundary by step 2100). The count is chaotic, though: moving the initial
+# fluid positions by a random 1e-12 .. 1e-4 m changed it by up to 7 particles (float32:
+# up to 5). The assertion allows that spread, 8 particles (0.04 % of 19,136); the
+# printed table shows how close the run came.
+LOG_TOLERANCE = 8
 
 
 def _solver(name, case, threads=1, precision="f64", extra=None, state=None):

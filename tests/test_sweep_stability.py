@@ -299,3 +299,14 @@ def test_tradeoff_report_collects_without_running(tmp_path, capsys):
     text = (tmp_path / "tradeoff.md").read_text()
     assert "Pareto-optimal settings" in text and "Taichi fast_math" in text and "Not run" in text
     assert load_records() == []
+
+
+def test_still_tank_driver_and_report(tmp_path):
+    from harness.sweep import still_tank_long, write_still_tank_report
+    r = still_tank_long("still_tank_2d", "python", end_time=0.1, window=0.05)
+    assert r["status"] == "ok" and r["steps"] == 200 and len(r["windows"]) == 2
+    w = r["windows"][-1]
+    assert w["leaks"]["through_first_layer"] == 0 and w["leaks"]["n_ghost"] == 0
+    assert "slope_over_rho_g" in w and math.isfinite(w["slope_over_rho_g"])
+    md = write_still_tank_report(r, tmp_path).read_text()
+    assert "Drift" in md and "through wall" in md

@@ -6,8 +6,8 @@
 Every configuration is loaded from the same initial state and advanced to --start
 steps; then --rounds rounds run --steps steps of every configuration in turn, so the
 configurations share the machine's noise. Reported per configuration: the minimum
-and median ms per step over the rounds, ns per particle-step, the phase shares, and
-bytes per particle. From openmp at 1 thread: the serial fraction (the serial cell
+and median ms per step over the rounds, ns per particle-step, the phase shares of the
+fastest round, and bytes per particle. From openmp at 1 thread: the serial fraction (the serial cell
 build, `neighbour_build`) and Amdahl P = 1 - serial share; from openmp at n threads:
 the speed-up, the parallel efficiency and the P that the speed-up implies,
 P = (1 - 1/S) / (1 - 1/n). A configuration is NAME[:THREADS[:key=value...]], e.g.
@@ -60,17 +60,22 @@ def run(case_name: str, configs: list[str], start: int, steps: int, rounds: int,
         s.advance(start)
         s._sim.reset_phase_times()
         sims.append((cfg, s, []))
+    best_phases = {}
     for _ in range(rounds):
         for cfg, s, times in sims:
+            before = s.phase_times()
             t0 = time.perf_counter()
             s.advance(steps)
             times.append((time.perf_counter() - t0) / steps)
+            if times[-1] == min(times):   # phase shares of the fastest (least disturbed) round
+                after = s.phase_times()
+                best_phases[cfg] = {k: after[k] - before.get(k, 0.0) for k in after}
     out = {"case": case.name, "particles": int(sc.n), "start_step": start, "steps_per_round": steps,
            "rounds": rounds, "cpu_count": os.cpu_count(),
            "loadavg_1min": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
            "configs": {}}
     for cfg, s, times in sims:
-        pt = s.phase_times()
+        pt = dict(best_phases[cfg])
         tot = pt.pop("total")
         out["configs"][cfg] = {
             "ms_per_step_min": min(times) * 1e3,

@@ -7,7 +7,8 @@ out (harness particle order). Scheme: EMPS-SPEC section 2, in src/classic.cpp
 Options: `options.threads` (openmp only), `options.precision` f64 | f32, and in
 `options.extra`: schedule ("static", "dynamic,64", "guided", ...: the OpenMP loop
 schedule), eager_final_pressure (bool: compute step 8 every step, not only at the last
-step of each advance call), list_cap (initial neighbour-list slots per particle).
+step of each advance call), list_cap (initial neighbour-list slots per particle),
+cells_per_re (cells per influence radius, 1 .. 4). Other keys are refused.
 """
 
 from __future__ import annotations
@@ -35,16 +36,22 @@ def params_dict(p: Params) -> dict:
 
 class CppSolver(Solver):
     variant = "cpp"
+    OPTION_KEYS = ("schedule", "eager_final_pressure", "list_cap", "cells_per_re")
 
     def __init__(self, params: Params, options: Options):
         super().__init__(params, options)
         mod = import_module()
         extra = dict(options.extra or {})
+        unknown = set(extra) - set(self.OPTION_KEYS)
+        if unknown:
+            raise ValueError(f"{self.variant}: unknown option(s) {sorted(unknown)}; "
+                             f"allowed: {', '.join(self.OPTION_KEYS)}")
         opts = {"schedule": str(extra.get("schedule", DEFAULT_SCHEDULE))}
-        if extra.get("eager_final_pressure"):
+        if extra.get("eager_final_pressure") not in (None, False, 0, "0", "false", "False"):
             opts["eager_final_pressure"] = "1"
-        if "list_cap" in extra:
-            opts["list_cap"] = str(int(extra["list_cap"]))
+        for key in ("list_cap", "cells_per_re"):
+            if key in extra:
+                opts[key] = str(int(extra[key]))
         threads = int(options.threads or 1) if self.variant == "openmp" else 1
         self._sim = mod.Sim(self.variant, options.precision, params_dict(params), threads, opts)
 

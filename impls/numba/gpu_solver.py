@@ -9,7 +9,9 @@ Neighbour search: cell lists of width re by a counting sort on the GPU
 by particle index, so the neighbour order equals the reference's and the run
 is deterministic); the x-neighbour cells of a row are contiguous, so a
 particle scans 9 flat ranges; positions are gathered in cell order; threads
-take particles in cell order. Rebuilt after every position update.
+take particles in cell order. Rebuilt after every position update. The
+end-of-step pressure (step 8) runs only after the last step of advance(n):
+the next step recomputes the pressure before anything reads it.
 
 Deviations from the spec: none in the arithmetic. NVVM may contract a*b + c
 into fused multiply-adds (numba-cuda's default, fastmath off), so float64
@@ -433,12 +435,13 @@ class NumbaCudaSolver(Solver):
                         D["sidx"], D["spos"])
         k_corr[gn, TPB](D["pos"], D["vel"], D["prs"], D["typ"], D["acc"], D["cf"], D["ci"])
 
-    def _step(self, D, fresh, timed=None):
+    def _step(self, D, fresh, timed=None, last=True):
         seq = [] if fresh else [("neighbour_build", self._build)]
         seq += [("viscosity_predictor", self._visc_pred), ("neighbour_build", self._build),
                 ("collision", self._coll), ("pressure", self._pres),
-                ("gradient_corrector", self._grad_corr), ("neighbour_build", self._build),
-                ("pressure", self._pres)]
+                ("gradient_corrector", self._grad_corr), ("neighbour_build", self._build)]
+        if last:                         # step 8 only for the output (see the header)
+            seq.append(("pressure", self._pres))
         for name, fn in seq:
             if timed is None:
                 fn(D)
@@ -472,8 +475,9 @@ class NumbaCudaSolver(Solver):
 
     def advance(self, nsteps: int) -> None:
         timed = self._times if self.phase_timing else None
-        for _ in range(int(nsteps)):
-            self._step(self.d, self._fresh, timed)
+        n = int(nsteps)
+        for s in range(n):
+            self._step(self.d, self._fresh, timed, last=(s == n - 1))
             self._fresh = True
 
     def synchronize(self) -> None:
@@ -508,6 +512,6 @@ class NumbaCudaSolver(Solver):
             "cache_warm_rule": "Numba dispatcher stats: warm when every kernel was loaded from "
                                "the on-disk cache (misses == 0; hits == 0 as well: already compiled in this process)",
             "cache_stats": cache,
-            "kernel_launches_per_step": 23 if self.params.collision else 21,
+            "kernel_launches_per_step": 22 if self.params.collision else 20,
             "phase_timing": self.phase_timing,
         }

@@ -13,7 +13,10 @@ neighbour order equals the reference's); the 3 x-neighbour cells of a row are
 contiguous, so a particle scans 9 flat ranges (3 in 2D); positions are
 gathered in cell order and the neighbour stages loop over particles in cell
 order. Rebuilt after every position update (after load, after the predictor,
-after the corrector), so the search is exact. One jitted driver runs n steps
+after the corrector), so the search is exact. The end-of-step pressure (step
+8) is computed only after the last step of an advance(n) call: the next step
+recomputes the pressure (step 5) before anything reads it, so the output is
+the same with one pressure pass per step less. One jitted driver runs n steps
 without returning to Python (phase timing, options.extra['phase_timing'],
 drives the stages from Python instead).
 
@@ -300,7 +303,7 @@ def corrector(pos, vel, prs, typ, acc, cf, ci):
 @njit(**OPT)
 def run_steps(nsteps, ns, pos, vel, vel2, prs, typ, acc, cf, ci, cell, cnt, start, sidx, spos):
     """n whole steps; ns < 0: the cells are stale (after load). Returns ns."""
-    for _ in range(nsteps):
+    for step in range(nsteps):
         if ns < 0:
             ns = build_cells(pos, typ, cf, ci, cell, cnt, start, sidx, spos)
         calc_visc(pos, vel, typ, acc, cf, ci, start, sidx, spos, ns)
@@ -312,7 +315,8 @@ def run_steps(nsteps, ns, pos, vel, vel2, prs, typ, acc, cf, ci, cell, cnt, star
         gradient(pos, prs, typ, acc, cf, ci, start, sidx, spos, ns)
         corrector(pos, vel, prs, typ, acc, cf, ci)
         ns = build_cells(pos, typ, cf, ci, cell, cnt, start, sidx, spos)
-        pressure(pos, prs, typ, cf, ci, start, sidx, spos, ns)
+        if step == nsteps - 1:     # step 8 only for the output (see the header)
+            pressure(pos, prs, typ, cf, ci, start, sidx, spos, ns)
     return ns
 
 
@@ -390,7 +394,7 @@ class NumbaSolver(Solver):
     def _staged(self, nsteps, a, t, ns):
         pos, vel, vel2, prs, typ, acc, cf, ci, cell, cnt, start, sidx, spos = a
         pc = time.perf_counter
-        for _ in range(nsteps):
+        for step in range(nsteps):
             if ns < 0:
                 t0 = pc()
                 ns = build_cells(pos, typ, cf, ci, cell, cnt, start, sidx, spos)
@@ -411,7 +415,8 @@ class NumbaSolver(Solver):
             t5 = pc()
             ns = build_cells(pos, typ, cf, ci, cell, cnt, start, sidx, spos)
             t6 = pc()
-            pressure(pos, prs, typ, cf, ci, start, sidx, spos, ns)
+            if step == nsteps - 1:
+                pressure(pos, prs, typ, cf, ci, start, sidx, spos, ns)
             t7 = pc()
             t["viscosity_predictor"] += t1 - t0
             t["neighbour_build"] += (t2 - t1) + (t6 - t5)

@@ -22,7 +22,10 @@ Two variants, one kernel body each (`tuned` is a compile-time switch):
   cells of a row are contiguous in the sorted array, so the neighbour loop is
   9 flat ranges instead of 27 buckets; positions are gathered in cell order;
   the particle loops of neighbour stages run in cell order (memory locality);
-  one kernel launch per time step (all stages fused as top-level loops).
+  one kernel launch per time step (all stages fused as top-level loops); the
+  end-of-step pressure (step 8) is computed only after the last step of an
+  advance(n) call, since the next step recomputes the pressure (step 5) before
+  anything reads it: the output is the same, one pressure pass per step less.
 
 Deviations from the spec: none in the arithmetic. 2D runs as 3D with y = 0
 and one cell layer in y, exactly as the reference. The cells are rebuilt after
@@ -496,7 +499,8 @@ class _Kernels:
         self.f_grad()
         self.f_corr()
         self.f_build()
-        self.f_pres()
+        # step 8 (pressure again) is left to the end of advance(n): nothing in the
+        # next step reads it before step 5 recomputes it
 
 
 PHASES = ("neighbour_build", "viscosity_predictor", "collision", "pressure",
@@ -683,13 +687,15 @@ class _TaichiSolver(Solver):
             self.phase_timing, self.threads if self.ARCH == "cpu" else 0, self.n, self.nb,
             self._k.tree.id))
 
-    def _step_once(self, timing: bool):
+    def _step_once(self, timing: bool, last: bool = True):
         k = self._k
         if not timing:
             if not self._fresh:
                 k.make_buckets()
             if self.TUNED:
                 k.step_fused()
+                if last:
+                    k.calculate_p()
             else:
                 k.calculate_a()
                 k.move_predictor()
@@ -724,13 +730,15 @@ class _TaichiSolver(Solver):
         run("gradient_corrector", k.pressure_gradient)
         run("gradient_corrector", k.move_corrector)
         run("neighbour_build", k.make_buckets)
-        run("pressure", k.calculate_p)
+        if last or not self.TUNED:
+            run("pressure", k.calculate_p)
         self._fresh = True
 
     def advance(self, nsteps: int) -> None:
         self._ensure()
-        for _ in range(int(nsteps)):
-            self._step_once(self.phase_timing)
+        n = int(nsteps)
+        for s in range(n):
+            self._step_once(self.phase_timing, last=(s == n - 1))
 
     def synchronize(self) -> None:
         if self._k is not None and self._gen == _Runtime.gen:
@@ -775,6 +783,7 @@ class _TaichiSolver(Solver):
             "neighbour_search": ("parallel counting sort, cells sorted by index, 9 flat ranges"
                                  if self.TUNED else "linked-list buckets, serialised build, 27 buckets"),
             "kernel_launches_per_step": 1 if self.TUNED and not self.phase_timing else 9,
+            "final_pressure": "after the last step of advance(n)" if self.TUNED else "every step",
             "phase_timing": self.phase_timing,
         }
 

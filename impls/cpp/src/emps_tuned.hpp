@@ -2,21 +2,22 @@
 // twice into the module emps_cpp: tuned_serial.cpp (no OpenMP: the pragmas are inert,
 // variant `cpp`) and tuned_omp.cpp (-fopenmp: the same loops run in parallel over
 // particles, variant `openmp`). Templated on the real type (double, float) and the
-// dimension (2D runs 3x3 cells, 3D 3x3x3, with the default cells_per_re = 1).
+// dimension (2D: a row stencil in x-z only, 3D: in x-y-z).
 // Scheme: EMPS-SPEC section 2, steps 1-8 in order, with these speed devices (none
 // changes the numerics beyond the summation order of the neighbour sums):
 // - SoA arrays; walls stored first and sorted by cell once (walls never move), fluid
 //   after them, re-sorted by a serial counting sort into cells of width re / M (option
-//   cells_per_re = M, default 1: measured no faster at 2 or 3) after every position
+//   cells_per_re = M, default 2: about 20 % faster per step than 1 on dam_break_3d) after every position
 //   update (start of step = previous post-corrector build, after the predictor, after
 //   the corrector); ghosts are dropped from the arrays at the build that follows;
 // - precomputed stencil: (2M+1)^(d-1) rows of 2M+1 cells, each row one contiguous index
-//   range (M = 1: 9 rows of 3 cells in 3D, 3 in 2D);
-// - one neighbour list (j, r_ij, r^2, w) per fluid particle at the predicted positions,
-//   built once and reused by collision, pressure and both gradient passes;
+//   range (M = 2: 25 rows of 5 cells in 3D, 5 in 2D; M = 1: 9 rows of 3, 2D 3 rows);
+// - one neighbour list (j, w) per fluid particle at the predicted positions, built once
+//   and reused by collision, pressure and both gradient passes (r_ij and r^2 are
+//   recomputed there, by the same operations, so they are bit for bit those of the build);
 // - wall pressure: a wall's wall-wall number density is constant (walls never move and
 //   never become ghosts), so it is summed once at load; a wall with no fluid particle
-//   in its 27 (2D: 9) cells keeps that constant pressure, the others add the fluid
+//   in its stencil cells keeps that constant pressure, the others add the fluid
 //   neighbours' weights to it;
 // - step 8 (the end-of-step pressure) is needed only for output, because the next step
 //   recomputes the pressure before anything reads it: it is computed at the last step
@@ -71,7 +72,7 @@ public:
             hi[a] = Real(p.dmax[a]);
         }
         auto it = opts.find("cells_per_re");
-        M = it != opts.end() ? std::stoi(it->second) : 1;
+        M = it != opts.end() ? std::stoi(it->second) : 2;
         if (M < 1 || M > 4) throw std::invalid_argument("cells_per_re: allowed 1 .. 4");
         // cell width re / M with a relative margin far above the rounding of the cell index
         cw = p.re / M * (1.0 + 1e-6);
@@ -294,12 +295,10 @@ public:
     std::size_t memory_bytes() const override {
         std::size_t b = vbytes(pos0) + vbytes(vel0) + vbytes(prs0) + vbytes(typ0);
         for (int a = 0; a < D; ++a)
-            b += vbytes(X[a]) + vbytes(U[a]) + vbytes(Xt[a]) + vbytes(Ut[a]) + vbytes(Uc[a]) + vbytes(Ac[a]) +
-                 vbytes(nl_d[a]);
+            b += vbytes(X[a]) + vbytes(U[a]) + vbytes(Xt[a]) + vbytes(Ut[a]) + vbytes(Uc[a]) + vbytes(Ac[a]);
         b += vbytes(Pr) + vbytes(ids) + vbytes(idt) + vbytes(cell) + vbytes(cellt) + vbytes(gh);
         b += vbytes(cnt) + vbytes(wcs) + vbytes(fcs) + vbytes(wcells) + vbytes(wact);
-        b += vbytes(nww) + vbytes(pst) + vbytes(nl_cnt) + vbytes(nl_j) + vbytes(nl_r2) +
-             vbytes(nl_w);
+        b += vbytes(nww) + vbytes(pst) + vbytes(nl_cnt) + vbytes(nl_j) + vbytes(nl_w);
         return b;
     }
 
@@ -342,7 +341,7 @@ private:
     std::vector<Real> nww, pst;
     // neighbour list of the fluid at the predicted positions, stride cap
     std::vector<int> nl_cnt, nl_j;
-    std::vector<Real> nl_r2, nl_w, nl_d[D];
+    std::vector<Real> nl_w;
     bool fresh = false;
     long nrebuild = 0;
     PhaseTimer tm;
@@ -367,9 +366,7 @@ private:
 
     void alloc_list() {
         nl_j.assign(size_t(nf) * cap, 0);
-        nl_r2.assign(size_t(nf) * cap, Real(0));
         nl_w.assign(size_t(nf) * cap, Real(0));
-        for (int a = 0; a < D; ++a) nl_d[a].assign(size_t(nf) * cap, Real(0));
     }
 
     int cidx(int a, Real x) const {
@@ -530,9 +527,7 @@ private:
                 neighbours(k, xi, [&](int j, const Real* d, Real r2) {
                     if (m < cap) {
                         nl_j[base + m] = j;
-                        nl_r2[base + m] = r2;
                         nl_w[base + m] = re / std::sqrt(r2) - Real(1);
-                        for (int a = 0; a < D; ++a) nl_d[a][base + m] = d[a];
                     }
                     ++m;
                 });
@@ -551,20 +546,27 @@ private:
         const Real mi = rho_f;
         EMPS_PAR_FOR
         for (int k = fb; k < fe; ++k) {
-            Real ui[D], un[D];
-            for (int a = 0; a < D; ++a) un[a] = ui[a] = U[a][k];
+            Real xi[D], ui[D], un[D];
+            for (int a = 0; a < D; ++a) {
+                xi[a] = X[a][k];
+                un[a] = ui[a] = U[a][k];
+            }
             const size_t base = size_t(k - fb) * cap;
             const int m = nl_cnt[k - fb];
             for (int q = 0; q < m; ++q) {
-                const Real r2 = nl_r2[base + q];
-                if (!(r2 < rlim2)) continue;
                 const int j = nl_j[base + q];
+                Real d[D], r2 = 0;
+                for (int a = 0; a < D; ++a) {
+                    d[a] = X[a][j] - xi[a];
+                    r2 += d[a] * d[a];
+                }
+                if (!(r2 < rlim2)) continue;
                 Real s = 0;
-                for (int a = 0; a < D; ++a) s += (ui[a] - U[a][j]) * nl_d[a][base + q];
+                for (int a = 0; a < D; ++a) s += (ui[a] - U[a][j]) * d[a];
                 if (s > 0) {
                     const Real mj = j < nw ? rho_w : rho_f;
                     const Real f = s * e1 * mj / (mi + mj) / r2;
-                    for (int a = 0; a < D; ++a) un[a] -= nl_d[a][base + q] * f;
+                    for (int a = 0; a < D; ++a) un[a] -= d[a] * f;
                 }
             }
             for (int a = 0; a < D; ++a) Uc[a][k] = un[a];
@@ -652,10 +654,20 @@ private:
                 const Real pj = Pr[nl_j[base + q]];
                 if (pj < phat) phat = pj;
             }
-            Real acc[D] = {};
+            Real xi[D], acc[D];
+            for (int a = 0; a < D; ++a) {
+                xi[a] = X[a][k];
+                acc[a] = 0;
+            }
             for (int q = 0; q < m; ++q) {
-                const Real f = (Pr[nl_j[base + q]] - phat) / nl_r2[base + q] * nl_w[base + q];
-                for (int a = 0; a < D; ++a) acc[a] += nl_d[a][base + q] * f;
+                const int j = nl_j[base + q];
+                Real d[D], r2 = 0;
+                for (int a = 0; a < D; ++a) {
+                    d[a] = X[a][j] - xi[a];
+                    r2 += d[a] * d[a];
+                }
+                const Real f = (Pr[j] - phat) / r2 * nl_w[base + q];
+                for (int a = 0; a < D; ++a) acc[a] += d[a] * f;
             }
             for (int a = 0; a < D; ++a) Ac[a][k] = acc[a] * kgrad;
         }
