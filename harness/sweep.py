@@ -231,13 +231,16 @@ def record_key(rec: dict) -> tuple:
                    rec.get("machine", {}).get("machine_id"))
 
 
-def index_records(records: list[dict]) -> dict:
-    """key -> latest record with status ok or unstable."""
+def index_records(records: list[dict], samples: Optional[dict] = None) -> dict:
+    """key -> latest record with status ok or unstable (and, into `samples`, key -> all of them:
+    repeated runs of one point, e.g. `emps sweep --force`, are timing samples)."""
     idx: dict = {}
     for r in records:
         if r.get("status") not in ("ok", "unstable"):
             continue
         k = record_key(r)
+        if samples is not None:
+            samples.setdefault(k, []).append(r)
         if k not in idx or r.get("date", "") >= idx[k].get("date", ""):
             idx[k] = r
     return idx
@@ -251,6 +254,7 @@ class Entry:
     record: Optional[dict] = None
     message: Optional[str] = None
     metrics: dict = field(default_factory=dict)
+    samples: list = field(default_factory=list)   # every record of this point (timing samples)
 
 
 @dataclass
@@ -270,7 +274,8 @@ class SweepResult:
 
 def run_sweep(sw: Sweep, *, dry_run: bool = False, repeat: Optional[int] = None,
               log: Optional[Callable[[str], None]] = None, threshold: float = INACCURATE_FRONT_RMS,
-              write_summary: bool = True) -> SweepResult:
+              write_summary: bool = True, force: bool = False,
+              forced: Optional[set] = None) -> SweepResult:
     from .runner import RunConfig, RunError, run_case, validate_config
     log = log or (lambda s: None)
     repeat = sw.repeat if repeat is None else repeat
@@ -281,7 +286,8 @@ def run_sweep(sw: Sweep, *, dry_run: bool = False, repeat: Optional[int] = None,
         c = load_case(sw.case, p.overrides)
         cases.append(c)
     minfo = machine.machine_info()
-    idx = index_records(load_records())
+    samples: dict = {}
+    idx = index_records(load_records(), samples)
     entries = []
     sid = sw.id
     for n, (p, case) in enumerate(zip(pts, cases), 1):
@@ -290,8 +296,8 @@ def run_sweep(sw: Sweep, *, dry_run: bool = False, repeat: Optional[int] = None,
         steps = case.n_steps if sw.steps is None else sw.steps
         key = run_key(case.hash, p.impl, precision, p.threads, p.extra, steps, minfo["machine_id"])
         tag = f"[{n}/{len(pts)}] {_fmt_labels(p.labels)}"
-        if key in idx:
-            entries.append(Entry(p, case, "resumed", idx[key]))
+        if key in idx and not (force and not dry_run and key not in (forced or set())):
+            entries.append(Entry(p, case, "resumed", idx[key], samples=samples.get(key, [])))
             log(f"{tag}: resumed (record {idx[key]['id']})")
             continue
         if dry_run:
@@ -318,7 +324,10 @@ def run_sweep(sw: Sweep, *, dry_run: bool = False, repeat: Optional[int] = None,
             log(f"{tag}: refused: {exc}")
             continue
         rec = res.record
-        entries.append(Entry(p, case, "ran", rec))
+        if forced is not None:
+            forced.add(key)        # a point shared by several sweeps is forced once per invocation
+        samples.setdefault(key, []).append(rec)
+        entries.append(Entry(p, case, "ran", rec, samples=samples[key]))
         idx[key] = rec
         fail = rec.get("failure")
         log(f"{tag}: {rec['status']}"
@@ -454,8 +463,15 @@ def compute_metrics(res: SweepResult, threshold: float = INACCURATE_FRONT_RMS) -
         if e.record:
             r = e.record
             t = r.get("timings", {})
-            m["solver_s"] = t.get("solver_s", {}).get("median")
-            m["per_step_s"] = t.get("per_step_s", {}).get("median")
+            m["solver_s_measured"] = t.get("solver_s", {}).get("median")
+            ps = [x.get("timings", {}).get("per_step_s", {}).get("median") for x in (e.samples or [r])]
+            ps = [x for x in ps if x]
+            m["per_step_s"] = min(ps) if ps else None
+            m["timing_samples"] = len(ps)
+            m["per_step_spread"] = (max(ps) / min(ps) - 1) if len(ps) > 1 else None
+            # solver time: best per-step median over the samples x the steps run (robust to the
+            # load of a shared machine); the measured total of the latest run is solver_s_measured
+            m["solver_s"] = m["per_step_s"] * r.get("steps", 0) if m["per_step_s"] else m["solver_s_measured"]
             m["steps"] = r.get("steps")
             m["particles"] = r.get("particles", {}).get("total")
             m["Cc"] = r["case"].get("Cc")
@@ -557,7 +573,7 @@ def cmd_sweep(args) -> int:
     impls.get(sw.impl)
     n = len(sw.points())
     print(f"sweep {sw.id} ({sw.name or sw.case}): {n} points on {sw.impl}", file=sys.stderr)
-    res = run_sweep(sw, dry_run=args.dry_run, threshold=args.threshold,
+    res = run_sweep(sw, dry_run=args.dry_run, threshold=args.threshold, force=args.force,
                     log=lambda s: print(s, file=sys.stderr, flush=True))
     print(result_table(res))
     print(f"ran {res.ran}, resumed {res.resumed}, "
@@ -621,6 +637,7 @@ def _per_step(rec: dict) -> dict:
 
 
 def scene_needs_section(sw_res: dict, sl_res: dict, out: Path) -> list[str]:
+    out.mkdir(parents=True, exist_ok=True)
     lines = ["## Computing only what the scene needs", ""]
     if sw_res:
         base = None
@@ -637,27 +654,28 @@ def scene_needs_section(sw_res: dict, sl_res: dict, out: Path) -> list[str]:
                 entries.append((label, e))
                 if not off:
                     base = e
-        b = _per_step(base.record)["median"] if base else None
+        b = base.metrics.get("per_step_s") if base else None
         for label, e in entries:
-            ps = _per_step(e.record)
-            ph = e.record.get("timings", {}).get("phases_s") or {}
-            save = (1 - ps["median"] / b) if b and ps else None
-            rows.append([label, _f(ps.get("median") and ps["median"] * 1e3, ".2f"),
-                         f"{ps.get('p25', 0) * 1e3:.2f} - {ps.get('p75', 0) * 1e3:.2f}",
+            ps = e.metrics.get("per_step_s")
+            allps = sorted(x.get("timings", {}).get("per_step_s", {}).get("median", 0) * 1e3
+                           for x in e.samples or [e.record])
+            save = (1 - ps / b) if b and ps else None
+            rows.append([label, _f(ps and ps * 1e3, ".2f"), ", ".join(f"{x:.2f}" for x in allps),
                          _f(save and save * 100, "+.1f") if label != "all terms on" else "-",
-                         str(e.record["repeat"]), str(e.record["steps"]),
-                         ", ".join(f"{k} {v:.2f}" for k, v in ph.items() if isinstance(v, float)) or "-"])
+                         str(e.record["repeat"]), str(e.record["steps"])])
         e0 = entries[0][1] if entries else None
         if e0 is None:
             lines += ["### Physics switches on dam_break_3d", "", "Not run yet (no records).", ""]
         else:
             lines += [f"### Physics switches on dam_break_3d ({e0.record['particles']['total']:,} particles), "
                     f"{e0.point.impl}, threads {e0.point.threads}", "",
-                    "Each term off (`--set physics.terms.X=false`) against all on; per-step time is the "
-                    "median over the timed chunks of the first repeat; steps from t = 0 (the saving is "
-                    "the work of the term's kernel, which does not depend on the flow).", "",
-                    _md_table(["configuration", "ms/step (median)", "p25 - p75", "saving %", "repeat",
-                               "steps", "phase s"], rows), "",
+                    "Each term off (`--set physics.terms.X=false`) against all on, from t = 0 (the "
+                    "saving is the work of the term's kernel, which does not depend on the flow). Per run: "
+                    "the median per-step time over the timed chunks; the runs of a configuration "
+                    "(`emps tradeoff --force` adds one round of all of them) are timing samples, and the "
+                    "best (least disturbed) one is used.", "",
+                    _md_table(["configuration", "ms/step (best)", "every sample, ms/step", "saving %",
+                               "repeat", "steps"], rows), "",
                     "Gravity is one addition in the viscosity kernel: switching it off saves no work "
                     "(it changes the flow, not the cost). Viscosity off skips the viscosity neighbour loop "
                     "(a = g); collision off skips the collision neighbour loop.", ""]
@@ -679,7 +697,8 @@ def scene_needs_section(sw_res: dict, sl_res: dict, out: Path) -> list[str]:
             before = (Z2[:n] < zmax - 1e-9) & (Z3[:n] < zmax - 1e-9)
             dx = np.abs(d) * L / l0
             f2, f3 = front_vs_experiment(r2), front_vs_experiment(r3)
-            ps2, ps3 = _per_step(r2), _per_step(r3)
+            ps2 = {"median": recs[2].metrics.get("per_step_s") or 0}
+            ps3 = {"median": recs[3].metrics.get("per_step_s") or 0}
             plt = _plt()
             fig, ax = plt.subplots(figsize=(6, 4))
             from . import expdata
@@ -711,8 +730,8 @@ def scene_needs_section(sw_res: dict, sl_res: dict, out: Path) -> list[str]:
                           ["particles 2D / 3D", f"{r2['particles']['total']:,} / {r3['particles']['total']:,}"],
                           ["ms/step 2D / 3D", f"{ps2.get('median', 0) * 1e3:.2f} / {ps3.get('median', 0) * 1e3:.2f}"],
                           ["ns/particle-step 2D / 3D",
-                           f"{r2['timings'].get('ns_per_particle_step', 0):.0f} / "
-                           f"{r3['timings'].get('ns_per_particle_step', 0):.0f}"],
+                           f"{ps2['median'] / r2['particles']['total'] * 1e9:.0f} / "
+                           f"{ps3['median'] / r3['particles']['total'] * 1e9:.0f}"],
                       ]), "",
                       "2D cases cost 2D work: a 2D particle has 12 lattice neighbours within re against 32 "
                       "in 3D, and the cell stencil is 3 x 3 (not 3 x 3 x 3); the cost per particle-step "
@@ -735,12 +754,12 @@ def plot_tradeoff(results: dict, path: Path, title: str = "", key: str = "front_
                 ys.append(m[key])
                 labs.append(f"{name}: {_fmt_labels(e.point.labels)}")
         ax.scatter(xs, ys, marker=markers[n % len(markers)], s=40, label=name, alpha=0.8)
-        for x, y, lab in zip(xs, ys, labs):
-            ax.annotate(lab.split(": ", 1)[1], (x, y), fontsize=6, alpha=0.7,
-                        xytext=(3, 3), textcoords="offset points")
         allpts += list(zip(xs, ys))
         alllab += labs
     idx = pareto(allpts)
+    for i in idx:      # only the Pareto-optimal points are labelled (the report's tables list all)
+        ax.annotate(alllab[i], allpts[i], fontsize=6, alpha=0.8, xytext=(4, -8),
+                    textcoords="offset points")
     if idx:
         ax.plot([allpts[i][0] for i in idx], [allpts[i][1] for i in idx], "k--", lw=1,
                 label="Pareto front")
@@ -778,6 +797,7 @@ def cmd_tradeoff(args) -> int:
         "slice": slice_sweeps(args.impl3d, args.threads3d, args.slice_end),
     }
     results: dict = {}
+    forced: set = set()
     for part, sws in groups.items():
         results[part] = {}
         for sw in sws:
@@ -786,7 +806,8 @@ def cmd_tradeoff(args) -> int:
             else:
                 dry = part not in run_parts
             log(f"== {part}/{sw.name} ({sw.id}) on {sw.impl}" + (" [collect only]" if dry else ""))
-            results[part][sw.name] = run_sweep(sw, log=log, threshold=args.threshold, dry_run=dry)
+            results[part][sw.name] = run_sweep(sw, log=log, threshold=args.threshold, dry_run=dry,
+                                               force=args.force and not dry, forced=forced)
     out = Path(args.reports)
     write_tradeoff_report(results["tradeoff"], out, args, fm, fm_reason,
                           scene_needs_section(results["switches"], results["slice"], out))
@@ -797,51 +818,76 @@ def cmd_tradeoff(args) -> int:
 def write_tradeoff_report(results: dict, out: Path, args, fm: Optional[str], fm_reason,
                           extra_lines: Optional[list] = None) -> None:
     out.mkdir(parents=True, exist_ok=True)
+    # the finest run over all sweeps: the reference for the convergence error of every point
+    ok = [(res.sweep, e) for res in results.values() for e in res.entries
+          if e.record and e.record.get("status") == "ok"]
+    gref = min(ok, key=lambda se: _finest_key(se[1], se[0]))[1] if ok else None
+    for res in results.values():
+        for e in res.entries:
+            if gref is not None and e.record and e.record.get("status") == "ok":
+                e.metrics["vs_global_finest"] = (0.0 if e.record is gref.record
+                                                 else series_difference(e.record, gref.record))
+    gname = (f"{gref.case.name} {_fmt_labels(gref.point.labels)} (l0 = {gref.case.spacing} m, "
+             f"dt = {gref.case.dt} s)") if gref else "-"
     plot_tradeoff(results, out / "tradeoff.png",
                   title=f"{args.case} to t = {TRADEOFF_BASE['run.end_time']} s, {args.impl}: "
-                        "solver time against front error")
-    plot_tradeoff(results, out / "tradeoff_vs_finest.png", key="vs_finest",
-                  ylabel="RMS front Z difference to the finest run of its sweep",
-                  title=f"{args.case}: solver time against the distance to the finest run")
+                        "solver time against front error vs Martin & Moyce")
+    plot_tradeoff(results, out / "tradeoff_vs_finest.png", key="vs_global_finest",
+                  ylabel="RMS front Z difference to the finest run",
+                  title=f"{args.case}: solver time against the distance to the finest run ({gname})")
     lines = [f"# Speed against accuracy: {args.case}", "",
              f"Generated by `emps tradeoff --impl {args.impl} --threads {args.threads}` from real runs "
-             f"(one record per point in `results/records/`, tagged with the sweep id).", "",
+             f"(one record per point in `results/records/`, tagged with the sweep id; "
+             f"`emps tradeoff --run ''` regenerates this file from the records).", "",
              f"- Machine: {_machine_line()}. Shared with other engineers' builds and tests while "
-             "these ran: timings are noisy (a few tens of percent); read the time axis as a ranking "
-             "at factor-of-two resolution.",
+             "these ran (load average 5-7 on 2 cores): timings are noisy; each point was run more than "
+             "once where noted, and the best sample is used. Read the time axis as a ranking at about "
+             "factor-of-1.5 resolution.",
              f"- Case: `{args.case}` with `run.end_time = {TRADEOFF_BASE['run.end_time']}` s "
              "(the Martin & Moyce table ends at T = 3.33, t = 0.38 s); base point: l0 = 0.02 m, "
-             "dt = 1e-4 s, c = 22 m/s, f64, collision on.",
-             f"- Solver time: the timed solver loop only (harness timing rules); "
-             "one run per point, threads = " + str(args.threads) + ".",
-             "- Error: RMS of Z(sim) - Z(exp) at the Martin & Moyce (1952, n^2 = 2) points "
-             "(`harness.validate.front_error`). 'vs finest': RMS difference of the front Z curve "
-             "to the finest run of the same sweep (smallest spacing, then smallest dt, f64, "
-             "largest c), on the finest run's output times.",
+             "dt = 1e-4 s, c = 22 m/s, f64, collision on, fast_math off.",
+             "- Solver time: the timed solver loop only (harness timing rules), as the best per-step "
+             "median over the runs of a point x its steps; threads = " + str(args.threads) + ".",
+             "- Error against the experiment: RMS of Z(sim) - Z(exp) at the Martin & Moyce (1952, "
+             "n^2 = 2) points (`harness.validate.front_error`).",
+             f"- Error against the finest run: RMS difference of the front Z curve, on the reference's "
+             f"output times: 'vs finest' to the finest run of the same sweep (smallest spacing, then "
+             f"smallest dt, f64, largest c); 'vs finest overall' to the finest run of all: {gname}.",
              f"- Classes: unstable = a blow-up detector fired; inaccurate = front RMS error "
              f"> {args.threshold:g}; stable otherwise.", "",
              "![tradeoff](tradeoff.png)", "", "![tradeoff vs finest](tradeoff_vs_finest.png)", ""]
-    # all points
-    allrows, allpts = [], []
+    allrows = []
     for name, res in results.items():
         for e in res.entries:
-            m = e.metrics
-            allrows.append((name, e, m))
-            if m.get("class") in ("stable", "inaccurate") and m.get("front_rms") is not None \
-                    and m.get("solver_s"):
-                allpts.append((m["solver_s"], m["front_rms"], len(allrows) - 1))
-    par = pareto([(a, b) for a, b, _ in allpts])
-    lines += ["## Pareto-optimal settings (solver time against front error)", "",
-              "Non-dominated over every finished point of every sweep below: no other setting is both "
-              "faster and closer to the experiment.", ""]
-    prow = []
-    for i in par:
-        name, e, m = allrows[allpts[i][2]]
-        prow.append([name, _fmt_labels(e.point.labels), e.point.impl, _f(m.get("particles"), "d"),
-                     _f(m.get("steps"), "d"), _f(m["solver_s"], ".3g"), _f(m["front_rms"], ".3f"),
-                     _f(m.get("vs_finest"), ".3f"), _f(m.get("Cc"), ".3g")])
-    lines += [_md_table(["sweep", "setting", "impl", "particles", "steps", "solver s",
-                         "front RMS", "vs finest", "Cc"], prow), ""]
+            allrows.append((name, e, e.metrics))
+    seen: set = set()
+
+    def ptable(key: str, title: str, text: str) -> list:
+        pts, where = [], []
+        for n, (name, e, m) in enumerate(allrows):
+            if m.get("class") in ("stable", "inaccurate") and m.get(key) is not None and m.get("solver_s"):
+                k = (record_key(e.record), key)
+                if k in seen:       # one point shared by several sweeps counts once
+                    continue
+                seen.add(k)
+                pts.append((m["solver_s"], m[key]))
+                where.append(n)
+        rows = []
+        for i in pareto(pts):
+            name, e, m = allrows[where[i]]
+            rows.append([name, _fmt_labels(e.point.labels), e.point.impl, _f(m.get("particles"), "d"),
+                         _f(m.get("steps"), "d"), _f(m["solver_s"], ".3g"), _f(m.get("front_rms"), ".3f"),
+                         _f(m.get("vs_global_finest"), ".3f"), _f(m.get("Cc"), ".3g")])
+        return [f"## Pareto-optimal settings: {title}", "", text, "",
+                _md_table(["sweep", "setting", "impl", "particles", "steps", "solver s",
+                           "front RMS vs exp.", "vs finest overall", "Cc"], rows), ""]
+    lines += ptable("front_rms", "solver time against the error vs Martin & Moyce",
+                    "Non-dominated over every finished point of every sweep below: no other setting is "
+                    "both faster and closer to the experiment.")
+    seen.clear()
+    lines += ptable("vs_global_finest", "solver time against the distance to the finest run",
+                    f"The same, with the error measured against the finest run ({gname}): how fast a "
+                    "setting gets close to the converged answer of the method, whatever the experiment says.")
     for name, res in results.items():
         sw = res.sweep
         lines += [f"## Sweep `{name}` (id {sw.id}, impl {sw.impl})", "",
@@ -859,10 +905,11 @@ def write_tradeoff_report(results: dict, out: Path, args, fm: Optional[str], fm_
             rows.append([_fmt_labels(e.point.labels), cls, _f(m.get("particles"), "d"),
                          _f(m.get("steps"), "d"), _f(m.get("solver_s"), ".3g"),
                          _f(m.get("per_step_s") and m["per_step_s"] * 1e3, ".3g"),
+                         _f(m.get("timing_samples"), "d"),
                          _f(m.get("front_rms"), ".3f"), _f(m.get("front_max"), ".3f"),
                          _f(m.get("vs_finest"), ".3f"), _f(m.get("Cc"), ".3g"),
                          _f(m.get("max_Cu"), ".3g")])
-        lines += [_md_table(["setting", "class", "particles", "steps", "solver s", "ms/step",
+        lines += [_md_table(["setting", "class", "particles", "steps", "solver s", "ms/step", "runs",
                              "front RMS", "front max", "vs finest", "Cc", "max Cu"], rows), ""]
     if not fm:
         lines += ["## Taichi fast_math", "",
@@ -1017,7 +1064,9 @@ def write_stability_report(res: SweepResult, out: Path, args) -> Path:
                          "front RMS", "solver s"], rows), ""]
     path = out / f"stability_{case}.md"
     path.write_text("\n".join(lines) + "\n")
-    (out / f"stability_{case}.json").write_text(json.dumps(
+    jd = results_dir() / "sweeps"
+    jd.mkdir(parents=True, exist_ok=True)
+    (jd / f"stability_{case}.json").write_text(json.dumps(
         {"sweep": res.sweep.id, "boundary": bnd,
          "points": [{"labels": e.point.labels, "metrics": e.metrics} for e in res.entries]},
         indent=1, default=str) + "\n")
@@ -1176,7 +1225,7 @@ def still_tank_long(case_name: str, impl: str, end_time: float, threads: int = 1
         series["com_z"].append(float(st.pos[fl, -1].mean()))
         series["n_fluid"].append(int(fl.sum()))
         series["max_pen_l0"].append(lk["max_penetration_l0"])
-        if step * dt > window * 0.999:       # skip the first window (initial pressure waves)
+        if step * dt > window + 0.5 * dt:    # skip the first window (initial pressure waves)
             layer = np.rint(st.pos[fl, -1] / l0).astype(int)
             for kk in np.unique(layer):
                 sel = layer == kk
@@ -1247,7 +1296,7 @@ def write_still_tank_report(r: dict, out: Path) -> Path:
              f"particles, dt = {r['dt']} s, {r['steps']} steps, solver {r['solver_s']:.1f} s, "
              f"status {r['status']}.", "",
              "Per window of 1 s (the first second, with the initial pressure waves, is left out of the "
-             "pressure averages): layer- and time-averaged fluid pressure against rho g (z_s - z) with "
+             "pressure averages, so the 0-1 s row has none): layer- and time-averaged fluid pressure against rho g (z_s - z) with "
              "z_s = top fluid site + l0/2; relative error over the lower two thirds of the column; "
              "slope of p(z) over rho g (1 = hydrostatic); centre-of-mass drift (in l0); fluid beyond the "
              "inner wall faces (max penetration in l0; count more than one spacing through) and ghosts.",
@@ -1272,13 +1321,18 @@ def write_still_tank_report(r: dict, out: Path) -> Path:
                   f"{last['p_rel_err_max']:.3f}",
                   f"- centre of mass: {first['com_z_drift_l0']:+.4f} l0 -> {last['com_z_drift_l0']:+.4f} l0 "
                   "(from the initial lattice)",
+                  f"- kinetic energy: {first['ke']:.3g} J -> {last['ke']:.3g} J; max |u| {first['u_max']:.3g} -> "
+                  f"{last['u_max']:.3g} m/s (sqrt(2 g H) = {math.sqrt(2 * 9.8 * r['H']):.3g} m/s)",
+                  f"- surface height (top fluid particle + l0/2): {first['surface_z']:.4f} -> "
+                  f"{last['surface_z']:.4f} m (initial {r['surface0']:.4f} m)",
                   f"- fluid through a wall layer at the end: {last['leaks']['through_first_layer']}; "
                   f"ghosts {last['leaks']['n_ghost']}; max penetration {last['leaks']['max_penetration_l0']:.3f} l0",
                   ""]
     path = out / f"stability_{r['case']}.md"
     path.write_text("\n".join(lines) + "\n")
-    slim = {k: v for k, v in r.items() if k != "series"}
-    (out / f"stability_{r['case']}.json").write_text(json.dumps(slim, indent=1, default=str) + "\n")
+    jd = results_dir() / "sweeps"
+    jd.mkdir(parents=True, exist_ok=True)
+    (jd / f"stability_{r['case']}.json").write_text(json.dumps(r, indent=1, default=str) + "\n")
     return path
 
 
@@ -1309,6 +1363,8 @@ def add_parser(sub) -> None:
                    help=f"front RMS error above which a finished run is 'inaccurate' "
                         f"(default {INACCURATE_FRONT_RMS})")
     p.add_argument("--dry-run", action="store_true", help="list what would run, run nothing")
+    p.add_argument("--force", action="store_true",
+                   help="run every point even if a record exists (another timing sample)")
     p.add_argument("--json", default=None, help="write the points and metrics to this file")
     p.add_argument("--plot", default=None, help="write a solver time / error plot (png)")
     p.set_defaults(func=cmd_sweep)
@@ -1322,6 +1378,8 @@ def add_parser(sub) -> None:
                    help="parts to run (the others are only collected from existing records): "
                         "tradeoff, switches, slice; '' = regenerate the report only")
     p.add_argument("--only", default=None, help="comma-separated sweep names to run within --run")
+    p.add_argument("--force", action="store_true",
+                   help="run the points of the parts in --run again (another timing sample each)")
     p.add_argument("--impl3d", default="taichi-cpu-tuned",
                    help="implementation for the dam_break_3d switch timings and the 2D/3D slice")
     p.add_argument("--threads3d", type=int, default=1)

@@ -45,11 +45,14 @@ def register(spec: ImplSpec) -> None:
 register(ImplSpec("python", "python", "pure-Python loops, bucket search of Algorithm 2 (reference)",
                   slow=True, bytes_per_particle=600))
 register(ImplSpec("cpp-classic", "cpp", "serial C++17, straightforward port of the paper's loops",
-                  precisions=("f64", "f32"), loader_kwargs={"variant": "cpp-classic"}))
+                  precisions=("f64", "f32"), loader_kwargs={"variant": "cpp-classic"},
+                  bytes_per_particle=112))
 register(ImplSpec("cpp", "cpp", "serial C++17, tuned cell lists (pybind11)",
-                  precisions=("f64", "f32"), loader_kwargs={"variant": "cpp"}))
+                  precisions=("f64", "f32"), loader_kwargs={"variant": "cpp"},
+                  bytes_per_particle=392))
 register(ImplSpec("openmp", "cpp", "C++17 + OpenMP over particles (same source as cpp)",
-                  precisions=("f64", "f32"), threads=True, loader_kwargs={"variant": "openmp"}))
+                  precisions=("f64", "f32"), threads=True, loader_kwargs={"variant": "openmp"},
+                  bytes_per_particle=392))
 register(ImplSpec("numba", "numba", "Numba @njit(parallel=True), prange over particles",
                   precisions=("f64", "f32"), threads=True))
 register(ImplSpec("taichi-cpu", "taichi", "Taichi on the CPU, paper-style kernels, serial bucket build",

@@ -310,3 +310,28 @@ def test_still_tank_driver_and_report(tmp_path):
     assert "slope_over_rho_g" in w and math.isfinite(w["slope_over_rho_g"])
     md = write_still_tank_report(r, tmp_path).read_text()
     assert "Drift" in md and "through wall" in md
+
+
+def test_marin_probe_metrics_from_a_record():
+    """H2/H4 error against the MARIN measurements and against the finest run (synthetic series)."""
+    from harness.sweep import Point
+    case = load_case("marin_obstacle_3d", ["run.end_time=2.0"])
+    t = np.arange(0, 2.0001, 0.01)
+    def rec(spacing, h2, status="ok"):
+        return {"id": f"r{spacing}", "status": status, "failure": None, "steps": len(t), "impl": {"precision": "f64"},
+                "case": {"Cc": 0.4, "Cu_est": 0.1, "dt": 5e-4}, "particles": {"total": 1},
+                "timings": {"solver_s": {"median": 1.0}, "per_step_s": {"median": 1e-3}},
+                "observables": {"max_Cu": 0.1},
+                "series": {"t": t.tolist(), "probe_H2": (np.full_like(t, h2)).tolist(),
+                           "probe_H4": np.zeros_like(t).tolist()}}
+    sw = Sweep("marin_obstacle_3d", "python", [parse_vary("geometry.spacing=0.02,0.04")])
+    c2 = load_case("marin_obstacle_3d", ["run.end_time=2.0", "geometry.spacing=0.02"])
+    entries = [Entry(Point({"geometry.spacing": 0.02}, {}, "python", None, 1, {}), c2, "resumed", rec(0.02, 0.1)),
+               Entry(Point({"geometry.spacing": 0.04}, {}, "python", None, 1, {}), case, "resumed", rec(0.04, 0.15))]
+    res = SweepResult(sw, entries)
+    compute_metrics(res)
+    fine, coarse = entries[0].metrics, entries[1].metrics
+    assert set(fine["probes"]) == {"H2", "H4"} and fine["probe_rms_m"] > 0
+    assert fine["vs_finest"] == 0.0
+    assert coarse["vs_finest"] == pytest.approx(math.sqrt(0.05 ** 2 / 2))
+    assert fine["class"] in ("stable", "inaccurate")

@@ -37,11 +37,25 @@
 #error "define EMPS_TUNED_NS before including emps_tuned.hpp"
 #endif
 
+// Kernels hold orphaned work-sharing loops; step() opens one parallel region per stretch
+// between two serial cell builds (3 per step), so a step forks 3 times, not 10.
 #ifdef _OPENMP
 #include <omp.h>
-#define EMPS_PAR_FOR _Pragma("omp parallel for num_threads(nth) schedule(runtime)")
+#define EMPS_PARALLEL _Pragma("omp parallel num_threads(nth)")
+#define EMPS_FOR _Pragma("omp for schedule(runtime)")
+#define EMPS_FOR_NOWAIT _Pragma("omp for schedule(runtime) nowait")
+#define EMPS_MASTER _Pragma("omp master")
+#define EMPS_SINGLE _Pragma("omp single")
+#define EMPS_BARRIER _Pragma("omp barrier")
+#define EMPS_CRITICAL _Pragma("omp critical")
 #else
-#define EMPS_PAR_FOR
+#define EMPS_PARALLEL
+#define EMPS_FOR
+#define EMPS_FOR_NOWAIT
+#define EMPS_MASTER
+#define EMPS_SINGLE
+#define EMPS_BARRIER
+#define EMPS_CRITICAL
 #endif
 
 namespace emps {
@@ -80,7 +94,7 @@ public:
         it = opts.find("eager_final_pressure");
         eager = it != opts.end() && it->second != "0";
         it = opts.find("schedule");
-        sched = it != opts.end() ? it->second : std::string("static");
+        sched = it != opts.end() ? it->second : std::string("guided");
         it = opts.find("list_cap");
         // slots per particle: a lattice has 32 (2D: 12) neighbours; grown when exceeded
         cap = it != opts.end() ? std::stoi(it->second) : (D == 3 ? 48 : 20);
@@ -227,6 +241,10 @@ public:
         }
         nl_cnt.assign(nf, 0);
         alloc_list();
+        std::fill(cnt.begin(), cnt.end(), 0);
+        fcs_init = false;
+        pmin = ncells;
+        pmax = -1;
         fresh = false;
         nrebuild = 0;
         tm.reset();
@@ -276,18 +294,33 @@ public:
         set_schedule();
 #endif
         if (!fresh) build();
-        bool list = name == "gradient" || name == "collision" || name == "pressure_list";
-        if (list) build_list();
+        static const char* known[] = {"neighbour_build", "neighbour_list", "viscosity", "pressure",
+                                      "pressure_list", "gradient", "collision"};
+        int id = -1;
+        for (int q = 0; q < 7; ++q)
+            if (name == known[q]) id = q;
+        if (id < 0) throw std::invalid_argument("unknown kernel '" + name + "'");
+        if (id >= 4) {
+            maxc_ = 0;
+            EMPS_PARALLEL { build_list(); }
+        }
         auto t0 = PhaseTimer::clock::now();
         for (int r = 0; r < reps; ++r) {
-            if (name == "neighbour_build") build();
-            else if (name == "neighbour_list") build_list();
-            else if (name == "viscosity") viscosity();
-            else if (name == "pressure") pressure_cells();
-            else if (name == "pressure_list") pressure_list();
-            else if (name == "gradient") gradient();
-            else if (name == "collision") collision(true);
-            else throw std::invalid_argument("unknown kernel '" + name + "'");
+            if (id == 0) {
+                build();
+                continue;
+            }
+            maxc_ = 0;
+            EMPS_PARALLEL {
+                switch (id) {
+                    case 1: build_list(); break;
+                    case 2: viscosity(); break;
+                    case 3: pressure_cells(); break;
+                    case 4: pressure_list(); break;
+                    case 5: gradient(); break;
+                    default: collision(); break;
+                }
+            }
         }
         return std::chrono::duration<double>(PhaseTimer::clock::now() - t0).count();
     }
@@ -342,7 +375,9 @@ private:
     // neighbour list of the fluid at the predicted positions, stride cap
     std::vector<int> nl_cnt, nl_j;
     std::vector<Real> nl_w;
-    bool fresh = false;
+    bool fresh = false, fcs_init = false;
+    int maxc_ = 0;   // largest neighbour count of a list build (shared)
+    int pmin = 0, pmax = -1;   // fluid cell range of the previous build
     long nrebuild = 0;
     PhaseTimer tm;
 
@@ -412,9 +447,12 @@ private:
     }
 
     // 1. serial counting sort of the live fluid into cells; ghosts are dropped
+    // cnt is all zeros between builds; only the cells between the lowest and the highest
+    // fluid cell of this build and the previous one are rewritten (below them fcs = nw,
+    // above them fcs = nw + nf), the whole grid when the fluid count changed
     void build() {
-        std::fill(cnt.begin(), cnt.end(), 0);
         const int fe = nw + nf;
+        int cmin = ncells, cmax = -1, live = 0;
         for (int k = nw; k < fe; ++k) {
             if (gh[k]) continue;
             Real x[D];
@@ -422,15 +460,25 @@ private:
             int c = cell_of(x);
             cell[k] = c;
             cnt[c]++;
+            cmin = std::min(cmin, c);
+            cmax = std::max(cmax, c);
+            ++live;
+        }
+        int lo = std::min(cmin, pmin), hi = std::max(cmax, pmax);
+        const bool full = !fcs_init || live != fcs[ncells] - nw;
+        if (full) {
+            lo = 0;
+            hi = ncells - 1;
         }
         int s = nw;
-        for (int c = 0; c < ncells; ++c) {
+        for (int c = lo; c <= hi; ++c) {
             int m = cnt[c];
             fcs[c] = s;
             cnt[c] = s;   // becomes the fill pointer
             s += m;
         }
-        fcs[ncells] = s;
+        if (full) fcs[ncells] = s;
+        fcs_init = true;
         for (int k = nw; k < fe; ++k) {
             if (gh[k]) {   // retire: its final state goes to the harness-order arrays
                 const int i = ids[k];
@@ -451,7 +499,10 @@ private:
                 Ut[a][d] = U[a][k];
             }
         }
-        nf = s - nw;
+        nf = live;
+        for (int c = lo; c <= hi; ++c) cnt[c] = 0;
+        pmin = cmin;
+        pmax = cmax;
         for (int a = 0; a < D; ++a) {
             X[a].swap(Xt[a]);
             U[a].swap(Ut[a]);
@@ -466,12 +517,12 @@ private:
     void viscosity() {
         const int fb = nw, fe = nw + nf;
         if (!P.viscosity) {
-            EMPS_PAR_FOR
+            EMPS_FOR
             for (int k = fb; k < fe; ++k)
                 for (int a = 0; a < D; ++a) Ac[a][k] = g[a];
             return;
         }
-        EMPS_PAR_FOR
+        EMPS_FOR
         for (int k = fb; k < fe; ++k) {
             Real xi[D], ui[D], acc[D];
             for (int a = 0; a < D; ++a) {
@@ -496,7 +547,7 @@ private:
     // 3. / 7. predictor (x += u dt) or corrector (x += a dt^2), then the domain check
     void move(bool corrector) {
         const int fb = nw, fe = nw + nf;
-        EMPS_PAR_FOR
+        EMPS_FOR
         for (int k = fb; k < fe; ++k) {
             for (int a = 0; a < D; ++a) {
                 U[a][k] += Ac[a][k] * dt;
@@ -510,15 +561,13 @@ private:
         }
     }
 
-    // neighbour list of every fluid particle at the current positions
+    // neighbour list of every fluid particle at the current positions (inside a parallel
+    // region; maxc_ = 0 on entry)
     void build_list() {
         const int fb = nw, fe = nw + nf;
-        if (nl_cnt.size() < size_t(nf)) nl_cnt.assign(nf, 0);
         for (;;) {
             int maxc = 0;
-#ifdef _OPENMP
-#pragma omp parallel for num_threads(nth) schedule(runtime) reduction(max : maxc)
-#endif
+            EMPS_FOR_NOWAIT
             for (int k = fb; k < fe; ++k) {
                 Real xi[D];
                 for (int a = 0; a < D; ++a) xi[a] = X[a][k];
@@ -534,17 +583,25 @@ private:
                 nl_cnt[k - fb] = m;
                 maxc = std::max(maxc, m);
             }
-            if (maxc <= cap) break;
-            cap = maxc + 16;   // a compressed region: grow and redo
-            alloc_list();
+            EMPS_CRITICAL
+            maxc_ = std::max(maxc_, maxc);
+            EMPS_BARRIER
+            if (maxc_ <= cap) break;   // every thread reads the same value
+            EMPS_BARRIER
+            EMPS_SINGLE
+            {
+                cap = maxc_ + 16;   // a compressed region: grow and redo
+                alloc_list();
+                maxc_ = 0;
+            }
         }
     }
 
-    // 4. collision from the old velocities, written back together (list)
-    void collision(bool dry = false) {
+    // 4. collision from the old velocities into Uc (list); step() swaps U and Uc after
+    void collision() {
         const int fb = nw, fe = nw + nf;
         const Real mi = rho_f;
-        EMPS_PAR_FOR
+        EMPS_FOR
         for (int k = fb; k < fe; ++k) {
             Real xi[D], ui[D], un[D];
             for (int a = 0; a < D; ++a) {
@@ -571,14 +628,12 @@ private:
             }
             for (int a = 0; a < D; ++a) Uc[a][k] = un[a];
         }
-        if (dry) return;
-        for (int a = 0; a < D; ++a) U[a].swap(Uc[a]);   // walls are in both arrays
     }
 
     // pressure of the walls: constant when no fluid is within the 27 (9) cells
     void pressure_walls() {
         const int nwc = int(wcells.size());
-        EMPS_PAR_FOR
+        EMPS_FOR
         for (int q = 0; q < nwc; ++q) {
             const int c = wcells[q];
             bool any = false;
@@ -617,7 +672,7 @@ private:
     // 5. pressure at the predicted positions: fluid from the list
     void pressure_list() {
         const int fb = nw, fe = nw + nf;
-        EMPS_PAR_FOR
+        EMPS_FOR_NOWAIT
         for (int k = fb; k < fe; ++k) {
             const size_t base = size_t(k - fb) * cap;
             const int m = nl_cnt[k - fb];
@@ -631,7 +686,7 @@ private:
     // 8. pressure from the cells (the end-of-step pressure)
     void pressure_cells() {
         const int fb = nw, fe = nw + nf;
-        EMPS_PAR_FOR
+        EMPS_FOR_NOWAIT
         for (int k = fb; k < fe; ++k) {
             Real xi[D];
             for (int a = 0; a < D; ++a) xi[a] = X[a][k];
@@ -645,7 +700,7 @@ private:
     // 6. pressure gradient (list), into Ac
     void gradient() {
         const int fb = nw, fe = nw + nf;
-        EMPS_PAR_FOR
+        EMPS_FOR
         for (int k = fb; k < fe; ++k) {
             const size_t base = size_t(k - fb) * cap;
             const int m = nl_cnt[k - fb];
@@ -674,31 +729,39 @@ private:
     }
 
     void step(bool final_pressure) {
+        // every work-sharing loop ends in a barrier, so the master's laps time the phases
         tm.start();
         if (!fresh) build();                      // 1. (else: the previous post-corrector build)
         tm.lap(PH_NB_BUILD);
-        viscosity();                              // 2.
-        tm.lap(PH_VISC);
-        move(false);                              // 3.
+        EMPS_PARALLEL {
+            viscosity();                          // 2.
+            EMPS_MASTER tm.lap(PH_VISC);
+            move(false);                          // 3.
+        }
         tm.lap(PH_MOVE);
         build();
         tm.lap(PH_NB_BUILD);
-        build_list();
-        tm.lap(PH_NB_LIST);
-        if (P.collision) {
-            collision();                          // 4.
-            tm.lap(PH_COLL);
+        maxc_ = 0;
+        EMPS_PARALLEL {
+            build_list();
+            EMPS_MASTER tm.lap(PH_NB_LIST);
+            if (P.collision) {
+                collision();                      // 4.
+                EMPS_SINGLE
+                for (int a = 0; a < D; ++a) U[a].swap(Uc[a]);   // walls are in both arrays
+                EMPS_MASTER tm.lap(PH_COLL);
+            }
+            pressure_list();                      // 5.
+            EMPS_MASTER tm.lap(PH_PRES);
+            gradient();                           // 6.
+            EMPS_MASTER tm.lap(PH_GRAD);
+            move(true);                           // 7.
         }
-        pressure_list();                          // 5.
-        tm.lap(PH_PRES);
-        gradient();                               // 6.
-        tm.lap(PH_GRAD);
-        move(true);                               // 7.
         tm.lap(PH_MOVE);
         build();
         tm.lap(PH_NB_BUILD);
         if (final_pressure) {
-            pressure_cells();                     // 8.
+            EMPS_PARALLEL { pressure_cells(); }   // 8.
             tm.lap(PH_PRES);
         }
     }
