@@ -623,6 +623,9 @@ def switch_sweeps(impl: str, threads: int, steps: int, repeat: int) -> list[Swee
     sws.append(Sweep("dam_break_3d", impl, [Axis(f"physics.terms.{t}", [False])
                                             for t in ("viscosity", "collision", "gravity")],
                      {}, threads, steps=steps, repeat=repeat, name="switch_all_off"))
+    # where the time goes, all terms on (implementations with options.extra['phase_timing'])
+    sws.append(Sweep("dam_break_3d", impl, [Axis("impl.phase_timing", [True])], {}, threads,
+                     steps=steps, repeat=1, name="phases"))
     return sws
 
 
@@ -643,9 +646,13 @@ def scene_needs_section(sw_res: dict, sl_res: dict, out: Path) -> list[str]:
         base = None
         rows = []
         entries = []
+        phases = None
         for name, res in sw_res.items():
             for e in res.entries:
                 if e.record is None:
+                    continue
+                if "impl.phase_timing" in e.point.labels:
+                    phases = e
                     continue
                 off = [k.split(".")[-1] for k, v in e.point.labels.items() if v is False]
                 label = "all terms on" if not off else ", ".join(off) + " off"
@@ -676,6 +683,16 @@ def scene_needs_section(sw_res: dict, sl_res: dict, out: Path) -> list[str]:
                     "best (least disturbed) one is used.", "",
                     _md_table(["configuration", "ms/step (best)", "every sample, ms/step", "saving %",
                                "repeat", "steps"], rows), "",
+                    ]
+            ph = (phases.record.get("timings", {}).get("phases_s") or {}) if phases else {}
+            tot = sum(v for v in ph.values() if isinstance(v, (int, float)))
+            if tot > 0:
+                lines += [f"Where the time goes with every term on ({phases.point.impl}, "
+                          f"`options.extra['phase_timing']`: one kernel launch per phase, so the total is a "
+                          f"little above the fused run's): "
+                          + ", ".join(f"{k} {v / tot * 100:.0f}%" for k, v in ph.items()
+                                      if isinstance(v, (int, float))) + ".", ""]
+            lines += [
                     "Gravity is one addition in the viscosity kernel: switching it off saves no work "
                     "(it changes the flow, not the cost). Viscosity off skips the viscosity neighbour loop "
                     "(a = g); collision off skips the collision neighbour loop.", ""]

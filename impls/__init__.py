@@ -9,7 +9,9 @@ fails because a native module or a GPU is missing.
 
 from __future__ import annotations
 
+import contextlib
 import importlib
+import sys
 from dataclasses import dataclass, field
 from typing import Callable, Optional
 
@@ -105,7 +107,9 @@ def availability(name: str) -> tuple[bool, Optional[str], Optional[type]]:
     if name not in _AVAIL:
         spec = get(name)
         try:
-            cls = spec.load()
+            # a loader's chatter (Taichi prints its arch on stdout) goes to stderr
+            with contextlib.redirect_stdout(sys.stderr):
+                cls = spec.load()
             _AVAIL[name] = (True, None, cls)
         except Unavailable as exc:
             _AVAIL[name] = (False, str(exc), None)
@@ -113,4 +117,8 @@ def availability(name: str) -> tuple[bool, Optional[str], Optional[type]]:
             _AVAIL[name] = (False, f"not installed or not built ({exc})", None)
         except Exception as exc:  # any import-time failure marks it unavailable
             _AVAIL[name] = (False, f"{type(exc).__name__}: {exc}", None)
+    ok, reason, cls = _AVAIL[name]
+    if reason:
+        reason = " ".join(reason.split())       # one line, for tables and skips
+        _AVAIL[name] = (ok, reason, cls)
     return _AVAIL[name]
