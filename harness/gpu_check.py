@@ -151,6 +151,7 @@ AGREE_CONFIGS = [
     ("cuda", {"deterministic": False}),
     ("cuda", {"tpp": 1}),
     ("cuda", {"tpp": 16}),
+    ("cuda", {"tpp": 32}),
     ("cuda", {"cell_div": 2}),
     ("cuda", {"graph": False}),
     ("cuda", {"conditional": False}),
@@ -176,7 +177,7 @@ def stage_agree(quick: bool) -> None:
             res["dam_break_2d"][key] = {"skipped": why}
             continue
         try:
-            got, secs, info = snapshots(name, params, st0, [1, 100])
+            got, secs, info = snapshots(name, params, st0, [1, 100], extra=extra)
             r1, r100 = diff(ref[1], got[1]), diff(ref[100], got[100])
             passed = (r1["max_dpos_m"] < 1e-12 and r100["max_dpos_m"] < 1e-9
                       and r1["types_equal"] and r100["types_equal"])
@@ -207,7 +208,7 @@ def stage_agree(quick: bool) -> None:
     for name, extra in [("cuda-classic", {}), ("cuda", {}), ("cuda", {"cell_div": 2, "tpp": 2})]:
         key = name + (json.dumps(extra, sort_keys=True) if extra else "")
         try:
-            got, _, info = snapshots(name, params, st0, steps)
+            got, _, info = snapshots(name, params, st0, steps, extra=extra)
             r1, rn = diff(ref[steps[0]], got[steps[0]]), diff(ref[steps[1]], got[steps[1]])
             passed = (r1["max_dpos_m"] < 1e-12 and rn["max_dpos_m"] < 1e-9 and rn["types_equal"])
             res["dam_break_3d_l0_0.04"][key] = {"step1": r1, f"step{steps[1]}": rn, "pass": passed}
@@ -305,10 +306,10 @@ def stage_bench(quick: bool) -> None:
     case, scene, params, st0 = initial("dam_break_3d")
     steps = case.n_steps
     rows = res.setdefault("dam_break_3d", {"particles": scene.n, "steps": steps, "runs": {}})
-    cfgs = [("cuda", "f64", {}), ("cuda", "f64", {"tpp": 4}), ("cuda", "f64", {"tpp": 16}),
-            ("cuda", "f64", {"cell_div": 2, "tpp": 4}), ("cuda", "f64", {"cell_div": 2, "tpp": 8}),
-            ("cuda", "f64", {"conditional": False}), ("cuda", "f64", {"graph": False}),
-            ("cuda", "f32", {}), ("cuda", "f32", {"cell_div": 2, "tpp": 4}),
+    cfgs = [("cuda", "f64", {}), ("cuda", "f64", {"tpp": 8}), ("cuda", "f64", {"tpp": 32}),
+            ("cuda", "f64", {"cell_div": 2, "tpp": 16}), ("cuda", "f64", {"conditional": False}),
+            ("cuda", "f64", {"graph": False}), ("cuda", "f64", {"deterministic": False}),
+            ("cuda", "f32", {}), ("cuda", "f32", {"tpp": 32}),
             ("cuda-classic", "f64", {}), ("cuda-classic", "f32", {})]
     if "dam_break_3d" not in BENCH_CASES:
         cfgs = []
@@ -337,12 +338,13 @@ def stage_bench(quick: bool) -> None:
         case, scene, params, st0 = initial("marin_obstacle_3d", ov)
         rows = res.setdefault(label, {"particles": scene.n, "warmup_steps": warm, "steps": nst,
                                       "runs": {}})
-        cfgs = [("cuda", "f64", {"tpp": 1}), ("cuda", "f64", {"tpp": 2}), ("cuda", "f64", {"tpp": 4}),
+        cfgs = [("cuda", "f64", {}), ("cuda", "f64", {"tpp": 1, "cell_div": 1}),
+                ("cuda", "f64", {"tpp": 2, "cell_div": 1}), ("cuda", "f64", {"tpp": 4, "cell_div": 1}),
                 ("cuda", "f64", {"tpp": 1, "cell_div": 2}), ("cuda", "f64", {"tpp": 2, "cell_div": 2}),
-                ("cuda", "f32", {"tpp": 1}), ("cuda", "f32", {"tpp": 2, "cell_div": 2}),
+                ("cuda", "f32", {}), ("cuda", "f32", {"tpp": 1, "cell_div": 2}),
                 ("cuda-classic", "f64", {}), ("cuda-classic", "f32", {})]
         if quick:
-            cfgs = [cfgs[0], cfgs[1], cfgs[3], cfgs[5], cfgs[7]]
+            cfgs = [cfgs[0], cfgs[1], cfgs[4], cfgs[6], cfgs[8]]
         for name, prec, extra in cfgs:
             if left() < 30:
                 break

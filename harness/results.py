@@ -1,6 +1,7 @@
 """Result records: one JSON object per run, in JSON-lines files under
-results/records/, one file per machine (so records from different machines
-never conflict in git). Every write is atomic: the file is rewritten to a
+results/records/<machine>/<case>__<group>.jsonl: one folder per machine (so
+records from different machines never conflict in git), one file per case and
+bench / sweep group (so no file grows large). Every write is atomic: the file is rewritten to a
 temporary file, fsynced and renamed over the old one under a lock, so a run
 killed at any moment leaves the earlier records intact and readable.
 
@@ -28,8 +29,8 @@ def results_dir() -> Path:
     return Path.cwd() / "results"
 
 
-def records_file(machine_slug: str, root: Path | None = None) -> Path:
-    return (root or results_dir()) / "records" / f"{machine_slug}.jsonl"
+def records_file(machine_slug: str, root: Path | None = None, case_name: str = "misc") -> Path:
+    return (root or results_dir()) / "records" / machine_slug / f"{case_name}.jsonl"
 
 
 def append_record(record: dict, path: Path) -> None:
@@ -67,7 +68,8 @@ def append_record(record: dict, path: Path) -> None:
 def load_records(root: Path | None = None) -> list[dict]:
     root = root or results_dir()
     out = []
-    for path in sorted((root / "records").glob("*.jsonl")):
+    base = root / "records"
+    for path in sorted(base.rglob("*.jsonl")):
         with open(path) as f:
             for n, line in enumerate(f, 1):
                 line = line.strip()
@@ -77,7 +79,7 @@ def load_records(root: Path | None = None) -> list[dict]:
                     rec = json.loads(line)
                 except json.JSONDecodeError:
                     continue  # cannot happen with atomic writes; tolerated for hand edits
-                rec.setdefault("_source", f"{path.name}:{n}")
+                rec.setdefault("_source", f"{path.relative_to(base)}:{n}")
                 out.append(rec)
     return out
 

@@ -319,7 +319,8 @@ def run_case(case: Case, cfg: RunConfig) -> RunResult:
     record = _round(record)
     path = None
     if cfg.record:
-        p = records_file(minfo["machine_slug"], results_dir())
+        group = cfg.tags.get("bench") or cfg.tags.get("sweep") or "runs"
+        p = records_file(minfo["machine_slug"], results_dir(), f"{case.name}__{group}")
         append_record(record, p)
         path = str(p)
     return RunResult(record=record, state=final_state if cfg.keep_state else None,

@@ -624,8 +624,9 @@ def switch_sweeps(impl: str, threads: int, steps: int, repeat: int) -> list[Swee
                                             for t in ("viscosity", "collision", "gravity")],
                      {}, threads, steps=steps, repeat=repeat, name="switch_all_off"))
     # where the time goes, all terms on (implementations with options.extra['phase_timing'])
-    sws.append(Sweep("dam_break_3d", impl, [Axis("impl.phase_timing", [True])], {}, threads,
-                     steps=steps, repeat=1, name="phases"))
+    if impl.startswith("taichi") or impl == "numba":
+        sws.append(Sweep("dam_break_3d", impl, [Axis("impl.phase_timing", [True])], {}, threads,
+                         steps=steps, repeat=1, name="phases"))
     return sws
 
 
@@ -639,9 +640,10 @@ def _per_step(rec: dict) -> dict:
     return rec.get("timings", {}).get("per_step_s", {}) if rec else {}
 
 
-def scene_needs_section(sw_res: dict, sl_res: dict, out: Path) -> list[str]:
+def scene_needs_section(sw_res: dict, sl_res: dict, out: Path, tag: str = "",
+                        header: bool = True) -> list[str]:
     out.mkdir(parents=True, exist_ok=True)
-    lines = ["## Computing only what the scene needs", ""]
+    lines = ["## Computing only what the scene needs", ""] if header else []
     if sw_res:
         base = None
         rows = []
@@ -727,13 +729,13 @@ def scene_needs_section(sw_res: dict, sl_res: dict, out: Path) -> list[str]:
             ax.legend(fontsize=8)
             ax.set_title(f"2D slice against 3D, {recs[3].point.impl}", fontsize=9)
             fig.tight_layout()
-            fig.savefig(out / "tradeoff_slice_2d_3d.png", dpi=110)
+            fig.savefig(out / f"tradeoff_slice_2d_3d{tag}.png", dpi=110)
             plt.close(fig)
-            lines += ["### A 2D slice of a 3D case: dam_break_2d against dam_break_3d", "",
+            lines += [f"### A 2D slice of a 3D case: dam_break_2d against dam_break_3d ({recs[3].point.impl})", "",
                       f"Both to t = {r3['case']['steps_full'] * r3['case']['dt']:g} s, dt = {r3['case']['dt']} s, "
                       f"{recs[3].point.impl}, f64; fronts compared at the same output steps "
                       f"({n} outputs). L = {L} m, l0 = {l0} m.", "",
-                      "![2D vs 3D](tradeoff_slice_2d_3d.png)", "",
+                      f"![2D vs 3D](tradeoff_slice_2d_3d{tag}.png)", "",
                       _md_table(["quantity", "value"], [
                           ["max abs Z3D - Z2D before the far wall",
                            f"{np.abs(d[before]).max():.3f} (= {dx[before].max():.2f} l0)" if before.any() else "-"],
@@ -808,26 +810,35 @@ def cmd_tradeoff(args) -> int:
         fm = args.fast_math_impl if ok else None
         fm_reason = None if ok else reason
     run_parts = set(args.run.split(",")) if args.run else set()
-    groups = {
-        "tradeoff": tradeoff_sweeps(args.case, args.impl, args.threads, fm),
-        "switches": switch_sweeps(args.impl3d, args.threads3d, args.switch_steps, args.switch_repeat),
-        "slice": slice_sweeps(args.impl3d, args.threads3d, args.slice_end),
-    }
+    impls3d = [x for x in args.impl3d.split(",") if x]
+    groups = {"tradeoff": tradeoff_sweeps(args.case, args.impl, args.threads, fm)}
+    if args.compare_impls:
+        groups["tradeoff"].append(Sweep(args.case, args.impl,
+                                        [Axis("impl", [x for x in args.compare_impls.split(",") if x]),
+                                         Axis("run.precision", ["f64", "f32"])],
+                                        dict(TRADEOFF_BASE), args.threads, name="impl"))
+    for i3 in impls3d:
+        groups[f"switches:{i3}"] = switch_sweeps(i3, args.threads3d, args.switch_steps, args.switch_repeat)
+        groups[f"slice:{i3}"] = slice_sweeps(i3, args.threads3d, args.slice_end)
     results: dict = {}
     forced: set = set()
     for part, sws in groups.items():
         results[part] = {}
         for sw in sws:
-            if args.only and sw.name not in args.only.split(",") and part in run_parts:
+            kind = part.split(":")[0]
+            if args.only and sw.name not in args.only.split(",") and kind in run_parts:
                 dry = True
             else:
-                dry = part not in run_parts
+                dry = kind not in run_parts
             log(f"== {part}/{sw.name} ({sw.id}) on {sw.impl}" + (" [collect only]" if dry else ""))
             results[part][sw.name] = run_sweep(sw, log=log, threshold=args.threshold, dry_run=dry,
                                                force=args.force and not dry, forced=forced)
     out = Path(args.reports)
-    write_tradeoff_report(results["tradeoff"], out, args, fm, fm_reason,
-                          scene_needs_section(results["switches"], results["slice"], out))
+    extra: list = []
+    for n, i3 in enumerate(impls3d):
+        extra += scene_needs_section(results[f"switches:{i3}"], results[f"slice:{i3}"], out,
+                                     tag="" if n == 0 else f"_{i3}", header=n == 0)
+    write_tradeoff_report(results["tradeoff"], out, args, fm, fm_reason, extra)
     print(f"wrote {out / 'tradeoff.md'}")
     return 0
 
@@ -1397,8 +1408,12 @@ def add_parser(sub) -> None:
     p.add_argument("--only", default=None, help="comma-separated sweep names to run within --run")
     p.add_argument("--force", action="store_true",
                    help="run the points of the parts in --run again (another timing sample each)")
-    p.add_argument("--impl3d", default="taichi-cpu-tuned",
-                   help="implementation for the dam_break_3d switch timings and the 2D/3D slice")
+    p.add_argument("--impl3d", default="cpp,taichi-cpu-tuned",
+                   help="implementations (comma-separated) for the dam_break_3d switch timings and "
+                        "the 2D/3D slice")
+    p.add_argument("--compare-impls", default="cpp,numba,taichi-cpu,taichi-cpu-tuned",
+                   help="an extra tradeoff sweep over implementations x precision at the base point "
+                        "('' for none)")
     p.add_argument("--threads3d", type=int, default=1)
     p.add_argument("--switch-steps", type=int, default=300)
     p.add_argument("--switch-repeat", type=int, default=3)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import importlib
+import io
 import sys
 from dataclasses import dataclass, field
 from typing import Callable, Optional
@@ -107,9 +108,15 @@ def availability(name: str) -> tuple[bool, Optional[str], Optional[type]]:
     if name not in _AVAIL:
         spec = get(name)
         try:
-            # a loader's chatter (Taichi prints its arch on stdout) goes to stderr
-            with contextlib.redirect_stdout(sys.stderr):
-                cls = spec.load()
+            # a loader's chatter (Taichi prints its arch on stdout) goes to stderr;
+            # a private buffer, since a module may keep the stream it saw at import
+            chatter = io.StringIO()
+            try:
+                with contextlib.redirect_stdout(chatter):
+                    cls = spec.load()
+            finally:
+                if chatter.getvalue():
+                    sys.stderr.write(chatter.getvalue())
             _AVAIL[name] = (True, None, cls)
         except Unavailable as exc:
             _AVAIL[name] = (False, str(exc), None)

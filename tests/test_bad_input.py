@@ -26,7 +26,7 @@ BAD = [
 
 def _records(tmp_path):
     d = Path(os.environ["EMPS_RESULTS_DIR"]) / "records"
-    return list(d.glob("*.jsonl")) if d.exists() else []
+    return list(d.rglob("*.jsonl")) if d.exists() else []
 
 
 @pytest.mark.parametrize("args,needle", BAD)

@@ -37,7 +37,7 @@ def _bench_cmd(*args):
 
 def _count(res_dir: Path) -> int:
     p = res_dir / "records"
-    return sum(1 for f in p.glob("*.jsonl") for line in f.read_text().splitlines() if line.strip()) \
+    return sum(1 for f in p.rglob("*.jsonl") for line in f.read_text().splitlines() if line.strip()) \
         if p.is_dir() else 0
 
 
@@ -65,7 +65,7 @@ def report_dir(tmp_path_factory):
         st.pop("_source", None)
         st["id"] = "stale0000000"
         st["case"]["hash"] = "0" * 16
-        append_record(st, next((res / "records").glob("*.jsonl")))
+        append_record(st, next((res / "records").rglob("*.jsonl")))
         assert main(["report", "--results", str(res), "--out", str(out)]) == 0
     finally:
         if old is None:

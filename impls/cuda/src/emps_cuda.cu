@@ -138,18 +138,33 @@ __device__ __forceinline__ void tuned_walk(const DP<T>& P, const int* __restrict
                                            T zi, int lane, F& f) {
   const int cx = cell_axis(P, xi, 0), cy = cell_axis(P, yi, 1), cz = cell_axis(P, zi, 2);
   const int R = P.reach[0], Ry = P.reach[1], Rz = P.reach[2];
-  for (int jz = cz - Rz; jz <= cz + Rz; ++jz) {
-    for (int jy = cy - Ry; jy <= cy + Ry; ++jy) {
-      const int c0 = (jz * P.nb[1] + jy) * P.nb[0] + cx - R;
-      const int s = __ldg(cs + c0), e = __ldg(cs + c0 + 2 * R + 1);
-      for (int j = s + lane; j < e; j += TPP) {
-        const V4<T> pj = pos[j];
-        if (j == i || is_ghost(pj.w)) continue;
-        const T dx = pj.x - xi, dy = pj.y - yi, dz = pj.z - zi;
-        const T r2 = dx * dx + dy * dy + dz * dz;
-        if (r2 < P.re2) f(j, pj, dx, dy, dz, r2);
-      }
+  const int ny = 2 * Ry + 1, nrows = ny * (2 * Rz + 1);
+  auto visit = [&](int j, const V4<T>& pj) {
+    if (j == i || is_ghost(pj.w)) return;
+    const T dx = pj.x - xi, dy = pj.y - yi, dz = pj.z - zi;
+    const T r2 = dx * dx + dy * dy + dz * dz;
+    if (r2 < P.re2) f(j, pj, dx, dy, dz, r2);
+  };
+  auto row0 = [&](int k) {
+    const int jy = cy - Ry + k % ny, jz = cz - Rz + k / ny;
+    return (jz * P.nb[1] + jy) * P.nb[0] + cx - R;
+  };
+  int c0 = row0(0);
+  int s = cs[c0], e = cs[c0 + 2 * R + 1];
+  for (int k = 0; k < nrows; ++k) {
+    int sn = 0, en = 0;
+    if (k + 1 < nrows) {           // the next row's range, loaded ahead
+      const int c1 = row0(k + 1);
+      sn = cs[c1]; en = cs[c1 + 2 * R + 1];
     }
+    int j = s + lane;
+    for (; j + TPP < e; j += 2 * TPP) {
+      const V4<T> pa = pos[j], pb = pos[j + TPP];
+      visit(j, pa);
+      visit(j + TPP, pb);
+    }
+    if (j < e) visit(j, pos[j]);
+    s = sn; e = en;
   }
 }
 
@@ -629,18 +644,19 @@ template <class T> class ClassicEngine : public Engine {
     nxt_ = mem_.alloc<int>(n); bfst_ = mem_.alloc<int>(P_.ncell); flags_ = mem_.alloc<int>(3);
     std::vector<T> h(n3);
     for (size_t k = 0; k < n3; ++k) h[k] = T(pos[k]);
-    CK(cudaMemcpy(pos_, h.data(), n3 * sizeof(T), cudaMemcpyHostToDevice));
+    CK(cudaMemcpyAsync(pos_, h.data(), n3 * sizeof(T), cudaMemcpyHostToDevice, s_));
+    CK(cudaStreamSynchronize(s_));  // h is reused below
     for (size_t k = 0; k < n3; ++k) h[k] = T(vel[k]);
-    CK(cudaMemcpy(vel_, h.data(), n3 * sizeof(T), cudaMemcpyHostToDevice));
+    CK(cudaMemcpyAsync(vel_, h.data(), n3 * sizeof(T), cudaMemcpyHostToDevice, s_));
     std::vector<T> hp(n);
     for (int k = 0; k < n; ++k) hp[k] = T(prs[k]);
-    CK(cudaMemcpy(prs_, hp.data(), n * sizeof(T), cudaMemcpyHostToDevice));
-    CK(cudaMemcpy(typ_, types, n, cudaMemcpyHostToDevice));
-    CK(cudaMemset(acc_, 0, n3 * sizeof(T)));
-    CK(cudaMemset(vel2_, 0, n3 * sizeof(T)));
+    CK(cudaMemcpyAsync(prs_, hp.data(), n * sizeof(T), cudaMemcpyHostToDevice, s_));
+    CK(cudaMemcpyAsync(typ_, types, n, cudaMemcpyHostToDevice, s_));
+    CK(cudaMemsetAsync(acc_, 0, n3 * sizeof(T), s_));
+    CK(cudaMemsetAsync(vel2_, 0, n3 * sizeof(T), s_));
     const int init[3] = {0, 1, 0};  // flag, active (build now), rebuild count
-    CK(cudaMemcpy(flags_, init, sizeof init, cudaMemcpyHostToDevice));
-    rebuild();
+    CK(cudaMemcpyAsync(flags_, init, sizeof init, cudaMemcpyHostToDevice, s_));
+    rebuild();  // same stream as the uploads
     CK(cudaStreamSynchronize(s_));
   }
   void prepare() override { CK(cudaStreamSynchronize(s_)); }
@@ -667,19 +683,22 @@ template <class T> class ClassicEngine : public Engine {
     CK(cudaStreamSynchronize(s_));
     const size_t n3 = 3 * (size_t)n_;
     std::vector<T> h(n3);
-    CK(cudaMemcpy(h.data(), pos_, n3 * sizeof(T), cudaMemcpyDeviceToHost));
+    CK(cudaMemcpyAsync(h.data(), pos_, n3 * sizeof(T), cudaMemcpyDeviceToHost, s_));
+    CK(cudaStreamSynchronize(s_));
     for (size_t k = 0; k < n3; ++k) pos[k] = double(h[k]);
-    CK(cudaMemcpy(h.data(), vel_, n3 * sizeof(T), cudaMemcpyDeviceToHost));
+    CK(cudaMemcpyAsync(h.data(), vel_, n3 * sizeof(T), cudaMemcpyDeviceToHost, s_));
+    CK(cudaStreamSynchronize(s_));
     for (size_t k = 0; k < n3; ++k) vel[k] = double(h[k]);
     std::vector<T> hp(n_);
-    CK(cudaMemcpy(hp.data(), prs_, n_ * sizeof(T), cudaMemcpyDeviceToHost));
+    CK(cudaMemcpyAsync(hp.data(), prs_, n_ * sizeof(T), cudaMemcpyDeviceToHost, s_));
+    CK(cudaMemcpyAsync(types, typ_, n_, cudaMemcpyDeviceToHost, s_));
+    CK(cudaStreamSynchronize(s_));
     for (int k = 0; k < n_; ++k) prs[k] = double(hp[k]);
-    CK(cudaMemcpy(types, typ_, n_, cudaMemcpyDeviceToHost));
   }
   int size() const override { return n_; }
   std::map<std::string, std::string> info() override {
     int fl[3] = {0, 0, 0};
-    if (flags_) { CK(cudaStreamSynchronize(s_)); CK(cudaMemcpy(fl, flags_, sizeof fl, cudaMemcpyDeviceToHost)); }
+    if (flags_) { CK(cudaStreamSynchronize(s_)); CK(cudaMemcpyAsync(fl, flags_, sizeof fl, cudaMemcpyDeviceToHost, s_)); CK(cudaStreamSynchronize(s_)); }
     std::map<std::string, std::string> m;
     m["variant"] = "cuda-classic";
     m["precision"] = std::is_same<T, double>::value ? "f64" : "f32";
@@ -723,16 +742,15 @@ template <class T> class ClassicEngine : public Engine {
     case 4: { constexpr int TP = 4; __VA_ARGS__; } break;            \
     case 8: { constexpr int TP = 8; __VA_ARGS__; } break;            \
     case 16: { constexpr int TP = 16; __VA_ARGS__; } break;          \
-    default: throw std::invalid_argument("emps_cuda: tpp must be 1, 2, 4, 8 or 16"); \
+    case 32: { constexpr int TP = 32; __VA_ARGS__; } break;          \
+    default: throw std::invalid_argument("emps_cuda: tpp must be 1, 2, 4, 8, 16 or 32"); \
   }
 
 template <class T> class TunedEngine : public Engine {
  public:
   TunedEngine(const SimParams& sp, const SimOptions& op) : sp_(sp), op_(op) {
     CK(cudaSetDevice(op.device));
-    div_ = op.cell_div > 0 ? op.cell_div : 1;
-    if (div_ < 1 || div_ > 3) throw std::invalid_argument("emps_cuda: cell_div must be 1, 2 or 3");
-    P_ = make_dp<T>(sp, sp.re * (1.0 + op.pad) / div_, div_);
+    set_div(op.cell_div > 0 ? op.cell_div : 1);
     CK(cudaStreamCreateWithFlags(&s_, cudaStreamNonBlocking));
     CK(cudaStreamCreateWithFlags(&s2_, cudaStreamNonBlocking));
   }
@@ -749,6 +767,7 @@ template <class T> class TunedEngine : public Engine {
     mem_.release();
     n_ = n;
     tpp_ = op_.tpp > 0 ? op_.tpp : auto_tpp(n);
+    if (op_.cell_div == 0) set_div(n >= 500000 ? 2 : 1);  // measured: 2 pays at 1M particles
     Pa_ = mem_.alloc<V4<T>>(n); Pb_ = mem_.alloc<V4<T>>(n); Va_ = mem_.alloc<V4<T>>(n); Vb_ = mem_.alloc<V4<T>>(n);
     Pbuild_ = mem_.alloc<V4<T>>(n); tP_ = mem_.alloc<V4<T>>(n); tV_ = mem_.alloc<V4<T>>(n);
     prs_ = mem_.alloc<T>(n); tp_ = mem_.alloc<T>(n);
@@ -764,14 +783,14 @@ template <class T> class TunedEngine : public Engine {
       hpr[i] = T(prs[i]);
       ho[i] = i;
     }
-    CK(cudaMemcpy(Pa_, hp.data(), n * sizeof(V4<T>), cudaMemcpyHostToDevice));
-    CK(cudaMemcpy(Va_, hv.data(), n * sizeof(V4<T>), cudaMemcpyHostToDevice));
-    CK(cudaMemcpy(prs_, hpr.data(), n * sizeof(T), cudaMemcpyHostToDevice));
-    CK(cudaMemcpy(orig_, ho.data(), n * sizeof(int), cudaMemcpyHostToDevice));
-    CK(cudaMemset(Pb_, 0, n * sizeof(V4<T>)));
-    CK(cudaMemset(Vb_, 0, n * sizeof(V4<T>)));
-    CK(cudaMemset(cnt_, 0, (P_.ncell + 1) * sizeof(int)));
-    CK(cudaMemset(flags_, 0, 3 * sizeof(int)));
+    CK(cudaMemcpyAsync(Pa_, hp.data(), n * sizeof(V4<T>), cudaMemcpyHostToDevice, s_));
+    CK(cudaMemcpyAsync(Va_, hv.data(), n * sizeof(V4<T>), cudaMemcpyHostToDevice, s_));
+    CK(cudaMemcpyAsync(prs_, hpr.data(), n * sizeof(T), cudaMemcpyHostToDevice, s_));
+    CK(cudaMemcpyAsync(orig_, ho.data(), n * sizeof(int), cudaMemcpyHostToDevice, s_));
+    CK(cudaMemsetAsync(Pb_, 0, n * sizeof(V4<T>), s_));
+    CK(cudaMemsetAsync(Vb_, 0, n * sizeof(V4<T>), s_));
+    CK(cudaMemsetAsync(cnt_, 0, (P_.ncell + 1) * sizeof(int), s_));
+    CK(cudaMemsetAsync(flags_, 0, 3 * sizeof(int), s_));
     enqueue_rebuild(s_, Pa_, Va_, nullptr);  // initial sort
     CK(cudaStreamSynchronize(s_));
   }
@@ -798,10 +817,11 @@ template <class T> class TunedEngine : public Engine {
     std::vector<V4<T>> hp(n_), hv(n_);
     std::vector<T> hpr(n_);
     std::vector<int> ho(n_);
-    CK(cudaMemcpy(hp.data(), Pa_, n_ * sizeof(V4<T>), cudaMemcpyDeviceToHost));
-    CK(cudaMemcpy(hv.data(), Va_, n_ * sizeof(V4<T>), cudaMemcpyDeviceToHost));
-    CK(cudaMemcpy(hpr.data(), prs_, n_ * sizeof(T), cudaMemcpyDeviceToHost));
-    CK(cudaMemcpy(ho.data(), orig_, n_ * sizeof(int), cudaMemcpyDeviceToHost));
+    CK(cudaMemcpyAsync(hp.data(), Pa_, n_ * sizeof(V4<T>), cudaMemcpyDeviceToHost, s_));
+    CK(cudaMemcpyAsync(hv.data(), Va_, n_ * sizeof(V4<T>), cudaMemcpyDeviceToHost, s_));
+    CK(cudaMemcpyAsync(hpr.data(), prs_, n_ * sizeof(T), cudaMemcpyDeviceToHost, s_));
+    CK(cudaMemcpyAsync(ho.data(), orig_, n_ * sizeof(int), cudaMemcpyDeviceToHost, s_));
+    CK(cudaStreamSynchronize(s_));
     std::vector<char> seen(n_, 0);
     for (int s = 0; s < n_; ++s) {
       const int i = ho[s];
@@ -817,7 +837,7 @@ template <class T> class TunedEngine : public Engine {
   int size() const override { return n_; }
   std::map<std::string, std::string> info() override {
     int fl[3] = {0, 0, 0};
-    if (flags_) { CK(cudaStreamSynchronize(s_)); CK(cudaMemcpy(fl, flags_, sizeof fl, cudaMemcpyDeviceToHost)); }
+    if (flags_) { CK(cudaStreamSynchronize(s_)); CK(cudaMemcpyAsync(fl, flags_, sizeof fl, cudaMemcpyDeviceToHost, s_)); CK(cudaStreamSynchronize(s_)); }
     std::map<std::string, std::string> m;
     m["variant"] = "cuda";
     m["precision"] = std::is_same<T, double>::value ? "f64" : "f32";
@@ -839,12 +859,18 @@ template <class T> class TunedEngine : public Engine {
 
  private:
   static int auto_tpp(int n) {
-    // fill the GPU: about 150k threads in flight for small cases
+    // small cases are latency-bound: spread each particle over more threads until about
+    // 250k threads are in flight (measured on an H200: dam_break_3d best at 16, MARIN 0.02
+    // at 2, MARIN 0.01 at 1)
     int t = 1;
-    while (t < 8 && (long)n * t < 150000) t *= 2;
+    while (t < 32 && (long)n * t < 250000) t *= 2;
     return t;
   }
   int grid(long work) const { return nblocks(work, op_.block); }
+  void set_div(int d) {
+    div_ = d;
+    P_ = make_dp<T>(sp_, sp_.re * (1.0 + op_.pad) / div_, div_);
+  }
 
   void enqueue_rebuild(cudaStream_t st, V4<T>* Pc, V4<T>* Vc, const int* act) {
     const int B = op_.block;
@@ -975,8 +1001,9 @@ template <class T> class TunedEngine : public Engine {
 std::unique_ptr<Engine> make_engine(const SimParams& p, const SimOptions& o) {
   if (o.block < 32 || o.block > 1024 || o.block % 32)
     throw std::invalid_argument("emps_cuda: block must be a multiple of 32 in [32, 1024]");
-  if (!(o.tpp == 0 || o.tpp == 1 || o.tpp == 2 || o.tpp == 4 || o.tpp == 8 || o.tpp == 16))
-    throw std::invalid_argument("emps_cuda: tpp must be 0 (automatic), 1, 2, 4, 8 or 16");
+  if (!(o.tpp == 0 || o.tpp == 1 || o.tpp == 2 || o.tpp == 4 || o.tpp == 8 || o.tpp == 16 ||
+        o.tpp == 32))
+    throw std::invalid_argument("emps_cuda: tpp must be 0 (automatic), 1, 2, 4, 8, 16 or 32");
   if (o.cell_div < 0 || o.cell_div > 3)
     throw std::invalid_argument("emps_cuda: cell_div must be 0 (automatic), 1, 2 or 3");
   if (o.chunk < 1) throw std::invalid_argument("emps_cuda: chunk must be >= 1");
