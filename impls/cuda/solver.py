@@ -8,9 +8,11 @@ step loop replayed as a CUDA graph. Both keep the harness's particle order in st
 
 Options (options.extra) for `cuda`: deterministic (default True: the order inside each
 cell is by original index, so results never depend on atomic ordering; False keeps the
-atomic order of the counting sort), tpp (threads per particle, 1/2/4/8/16; default by
-size), cell_div (1 or 2 cells per 1.1 re; default 1), pad (0.1), chunk (steps per graph,
-16), graph (True), conditional (True: rebuilds in conditional graph nodes), block (128).
+atomic order of the counting sort), tpp (threads per particle, 1/2/4/8/16/32; default:
+doubled until about 250k threads, so 16 for dam_break_3d, 2 for MARIN 0.02, 1 at 1M),
+cell_div (1 or 2 cells per 1.1 re; default 2 from 500k particles, else 1), pad (0.1),
+chunk (steps per graph, 16), graph (True), conditional (True: rebuilds in conditional
+graph nodes, falling back to flag-gated kernels if the driver refuses), block (128).
 `cuda-classic` takes pad and block.
 
 Deviations from the spec: none in the arithmetic; neighbour sums are taken in a different
