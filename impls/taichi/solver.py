@@ -167,10 +167,16 @@ class _Kernels:
             fb.dense(ti.i, size).place(f)
             return f
 
+        # 8-byte fields first, then the 4-byte ones: the SNode tree may pack its
+        # fields one after another, and 8-byte fields after an odd count of 4-byte
+        # entries would be misaligned (CUDA_ERROR_MISALIGNED_ADDRESS on the first GPU
+        # run; x86 tolerates misaligned loads)
         self.pos, self.vel, self.acc, self.vel2 = vec(), vec(), vec(), vec()
+        if tuned:
+            self.spos = vec()
         self.prs = scal(fp, n)
-        self.typ = scal(ti.i32, n)
         self.cf = scal(fp, N_CF)
+        self.typ = scal(ti.i32, n)
         self.ci = scal(ti.i32, N_CI)
         if tuned:
             self.cnt = scal(ti.i32, nb)
@@ -180,7 +186,6 @@ class _Kernels:
             self.cell = scal(ti.i32, n)
             self.slot = scal(ti.i32, n)
             self.sidx = scal(ti.i32, n)
-            self.spos = vec()
         else:
             self.bfst = scal(ti.i32, nb)
             self.blst = scal(ti.i32, nb)
