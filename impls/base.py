@@ -107,3 +107,28 @@ class Solver:
 
     def close(self) -> None:
         pass
+
+
+class BucketGrid:
+    """The scheme's parameters as 3-component vectors (2D runs as 3D with y = 0)
+    and the bucket grid of the paper's Algorithm 2: width re, one spare bucket on
+    each side, a single bucket layer in y for 2D."""
+
+    def __init__(self, p: Params):
+        if p.dim == 3:
+            self.g = tuple(p.g)
+            self.dmin, self.dmax = tuple(p.domain_min), tuple(p.domain_max)
+        else:
+            self.g = (p.g[0], 0.0, p.g[1])
+            self.dmin = (p.domain_min[0], 0.0, p.domain_min[1])
+            self.dmax = (p.domain_max[0], 0.0, p.domain_max[1])
+        self.db = p.re
+        self.nbx = int((self.dmax[0] - self.dmin[0]) / self.db) + 3
+        self.nby = 1 if p.dim == 2 else int((self.dmax[1] - self.dmin[1]) / self.db) + 3
+        self.nbz = int((self.dmax[2] - self.dmin[2]) / self.db) + 3
+        self.nb = self.nbx * self.nby * self.nbz
+
+    def adopt(self, obj) -> None:
+        """Copy g, dmin, dmax, db, nbx, nby, nbz, nb onto obj."""
+        for k in ("g", "dmin", "dmax", "db", "nbx", "nby", "nbz", "nb"):
+            setattr(obj, k, getattr(self, k))

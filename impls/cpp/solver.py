@@ -8,7 +8,8 @@ Options: `options.threads` (openmp only), `options.precision` f64 | f32, and in
 `options.extra`: schedule ("static", "dynamic,64", "guided", ...: the OpenMP loop
 schedule), eager_final_pressure (bool: compute step 8 every step, not only at the last
 step of each advance call), list_cap (initial neighbour-list slots per particle),
-cells_per_re (cells per influence radius, 1 .. 4). Other keys are refused.
+cells_per_re (cells per influence radius, 1 .. 4), phase_timing (accepted and
+ignored: the phases are always timed, at negligible cost). Other keys are refused.
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ def params_dict(p: Params) -> dict:
 
 class CppSolver(Solver):
     variant = "cpp"
-    OPTION_KEYS = ("schedule", "eager_final_pressure", "list_cap", "cells_per_re")
+    OPTION_KEYS = ("schedule", "eager_final_pressure", "list_cap", "cells_per_re", "phase_timing")
 
     def __init__(self, params: Params, options: Options):
         super().__init__(params, options)

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from impls.base import BucketGrid
+
 # float parameter slots (cf) and integer slots (ci)
 (F_RE, F_RE2, F_RLIM2, F_A1, F_A2, F_A3, F_N0, F_DT, F_DT2, F_E1, F_RHOF, F_RHOW,
  F_GX, F_GY, F_GZ, F_MINX, F_MINY, F_MINZ, F_MAXX, F_MAXY, F_MAXZ, F_DB,
@@ -15,20 +17,7 @@ N_CF, N_CI = 24, 8
 FLUID, WALL, GHOST = 0, 1, -1
 
 
-class Geometry:
-    def __init__(self, p):
-        if p.dim == 3:
-            self.g = tuple(p.g)
-            self.dmin, self.dmax = tuple(p.domain_min), tuple(p.domain_max)
-        else:
-            self.g = (p.g[0], 0.0, p.g[1])
-            self.dmin = (p.domain_min[0], 0.0, p.domain_min[1])
-            self.dmax = (p.domain_max[0], 0.0, p.domain_max[1])
-        self.db = p.re
-        self.nbx = int((self.dmax[0] - self.dmin[0]) / self.db) + 3
-        self.nby = 1 if p.dim == 2 else int((self.dmax[1] - self.dmin[1]) / self.db) + 3
-        self.nbz = int((self.dmax[2] - self.dmin[2]) / self.db) + 3
-        self.nb = self.nbx * self.nby * self.nbz
+Geometry = BucketGrid   # 3-component parameters and the bucket grid (impls/base.py)
 
 
 def param_vectors(p, geo: Geometry, n: int, fp):

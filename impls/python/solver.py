@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from impls.base import FLUID, GHOST, WALL, Options, Params, Solver, State
+from impls.base import FLUID, GHOST, WALL, BucketGrid, Options, Params, Solver, State
 
 
 class PythonSolver(Solver):
@@ -33,21 +33,9 @@ class PythonSolver(Solver):
         self.re2 = p.re * p.re
         self.rlim2 = p.rlim * p.rlim
         self.dt = p.dt
-        # 3-component parameters (2D: y is padded with zeros)
-        if p.dim == 3:
-            self.g = tuple(p.g)
-            self.dmin = tuple(p.domain_min)
-            self.dmax = tuple(p.domain_max)
-        else:
-            self.g = (p.g[0], 0.0, p.g[1])
-            self.dmin = (p.domain_min[0], 0.0, p.domain_min[1])
-            self.dmax = (p.domain_max[0], 0.0, p.domain_max[1])
-        # buckets: width re, one spare bucket on each side
-        self.db = p.re
-        self.nbx = int((self.dmax[0] - self.dmin[0]) / self.db) + 3
-        self.nby = 1 if p.dim == 2 else int((self.dmax[1] - self.dmin[1]) / self.db) + 3
-        self.nbz = int((self.dmax[2] - self.dmin[2]) / self.db) + 3
-        self.nb = self.nbx * self.nby * self.nbz
+        # 3-component parameters (2D: y = 0) and buckets of width re, one spare
+        # bucket on each side
+        BucketGrid(p).adopt(self)
         self.ghost_time = 0.0
         self._buckets_fresh = False
 

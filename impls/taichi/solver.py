@@ -45,7 +45,7 @@ import weakref
 import numpy as np
 import taichi as ti
 
-from impls.base import FLUID, GHOST, WALL, Options, Params, Solver, State, Unavailable
+from impls.base import FLUID, GHOST, WALL, BucketGrid, Options, Params, Solver, State, Unavailable
 
 # float parameter slots (field cf) and integer slots (field ci)
 (F_RE, F_RE2, F_RLIM2, F_A1, F_A2, F_A3, F_N0, F_DT, F_DT2, F_E1, F_RHOF, F_RHOW,
@@ -540,18 +540,7 @@ class _TaichiSolver(Solver):
         self.phase_timing = bool(opt.extra.get("phase_timing", False))
         self.threads = max(1, int(opt.threads or 1))
         p = params
-        if p.dim == 3:
-            self.g = tuple(p.g)
-            self.dmin, self.dmax = tuple(p.domain_min), tuple(p.domain_max)
-        else:
-            self.g = (p.g[0], 0.0, p.g[1])
-            self.dmin = (p.domain_min[0], 0.0, p.domain_min[1])
-            self.dmax = (p.domain_max[0], 0.0, p.domain_max[1])
-        self.db = p.re
-        self.nbx = int((self.dmax[0] - self.dmin[0]) / self.db) + 3
-        self.nby = 1 if p.dim == 2 else int((self.dmax[1] - self.dmin[1]) / self.db) + 3
-        self.nbz = int((self.dmax[2] - self.dmin[2]) / self.db) + 3
-        self.nb = self.nbx * self.nby * self.nbz
+        BucketGrid(p).adopt(self)
         self.n = 0
         self._k = None
         self._gen = -1
