@@ -118,7 +118,9 @@ def row(rec: dict) -> dict:
         run_lo, run_hi = ps.get("p25", med) * full, ps.get("p75", med) * full
     else:
         run_s = run_lo = run_hi = None
-    ptot = sum(v for v in phases.values() if isinstance(v, (int, float)))
+    # an implementation may report its own "total" beside the parts: never count it twice
+    ptot = phases.get("total") if isinstance(phases.get("total"), (int, float)) else \
+        sum(v for k, v in phases.items() if isinstance(v, (int, float)) and k != "total")
     nb = phases.get("neighbour_build")
     return {
         "record_id": rec.get("id"),

@@ -186,3 +186,16 @@ def test_snapshots_and_render(tmp_path, monkeypatch):
     files = render(d, gif=True)
     assert len(files) == 4 and files[-1].suffix == ".gif"
     assert json.loads((d / "meta.json").read_text())["snapshots"] == 3
+
+
+def test_neighbour_share_counts_an_impls_own_total_once():
+    """Amdahl P from phases = 1 - neighbour-build share; a reported "total" is the denominator,
+    never added to the parts (that halved the serial share in an earlier report)."""
+    from harness.tables import row
+    base = {"impl": {"name": "openmp", "threads": 1}, "timings": {}}
+    parts = {"neighbour_build": 1.0, "pressure": 5.0, "viscosity": 4.0}
+    rec = copy.deepcopy(base)
+    rec["timings"]["phases_s"] = dict(parts, total=10.0)
+    assert row(rec)["neighbour_share"] == pytest.approx(0.1)
+    rec["timings"]["phases_s"] = dict(parts)
+    assert row(rec)["neighbour_share"] == pytest.approx(0.1)
