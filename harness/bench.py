@@ -342,7 +342,8 @@ def _estimate_step_s(job: Job, case, precision: str, records: list[dict], mid: s
     return ps.get("median", 0.0), f"pilot of {PILOT_STEPS} steps"
 
 
-def run_bench(ctx: Ctx, dry_run: bool = False, out=sys.stdout) -> dict:
+def run_bench(ctx: Ctx, dry_run: bool = False, out=None) -> dict:
+    out = out or sys.stdout    # looked up per call: a default bound at import outlives its stream
     from .runner import RunConfig, run_case
     jobs = make_plan(ctx)
     mid = machine.machine_info()["machine_id"]
@@ -431,7 +432,8 @@ def run_bench(ctx: Ctx, dry_run: bool = False, out=sys.stdout) -> dict:
     return {"jobs": jobs, "ran": ran, "done": done, "failed": failed, "planned": planned}
 
 
-def print_comparison(ctx: Ctx, recs: list[dict], out=sys.stdout) -> None:
+def print_comparison(ctx: Ctx, recs: list[dict], out=None) -> None:
+    out = out or sys.stdout
     """The side-by-side table of the bench's case on this machine."""
     if not recs:
         return
