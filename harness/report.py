@@ -48,8 +48,14 @@ def _plt():
 
 def _short(machine: str) -> str:
     s = machine.replace("(R)", "").replace("(TM)", "").replace("CPU ", "").replace("Processor", "")
-    s = s.replace("NVIDIA ", "").replace("  ", " ").strip()
+    s = s.replace("NVIDIA ", "").replace("  ", " ").replace(" ,", ",").strip()
     return s if len(s) <= 40 else s[:39] + "…"
+
+
+def _mtitle(m: dict) -> str:
+    """Short CPU name plus core count (one model string can name different hosts)."""
+    n = m.get("logical_cores")
+    return _short(m.get("cpu_model", "?")) + (f", {n} cores" if n else "")
 
 
 def load_availability(root: Path) -> dict:
@@ -153,7 +159,7 @@ class Report:
                 rows.append(x)
                 ext = DAGGER if r["extrapolated"] else ""
                 md_rows.append([
-                    _short(r["machine"]), r["impl"], int(r["threads"]), r["precision"],
+                    _short(r["machine_title"]), r["impl"], int(r["threads"]), r["precision"],
                     f"{tables.fsec(r['run_s'])}{ext} ({tables.fsec(r['run_s_lo'])}–"
                     f"{tables.fsec(r['run_s_hi'])})",
                     f"{tables.fnum(r['ms_per_step'], '{:.2f}')} ({tables.fnum(r['ms_p25'], '{:.2f}')}–"
@@ -165,7 +171,7 @@ class Report:
                     f"{lab}: {ps:,.2f} s" if ps else "-",
                     tables.fnum(x["paper_speedup_vs_cpp"], "{:.3g}"),
                     f"`{r['record_id']}`"])
-            mname = _short(self.machines[mid].get("cpu_model", "?"))
+            mname = _mtitle(self.machines[mid])
             for name, reason in self._not_run(mid, present):
                 rows.append({"machine": self.machines[mid].get("cpu_model"), "machine_id": mid,
                              "implementation": name, "status": "not run", "reason": reason})
@@ -229,7 +235,7 @@ class Report:
             sub = d[d["machine_id"] == mid] if not d.empty else d
             if sub.empty:
                 continue
-            b = tables.best(sub, ["impl", "threads", "precision", "spacing"])
+            b = tables.best(sub, ["impl", "threads", "precision", "spacing"], timing_group="table2")
             b = b[b["precision"] == "f64"]
             for sp in sorted(set(b["spacing"]), reverse=True):
                 s = b[b["spacing"] == sp]
@@ -275,7 +281,7 @@ class Report:
                     th = f" {int(R['threads'])}T" if what == "par" else ""
                     return f"{tables.fsec(R['run_s'])}{ext} ({R['impl']}{th}, `{R['record_id']}`)"
                 md_rows.append([
-                    _short(self.machines[mid].get("cpu_model", "?")), sp,
+                    _mtitle(self.machines[mid]), sp,
                     f"{x['particles']:,}", f"{paper['particles']:,}" if paper else "-",
                     cell(S, "ser"), cell(P, "par"), tables.fnum(x["parallel_x"], "{:.2f}"),
                     cell(G, "gpu") + (f" on {G['gpu']}" if G is not None else ""),
@@ -338,7 +344,8 @@ class Report:
         from .validate import front_error
         zmax = rec.get("observables", {}).get("front_Zmax", float("inf"))
         e = front_error(rec["series"], zmax)
-        return {"record_id": rec["id"], "machine": r["machine"], "case": rec["case"]["name"],
+        return {"record_id": rec["id"], "machine": r["machine"], "machine_title": r["machine_title"],
+                "case": rec["case"]["name"],
                 "spacing": rec["case"]["spacing"], "impl": r["impl"], "threads": r["threads"],
                 "t_end_s": rec["steps"] * rec["case"]["dt"], "n_points": e["n_points"],
                 "rms_Z": e["rms"], "max_Z": e["max"], "mean_Z": e.get("mean")}
@@ -451,7 +458,8 @@ class Report:
                                  "ms_p25": r["ms_p25"], "ms_p75": r["ms_p75"], "speedup": s,
                                  "efficiency": s / r["threads"], "amdahl_P_fit": P,
                                  "record_id": r["record_id"]})
-                md.append([f"strong: {impl}", _short(g["machine"].iloc[0]),
+                md.append([f"strong: {impl}, {g['case'].iloc[0]} ({int(g['particles'].iloc[0]):,} p.)",
+                           _short(g["machine_title"].iloc[0]),
                            ", ".join(f"{int(t)}T {s:.2f}x" for t, s in zip(g["threads"], S)),
                            tables.fnum(P, "{:.3f}")])
             wk = d[~d["phase_timing"]].copy()
@@ -480,7 +488,7 @@ class Report:
                                  "ms_p25": r["ms_p25"], "ms_p75": r["ms_p75"], "speedup": s,
                                  "efficiency": s / r["threads"], "gustafson_P_fit": P,
                                  "record_id": r["record_id"]})
-                md.append([f"weak: {impl}", _short(g["machine"].iloc[0]),
+                md.append([f"weak: {impl}", _short(g["machine_title"].iloc[0]),
                            ", ".join(f"{int(t)}T {int(p):,} p. {s:.2f}x" for t, p, s in
                                      zip(g["threads"], g["particles"], S)),
                            tables.fnum(P, "{:.3f}")])
@@ -595,13 +603,14 @@ class Report:
         self.scaling()
         rmsA = self.figureA1()
         self.md += ["## Figure A1: front resolution study", "", "![](figureA1_resolution.png)", ""]
-        rms = pd.DataFrame(rms4 + rmsA, columns=["record_id", "machine", "case", "spacing", "impl",
+        rms = pd.DataFrame(rms4 + rmsA, columns=["record_id", "machine", "machine_title", "case",
+                                                 "spacing", "impl",
                                                  "threads", "t_end_s", "n_points", "rms_Z", "max_Z",
                                                  "mean_Z"]).drop_duplicates("record_id")
         self._csv(rms, "front_rms.csv")
         if not rms.empty:
             self.md += ["### Front against Martin & Moyce (RMS in Z)", "",
-                        tables.md_table([[r["case"], r["spacing"], r["impl"], _short(r["machine"]),
+                        tables.md_table([[r["case"], r["spacing"], r["impl"], _short(r["machine_title"]),
                                           f"{r['t_end_s']:.2f}", r["n_points"],
                                           tables.fnum(r["rms_Z"], "{:.3f}"),
                                           tables.fnum(r["max_Z"], "{:.3f}"), f"`{r['record_id']}`"]

@@ -97,6 +97,14 @@ def machine_label(rec: dict) -> str:
     return m.get("cpu_model", "?")
 
 
+def machine_title(rec: dict) -> str:
+    """machine_label plus the core count: two hosts with one CPU model string stay apart."""
+    m = rec.get("machine", {})
+    n = m.get("logical_cores")
+    return machine_label(rec) + (f", {n} cores" if n and not (
+        rec.get("impl", {}).get("device") == "gpu" and m.get("gpus")) else "")
+
+
 def row(rec: dict) -> dict:
     """One flat row per record, every figure the reports use."""
     t = rec.get("timings", {}) or {}
@@ -129,6 +137,7 @@ def row(rec: dict) -> dict:
         "status": rec.get("status"),
         "machine_id": m.get("machine_id"),
         "machine": machine_label(rec),
+        "machine_title": machine_title(rec),
         "cpu_model": m.get("cpu_model"),
         "gpu": (m.get("gpus") or [{}])[0].get("name") if imp.get("device") == "gpu" else None,
         "cores": m.get("logical_cores"),
@@ -171,17 +180,21 @@ def frame(records: Iterable[dict]):
     return pd.DataFrame(rows, columns=cols)
 
 
-def _pref(r) -> tuple:
-    """Best record of a group: full profile, not extrapolated, most steps, latest."""
-    return (r.get("profile") == "full", not r.get("extrapolated"), r.get("steps") or 0,
-            r.get("repeat") or 0, r.get("date") or "")
+def _pref(r, timing_group: str | None = None) -> tuple:
+    """Best record of a group: from the timing plan `timing_group` when given (a long
+    validation run of another plan may have shared the machine), then full profile, not
+    extrapolated, most steps, latest."""
+    return ((timing_group is None or r.get("group") == timing_group), r.get("profile") == "full",
+            not r.get("extrapolated"), r.get("steps") or 0, r.get("repeat") or 0,
+            r.get("date") or "")
 
 
-def best(df, keys: list[str]):
+def best(df, keys: list[str], timing_group: str | None = None):
     """One row per group of `keys`: the preferred record (see _pref)."""
     if df.empty:
         return df
-    order = sorted(range(len(df)), key=lambda i: _pref(df.iloc[i].to_dict()), reverse=True)
+    order = sorted(range(len(df)), key=lambda i: _pref(df.iloc[i].to_dict(), timing_group),
+                   reverse=True)
     d = df.iloc[order]
     return d.drop_duplicates(subset=keys, keep="first").sort_index()
 
