@@ -48,7 +48,7 @@ def _plt():
 
 def _short(machine: str) -> str:
     s = machine.replace("(R)", "").replace("(TM)", "").replace("CPU ", "").replace("Processor", "")
-    s = s.replace("NVIDIA ", "").replace("  ", " ").replace(" ,", ",").strip()
+    s = s.replace("NVIDIA ", "").replace("  ", " ").replace(" ,", ",").replace(" )", ")").strip()
     return s if len(s) <= 40 else s[:39] + "…"
 
 
