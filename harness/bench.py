@@ -433,8 +433,8 @@ def run_bench(ctx: Ctx, dry_run: bool = False, out=None) -> dict:
 
 
 def print_comparison(ctx: Ctx, recs: list[dict], out=None) -> None:
-    out = out or sys.stdout
     """The side-by-side table of the bench's case on this machine."""
+    out = out or sys.stdout
     if not recs:
         return
     df = tables.frame(recs)
