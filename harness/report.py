@@ -52,12 +52,6 @@ def _short(machine: str) -> str:
     return s if len(s) <= 40 else s[:39] + "…"
 
 
-def _mtitle(m: dict) -> str:
-    """Short CPU name plus core count (one model string can name different hosts)."""
-    n = m.get("logical_cores")
-    return _short(m.get("cpu_model", "?")) + (f", {n} cores" if n else "")
-
-
 def load_availability(root: Path) -> dict:
     """machine_id -> {impl: {'ok', 'reason'}} from results/availability/*.json."""
     out = {}
@@ -171,7 +165,7 @@ class Report:
                     f"{lab}: {ps:,.2f} s" if ps else "-",
                     tables.fnum(x["paper_speedup_vs_cpp"], "{:.3g}"),
                     f"`{r['record_id']}`"])
-            mname = _mtitle(self.machines[mid])
+            mname = _short(tables.with_cores(self.machines[mid].get("cpu_model", "?"), self.machines[mid]))
             for name, reason in self._not_run(mid, present):
                 rows.append({"machine": self.machines[mid].get("cpu_model"), "machine_id": mid,
                              "implementation": name, "status": "not run", "reason": reason})
@@ -281,7 +275,7 @@ class Report:
                     th = f" {int(R['threads'])}T" if what == "par" else ""
                     return f"{tables.fsec(R['run_s'])}{ext} ({R['impl']}{th}, `{R['record_id']}`)"
                 md_rows.append([
-                    _mtitle(self.machines[mid]), sp,
+                    _short(tables.with_cores(self.machines[mid].get("cpu_model", "?"), self.machines[mid])), sp,
                     f"{x['particles']:,}", f"{paper['particles']:,}" if paper else "-",
                     cell(S, "ser"), cell(P, "par"), tables.fnum(x["parallel_x"], "{:.2f}"),
                     cell(G, "gpu") + (f" on {G['gpu']}" if G is not None else ""),

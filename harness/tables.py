@@ -97,12 +97,18 @@ def machine_label(rec: dict) -> str:
     return m.get("cpu_model", "?")
 
 
-def machine_title(rec: dict) -> str:
-    """machine_label plus the core count: two hosts with one CPU model string stay apart."""
-    m = rec.get("machine", {})
+def with_cores(label: str, m: dict) -> str:
+    """A CPU label plus the machine's core count: two hosts with one model string stay apart."""
     n = m.get("logical_cores")
-    return machine_label(rec) + (f", {n} cores" if n and not (
-        rec.get("impl", {}).get("device") == "gpu" and m.get("gpus")) else "")
+    return label + (f", {n} cores" if n else "")
+
+
+def machine_title(rec: dict) -> str:
+    """machine_label, with the core count for CPU runs (a GPU label names its card)."""
+    m = rec.get("machine", {})
+    if rec.get("impl", {}).get("device") == "gpu" and m.get("gpus"):
+        return machine_label(rec)
+    return with_cores(machine_label(rec), m)
 
 
 def row(rec: dict) -> dict:
