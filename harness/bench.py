@@ -103,7 +103,8 @@ _SRC_EXT = (".py", ".cpp", ".hpp", ".h", ".cu", ".cuh", ".txt", ".toml")
 
 
 def impl_version(name: str) -> str:
-    """Fingerprint of the implementation's source folder (and its class's BUILD_ID/VERSION)."""
+    """Fingerprint of the implementation's source folder, or of the files its registry
+    entry names in `sources` (and its class's BUILD_ID/VERSION)."""
     spec = impls.get(name)
     root = Path(impls.__file__).resolve().parent / spec.family.replace("-", "_")
     if not root.is_dir():
@@ -111,6 +112,11 @@ def impl_version(name: str) -> str:
     h = hashlib.sha256()
     files = sorted(p for p in root.rglob("*") if p.is_file() and p.suffix in _SRC_EXT
                    and "__pycache__" not in p.parts)
+    if spec.sources:                    # implementations sharing a folder, not their files
+        files = [root / f for f in sorted(spec.sources)]
+        missing = [str(f) for f in files if not f.is_file()]
+        if missing:
+            raise FileNotFoundError(f"impls registry: {name}.sources names missing files {missing}")
     for p in files:
         h.update(str(p.relative_to(root)).encode())
         h.update(p.read_bytes())

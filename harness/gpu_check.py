@@ -48,6 +48,8 @@ from .scene import build_scene
 RESULTS: dict = {}
 OUT = "."
 DEADLINE = float("inf")
+FULL3D_IMPL = "cuda"
+REF_CACHE = None
 T0 = time.time()
 
 
@@ -385,50 +387,83 @@ def observe_run(name, case, scene, params, st0, nsteps, every, threads=1, extra=
     return obs.series, time.perf_counter() - t, done
 
 
+def _reference_series(case, scene, params, st0, nsteps, every):
+    """The CPU reference run of full3d (openmp on all cores, else cpp), or None.
+    Kept in REF_CACHE (JSON, keyed by case hash and steps) so that each GPU
+    implementation, checked in its own process, reuses one reference run."""
+    key = {"case_hash": case.hash, "nsteps": nsteps, "every": every}
+    if REF_CACHE and os.path.exists(REF_CACHE):
+        try:
+            with open(REF_CACHE) as f:
+                c = json.load(f)
+            if c.get("key") == key:
+                return c["ref"]
+        except (OSError, ValueError, KeyError):
+            pass
+    for name, threads in (("openmp", os.cpu_count() or 1), ("cpp", 1)):
+        ok, why = avail(name)
+        if not ok:
+            RESULTS["full3d"][f"{name}_unavailable"] = why
+            continue
+        budget = max(30.0, min(REF_BUDGET, left() - 60))
+        ser, secs, done = observe_run(name, case, scene, params, st0, nsteps, every, threads,
+                                      budget=budget)
+        ref = {"name": name, "threads": threads, "series": ser, "seconds": secs, "done": done}
+        if REF_CACHE:
+            tmp = REF_CACHE + ".tmp"
+            with open(tmp, "w") as f:
+                json.dump({"key": key, "ref": ref}, f, default=float)
+            os.replace(tmp, REF_CACHE)
+        return ref
+    return None
+
+
 def stage_full3d(quick: bool) -> None:
-    res = {}
+    """FULL3D_IMPL (default cuda) vs the CPU reference over the whole dam_break_3d, by
+    observables: front within 1 l0 at every output, ghost count within 1 % of the particles."""
+    impl = FULL3D_IMPL
+    res = {"impl": impl}
     RESULTS["full3d"] = res
     case, scene, params, st0 = initial("dam_break_3d")
     nsteps, every = case.n_steps, case.output_every
-    ser_c, secs_c, _ = observe_run("cuda", case, scene, params, st0, nsteps, every)
-    res["cuda"] = {"seconds_with_outputs": secs_c, "final_front_Z": ser_c["front_Z"][-1],
-                   "final_n_ghost": ser_c["n_ghost"][-1]}
-    log(f"full3d cuda: {nsteps} steps with {len(ser_c['step'])} outputs in {secs_c:.2f} s; "
+    if quick:
+        nsteps = min(nsteps, 2 * every)
+    ok, why = avail(impl)
+    if not ok:
+        res["error"] = f"{impl} unavailable: {why}"
+        log(f"full3d: {res['error']}")
+        save()
+        return
+    ser_c, secs_c, _ = observe_run(impl, case, scene, params, st0, nsteps, every)
+    res[impl] = {"seconds_with_outputs": secs_c, "final_front_Z": ser_c["front_Z"][-1],
+                 "final_n_ghost": ser_c["n_ghost"][-1]}
+    log(f"full3d {impl}: {nsteps} steps with {len(ser_c['step'])} outputs in {secs_c:.2f} s; "
         f"final Z {ser_c['front_Z'][-1]:.3f}, ghosts {ser_c['n_ghost'][-1]}")
-    ref = None
-    for name, threads in (("openmp", os.cpu_count() or 1), ("cpp", 1)):
-        ok, why = avail(name)
-        if ok:
-            ref = (name, threads)
-            break
-        res[f"{name}_unavailable"] = why
+    ref = _reference_series(case, scene, params, st0, nsteps, every)
     if ref is None:
         # fall back: python over a few steps (positions), say so
         res["reference"] = "python (cpp/openmp not available), 3 steps by positions"
         ref_s, _, _ = snapshots("python", params, st0, [3])
-        got, _, _ = snapshots("cuda", params, st0, [3])
+        got, _, _ = snapshots(impl, params, st0, [3])
         res["vs_python_3_steps"] = diff(ref_s[3], got[3])
-        log(f"full3d: no cpp/openmp; cuda vs python after 3 steps: {res['vs_python_3_steps']}")
+        log(f"full3d: no cpp/openmp; {impl} vs python after 3 steps: {res['vs_python_3_steps']}")
         save()
         return
-    name, threads = ref
-    budget = max(30.0, min(REF_BUDGET, left() - 60))
-    ser_r, secs_r, done = observe_run(name, case, scene, params, st0, nsteps, every, threads,
-                                      budget=budget)
-    m = len(ser_r["step"])
+    ser_r, name, threads, done = ref["series"], ref["name"], ref["threads"], ref["done"]
+    m = min(len(ser_r["step"]), len(ser_c["step"]))
     l0 = params.l0
-    fx_c = np.array(ser_c["front_x"][:m])
-    fx_r = np.array(ser_r["front_x"][:m])
+    fx_c = np.array(ser_c["front_x"][:m], dtype=float)
+    fx_r = np.array(ser_r["front_x"][:m], dtype=float)
     front_dev = float(np.nanmax(np.abs(fx_c - fx_r)) / l0)
     gh_dev = float(np.max(np.abs(np.array(ser_c["n_ghost"][:m]) - np.array(ser_r["n_ghost"][:m])))
                    / scene.n * 100)
     passed = front_dev <= 1.0 and gh_dev <= 1.0
     res.update({"reference": f"{name} threads={threads}", "reference_steps": done,
-                "reference_seconds": secs_r, "outputs_compared": m,
+                "reference_seconds": ref["seconds"], "outputs_compared": m,
                 "max_front_dev_l0": front_dev, "max_ghost_dev_pct": gh_dev, "pass": passed,
-                "front_x_cuda": ser_c["front_x"], "front_x_ref": ser_r["front_x"],
-                "n_ghost_cuda": ser_c["n_ghost"], "n_ghost_ref": ser_r["n_ghost"]})
-    log(f"full3d cuda vs {name} (threads {threads}): {done}/{nsteps} steps, {m} outputs: max "
+                "front_x_gpu": ser_c["front_x"], "front_x_ref": ser_r["front_x"],
+                "n_ghost_gpu": ser_c["n_ghost"], "n_ghost_ref": ser_r["n_ghost"]})
+    log(f"full3d {impl} vs {name} (threads {threads}): {done}/{nsteps} steps, {m} outputs: max "
         f"|dfront| {front_dev:.3f} l0, max dghost {gh_dev:.3f}% -> {'PASS' if passed else 'FAIL'}")
     save()
 
@@ -564,7 +599,7 @@ def table() -> str:
                 lines.append(f"bench {label:12s} {k:44s} {r['ns_per_particle_step']:7.2f} ns/p-step")
     f3 = RESULTS.get("full3d", {})
     if "max_front_dev_l0" in f3:
-        lines.append(f"full3d cuda vs {f3['reference']}: front {f3['max_front_dev_l0']:.3f} l0, ghosts "
+        lines.append(f"full3d {f3.get('impl', 'cuda')} vs {f3['reference']}: front {f3['max_front_dev_l0']:.3f} l0, ghosts "
                      f"{f3['max_ghost_dev_pct']:.3f}% over {f3['outputs_compared']} outputs -> "
                      f"{'PASS' if f3['pass'] else 'FAIL'}")
     elif f3:
@@ -585,7 +620,7 @@ STAGES = {"device": stage_device, "agree": stage_agree, "sanitize": stage_saniti
 
 
 def main(argv=None) -> int:
-    global OUT, DEADLINE, REF_BUDGET
+    global OUT, DEADLINE, REF_BUDGET, FULL3D_IMPL, REF_CACHE
     ap = argparse.ArgumentParser(prog="gpu_check", description=__doc__.split("\n")[0])
     ap.add_argument("--out", default="results/gpu-check")
     ap.add_argument("--stages", default="device,agree,sanitize,det,bench,full3d,ncu")
@@ -596,6 +631,9 @@ def main(argv=None) -> int:
     ap.add_argument("--bench-cases", default=",".join(BENCH_CASES))
     ap.add_argument("--ref-budget", type=float, default=REF_BUDGET,
                     help="seconds for the CPU reference run of full3d")
+    ap.add_argument("--full3d-impl", default="cuda", help="GPU implementation checked by full3d")
+    ap.add_argument("--ref-cache", default=None,
+                    help="JSON file keeping full3d's CPU reference run between processes")
     ap.add_argument("--inner-sanitize", type=int, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--inner-ncu", nargs=3, default=None, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
@@ -608,6 +646,7 @@ def main(argv=None) -> int:
     SANITIZERS[:] = [x for x in a.sanitizers.split(",") if x]
     BENCH_CASES[:] = [x for x in a.bench_cases.split(",") if x]
     REF_BUDGET = a.ref_budget
+    FULL3D_IMPL, REF_CACHE = a.full3d_impl, a.ref_cache
     OUT = a.out
     os.makedirs(OUT, exist_ok=True)
     DEADLINE = time.time() + a.budget

@@ -32,6 +32,7 @@ class ImplSpec:
     loader: str = "load"            # function in impls.<family> returning the Solver class
     loader_kwargs: dict = field(default_factory=dict)
     bytes_per_particle: int = 200   # estimate for the memory check, float64
+    sources: tuple = ()             # files of the folder its version hashes (default: all)
 
     def load(self):
         mod = importlib.import_module(f"impls.{self.family.replace('-', '_')}")
@@ -56,8 +57,10 @@ register(ImplSpec("cpp", "cpp", "serial C++17, tuned cell lists (pybind11)",
 register(ImplSpec("openmp", "cpp", "C++17 + OpenMP over particles (same source as cpp)",
                   precisions=("f64", "f32"), threads=True, loader_kwargs={"variant": "openmp"},
                   bytes_per_particle=392))
+_NUMBA_SHARED = ("__init__.py", "common.py", "compat.py")
 register(ImplSpec("numba", "numba", "Numba @njit(parallel=True), prange over particles",
-                  precisions=("f64", "f32"), threads=True))
+                  precisions=("f64", "f32"), threads=True,
+                  sources=_NUMBA_SHARED + ("solver.py", "cpu_bench.py")))
 register(ImplSpec("taichi-cpu", "taichi", "Taichi on the CPU, paper-style kernels, serial bucket build",
                   precisions=("f64", "f32"), threads=True,
                   loader_kwargs={"arch": "cpu", "tuned": False}))
@@ -71,7 +74,8 @@ register(ImplSpec("taichi-gpu-tuned", "taichi", "Taichi on CUDA, parallel counti
                   device="gpu", precisions=("f64", "f32"),
                   loader_kwargs={"arch": "cuda", "tuned": True}))
 register(ImplSpec("numba-cuda", "numba", "numba-cuda kernels, one thread per particle",
-                  device="gpu", precisions=("f64", "f32"), loader="load_cuda"))
+                  device="gpu", precisions=("f64", "f32"), loader="load_cuda",
+                  sources=_NUMBA_SHARED + ("gpu_solver.py",)))
 register(ImplSpec("cuda-classic", "cuda", "CUDA, one thread per particle, linked-list buckets as the paper's",
                   device="gpu", precisions=("f64", "f32"), loader_kwargs={"variant": "cuda-classic"}))
 register(ImplSpec("cuda", "cuda", "CUDA tuned: sorted cells, fused kernels, resident state, CUDA graph",

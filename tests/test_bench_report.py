@@ -199,3 +199,17 @@ def test_neighbour_share_counts_an_impls_own_total_once():
     assert row(rec)["neighbour_share"] == pytest.approx(0.1)
     rec["timings"]["phases_s"] = dict(parts)
     assert row(rec)["neighbour_share"] == pytest.approx(0.1)
+
+
+def test_impl_versions_follow_their_own_sources():
+    """Every implementation has a version; implementations that share a folder but name
+    their own `sources` (numba / numba-cuda) get different versions, and the files named
+    exist (a registry typo raises instead of hashing nothing)."""
+    import impls
+    from harness.bench import impl_version
+    vers = {n: impl_version(n) for n in impls.REGISTRY}
+    assert all(len(v) == 12 for v in vers.values())
+    assert vers["numba"] != vers["numba-cuda"]
+    for n, spec in impls.REGISTRY.items():
+        for f in spec.sources:
+            assert (Path(impls.__file__).parent / spec.family / f).is_file(), (n, f)

@@ -114,3 +114,48 @@ def test_gpu_unavailable_without_cuda():
     assert "CUDA" in reason or "cuda" in reason
     with pytest.raises(Unavailable):
         impls.solver_class("taichi-gpu-tuned")
+
+
+_IR_SCRIPT = r"""
+import numpy as np, impls
+from harness.case import load_case
+from harness.params import derive_params
+from harness.scene import build_scene
+from impls.base import Options, State
+c = load_case("dam_break_2d"); sc = build_scene(c); p = derive_params(c)
+s = State(sc.pos.copy(), sc.vel.copy(), np.zeros(sc.n), sc.types.copy())
+for name in ("taichi-cpu", "taichi-cpu-tuned"):
+    for extra in ({}, {"phase_timing": True}):
+        sv = impls.solver_class(name)(p, Options(threads=1, extra=extra))
+        sv.load(s.copy()); sv.prepare(); sv.advance(2); sv.state(); sv.close()
+"""
+
+
+def test_no_misaligned_f64_global_temporaries(tmp_path):
+    """Taichi 1.7.4 packs the scalars that cross from a kernel's serial part into
+    its parallel loops ("global tmp var") at 4-byte offsets without aligning 8-byte
+    ones; an f64 at offset 4 is tolerated by x86 but is CUDA_ERROR_MISALIGNED_ADDRESS
+    on the GPU (what taichi-gpu hit on the H100/H200). The kernels read every float
+    parameter inside the loops, so no f64 crosses: checked here on the CPU from the
+    IR Taichi prints while compiling every kernel (a cold cache, so all compile)."""
+    import os
+    import re
+    import subprocess
+    import sys
+    env = dict(os.environ, TI_PRINT_IR="1", EMPS_TAICHI_CACHE=str(tmp_path / "cache"))
+    pat = re.compile(r"<\*(\w+)> \$\d+ = global tmp var \(offset = (\d+) B\)")
+    seen, bad = 0, []
+    proc = subprocess.Popen([sys.executable, "-c", _IR_SCRIPT], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, env=env, text=True,
+                            cwd=os.path.dirname(os.path.dirname(__file__)))
+    for line in proc.stdout:
+        m = pat.search(line)
+        if m:
+            seen += 1
+            typ, off = m.group(1), int(m.group(2))
+            size = int(re.sub(r"\D", "", typ) or 32) // 8
+            if off % size:
+                bad.append((typ, off))
+    assert proc.wait() == 0
+    assert seen > 100, "no global temporaries parsed: did Taichi's IR print format change?"
+    assert not bad, f"8-byte global temporaries at misaligned offsets: {sorted(set(bad))}"

@@ -25,9 +25,13 @@ import time
 
 import numba
 import numpy as np
-from numba import cuda
 
-from impls.base import Options, Params, Solver, State
+from .compat import restore_numpy_aliases
+
+restore_numpy_aliases()                 # before numba.cuda: numba-cuda 0.30 with numpy >= 2.5
+from numba import cuda  # noqa: E402
+
+from impls.base import Options, Params, Solver, State  # noqa: E402
 
 from .common import (F_A1, F_A2, F_A3, F_DB, F_DT, F_DT2, F_E1, F_GX, F_GY, F_GZ, F_MAXX,
                      F_MAXY, F_MAXZ, F_MINX, F_MINY, F_MINZ, F_N0, F_ONE, F_RE, F_RE2,

@@ -33,6 +33,14 @@ every position update (start of a step only after load; after the predictor;
 after the corrector), so the search is exact. Scalar parameters live in small
 fields (not compile-time constants) so the compiled kernels, and Taichi's
 offline cache, serve every case.
+
+GPU note (Taichi 1.7.4): a value computed in a kernel's serial part and read in
+its parallel loops travels through a "global tmp" buffer that Taichi packs at
+4-byte offsets without aligning 8-byte values. An f64 at offset 4 is fine on
+x86 but is CUDA_ERROR_MISALIGNED_ADDRESS on the GPU (what the first H100 / H200
+runs hit). So every kernel reads its float parameters inside the parallel
+loops and only i32 loop bounds cross; tests/test_taichi.py checks the compiled
+IR for misaligned 8-byte temporaries on the CPU.
 """
 
 # (no `from __future__ import annotations`: Taichi reads the annotations)
@@ -167,10 +175,8 @@ class _Kernels:
             fb.dense(ti.i, size).place(f)
             return f
 
-        # 8-byte fields first, then the 4-byte ones: the SNode tree may pack its
-        # fields one after another, and 8-byte fields after an odd count of 4-byte
-        # entries would be misaligned (CUDA_ERROR_MISALIGNED_ADDRESS on the first GPU
-        # run; x86 tolerates misaligned loads)
+        # (8-byte fields first, then the 4-byte ones; the GPU's misaligned-address
+        # error came from kernel temporaries, not from here: see the module notes)
         self.pos, self.vel, self.acc, self.vel2 = vec(), vec(), vec(), vec()
         if tuned:
             self.spos = vec()
@@ -390,11 +396,11 @@ class _Kernels:
     @ti.func
     def f_visc(self):
         """Calculate_a: a = A1 sum (u_j - u_i) w + g (fluid)."""
-        g = ti.Vector([self.cf[F_GX], self.cf[F_GY], self.cf[F_GZ]])
         for k in range(self.ci[I_N]):
             i = self.particle(k)
             if i >= 0:
                 if self.typ[i] == FLUID:
+                    g = ti.Vector([self.cf[F_GX], self.cf[F_GY], self.cf[F_GZ]])
                     a = ti.Vector([0.0, 0.0, 0.0])
                     if self.ci[I_VISC] != 0:
                         a = self.neigh(M_VISC, i, a, self.vel[i], 0.0, 0.0)
@@ -403,9 +409,9 @@ class _Kernels:
     @ti.func
     def f_pred(self):
         """Move (predictor): u += a dt; x += u dt; Check_position."""
-        dt = self.cf[F_DT]
         for i in range(self.ci[I_N]):
             if self.typ[i] == FLUID:
+                dt = self.cf[F_DT]
                 u = self.vel[i] + self.acc[i] * dt
                 self.vel[i] = u
                 self.pos[i] = self.pos[i] + u * dt
@@ -455,10 +461,10 @@ class _Kernels:
     @ti.func
     def f_corr(self):
         """Move (corrector): u += a dt; x += a dt^2; Check_position."""
-        dt = self.cf[F_DT]
-        dt2 = self.cf[F_DT2]
         for i in range(self.ci[I_N]):
             if self.typ[i] == FLUID:
+                dt = self.cf[F_DT]
+                dt2 = self.cf[F_DT2]
                 a = self.acc[i]
                 self.vel[i] = self.vel[i] + a * dt
                 self.pos[i] = self.pos[i] + a * dt2
