@@ -1,24 +1,30 @@
 """`numba`: EMPS with Numba @njit(parallel=True, cache=True), prange over particles.
 
-Scheme: ../shared/EMPS-SPEC.md section 2, in the order and with the arithmetic
-of the python reference (impls/python/solver.py); fastmath off, so float64
-agrees with the reference to rounding (in practice bit for bit). float32: the
-state, the parameters and every literal are float32 (literals come from the
-parameter vector, so nothing promotes to float64).
+Scheme: ../shared/EMPS-SPEC.md section 2, steps 1-8 in order; fastmath off.
+float32: the state, the parameters and every literal are float32 (literals come
+from the parameter vector, so nothing promotes to float64).
 
-Neighbour search: cell lists of width re (as the reference's buckets), built
-by a counting sort whose cell-index pass is parallel and whose count, prefix
-sum and scatter are serial (stable: ascending index within a cell, so the
-neighbour order equals the reference's); the 3 x-neighbour cells of a row are
-contiguous, so a particle scans 9 flat ranges (3 in 2D); positions are
-gathered in cell order and the neighbour stages loop over particles in cell
-order. Rebuilt after every position update (after load, after the predictor,
-after the corrector), so the search is exact. The end-of-step pressure (step
-8) is computed only after the last step of an advance(n) call: the next step
-recomputes the pressure (step 5) before anything reads it, so the output is
-the same with one pressure pass per step less. One jitted driver runs n steps
-without returning to Python (phase timing, options.extra['phase_timing'],
-drives the stages from Python instead).
+Speed devices, the same as the tuned C++ (impls/cpp/src/emps_tuned.hpp); none
+changes the numerics beyond the summation order of the neighbour sums:
+- walls never move and never become ghosts, so they are sorted into cells of
+  width re once, at load, and each wall's wall-wall number density is summed
+  once then; a wall's pressure is that constant plus the weights of the fluid
+  within its 27 (2D: 9) cells, found through the fluid cells only;
+- the fluid is re-sorted into its own cells (serial, stable counting sort, so
+  ascending index within a cell) after every position update; a particle scans
+  9 (2D: 3) rows, each one contiguous range of wall slots and one of fluid slots
+  (walls first, then fluid, row by row: that is the summation order);
+- one neighbour list (j, w) per fluid particle at the predicted positions,
+  built once after the predictor and reused by collision, pressure (step 5) and
+  both gradient passes; r_ij and r^2 are recomputed there by the same
+  operations, so they are bit for bit those of the build. Its stride (slots per
+  particle) starts at 48 (2D: 16) and grows when a compressed region needs more;
+- the neighbour stages loop over the fluid in cell order (memory locality);
+- step 8 (the end-of-step pressure) is computed only after the last step of an
+  advance(n) call: the next step recomputes the pressure (step 5) before
+  anything reads it, so the output is the same with one pressure pass less.
+One jitted driver runs n steps without returning to Python (phase timing,
+options.extra['phase_timing'], drives the same kernels from Python instead).
 
 Threading: numba's default layer (omp here) unless NUMBA_THREADING_LAYER or
 options.extra['threading_layer'] (e.g. 'workqueue') says otherwise; only the
@@ -26,7 +32,9 @@ first parallel region of a process fixes it, info() says which one ran. On an
 oversubscribed machine the omp layer's spinning barriers can make 2 threads
 slower than 1; workqueue degrades less.
 
-Deviations from the spec: none in the arithmetic; 2D runs as 3D with y = 0.
+Deviations from the spec: none in the arithmetic (sums in another order than
+the python reference: float64 agrees with it to rounding, 1e-15 m after a step);
+2D runs as 3D with y = 0.
 """
 
 from __future__ import annotations
@@ -43,10 +51,12 @@ from impls.base import Options, Params, Solver, State
 from .common import (F_A1, F_A2, F_A3, F_DB, F_DT, F_DT2, F_E1, F_GX, F_GY, F_GZ, F_MAXX,
                      F_MAXY, F_MAXZ, F_MINX, F_MINY, F_MINZ, F_N0, F_ONE, F_RE, F_RE2,
                      F_RHOF, F_RHOW, F_RLIM2, F_ZERO, FLUID, GHOST, I_COLL, I_N, I_NB,
-                     I_NBX, I_NBY, I_NBZ, I_VISC, I_YD, WALL, Geometry, from3,
+                     I_NBX, I_NBY, I_VISC, I_YD, WALL, Geometry, from3,
                      param_vectors, to3)
 
 OPT = dict(cache=True, fastmath=False, nogil=True)
+CAP0 = {2: 16, 3: 48}          # first neighbour-list stride (a lattice has 12 / 32)
+CAP_GROW = 16
 
 
 @njit(inline="always", **OPT)
@@ -75,75 +85,113 @@ def _check(i, pos, vel, prs, typ, cf):
         prs[i] = cf[F_ZERO]
 
 
-@njit(parallel=True, **OPT)
-def build_cells(pos, typ, cf, ci, cell, cnt, start, sidx, spos):
-    """Counting sort of the non-ghosts into cells; returns their count."""
+@njit(**OPT)
+def _sort_cells(pos, typ, kind, cf, ci, cell, cnt, start, idx, spos):
+    """Serial, stable counting sort of the particles of type `kind` into cells;
+    returns their count (cell holds each one's cell, -1 for the others)."""
     n = ci[I_N]
     nb = ci[I_NB]
     nbx = ci[I_NBX]
     nby = ci[I_NBY]
-    for i in prange(n):
-        if typ[i] != GHOST:
-            ix, iy, iz = _cell3(pos[i, 0], pos[i, 1], pos[i, 2], cf, ci)
-            cell[i] = (iz * nby + iy) * nbx + ix
-        else:
-            cell[i] = -1
     for b in range(nb):
         cnt[b] = 0
     for i in range(n):
-        c = cell[i]
-        if c >= 0:
+        if typ[i] == kind:
+            ix, iy, iz = _cell3(pos[i, 0], pos[i, 1], pos[i, 2], cf, ci)
+            c = (iz * nby + iy) * nbx + ix
+            cell[i] = c
             cnt[c] += 1
+        else:
+            cell[i] = -1
     s = 0
     for b in range(nb):
         start[b] = s
         s += cnt[b]
         cnt[b] = start[b]          # cursor for the scatter
     start[nb] = s
-    for i in range(n):             # serial, ascending i: stable
+    for i in range(n):             # ascending i: stable
         c = cell[i]
         if c >= 0:
             k = cnt[c]
             cnt[c] = k + 1
-            sidx[k] = i
-    for k in prange(s):
-        j = sidx[k]
-        spos[k, 0] = pos[j, 0]
-        spos[k, 1] = pos[j, 1]
-        spos[k, 2] = pos[j, 2]
+            idx[k] = i
+            spos[k, 0] = pos[i, 0]
+            spos[k, 1] = pos[i, 1]
+            spos[k, 2] = pos[i, 2]
     return s
 
 
+@njit(**OPT)
+def build_fluid_cells(pos, typ, cf, ci, cell, cnt, fstart, fidx, fpos):
+    """1. the live fluid into its cells (after every position update)."""
+    return _sort_cells(pos, typ, FLUID, cf, ci, cell, cnt, fstart, fidx, fpos)
+
+
 @njit(parallel=True, **OPT)
-def calc_visc(pos, vel, typ, acc, cf, ci, start, sidx, spos, ns):
-    """Step 2: a = A1 sum (u_j - u_i) w + g (fluid)."""
+def wall_setup(pos, typ, cf, ci, cell, cnt, wstart, widx, wpos, nww):
+    """Once at load: walls into cells, and each wall's wall-wall number density."""
+    nw = _sort_cells(pos, typ, WALL, cf, ci, cell, cnt, wstart, widx, wpos)
+    re, re2, one, zero = cf[F_RE], cf[F_RE2], cf[F_ONE], cf[F_ZERO]
+    nbx, nby, yd = ci[I_NBX], ci[I_NBY], ci[I_YD]
+    for k in prange(nw):
+        xi, yi, zi = wpos[k, 0], wpos[k, 1], wpos[k, 2]
+        ix, iy, iz = _cell3(xi, yi, zi, cf, ci)
+        ni = zero
+        for jz in range(iz - 1, iz + 2):
+            for jy in range(iy - yd, iy + yd + 1):
+                row = (jz * nby + jy) * nbx + ix
+                for kk in range(wstart[row - 1], wstart[row + 2]):
+                    if kk == k:
+                        continue
+                    dx = wpos[kk, 0] - xi
+                    dy = wpos[kk, 1] - yi
+                    dz = wpos[kk, 2] - zi
+                    r2 = dx * dx + dy * dy + dz * dz
+                    if r2 < re2:
+                        ni += re / np.sqrt(r2) - one
+        nww[k] = ni
+    return nw
+
+
+@njit(parallel=True, **OPT)
+def calc_visc(pos, vel, acc, cf, ci, wstart, widx, wpos, fstart, fidx, fpos, nf):
+    """2. a = A1 sum (u_j - u_i) w + g (fluid), by the cell walk."""
     re, re2, A1 = cf[F_RE], cf[F_RE2], cf[F_A1]
     one, zero = cf[F_ONE], cf[F_ZERO]
     gx, gy, gz = cf[F_GX], cf[F_GY], cf[F_GZ]
     nbx, nby, yd, visc = ci[I_NBX], ci[I_NBY], ci[I_YD], ci[I_VISC]
-    for k in prange(ns):
-        i = sidx[k]
-        if typ[i] != FLUID:
-            continue
+    for k in prange(nf):
+        i = fidx[k]
         ax = zero
         ay = zero
         az = zero
         if visc != 0:
-            xi, yi, zi = pos[i, 0], pos[i, 1], pos[i, 2]
+            xi, yi, zi = fpos[k, 0], fpos[k, 1], fpos[k, 2]
             ui, vi, wi = vel[i, 0], vel[i, 1], vel[i, 2]
             ix, iy, iz = _cell3(xi, yi, zi, cf, ci)
             for jz in range(iz - 1, iz + 2):
                 for jy in range(iy - yd, iy + yd + 1):
                     row = (jz * nby + jy) * nbx + ix
-                    for kk in range(start[row - 1], start[row + 2]):
-                        j = sidx[kk]
-                        if j == i:
-                            continue
-                        dx = spos[kk, 0] - xi
-                        dy = spos[kk, 1] - yi
-                        dz = spos[kk, 2] - zi
+                    for kk in range(wstart[row - 1], wstart[row + 2]):
+                        dx = wpos[kk, 0] - xi
+                        dy = wpos[kk, 1] - yi
+                        dz = wpos[kk, 2] - zi
                         r2 = dx * dx + dy * dy + dz * dz
                         if r2 < re2:
+                            j = widx[kk]
+                            w = re / np.sqrt(r2) - one
+                            ax += (vel[j, 0] - ui) * w
+                            ay += (vel[j, 1] - vi) * w
+                            az += (vel[j, 2] - wi) * w
+                    for kk in range(fstart[row - 1], fstart[row + 2]):
+                        if kk == k:
+                            continue
+                        dx = fpos[kk, 0] - xi
+                        dy = fpos[kk, 1] - yi
+                        dz = fpos[kk, 2] - zi
+                        r2 = dx * dx + dy * dy + dz * dz
+                        if r2 < re2:
+                            j = fidx[kk]
                             w = re / np.sqrt(r2) - one
                             ax += (vel[j, 0] - ui) * w
                             ay += (vel[j, 1] - vi) * w
@@ -154,12 +202,11 @@ def calc_visc(pos, vel, typ, acc, cf, ci, start, sidx, spos, ns):
 
 
 @njit(parallel=True, **OPT)
-def predictor(pos, vel, prs, typ, acc, cf, ci):
-    """Step 3: u += a dt; x += u dt; domain check."""
+def predictor(pos, vel, prs, typ, acc, cf, fidx, nf):
+    """3. u += a dt; x += u dt; domain check."""
     dt = cf[F_DT]
-    for i in prange(ci[I_N]):
-        if typ[i] != FLUID:
-            continue
+    for k in prange(nf):
+        i = fidx[k]
         for a in range(3):
             vel[i, a] += acc[i, a] * dt
             pos[i, a] += vel[i, a] * dt
@@ -167,133 +214,190 @@ def predictor(pos, vel, prs, typ, acc, cf, ci):
 
 
 @njit(parallel=True, **OPT)
-def collision(pos, vel, vel2, typ, cf, ci, start, sidx, spos, ns):
-    """Step 4: impulses from the old velocities, written back together."""
-    re2, rlim2, e1, zero = cf[F_RE2], cf[F_RLIM2], cf[F_E1], cf[F_ZERO]
+def build_list(cf, ci, wstart, widx, wpos, fstart, fidx, fpos, nf, nl_j, nl_w, nl_c, cap):
+    """Neighbour list (j, w) of every fluid particle at the predicted positions (walls
+    first, then fluid, row by row); returns the largest count (> cap: grow and redo)."""
+    re, re2, one = cf[F_RE], cf[F_RE2], cf[F_ONE]
     nbx, nby, yd = ci[I_NBX], ci[I_NBY], ci[I_YD]
-    mi = cf[F_RHOF]
-    for k in prange(ns):
-        i = sidx[k]
-        if typ[i] != FLUID:
-            continue
-        xi, yi, zi = pos[i, 0], pos[i, 1], pos[i, 2]
-        ui, vi, wi = vel[i, 0], vel[i, 1], vel[i, 2]
-        nu, nv, nw = ui, vi, wi
+    for k in prange(nf):
+        xi, yi, zi = fpos[k, 0], fpos[k, 1], fpos[k, 2]
         ix, iy, iz = _cell3(xi, yi, zi, cf, ci)
+        base = k * cap
+        m = 0
         for jz in range(iz - 1, iz + 2):
             for jy in range(iy - yd, iy + yd + 1):
                 row = (jz * nby + jy) * nbx + ix
-                for kk in range(start[row - 1], start[row + 2]):
-                    j = sidx[kk]
-                    if j == i:
-                        continue
-                    dx = spos[kk, 0] - xi
-                    dy = spos[kk, 1] - yi
-                    dz = spos[kk, 2] - zi
+                for kk in range(wstart[row - 1], wstart[row + 2]):
+                    dx = wpos[kk, 0] - xi
+                    dy = wpos[kk, 1] - yi
+                    dz = wpos[kk, 2] - zi
                     r2 = dx * dx + dy * dy + dz * dz
-                    if r2 < re2 and r2 < rlim2:
-                        s = (ui - vel[j, 0]) * dx + (vi - vel[j, 1]) * dy + (wi - vel[j, 2]) * dz
-                        if s > zero:
-                            mj = _rho(typ[j], cf)
-                            f = s * e1 * mj / (mi + mj) / r2
-                            nu -= dx * f
-                            nv -= dy * f
-                            nw -= dz * f
-        vel2[i, 0] = nu
-        vel2[i, 1] = nv
-        vel2[i, 2] = nw
-    for k in prange(ns):
-        i = sidx[k]
-        if typ[i] == FLUID:
-            vel[i, 0] = vel2[i, 0]
-            vel[i, 1] = vel2[i, 1]
-            vel[i, 2] = vel2[i, 2]
+                    if r2 < re2:
+                        if m < cap:
+                            nl_j[base + m] = widx[kk]
+                            nl_w[base + m] = re / np.sqrt(r2) - one
+                        m += 1
+                for kk in range(fstart[row - 1], fstart[row + 2]):
+                    if kk == k:
+                        continue
+                    dx = fpos[kk, 0] - xi
+                    dy = fpos[kk, 1] - yi
+                    dz = fpos[kk, 2] - zi
+                    r2 = dx * dx + dy * dy + dz * dz
+                    if r2 < re2:
+                        if m < cap:
+                            nl_j[base + m] = fidx[kk]
+                            nl_w[base + m] = re / np.sqrt(r2) - one
+                        m += 1
+        nl_c[k] = m
+    mx = 0
+    for k in range(nf):
+        mx = max(mx, nl_c[k])
+    return mx
 
 
 @njit(parallel=True, **OPT)
-def pressure(pos, prs, typ, cf, ci, start, sidx, spos, ns):
-    """Steps 5 and 8: n = sum w; p = rho A2 (n - n0) if n > n0 else 0 (non-ghosts)."""
-    re, re2, A2, n0 = cf[F_RE], cf[F_RE2], cf[F_A2], cf[F_N0]
-    one, zero = cf[F_ONE], cf[F_ZERO]
-    nbx, nby, yd = ci[I_NBX], ci[I_NBY], ci[I_YD]
-    for k in prange(ns):
-        i = sidx[k]
+def collision(pos, vel, vel2, typ, cf, fidx, nf, nl_j, nl_c, cap):
+    """4. impulses from the old velocities (list), written back together."""
+    rlim2, e1, zero = cf[F_RLIM2], cf[F_E1], cf[F_ZERO]
+    mi = cf[F_RHOF]
+    for k in prange(nf):
+        i = fidx[k]
         xi, yi, zi = pos[i, 0], pos[i, 1], pos[i, 2]
+        ui, vi, wi = vel[i, 0], vel[i, 1], vel[i, 2]
+        nu, nv, nw = ui, vi, wi
+        base = k * cap
+        for q in range(nl_c[k]):
+            j = nl_j[base + q]
+            dx = pos[j, 0] - xi
+            dy = pos[j, 1] - yi
+            dz = pos[j, 2] - zi
+            r2 = dx * dx + dy * dy + dz * dz
+            if r2 < rlim2:
+                s = (ui - vel[j, 0]) * dx + (vi - vel[j, 1]) * dy + (wi - vel[j, 2]) * dz
+                if s > zero:
+                    mj = _rho(typ[j], cf)
+                    f = s * e1 * mj / (mi + mj) / r2
+                    nu -= dx * f
+                    nv -= dy * f
+                    nw -= dz * f
+        vel2[i, 0] = nu
+        vel2[i, 1] = nv
+        vel2[i, 2] = nw
+    for k in prange(nf):
+        i = fidx[k]
+        vel[i, 0] = vel2[i, 0]
+        vel[i, 1] = vel2[i, 1]
+        vel[i, 2] = vel2[i, 2]
+
+
+@njit(parallel=True, **OPT)
+def pressure_list(prs, cf, fidx, nf, nl_w, nl_c, cap):
+    """5. fluid pressure at the predicted positions, from the list."""
+    A2, n0, zero = cf[F_A2], cf[F_N0], cf[F_ZERO]
+    rf = cf[F_RHOF]
+    for k in prange(nf):
+        base = k * cap
+        ni = zero
+        for q in range(nl_c[k]):
+            ni += nl_w[base + q]
+        prs[fidx[k]] = rf * A2 * (ni - n0) if ni > n0 else zero
+
+
+@njit(parallel=True, **OPT)
+def pressure_walk(prs, cf, ci, wstart, wpos, fstart, fidx, fpos, nf):
+    """8. fluid pressure by the cell walk (the end-of-step pressure)."""
+    re, re2, A2, n0 = cf[F_RE], cf[F_RE2], cf[F_A2], cf[F_N0]
+    one, zero, rf = cf[F_ONE], cf[F_ZERO], cf[F_RHOF]
+    nbx, nby, yd = ci[I_NBX], ci[I_NBY], ci[I_YD]
+    for k in prange(nf):
+        xi, yi, zi = fpos[k, 0], fpos[k, 1], fpos[k, 2]
         ix, iy, iz = _cell3(xi, yi, zi, cf, ci)
         ni = zero
         for jz in range(iz - 1, iz + 2):
             for jy in range(iy - yd, iy + yd + 1):
                 row = (jz * nby + jy) * nbx + ix
-                for kk in range(start[row - 1], start[row + 2]):
-                    if sidx[kk] == i:
-                        continue
-                    dx = spos[kk, 0] - xi
-                    dy = spos[kk, 1] - yi
-                    dz = spos[kk, 2] - zi
+                for kk in range(wstart[row - 1], wstart[row + 2]):
+                    dx = wpos[kk, 0] - xi
+                    dy = wpos[kk, 1] - yi
+                    dz = wpos[kk, 2] - zi
                     r2 = dx * dx + dy * dy + dz * dz
                     if r2 < re2:
                         ni += re / np.sqrt(r2) - one
-        prs[i] = _rho(typ[i], cf) * A2 * (ni - n0) if ni > n0 else zero
+                for kk in range(fstart[row - 1], fstart[row + 2]):
+                    if kk == k:
+                        continue
+                    dx = fpos[kk, 0] - xi
+                    dy = fpos[kk, 1] - yi
+                    dz = fpos[kk, 2] - zi
+                    r2 = dx * dx + dy * dy + dz * dz
+                    if r2 < re2:
+                        ni += re / np.sqrt(r2) - one
+        prs[fidx[k]] = rf * A2 * (ni - n0) if ni > n0 else zero
 
 
 @njit(parallel=True, **OPT)
-def gradient(pos, prs, typ, acc, cf, ci, start, sidx, spos, ns):
-    """Step 6: p_hat = min(p_i, p_j); a = (A3 / rho) sum (p_j - p_hat) r / r^2 w."""
-    re, re2, A3 = cf[F_RE], cf[F_RE2], cf[F_A3]
-    one, zero = cf[F_ONE], cf[F_ZERO]
+def pressure_walls(prs, cf, ci, widx, wpos, nw, nww, fstart, fpos):
+    """5. / 8. wall pressure: the constant wall-wall density plus the fluid's weights."""
+    re, re2, A2, n0 = cf[F_RE], cf[F_RE2], cf[F_A2], cf[F_N0]
+    one, zero, rw = cf[F_ONE], cf[F_ZERO], cf[F_RHOW]
     nbx, nby, yd = ci[I_NBX], ci[I_NBY], ci[I_YD]
-    kf = A3 / cf[F_RHOF]
-    for k in prange(ns):
-        i = sidx[k]
-        if typ[i] != FLUID:
-            continue
-        xi, yi, zi = pos[i, 0], pos[i, 1], pos[i, 2]
+    for k in prange(nw):
+        xi, yi, zi = wpos[k, 0], wpos[k, 1], wpos[k, 2]
         ix, iy, iz = _cell3(xi, yi, zi, cf, ci)
-        ph = prs[i]
+        ni = nww[k]
         for jz in range(iz - 1, iz + 2):
             for jy in range(iy - yd, iy + yd + 1):
                 row = (jz * nby + jy) * nbx + ix
-                for kk in range(start[row - 1], start[row + 2]):
-                    j = sidx[kk]
-                    if j == i:
-                        continue
-                    dx = spos[kk, 0] - xi
-                    dy = spos[kk, 1] - yi
-                    dz = spos[kk, 2] - zi
+                for kk in range(fstart[row - 1], fstart[row + 2]):
+                    dx = fpos[kk, 0] - xi
+                    dy = fpos[kk, 1] - yi
+                    dz = fpos[kk, 2] - zi
                     r2 = dx * dx + dy * dy + dz * dz
-                    if r2 < re2 and prs[j] < ph:
-                        ph = prs[j]
+                    if r2 < re2:
+                        ni += re / np.sqrt(r2) - one
+        prs[widx[k]] = rw * A2 * (ni - n0) if ni > n0 else zero
+
+
+@njit(parallel=True, **OPT)
+def gradient(pos, prs, acc, cf, fidx, nf, nl_j, nl_w, nl_c, cap):
+    """6. p_hat = min(p_i, p_j); a = (A3 / rho) sum (p_j - p_hat) r / r^2 w (list)."""
+    zero = cf[F_ZERO]
+    kf = cf[F_A3] / cf[F_RHOF]
+    for k in prange(nf):
+        i = fidx[k]
+        base = k * cap
+        m = nl_c[k]
+        ph = prs[i]
+        for q in range(m):
+            pj = prs[nl_j[base + q]]
+            if pj < ph:
+                ph = pj
+        xi, yi, zi = pos[i, 0], pos[i, 1], pos[i, 2]
         ax = zero
         ay = zero
         az = zero
-        for jz in range(iz - 1, iz + 2):
-            for jy in range(iy - yd, iy + yd + 1):
-                row = (jz * nby + jy) * nbx + ix
-                for kk in range(start[row - 1], start[row + 2]):
-                    j = sidx[kk]
-                    if j == i:
-                        continue
-                    dx = spos[kk, 0] - xi
-                    dy = spos[kk, 1] - yi
-                    dz = spos[kk, 2] - zi
-                    r2 = dx * dx + dy * dy + dz * dz
-                    if r2 < re2:
-                        f = (prs[j] - ph) / r2 * (re / np.sqrt(r2) - one)
-                        ax += dx * f
-                        ay += dy * f
-                        az += dz * f
+        for q in range(m):
+            j = nl_j[base + q]
+            dx = pos[j, 0] - xi
+            dy = pos[j, 1] - yi
+            dz = pos[j, 2] - zi
+            r2 = dx * dx + dy * dy + dz * dz
+            f = (prs[j] - ph) / r2 * nl_w[base + q]
+            ax += dx * f
+            ay += dy * f
+            az += dz * f
         acc[i, 0] = ax * kf
         acc[i, 1] = ay * kf
         acc[i, 2] = az * kf
 
 
 @njit(parallel=True, **OPT)
-def corrector(pos, vel, prs, typ, acc, cf, ci):
-    """Step 7: u += a dt; x += a dt^2; domain check."""
+def corrector(pos, vel, prs, typ, acc, cf, fidx, nf):
+    """7. u += a dt; x += a dt^2; domain check."""
     dt, dt2 = cf[F_DT], cf[F_DT2]
-    for i in prange(ci[I_N]):
-        if typ[i] != FLUID:
-            continue
+    for k in prange(nf):
+        i = fidx[k]
         for a in range(3):
             vel[i, a] += acc[i, a] * dt
             pos[i, a] += acc[i, a] * dt2
@@ -301,27 +405,47 @@ def corrector(pos, vel, prs, typ, acc, cf, ci):
 
 
 @njit(**OPT)
-def run_steps(nsteps, ns, pos, vel, vel2, prs, typ, acc, cf, ci, cell, cnt, start, sidx, spos):
-    """n whole steps; ns < 0: the cells are stale (after load). Returns ns."""
+def list_grown(cf, ci, wstart, widx, wpos, fstart, fidx, fpos, nf, nl_j, nl_w, nl_c, cap):
+    """build_list, growing the stride until every list fits; (nl_j, nl_w, cap)."""
+    mx = build_list(cf, ci, wstart, widx, wpos, fstart, fidx, fpos, nf, nl_j, nl_w, nl_c, cap)
+    while mx > cap:
+        cap = mx + 16
+        nl_j = np.empty(nl_c.shape[0] * cap, nl_j.dtype)
+        nl_w = np.empty(nl_c.shape[0] * cap, nl_w.dtype)
+        mx = build_list(cf, ci, wstart, widx, wpos, fstart, fidx, fpos, nf, nl_j, nl_w, nl_c, cap)
+    return nl_j, nl_w, cap
+
+
+@njit(**OPT)
+def run_steps(nsteps, nf, pos, vel, vel2, prs, typ, acc, cf, ci, cell, cnt, fstart, fidx,
+              fpos, wstart, widx, wpos, nw, nww, nl_j, nl_w, nl_c, cap):
+    """n whole steps; nf < 0: the fluid cells are stale (after load).
+    Returns (nf, nl_j, nl_w, cap): the list arrays may have grown."""
     for step in range(nsteps):
-        if ns < 0:
-            ns = build_cells(pos, typ, cf, ci, cell, cnt, start, sidx, spos)
-        calc_visc(pos, vel, typ, acc, cf, ci, start, sidx, spos, ns)
-        predictor(pos, vel, prs, typ, acc, cf, ci)
-        ns = build_cells(pos, typ, cf, ci, cell, cnt, start, sidx, spos)
+        if nf < 0:
+            nf = build_fluid_cells(pos, typ, cf, ci, cell, cnt, fstart, fidx, fpos)
+        calc_visc(pos, vel, acc, cf, ci, wstart, widx, wpos, fstart, fidx, fpos, nf)
+        predictor(pos, vel, prs, typ, acc, cf, fidx, nf)
+        nf = build_fluid_cells(pos, typ, cf, ci, cell, cnt, fstart, fidx, fpos)
+        nl_j, nl_w, cap = list_grown(cf, ci, wstart, widx, wpos, fstart, fidx, fpos, nf,
+                                     nl_j, nl_w, nl_c, cap)
         if ci[I_COLL] != 0:
-            collision(pos, vel, vel2, typ, cf, ci, start, sidx, spos, ns)
-        pressure(pos, prs, typ, cf, ci, start, sidx, spos, ns)
-        gradient(pos, prs, typ, acc, cf, ci, start, sidx, spos, ns)
-        corrector(pos, vel, prs, typ, acc, cf, ci)
-        ns = build_cells(pos, typ, cf, ci, cell, cnt, start, sidx, spos)
+            collision(pos, vel, vel2, typ, cf, fidx, nf, nl_j, nl_c, cap)
+        pressure_list(prs, cf, fidx, nf, nl_w, nl_c, cap)
+        pressure_walls(prs, cf, ci, widx, wpos, nw, nww, fstart, fpos)
+        gradient(pos, prs, acc, cf, fidx, nf, nl_j, nl_w, nl_c, cap)
+        corrector(pos, vel, prs, typ, acc, cf, fidx, nf)
+        nf = build_fluid_cells(pos, typ, cf, ci, cell, cnt, fstart, fidx, fpos)
         if step == nsteps - 1:     # step 8 only for the output (see the header)
-            pressure(pos, prs, typ, cf, ci, start, sidx, spos, ns)
-    return ns
+            pressure_walk(prs, cf, ci, wstart, wpos, fstart, fidx, fpos, nf)
+            pressure_walls(prs, cf, ci, widx, wpos, nw, nww, fstart, fpos)
+    return nf, nl_j, nl_w, cap
 
 
-KERNELS = (build_cells, calc_visc, predictor, collision, pressure, gradient, corrector, run_steps)
-PHASES = ("neighbour_build", "viscosity_predictor", "collision", "pressure",
+KERNELS = (build_fluid_cells, wall_setup, calc_visc, predictor, build_list, list_grown,
+           collision, pressure_list, pressure_walk, pressure_walls, gradient, corrector,
+           run_steps)
+PHASES = ("neighbour_build", "neighbour_list", "viscosity_predictor", "collision", "pressure",
           "gradient_corrector")
 
 
@@ -348,9 +472,10 @@ class NumbaSolver(Solver):
         if layer:   # effective only before the first parallel region of the process
             numba.config.THREADING_LAYER = str(layer)
         self._times = {k: 0.0 for k in PHASES}
-        self.ns = -1
+        self.nf = -1
         self._prepare_s = None
         self._cache = None
+        self._grown = 0
 
     def load(self, state: State) -> None:
         d, fp = self.params.dim, self.fp
@@ -367,71 +492,104 @@ class NumbaSolver(Solver):
         self.vel2 = np.zeros((n, 3), dtype=fp)
         self.cell = np.zeros(n, dtype=np.int64)
         self.cnt = np.zeros(nb, dtype=np.int64)
-        self.start = np.zeros(nb + 1, dtype=np.int64)
-        self.sidx = np.zeros(n, dtype=np.int64)
-        self.spos = np.zeros((n, 3), dtype=fp)
-        self.ns = -1
+        nfl = int(np.count_nonzero(self.typ == FLUID))
+        self.fstart = np.zeros(nb + 1, dtype=np.int64)
+        self.fidx = np.zeros(max(nfl, 1), dtype=np.int64)
+        self.fpos = np.zeros((max(nfl, 1), 3), dtype=fp)
+        nwl = int(np.count_nonzero(self.typ == WALL))
+        self.wstart = np.zeros(nb + 1, dtype=np.int64)
+        self.widx = np.zeros(max(nwl, 1), dtype=np.int64)
+        self.wpos = np.zeros((max(nwl, 1), 3), dtype=fp)
+        self.nww = np.zeros(max(nwl, 1), dtype=fp)
+        self.nw = int(wall_setup(self.pos, self.typ, self.cf, self.ci, self.cell, self.cnt,
+                                 self.wstart, self.widx, self.wpos, self.nww))
+        self.cap = CAP0[3 if d == 3 else 2]
+        self.nl_c = np.zeros(max(nfl, 1), dtype=np.int64)
+        self.nl_j = np.zeros(self.nl_c.shape[0] * self.cap, dtype=np.int32)
+        self.nl_w = np.zeros(self.nl_c.shape[0] * self.cap, dtype=fp)
+        self.nf = -1
         self._times = {k: 0.0 for k in PHASES}
 
-    def _arrays(self, pos, vel, prs, typ):
+    def _args(self, pos, vel, prs, typ):
         return (pos, vel, self.vel2, prs, typ, self.acc, self.cf, self.ci, self.cell,
-                self.cnt, self.start, self.sidx, self.spos)
+                self.cnt, self.fstart, self.fidx, self.fpos, self.wstart, self.widx,
+                self.wpos, self.nw, self.nww)
+
+    def _keep_list(self, nl_j, nl_w, cap):
+        if cap != self.cap:
+            self._grown += 1
+        self.nl_j, self.nl_w, self.cap = nl_j, nl_w, int(cap)
 
     def prepare(self) -> None:
         """JIT (or load from Numba's cache) every kernel by one step on copies."""
         h0, m0 = _cache_stats()
         t0 = time.perf_counter()
         numba.set_num_threads(self.threads)
-        args = self._arrays(self.pos.copy(), self.vel.copy(), self.prs.copy(), self.typ.copy())
-        run_steps(1, -1, *args)
+        args = self._args(self.pos.copy(), self.vel.copy(), self.prs.copy(), self.typ.copy())
+        run_steps(1, -1, *args, self.nl_j.copy(), self.nl_w.copy(), self.nl_c.copy(), self.cap)
         if self.phase_timing:
-            self._staged(1, args, {k: 0.0 for k in PHASES}, -1)
+            self._staged(1, args, {k: 0.0 for k in PHASES}, -1, keep=False)
         self._prepare_s = time.perf_counter() - t0
         h1, m1 = _cache_stats()
         self._cache = {"hits": h1 - h0, "misses": m1 - m0}
-        self.ns = -1
+        self.nf = -1
 
-    def _staged(self, nsteps, a, t, ns):
-        pos, vel, vel2, prs, typ, acc, cf, ci, cell, cnt, start, sidx, spos = a
+    def _staged(self, nsteps, a, t, nf, keep=True):
+        (pos, vel, vel2, prs, typ, acc, cf, ci, cell, cnt, fstart, fidx, fpos,
+         wstart, widx, wpos, nw, nww) = a
+        nl_j, nl_w, nl_c, cap = self.nl_j, self.nl_w, self.nl_c, self.cap
+        if not keep:
+            nl_j, nl_w, nl_c = nl_j.copy(), nl_w.copy(), nl_c.copy()
         pc = time.perf_counter
         for step in range(nsteps):
-            if ns < 0:
+            if nf < 0:
                 t0 = pc()
-                ns = build_cells(pos, typ, cf, ci, cell, cnt, start, sidx, spos)
+                nf = build_fluid_cells(pos, typ, cf, ci, cell, cnt, fstart, fidx, fpos)
                 t["neighbour_build"] += pc() - t0
             t0 = pc()
-            calc_visc(pos, vel, typ, acc, cf, ci, start, sidx, spos, ns)
-            predictor(pos, vel, prs, typ, acc, cf, ci)
+            calc_visc(pos, vel, acc, cf, ci, wstart, widx, wpos, fstart, fidx, fpos, nf)
+            predictor(pos, vel, prs, typ, acc, cf, fidx, nf)
             t1 = pc()
-            ns = build_cells(pos, typ, cf, ci, cell, cnt, start, sidx, spos)
+            nf = build_fluid_cells(pos, typ, cf, ci, cell, cnt, fstart, fidx, fpos)
             t2 = pc()
-            if ci[I_COLL] != 0:
-                collision(pos, vel, vel2, typ, cf, ci, start, sidx, spos, ns)
+            nl_j, nl_w, cap = list_grown(cf, ci, wstart, widx, wpos, fstart, fidx, fpos, nf,
+                                         nl_j, nl_w, nl_c, cap)
             t3 = pc()
-            pressure(pos, prs, typ, cf, ci, start, sidx, spos, ns)
+            if ci[I_COLL] != 0:
+                collision(pos, vel, vel2, typ, cf, fidx, nf, nl_j, nl_c, cap)
             t4 = pc()
-            gradient(pos, prs, typ, acc, cf, ci, start, sidx, spos, ns)
-            corrector(pos, vel, prs, typ, acc, cf, ci)
+            pressure_list(prs, cf, fidx, nf, nl_w, nl_c, cap)
+            pressure_walls(prs, cf, ci, widx, wpos, nw, nww, fstart, fpos)
             t5 = pc()
-            ns = build_cells(pos, typ, cf, ci, cell, cnt, start, sidx, spos)
+            gradient(pos, prs, acc, cf, fidx, nf, nl_j, nl_w, nl_c, cap)
+            corrector(pos, vel, prs, typ, acc, cf, fidx, nf)
             t6 = pc()
-            if step == nsteps - 1:
-                pressure(pos, prs, typ, cf, ci, start, sidx, spos, ns)
+            nf = build_fluid_cells(pos, typ, cf, ci, cell, cnt, fstart, fidx, fpos)
             t7 = pc()
+            if step == nsteps - 1:
+                pressure_walk(prs, cf, ci, wstart, wpos, fstart, fidx, fpos, nf)
+                pressure_walls(prs, cf, ci, widx, wpos, nw, nww, fstart, fpos)
+            t8 = pc()
             t["viscosity_predictor"] += t1 - t0
-            t["neighbour_build"] += (t2 - t1) + (t6 - t5)
-            t["collision"] += t3 - t2
-            t["pressure"] += (t4 - t3) + (t7 - t6)
-            t["gradient_corrector"] += t5 - t4
-        return ns
+            t["neighbour_build"] += (t2 - t1) + (t7 - t6)
+            t["neighbour_list"] += t3 - t2
+            t["collision"] += t4 - t3
+            t["pressure"] += (t5 - t4) + (t8 - t7)
+            t["gradient_corrector"] += t6 - t5
+        if keep:
+            self._keep_list(nl_j, nl_w, cap)
+        return nf
 
     def advance(self, nsteps: int) -> None:
         numba.set_num_threads(self.threads)
-        args = self._arrays(self.pos, self.vel, self.prs, self.typ)
+        args = self._args(self.pos, self.vel, self.prs, self.typ)
         if self.phase_timing:
-            self.ns = self._staged(int(nsteps), args, self._times, self.ns)
+            self.nf = self._staged(int(nsteps), args, self._times, self.nf)
         else:
-            self.ns = int(run_steps(int(nsteps), self.ns, *args))
+            nf, nl_j, nl_w, cap = run_steps(int(nsteps), self.nf, *args, self.nl_j, self.nl_w,
+                                            self.nl_c, self.cap)
+            self.nf = int(nf)
+            self._keep_list(nl_j, nl_w, cap)
 
     def state(self) -> State:
         d = self.params.dim
@@ -455,7 +613,10 @@ class NumbaSolver(Solver):
             "threads_requested": self.threads_requested,
             "threading_layer": layer,
             "fastmath": False,
-            "variant": "cell lists (counting sort), prange over particles in cell order",
+            "variant": ("walls in static cells (wall-wall density once), fluid cells by "
+                        "counting sort, one neighbour list per step, prange over the fluid"),
+            "neighbour_list_stride": self.cap,
+            "neighbour_list_grown": self._grown,
             "prepare_s": self._prepare_s,
             "cache_warm": None if cache is None else cache["misses"] == 0,
             "cache_warm_rule": "Numba dispatcher stats: warm when every kernel signature was "
