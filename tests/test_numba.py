@@ -72,3 +72,41 @@ def test_cuda_unavailable_without_gpu():
     assert reason
     with pytest.raises(Unavailable):
         impls.solver_class("numba-cuda")
+
+
+def _numba_run(p, s, steps, **extra):
+    sv = impls.solver_class("numba")(p, Options(threads=2, extra=extra))
+    sv.load(s.copy())
+    sv.prepare()
+    sv.advance(steps)
+    return sv, sv.state()
+
+
+@pytest.mark.parametrize("m", [1, 3])
+def test_cells_per_re_same_flow(m, case2d, ref2d):
+    """The cell width is a speed knob only: re / M for M = 1 (the reference's grid)
+    and 3 give the python reference's state to rounding, like the default M = 2."""
+    p, s = case2d
+    sv, st = _numba_run(p, s, 20, cells_per_re=m)
+    assert sv.info()["cells_per_re"] == m
+    assert np.abs(st.pos - ref2d[20].pos).max() < 1e-10
+    assert np.array_equal(st.types, ref2d[20].types)
+
+
+def test_neighbour_list_grows(case2d, ref2d, monkeypatch):
+    """A list stride too small for the neighbourhood (2 slots) is grown, the step redone,
+    and the result is unchanged."""
+    import impls.numba.solver as ns
+    monkeypatch.setitem(ns.CAP0, 2, 2)
+    p, s = case2d
+    sv, st = _numba_run(p, s, 20)
+    info = sv.info()
+    assert info["neighbour_list_grown"] >= 1 and info["neighbour_list_stride"] > 2
+    assert np.abs(st.pos - ref2d[20].pos).max() < 1e-10
+
+
+@pytest.mark.parametrize("bad", [0, 5, 1.5, "2", True])
+def test_cells_per_re_rejected(bad, case2d):
+    p, _ = case2d
+    with pytest.raises(ValueError, match=r"cells_per_re.*allowed integers 1 to 4"):
+        impls.solver_class("numba")(p, Options(extra={"cells_per_re": bad}))

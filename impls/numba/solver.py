@@ -6,14 +6,18 @@ from the parameter vector, so nothing promotes to float64).
 
 Speed devices, the same as the tuned C++ (impls/cpp/src/emps_tuned.hpp); none
 changes the numerics beyond the summation order of the neighbour sums:
-- walls never move and never become ghosts, so they are sorted into cells of
-  width re once, at load, and each wall's wall-wall number density is summed
+- cells of width re / M (options.extra['cells_per_re'] = M, default 2, as the
+  tuned C++: a particle scans (2M+1)^2 rows of 2M+1 cells in 3D, 2M+1 rows in
+  2D, 42 % fewer candidates than the 27 cells of width re; M = 1 is the
+  reference's grid);
+- walls never move and never become ghosts, so they are sorted into cells
+  once, at load, and each wall's wall-wall number density is summed
   once then; a wall's pressure is that constant plus the weights of the fluid
-  within its 27 (2D: 9) cells, found through the fluid cells only;
+  within its stencil, found through the fluid cells only;
 - the fluid is re-sorted into its own cells (serial, stable counting sort, so
-  ascending index within a cell) after every position update; a particle scans
-  9 (2D: 3) rows, each one contiguous range of wall slots and one of fluid slots
-  (walls first, then fluid, row by row: that is the summation order);
+  ascending index within a cell) after every position update; each row of the
+  stencil is one contiguous range of wall slots and one of fluid slots (walls
+  first, then fluid, row by row: that is the summation order);
 - one neighbour list (j, w) per fluid particle at the predicted positions,
   built once after the predictor and reused by collision, pressure (step 5) and
   both gradient passes; r_ij and r^2 are recomputed there by the same
@@ -51,20 +55,22 @@ from impls.base import Options, Params, Solver, State
 from .common import (F_A1, F_A2, F_A3, F_DB, F_DT, F_DT2, F_E1, F_GX, F_GY, F_GZ, F_MAXX,
                      F_MAXY, F_MAXZ, F_MINX, F_MINY, F_MINZ, F_N0, F_ONE, F_RE, F_RE2,
                      F_RHOF, F_RHOW, F_RLIM2, F_ZERO, FLUID, GHOST, I_COLL, I_N, I_NB,
-                     I_NBX, I_NBY, I_VISC, I_YD, WALL, Geometry, from3,
+                     I_NBX, I_NBY, I_NBZ, I_VISC, I_YD, WALL, Geometry, from3,
                      param_vectors, to3)
 
 OPT = dict(cache=True, fastmath=False, nogil=True)
 CAP0 = {2: 16, 3: 48}          # first neighbour-list stride (a lattice has 12 / 32)
 CAP_GROW = 16
+I_M = 8                        # extra integer slot: cells per re (common.py has 0..7)
 
 
 @njit(inline="always", **OPT)
 def _cell3(x, y, z, cf, ci):
     db = cf[F_DB]
-    ix = int((x - cf[F_MINX]) / db) + 1
-    iy = (int((y - cf[F_MINY]) / db) + 1) * ci[I_YD]
-    iz = int((z - cf[F_MINZ]) / db) + 1
+    m = ci[I_M]
+    ix = int((x - cf[F_MINX]) / db) + m
+    iy = (int((y - cf[F_MINY]) / db) + m) * ci[I_YD]
+    iz = int((z - cf[F_MINZ]) / db) + m
     return ix, iy, iz
 
 
@@ -132,15 +138,16 @@ def wall_setup(pos, typ, cf, ci, cell, cnt, wstart, widx, wpos, nww):
     """Once at load: walls into cells, and each wall's wall-wall number density."""
     nw = _sort_cells(pos, typ, WALL, cf, ci, cell, cnt, wstart, widx, wpos)
     re, re2, one, zero = cf[F_RE], cf[F_RE2], cf[F_ONE], cf[F_ZERO]
-    nbx, nby, yd = ci[I_NBX], ci[I_NBY], ci[I_YD]
+    nbx, nby, yd, M = ci[I_NBX], ci[I_NBY], ci[I_YD], ci[I_M]
+    ydm = yd * M
     for k in prange(nw):
         xi, yi, zi = wpos[k, 0], wpos[k, 1], wpos[k, 2]
         ix, iy, iz = _cell3(xi, yi, zi, cf, ci)
         ni = zero
-        for jz in range(iz - 1, iz + 2):
-            for jy in range(iy - yd, iy + yd + 1):
+        for jz in range(iz - M, iz + M + 1):
+            for jy in range(iy - ydm, iy + ydm + 1):
                 row = (jz * nby + jy) * nbx + ix
-                for kk in range(wstart[row - 1], wstart[row + 2]):
+                for kk in range(wstart[row - M], wstart[row + M + 1]):
                     if kk == k:
                         continue
                     dx = wpos[kk, 0] - xi
@@ -159,7 +166,8 @@ def calc_visc(pos, vel, acc, cf, ci, wstart, widx, wpos, fstart, fidx, fpos, nf)
     re, re2, A1 = cf[F_RE], cf[F_RE2], cf[F_A1]
     one, zero = cf[F_ONE], cf[F_ZERO]
     gx, gy, gz = cf[F_GX], cf[F_GY], cf[F_GZ]
-    nbx, nby, yd, visc = ci[I_NBX], ci[I_NBY], ci[I_YD], ci[I_VISC]
+    nbx, nby, yd, visc, M = ci[I_NBX], ci[I_NBY], ci[I_YD], ci[I_VISC], ci[I_M]
+    ydm = yd * M
     for k in prange(nf):
         i = fidx[k]
         ax = zero
@@ -169,10 +177,10 @@ def calc_visc(pos, vel, acc, cf, ci, wstart, widx, wpos, fstart, fidx, fpos, nf)
             xi, yi, zi = fpos[k, 0], fpos[k, 1], fpos[k, 2]
             ui, vi, wi = vel[i, 0], vel[i, 1], vel[i, 2]
             ix, iy, iz = _cell3(xi, yi, zi, cf, ci)
-            for jz in range(iz - 1, iz + 2):
-                for jy in range(iy - yd, iy + yd + 1):
+            for jz in range(iz - M, iz + M + 1):
+                for jy in range(iy - ydm, iy + ydm + 1):
                     row = (jz * nby + jy) * nbx + ix
-                    for kk in range(wstart[row - 1], wstart[row + 2]):
+                    for kk in range(wstart[row - M], wstart[row + M + 1]):
                         dx = wpos[kk, 0] - xi
                         dy = wpos[kk, 1] - yi
                         dz = wpos[kk, 2] - zi
@@ -183,7 +191,7 @@ def calc_visc(pos, vel, acc, cf, ci, wstart, widx, wpos, fstart, fidx, fpos, nf)
                             ax += (vel[j, 0] - ui) * w
                             ay += (vel[j, 1] - vi) * w
                             az += (vel[j, 2] - wi) * w
-                    for kk in range(fstart[row - 1], fstart[row + 2]):
+                    for kk in range(fstart[row - M], fstart[row + M + 1]):
                         if kk == k:
                             continue
                         dx = fpos[kk, 0] - xi
@@ -218,16 +226,17 @@ def build_list(cf, ci, wstart, widx, wpos, fstart, fidx, fpos, nf, nl_j, nl_w, n
     """Neighbour list (j, w) of every fluid particle at the predicted positions (walls
     first, then fluid, row by row); returns the largest count (> cap: grow and redo)."""
     re, re2, one = cf[F_RE], cf[F_RE2], cf[F_ONE]
-    nbx, nby, yd = ci[I_NBX], ci[I_NBY], ci[I_YD]
+    nbx, nby, yd, M = ci[I_NBX], ci[I_NBY], ci[I_YD], ci[I_M]
+    ydm = yd * M
     for k in prange(nf):
         xi, yi, zi = fpos[k, 0], fpos[k, 1], fpos[k, 2]
         ix, iy, iz = _cell3(xi, yi, zi, cf, ci)
         base = k * cap
         m = 0
-        for jz in range(iz - 1, iz + 2):
-            for jy in range(iy - yd, iy + yd + 1):
+        for jz in range(iz - M, iz + M + 1):
+            for jy in range(iy - ydm, iy + ydm + 1):
                 row = (jz * nby + jy) * nbx + ix
-                for kk in range(wstart[row - 1], wstart[row + 2]):
+                for kk in range(wstart[row - M], wstart[row + M + 1]):
                     dx = wpos[kk, 0] - xi
                     dy = wpos[kk, 1] - yi
                     dz = wpos[kk, 2] - zi
@@ -237,7 +246,7 @@ def build_list(cf, ci, wstart, widx, wpos, fstart, fidx, fpos, nf, nl_j, nl_w, n
                             nl_j[base + m] = widx[kk]
                             nl_w[base + m] = re / np.sqrt(r2) - one
                         m += 1
-                for kk in range(fstart[row - 1], fstart[row + 2]):
+                for kk in range(fstart[row - M], fstart[row + M + 1]):
                     if kk == k:
                         continue
                     dx = fpos[kk, 0] - xi
@@ -309,22 +318,23 @@ def pressure_walk(prs, cf, ci, wstart, wpos, fstart, fidx, fpos, nf):
     """8. fluid pressure by the cell walk (the end-of-step pressure)."""
     re, re2, A2, n0 = cf[F_RE], cf[F_RE2], cf[F_A2], cf[F_N0]
     one, zero, rf = cf[F_ONE], cf[F_ZERO], cf[F_RHOF]
-    nbx, nby, yd = ci[I_NBX], ci[I_NBY], ci[I_YD]
+    nbx, nby, yd, M = ci[I_NBX], ci[I_NBY], ci[I_YD], ci[I_M]
+    ydm = yd * M
     for k in prange(nf):
         xi, yi, zi = fpos[k, 0], fpos[k, 1], fpos[k, 2]
         ix, iy, iz = _cell3(xi, yi, zi, cf, ci)
         ni = zero
-        for jz in range(iz - 1, iz + 2):
-            for jy in range(iy - yd, iy + yd + 1):
+        for jz in range(iz - M, iz + M + 1):
+            for jy in range(iy - ydm, iy + ydm + 1):
                 row = (jz * nby + jy) * nbx + ix
-                for kk in range(wstart[row - 1], wstart[row + 2]):
+                for kk in range(wstart[row - M], wstart[row + M + 1]):
                     dx = wpos[kk, 0] - xi
                     dy = wpos[kk, 1] - yi
                     dz = wpos[kk, 2] - zi
                     r2 = dx * dx + dy * dy + dz * dz
                     if r2 < re2:
                         ni += re / np.sqrt(r2) - one
-                for kk in range(fstart[row - 1], fstart[row + 2]):
+                for kk in range(fstart[row - M], fstart[row + M + 1]):
                     if kk == k:
                         continue
                     dx = fpos[kk, 0] - xi
@@ -341,15 +351,16 @@ def pressure_walls(prs, cf, ci, widx, wpos, nw, nww, fstart, fpos):
     """5. / 8. wall pressure: the constant wall-wall density plus the fluid's weights."""
     re, re2, A2, n0 = cf[F_RE], cf[F_RE2], cf[F_A2], cf[F_N0]
     one, zero, rw = cf[F_ONE], cf[F_ZERO], cf[F_RHOW]
-    nbx, nby, yd = ci[I_NBX], ci[I_NBY], ci[I_YD]
+    nbx, nby, yd, M = ci[I_NBX], ci[I_NBY], ci[I_YD], ci[I_M]
+    ydm = yd * M
     for k in prange(nw):
         xi, yi, zi = wpos[k, 0], wpos[k, 1], wpos[k, 2]
         ix, iy, iz = _cell3(xi, yi, zi, cf, ci)
         ni = nww[k]
-        for jz in range(iz - 1, iz + 2):
-            for jy in range(iy - yd, iy + yd + 1):
+        for jz in range(iz - M, iz + M + 1):
+            for jy in range(iy - ydm, iy + ydm + 1):
                 row = (jz * nby + jy) * nbx + ix
-                for kk in range(fstart[row - 1], fstart[row + 2]):
+                for kk in range(fstart[row - M], fstart[row + M + 1]):
                     dx = fpos[kk, 0] - xi
                     dy = fpos[kk, 1] - yi
                     dz = fpos[kk, 2] - zi
@@ -409,7 +420,7 @@ def list_grown(cf, ci, wstart, widx, wpos, fstart, fidx, fpos, nf, nl_j, nl_w, n
     """build_list, growing the stride until every list fits; (nl_j, nl_w, cap)."""
     mx = build_list(cf, ci, wstart, widx, wpos, fstart, fidx, fpos, nf, nl_j, nl_w, nl_c, cap)
     while mx > cap:
-        cap = mx + 16
+        cap = mx + CAP_GROW
         nl_j = np.empty(nl_c.shape[0] * cap, nl_j.dtype)
         nl_w = np.empty(nl_c.shape[0] * cap, nl_w.dtype)
         mx = build_list(cf, ci, wstart, widx, wpos, fstart, fidx, fpos, nf, nl_j, nl_w, nl_c, cap)
@@ -476,6 +487,10 @@ class NumbaSolver(Solver):
         self._prepare_s = None
         self._cache = None
         self._grown = 0
+        M = options.extra.get("cells_per_re", 2)
+        if not isinstance(M, int) or isinstance(M, bool) or not 1 <= M <= 4:
+            raise ValueError(f"options.extra.cells_per_re = {M!r}: allowed integers 1 to 4")
+        self.cells_per_re = M
 
     def load(self, state: State) -> None:
         d, fp = self.params.dim, self.fp
@@ -486,8 +501,7 @@ class NumbaSolver(Solver):
         self.prs[self.typ == GHOST] = 0.0
         n = self.pos.shape[0]
         self.n = n
-        self.cf, self.ci = param_vectors(self.params, self.geo, n, fp)
-        nb = self.geo.nb
+        self.cf, self.ci, nb = self._grid(n, fp)
         self.acc = np.zeros((n, 3), dtype=fp)
         self.vel2 = np.zeros((n, 3), dtype=fp)
         self.cell = np.zeros(n, dtype=np.int64)
@@ -509,6 +523,21 @@ class NumbaSolver(Solver):
         self.nl_w = np.zeros(self.nl_c.shape[0] * self.cap, dtype=fp)
         self.nf = -1
         self._times = {k: 0.0 for k in PHASES}
+
+    def _grid(self, n, fp):
+        """Parameter vectors with cells of width re / M (M = cells_per_re): M spare
+        cells on each side, a particle scans (2M+1)^2 rows of 2M+1 cells (2D: 2M+1)."""
+        cf, ci = param_vectors(self.params, self.geo, n, fp)
+        g, M, d3 = self.geo, self.cells_per_re, self.params.dim == 3
+        db = self.params.re / M
+        nbx = int((g.dmax[0] - g.dmin[0]) / db) + 2 * M + 1
+        nby = int((g.dmax[1] - g.dmin[1]) / db) + 2 * M + 1 if d3 else 1
+        nbz = int((g.dmax[2] - g.dmin[2]) / db) + 2 * M + 1
+        cf[F_DB] = db
+        ci[I_NBX], ci[I_NBY], ci[I_NBZ], ci[I_NB] = nbx, nby, nbz, nbx * nby * nbz
+        ci = np.concatenate([ci, np.array([M], dtype=ci.dtype)])
+        self.cells = (nbx, nby, nbz)
+        return cf, ci, nbx * nby * nbz
 
     def _args(self, pos, vel, prs, typ):
         return (pos, vel, self.vel2, prs, typ, self.acc, self.cf, self.ci, self.cell,
@@ -623,6 +652,7 @@ class NumbaSolver(Solver):
                                "loaded from the on-disk cache (misses == 0; hits == 0 as well: already compiled in this process)",
             "cache_stats": cache,
             "cache_dir": numba.config.CACHE_DIR or os.path.join(os.path.dirname(__file__), "__pycache__"),
-            "buckets": [self.geo.nbx, self.geo.nby, self.geo.nbz],
+            "cells": list(self.cells),
+            "cells_per_re": self.cells_per_re,
             "phase_timing": self.phase_timing,
         }
