@@ -205,7 +205,7 @@ def best(df, keys: list[str], timing_group: str | None = None):
     return d.drop_duplicates(subset=keys, keep="first").sort_index()
 
 
-IMPL_ORDER = ["python", "cpp-classic", "cpp", "openmp", "numba", "taichi-cpu", "taichi-cpu-tuned",
+IMPL_ORDER = ["python", "cpp-classic", "openmp-classic", "cpp", "openmp", "numba", "taichi-cpu", "taichi-cpu-tuned",
               "taichi-gpu", "taichi-gpu-tuned", "numba-cuda", "cuda-classic", "cuda"]
 
 

@@ -51,6 +51,9 @@ register(ImplSpec("python", "python", "pure-Python loops, bucket search of Algor
 register(ImplSpec("cpp-classic", "cpp", "serial C++17, straightforward port of the paper's loops",
                   precisions=("f64", "f32"), loader_kwargs={"variant": "cpp-classic"},
                   bytes_per_particle=112))
+register(ImplSpec("openmp-classic", "cpp", "C++17 + OpenMP on the paper's loops (the paper's OpenMP code)",
+                  precisions=("f64", "f32"), threads=True, loader_kwargs={"variant": "openmp-classic"},
+                  bytes_per_particle=112))
 register(ImplSpec("cpp", "cpp", "serial C++17, tuned cell lists (pybind11)",
                   precisions=("f64", "f32"), loader_kwargs={"variant": "cpp"},
                   bytes_per_particle=392))

@@ -57,10 +57,10 @@ def test_module_info():
         assert not ok and "OpenMP" in reason
 
 
-@pytest.mark.parametrize("name", ["cpp-classic", "cpp", "openmp"])
+@pytest.mark.parametrize("name", ["cpp-classic", "openmp-classic", "cpp", "openmp"])
 def test_phase_times(name):
     case = load_case("dam_break_2d")
-    s = _solver(name, case, threads=2 if name == "openmp" else 1)
+    s = _solver(name, case, threads=2 if name.startswith("openmp") else 1)
     s.advance(5)
     t = s.phase_times()
     for key in ("neighbour_build", "viscosity", "collision", "pressure", "gradient", "move", "total"):
@@ -83,6 +83,25 @@ def test_openmp_is_cpp_bit_for_bit():
         b = s.state()
         assert np.array_equal(a.pos, b.pos) and np.array_equal(a.vel, b.vel)
         assert np.array_equal(a.prs, b.prs) and np.array_equal(a.types, b.types)
+
+
+def test_openmp_classic_is_cpp_classic_bit_for_bit():
+    """The paper's OpenMP code (openmp-classic) at 1 and 2 threads is the serial classic
+    port bit for bit, and it takes no tuned-solver option."""
+    require("openmp-classic")
+    case = load_case("dam_break_2d")
+    ref = _solver("cpp-classic", case)
+    ref.advance(200)
+    a = ref.state()
+    for threads in (1, 2):
+        s = _solver("openmp-classic", case, threads=threads)
+        s.advance(200)
+        b = s.state()
+        assert s.info()["threads"] == threads
+        assert np.array_equal(a.pos, b.pos) and np.array_equal(a.vel, b.vel)
+        assert np.array_equal(a.prs, b.prs) and np.array_equal(a.types, b.types)
+    with pytest.raises(ValueError, match="openmp-classic: unknown option.*allowed: phase_timing"):
+        _solver("openmp-classic", case, threads=2, extra={"schedule": "static"})
 
 
 def test_lazy_final_pressure_equals_eager():

@@ -1,4 +1,5 @@
-"""`cpp-classic`, `cpp`, `openmp`: C++17 EMPS solvers in the pybind11 module `emps_cpp`.
+"""`cpp-classic`, `openmp-classic`, `cpp`, `openmp`: C++17 EMPS solvers in the pybind11
+module `emps_cpp`.
 
 `load(variant)` returns the Solver class of a variant, or raises ImportError (the
 module is not built / installed) or Unavailable (e.g. built without OpenMP).
@@ -15,7 +16,7 @@ import sys
 
 from impls.base import Unavailable
 
-VARIANTS = ("cpp-classic", "cpp", "openmp")
+VARIANTS = ("cpp-classic", "openmp-classic", "cpp", "openmp")
 
 
 def import_module():
@@ -29,7 +30,7 @@ def load(variant: str = "cpp"):
     if variant not in VARIANTS:
         raise Unavailable(f"unknown variant '{variant}'; allowed: {', '.join(VARIANTS)}")
     mod = import_module()                       # ImportError: not built / installed
-    if variant == "openmp" and not mod.has_openmp:
+    if variant in ("openmp", "openmp-classic") and not mod.has_openmp:
         raise Unavailable(f"emps_cpp was built without OpenMP ({mod.openmp_reason})")
     from .solver import make_solver_class
     return make_solver_class(variant)

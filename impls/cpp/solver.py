@@ -1,10 +1,12 @@
-"""Python wrapper of the C++ EMPS solvers (`cpp-classic`, `cpp`, `openmp`) in emps_cpp.
+"""Python wrapper of the C++ EMPS solvers (`cpp-classic`, `openmp-classic`, `cpp`,
+`openmp`) in emps_cpp.
 
 The state lives in the C++ object: load() copies the harness's arrays in once,
 advance(n) runs n steps in C++ with the GIL released, state() copies float64 arrays
-out (harness particle order). Scheme: EMPS-SPEC section 2, in src/classic.cpp
-(cpp-classic) and src/emps_tuned.hpp (cpp, openmp). Deviations: none (see there).
-Options: `options.threads` (openmp only), `options.precision` f64 | f32, and in
+out (harness particle order). Scheme: EMPS-SPEC section 2, in src/emps_classic.hpp
+(cpp-classic, openmp-classic) and src/emps_tuned.hpp (cpp, openmp). Deviations: none
+(see there). Options: `options.threads` (the two OpenMP variants), `options.precision`
+f64 | f32; the classic variants take no other option but phase_timing; the tuned ones, in
 `options.extra`: schedule ("static", "dynamic,64", "guided", ...: the OpenMP loop
 schedule), eager_final_pressure (bool: compute step 8 every step, not only at the last
 step of each advance call), list_cap (initial neighbour-list slots per particle),
@@ -45,17 +47,18 @@ class CppSolver(Solver):
         super().__init__(params, options)
         mod = import_module()
         extra = dict(options.extra or {})
-        unknown = set(extra) - set(self.OPTION_KEYS)
+        keys = ("phase_timing",) if self.variant.endswith("classic") else self.OPTION_KEYS
+        unknown = set(extra) - set(keys)
         if unknown:
             raise ValueError(f"{self.variant}: unknown option(s) {sorted(unknown)}; "
-                             f"allowed: {', '.join(self.OPTION_KEYS)}")
+                             f"allowed: {', '.join(keys)}")
         opts = {"schedule": str(extra.get("schedule", DEFAULT_SCHEDULE))}
         if extra.get("eager_final_pressure") not in (None, False, 0, "0", "false", "False"):
             opts["eager_final_pressure"] = "1"
         for key in ("list_cap", "cells_per_re"):
             if key in extra:
                 opts[key] = str(int(extra[key]))
-        threads = int(options.threads or 1) if self.variant == "openmp" else 1
+        threads = int(options.threads or 1) if self.variant.startswith("openmp") else 1
         self._sim = mod.Sim(self.variant, options.precision, params_dict(params), threads, opts)
 
     def load(self, state: State) -> None:
@@ -92,8 +95,8 @@ _CLASSES: dict = {}
 
 def make_solver_class(variant: str):
     if variant not in _CLASSES:
-        name = {"cpp-classic": "CppClassicSolver", "cpp": "CppTunedSolver",
-                "openmp": "OpenMPSolver"}[variant]
+        name = {"cpp-classic": "CppClassicSolver", "openmp-classic": "OpenMPClassicSolver",
+                "cpp": "CppTunedSolver", "openmp": "OpenMPSolver"}[variant]
         _CLASSES[variant] = type(name, (CppSolver,), {"variant": variant,
                                                        "__doc__": f"emps_cpp variant {variant}"})
     return _CLASSES[variant]

@@ -26,7 +26,7 @@ def main():
     ap.add_argument("--case", default="dam_break_3d")
     ap.add_argument("--set", action="append", default=[])
     ap.add_argument("--threads", default="1,2")
-    ap.add_argument("--impls", default="taichi-cpu,taichi-cpu-tuned,numba,openmp")
+    ap.add_argument("--impls", default="taichi-cpu,taichi-cpu-tuned,numba,openmp-classic,openmp")
     ap.add_argument("--chunk", type=int, default=10)
     ap.add_argument("--rounds", type=int, default=7)
     ap.add_argument("--python-steps", type=int, default=2)

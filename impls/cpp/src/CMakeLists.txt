@@ -1,6 +1,7 @@
-# impls/cpp/src: the pybind11 module emps_cpp (variants cpp-classic, cpp, openmp).
-# tuned_serial.cpp and tuned_omp.cpp compile the same source (emps_tuned.hpp), the
-# second with the OpenMP flags; a compiler without OpenMP only drops the openmp variant.
+# impls/cpp/src: the pybind11 module emps_cpp (variants cpp-classic, openmp-classic, cpp,
+# openmp). tuned_serial.cpp and tuned_omp.cpp compile the same source (emps_tuned.hpp),
+# classic.cpp and classic_omp.cpp another (emps_classic.hpp), the second of each pair with
+# the OpenMP flags; a compiler without OpenMP only drops the two OpenMP variants.
 # Flags: -O3 for every source, no fast-math; FP contraction off so that a -march with
 # FMA cannot change the arithmetic (EMPS_CPP_NATIVE=ON adds -march=native).
 option(EMPS_CPP_NATIVE "compile emps_cpp with -march=native" OFF)
@@ -21,10 +22,10 @@ target_compile_options(emps_cpp PRIVATE ${EMPS_CPP_OPTS})
 find_package(OpenMP COMPONENTS CXX)
 set(EMPS_OPENMP_FLAGS_STR "")
 if(OpenMP_CXX_FOUND)
-  target_sources(emps_cpp PRIVATE tuned_omp.cpp)
-  # OpenMP flags on tuned_omp.cpp only: the serial variant must not see them
+  target_sources(emps_cpp PRIVATE tuned_omp.cpp classic_omp.cpp)
+  # OpenMP flags on the *_omp.cpp units only: the serial variants must not see them
   separate_arguments(_omp_flags NATIVE_COMMAND "${OpenMP_CXX_FLAGS}")
-  set_source_files_properties(tuned_omp.cpp PROPERTIES COMPILE_OPTIONS "${_omp_flags}")
+  set_source_files_properties(tuned_omp.cpp classic_omp.cpp PROPERTIES COMPILE_OPTIONS "${_omp_flags}")
   target_link_libraries(emps_cpp PRIVATE ${OpenMP_CXX_LIBRARIES})
   target_link_options(emps_cpp PRIVATE ${_omp_flags})
   target_compile_definitions(emps_cpp PRIVATE EMPS_HAVE_OPENMP=1)
@@ -33,7 +34,7 @@ if(OpenMP_CXX_FOUND)
   message(STATUS "emps_cpp: OpenMP ${OpenMP_CXX_VERSION} (${OpenMP_CXX_FLAGS})")
 else()
   set(EMPS_OPENMP_REASON "CMake found no OpenMP for ${CMAKE_CXX_COMPILER_ID} ${CMAKE_CXX_COMPILER_VERSION}")
-  message(STATUS "emps_cpp: no OpenMP; the openmp variant will be unavailable")
+  message(STATUS "emps_cpp: no OpenMP; the openmp and openmp-classic variants will be unavailable")
 endif()
 
 string(TOUPPER "${CMAKE_BUILD_TYPE}" _bt)

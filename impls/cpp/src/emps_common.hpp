@@ -99,6 +99,8 @@ inline std::size_t vbytes(const V& v) {
 }
 
 std::unique_ptr<SimBase> make_classic(const ParamsC& p, const std::string& precision);
+std::unique_ptr<SimBase> make_classic_omp(const ParamsC& p, const std::string& precision,
+                                          int threads);
 std::unique_ptr<SimBase> make_tuned_serial(const ParamsC& p, const std::string& precision,
                                            const std::map<std::string, std::string>& opts);
 #ifdef EMPS_HAVE_OPENMP

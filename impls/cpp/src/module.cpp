@@ -1,5 +1,6 @@
-// module.cpp -- pybind11 bindings of emps_cpp: one Sim class for the three variants
-// (cpp-classic: classic.cpp; cpp: tuned_serial.cpp; openmp: tuned_omp.cpp), state kept
+// module.cpp -- pybind11 bindings of emps_cpp: one Sim class for the four variants
+// (cpp-classic: classic.cpp; openmp-classic: classic_omp.cpp; cpp: tuned_serial.cpp;
+// openmp: tuned_omp.cpp), state kept
 // in C++ between advance() calls (GIL released), float64 copies out, phase times,
 // single kernels for the micro-benchmarks, build information.
 // Scheme: EMPS-SPEC section 2 (in the variant sources). Deviations: none here.
@@ -74,16 +75,18 @@ struct Sim {
         } else if (v == "cpp") {
             impl = make_tuned_serial(p, prec, opts);
             threads = 1;
-        } else if (v == "openmp") {
+        } else if (v == "openmp" || v == "openmp-classic") {
 #ifdef EMPS_HAVE_OPENMP
             if (nthreads < 1) throw std::invalid_argument("threads: allowed >= 1");
-            impl = make_tuned_omp(p, prec, nthreads, opts);
+            if (v == "openmp") impl = make_tuned_omp(p, prec, nthreads, opts);
+            else impl = make_classic_omp(p, prec, nthreads);
 #else
-            throw std::runtime_error(std::string("openmp: emps_cpp was built without OpenMP (") +
+            throw std::runtime_error(v + ": emps_cpp was built without OpenMP (" +
                                      EMPS_OPENMP_REASON + ")");
 #endif
         } else {
-            throw std::invalid_argument("variant '" + v + "': allowed cpp-classic, cpp, openmp");
+            throw std::invalid_argument("variant '" + v +
+                                        "': allowed cpp-classic, openmp-classic, cpp, openmp");
         }
     }
 
@@ -170,7 +173,8 @@ struct Sim {
 }  // namespace
 
 PYBIND11_MODULE(emps_cpp, m) {
-    m.doc() = "EMPS solvers in C++17: cpp-classic, cpp (tuned, serial), openmp (same source)";
+    m.doc() = "EMPS solvers in C++17: cpp-classic / openmp-classic (the paper's loops, serial and "
+              "OpenMP), cpp / openmp (tuned, serial and OpenMP)";
     m.attr("has_openmp") = have_openmp();
 #ifdef EMPS_HAVE_OPENMP
     m.attr("openmp_version") = openmp_version();
@@ -182,7 +186,7 @@ PYBIND11_MODULE(emps_cpp, m) {
     m.attr("compiler") = std::string(EMPS_CXX_COMPILER_ID " " EMPS_CXX_COMPILER_VERSION);
     m.attr("compiler_version_string") = __VERSION__;
     m.attr("flags") = EMPS_CXX_FLAGS;
-    m.attr("variants") = std::vector<std::string>{"cpp-classic", "cpp", "openmp"};
+    m.attr("variants") = std::vector<std::string>{"cpp-classic", "openmp-classic", "cpp", "openmp"};
     m.attr("kernels") = std::vector<std::string>{"neighbour_build", "viscosity", "pressure", "gradient",
                                                  "collision", "neighbour_list", "pressure_list"};
     py::class_<Sim>(m, "Sim")
