@@ -40,7 +40,7 @@ def paper_label(impl: str, threads: int) -> Optional[str]:
         return "C++"
     if impl in ("taichi-cpu", "taichi-cpu-tuned"):
         return "Taichi 1 core" if threads == 1 else "Taichi 6 cores"
-    if impl == "openmp" and threads > 1:
+    if impl in ("openmp", "openmp-classic") and threads > 1:
         return "OpenMP 6 cores"
     if impl in ("taichi-gpu", "taichi-gpu-tuned"):
         return "Taichi GPU"

@@ -75,6 +75,16 @@ def _cell3(x, y, z, cf, ci):
 
 
 @njit(inline="always", **OPT)
+def _sep(xi, yi, zi, p, k):
+    """x_k - x_i and its squared length (the same operations everywhere, so a list
+    entry's r^2 is bit for bit that of the walk that built it)."""
+    dx = p[k, 0] - xi
+    dy = p[k, 1] - yi
+    dz = p[k, 2] - zi
+    return dx, dy, dz, dx * dx + dy * dy + dz * dz
+
+
+@njit(inline="always", **OPT)
 def _rho(t, cf):
     return cf[F_RHOW] if t == WALL else cf[F_RHOF]
 
@@ -150,10 +160,7 @@ def wall_setup(pos, typ, cf, ci, cell, cnt, wstart, widx, wpos, nww):
                 for kk in range(wstart[row - M], wstart[row + M + 1]):
                     if kk == k:
                         continue
-                    dx = wpos[kk, 0] - xi
-                    dy = wpos[kk, 1] - yi
-                    dz = wpos[kk, 2] - zi
-                    r2 = dx * dx + dy * dy + dz * dz
+                    dx, dy, dz, r2 = _sep(xi, yi, zi, wpos, kk)
                     if r2 < re2:
                         ni += re / np.sqrt(r2) - one
         nww[k] = ni
@@ -181,10 +188,7 @@ def calc_visc(pos, vel, acc, cf, ci, wstart, widx, wpos, fstart, fidx, fpos, nf)
                 for jy in range(iy - ydm, iy + ydm + 1):
                     row = (jz * nby + jy) * nbx + ix
                     for kk in range(wstart[row - M], wstart[row + M + 1]):
-                        dx = wpos[kk, 0] - xi
-                        dy = wpos[kk, 1] - yi
-                        dz = wpos[kk, 2] - zi
-                        r2 = dx * dx + dy * dy + dz * dz
+                        dx, dy, dz, r2 = _sep(xi, yi, zi, wpos, kk)
                         if r2 < re2:
                             j = widx[kk]
                             w = re / np.sqrt(r2) - one
@@ -194,10 +198,7 @@ def calc_visc(pos, vel, acc, cf, ci, wstart, widx, wpos, fstart, fidx, fpos, nf)
                     for kk in range(fstart[row - M], fstart[row + M + 1]):
                         if kk == k:
                             continue
-                        dx = fpos[kk, 0] - xi
-                        dy = fpos[kk, 1] - yi
-                        dz = fpos[kk, 2] - zi
-                        r2 = dx * dx + dy * dy + dz * dz
+                        dx, dy, dz, r2 = _sep(xi, yi, zi, fpos, kk)
                         if r2 < re2:
                             j = fidx[kk]
                             w = re / np.sqrt(r2) - one
@@ -237,10 +238,7 @@ def build_list(cf, ci, wstart, widx, wpos, fstart, fidx, fpos, nf, nl_j, nl_w, n
             for jy in range(iy - ydm, iy + ydm + 1):
                 row = (jz * nby + jy) * nbx + ix
                 for kk in range(wstart[row - M], wstart[row + M + 1]):
-                    dx = wpos[kk, 0] - xi
-                    dy = wpos[kk, 1] - yi
-                    dz = wpos[kk, 2] - zi
-                    r2 = dx * dx + dy * dy + dz * dz
+                    dx, dy, dz, r2 = _sep(xi, yi, zi, wpos, kk)
                     if r2 < re2:
                         if m < cap:
                             nl_j[base + m] = widx[kk]
@@ -249,10 +247,7 @@ def build_list(cf, ci, wstart, widx, wpos, fstart, fidx, fpos, nf, nl_j, nl_w, n
                 for kk in range(fstart[row - M], fstart[row + M + 1]):
                     if kk == k:
                         continue
-                    dx = fpos[kk, 0] - xi
-                    dy = fpos[kk, 1] - yi
-                    dz = fpos[kk, 2] - zi
-                    r2 = dx * dx + dy * dy + dz * dz
+                    dx, dy, dz, r2 = _sep(xi, yi, zi, fpos, kk)
                     if r2 < re2:
                         if m < cap:
                             nl_j[base + m] = fidx[kk]
@@ -278,10 +273,7 @@ def collision(pos, vel, vel2, typ, cf, fidx, nf, nl_j, nl_c, cap):
         base = k * cap
         for q in range(nl_c[k]):
             j = nl_j[base + q]
-            dx = pos[j, 0] - xi
-            dy = pos[j, 1] - yi
-            dz = pos[j, 2] - zi
-            r2 = dx * dx + dy * dy + dz * dz
+            dx, dy, dz, r2 = _sep(xi, yi, zi, pos, j)
             if r2 < rlim2:
                 s = (ui - vel[j, 0]) * dx + (vi - vel[j, 1]) * dy + (wi - vel[j, 2]) * dz
                 if s > zero:
@@ -328,19 +320,13 @@ def pressure_walk(prs, cf, ci, wstart, wpos, fstart, fidx, fpos, nf):
             for jy in range(iy - ydm, iy + ydm + 1):
                 row = (jz * nby + jy) * nbx + ix
                 for kk in range(wstart[row - M], wstart[row + M + 1]):
-                    dx = wpos[kk, 0] - xi
-                    dy = wpos[kk, 1] - yi
-                    dz = wpos[kk, 2] - zi
-                    r2 = dx * dx + dy * dy + dz * dz
+                    dx, dy, dz, r2 = _sep(xi, yi, zi, wpos, kk)
                     if r2 < re2:
                         ni += re / np.sqrt(r2) - one
                 for kk in range(fstart[row - M], fstart[row + M + 1]):
                     if kk == k:
                         continue
-                    dx = fpos[kk, 0] - xi
-                    dy = fpos[kk, 1] - yi
-                    dz = fpos[kk, 2] - zi
-                    r2 = dx * dx + dy * dy + dz * dz
+                    dx, dy, dz, r2 = _sep(xi, yi, zi, fpos, kk)
                     if r2 < re2:
                         ni += re / np.sqrt(r2) - one
         prs[fidx[k]] = rf * A2 * (ni - n0) if ni > n0 else zero
@@ -361,10 +347,7 @@ def pressure_walls(prs, cf, ci, widx, wpos, nw, nww, fstart, fpos):
             for jy in range(iy - ydm, iy + ydm + 1):
                 row = (jz * nby + jy) * nbx + ix
                 for kk in range(fstart[row - M], fstart[row + M + 1]):
-                    dx = fpos[kk, 0] - xi
-                    dy = fpos[kk, 1] - yi
-                    dz = fpos[kk, 2] - zi
-                    r2 = dx * dx + dy * dy + dz * dz
+                    dx, dy, dz, r2 = _sep(xi, yi, zi, fpos, kk)
                     if r2 < re2:
                         ni += re / np.sqrt(r2) - one
         prs[widx[k]] = rw * A2 * (ni - n0) if ni > n0 else zero
@@ -390,10 +373,7 @@ def gradient(pos, prs, acc, cf, fidx, nf, nl_j, nl_w, nl_c, cap):
         az = zero
         for q in range(m):
             j = nl_j[base + q]
-            dx = pos[j, 0] - xi
-            dy = pos[j, 1] - yi
-            dz = pos[j, 2] - zi
-            r2 = dx * dx + dy * dy + dz * dz
+            dx, dy, dz, r2 = _sep(xi, yi, zi, pos, j)
             f = (prs[j] - ph) / r2 * nl_w[base + q]
             ax += dx * f
             ay += dy * f
