@@ -365,6 +365,10 @@ def run_bench(ctx: Ctx, dry_run: bool = False, out=None) -> dict:
     for name in set(j.impl for j in jobs) | set(ctx.notrun):
         ok, reason, _ = impls.availability(name)
         checked[name] = {"ok": ok, "reason": reason}
+    # the source fingerprints now, when availability() has imported the code that will run:
+    # a file edited while the bench runs must not lend its version to records of the old code
+    for name in sorted(set(j.impl for j in jobs)):
+        versions[name] = impl_version(name)
     if checked and not dry_run:
         write_availability(checked)
     print(f"emps bench {ctx.name} --profile {ctx.profile}: {len(jobs)} runs planned on "
@@ -377,8 +381,6 @@ def run_bench(ctx: Ctx, dry_run: bool = False, out=None) -> dict:
         spec = impls.get(job.impl)
         case = load_case(job.case, job.overrides)
         precision = job.precision or case.data["run"]["precision"]
-        if job.impl not in versions:
-            versions[job.impl] = impl_version(job.impl)
         ver = versions[job.impl]
         full = case.n_steps
         if job.steps is not None:
