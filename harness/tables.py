@@ -247,6 +247,8 @@ def comparison(df):
             x["speedup_vs_1T"] = x["parallel_efficiency"] = x["amdahl_P_from_speedup"] = None
         ph = phased[(phased["impl"] == x["impl"]) & (phased["threads"] == 1)
                     & (phased["precision"] == x["precision"])]
+        if "date" in ph.columns:        # the newest phase record (the current code's)
+            ph = ph.sort_values("date", ascending=False, na_position="last")
         share = ph["neighbour_share"].dropna()
         if share.empty and x["threads"] == 1 and x["neighbour_share"] is not None:
             share = pd.Series([x["neighbour_share"]])
