@@ -110,13 +110,14 @@ def impl_version(name: str) -> str:
     if not root.is_dir():
         root = Path(impls.__file__).resolve().parent / spec.family
     h = hashlib.sha256()
-    files = sorted(p for p in root.rglob("*") if p.is_file() and p.suffix in _SRC_EXT
-                   and "__pycache__" not in p.parts)
     if spec.sources:                    # implementations sharing a folder, not their files
         files = [root / f for f in sorted(spec.sources)]
         missing = [str(f) for f in files if not f.is_file()]
         if missing:
             raise FileNotFoundError(f"impls registry: {name}.sources names missing files {missing}")
+    else:
+        files = sorted(p for p in root.rglob("*") if p.is_file() and p.suffix in _SRC_EXT
+                       and "__pycache__" not in p.parts)
     for p in files:
         h.update(str(p.relative_to(root)).encode())
         h.update(p.read_bytes())
