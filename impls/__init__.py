@@ -63,7 +63,7 @@ register(ImplSpec("openmp", "cpp", "C++17 + OpenMP over particles (same source a
 _NUMBA_SHARED = ("__init__.py", "common.py", "compat.py")
 register(ImplSpec("numba", "numba", "Numba @njit(parallel=True), prange over particles",
                   precisions=("f64", "f32"), threads=True,
-                  sources=_NUMBA_SHARED + ("solver.py", "cpu_bench.py")))
+                  sources=_NUMBA_SHARED + ("solver.py",)))
 register(ImplSpec("taichi-cpu", "taichi", "Taichi on the CPU, paper-style kernels, serial bucket build",
                   precisions=("f64", "f32"), threads=True,
                   loader_kwargs={"arch": "cpu", "tuned": False}))

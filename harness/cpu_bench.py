@@ -2,7 +2,7 @@
 implementation). Solvers of one thread count are created together and timed in
 interleaved rounds (each round: every solver advances --chunk steps, clock read
 after synchronize), so machine noise hits them alike; median ms per step.
-    python3 impls/numba/cpu_bench.py [--case dam_break_3d] [--threads 1,2]
+    python3 -m harness.cpu_bench [--case dam_break_3d] [--threads 1,2]
         [--impls taichi-cpu,taichi-cpu-tuned,numba,openmp] [--python-steps 2]
 """
 
@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 def main():
