@@ -166,10 +166,16 @@ class Report:
                     tables.fnum(x["paper_speedup_vs_cpp"], "{:.3g}"),
                     f"`{r['record_id']}`"])
             mname = _short(tables.with_cores(self.machines[mid].get("cpu_model", "?"), self.machines[mid]))
+            g = self.machines[mid].get("gpus") or []
+            if g:
+                mname = f"{_short(g[0].get('name', 'GPU'))} (host {mname})"
+            by_reason: dict[str, list[str]] = {}
             for name, reason in self._not_run(mid, present):
                 rows.append({"machine": self.machines[mid].get("cpu_model"), "machine_id": mid,
                              "implementation": name, "status": "not run", "reason": reason})
-                md_rows.append([mname, name, "", "", reason, "", "", "", "", "", "", "", ""])
+                by_reason.setdefault(reason, []).append(name)
+            for reason, names in by_reason.items():   # one markdown row per reason
+                md_rows.append([mname, ", ".join(names), "", "", reason, "", "", "", "", "", "", "", ""])
         cols = ["machine", "machine_id", "implementation", "threads", "precision", "solver_s",
                 "solver_s_lo", "solver_s_hi", "ms_per_step", "ms_p25", "ms_p75",
                 "ns_per_particle_step", "speedup_vs_cpp", "speedup_vs_python", "extrapolated",
