@@ -408,7 +408,9 @@ def _reference_series(case, scene, params, st0, nsteps, every):
         budget = max(30.0, min(REF_BUDGET, left() - 60))
         ser, secs, done = observe_run(name, case, scene, params, st0, nsteps, every, threads,
                                       budget=budget)
-        ref = {"name": name, "threads": threads, "series": ser, "seconds": secs, "done": done}
+        from .machine import machine_info
+        ref = {"name": name, "threads": threads, "series": ser, "seconds": secs, "done": done,
+               "machine": machine_info().get("machine_slug")}
         if REF_CACHE:
             tmp = REF_CACHE + ".tmp"
             with open(tmp, "w") as f:
@@ -458,7 +460,8 @@ def stage_full3d(quick: bool) -> None:
     gh_dev = float(np.max(np.abs(np.array(ser_c["n_ghost"][:m]) - np.array(ser_r["n_ghost"][:m])))
                    / scene.n * 100)
     passed = front_dev <= 1.0 and gh_dev <= 1.0
-    res.update({"reference": f"{name} threads={threads}", "reference_steps": done,
+    res.update({"reference": f"{name} threads={threads} on {ref.get('machine', 'this machine')}",
+                "reference_steps": done,
                 "reference_seconds": ref["seconds"], "outputs_compared": m,
                 "max_front_dev_l0": front_dev, "max_ghost_dev_pct": gh_dev, "pass": passed,
                 "front_x_gpu": ser_c["front_x"], "front_x_ref": ser_r["front_x"],
@@ -650,9 +653,11 @@ def main(argv=None) -> int:
     OUT = a.out
     os.makedirs(OUT, exist_ok=True)
     DEADLINE = time.time() + a.budget
-    ok, why = avail("cuda")
+    stages = [x.strip() for x in a.stages.split(",") if x.strip()]
+    need = a.full3d_impl if stages == ["full3d"] else "cuda"   # full3d alone needs only its impl
+    ok, why = avail(need)
     if not ok:
-        log(f"gpu_check: cuda unavailable: {why}")
+        log(f"gpu_check: {need} unavailable: {why}")
         RESULTS["error"] = why
         save()
         return 2

@@ -9,6 +9,10 @@
 #   t2      bench table2 (MARIN 0.04/0.03/0.02): STEPS2 steps x 2 repeats
 # usage: IMPLS="taichi-gpu-tuned taichi-gpu" STEPS1=1000 STEPS2=1000 \
 #          bash harness/gpu_issue4.sh "agree full3d t1 t2" [seconds per command]
+# NO_BUILD=1 skips building the native modules (none of the stages needs them when
+# AGREE_REF=python and REF_CACHE names a full3d reference run made elsewhere, e.g. by
+#   python -m harness.gpu_check --out /tmp/f3 --stages full3d --full3d-impl openmp \
+#       --ref-cache .gpuref/full3d_ref.json --ref-budget 900   on a CPU machine).
 # Records land in results/records/<gpu machine>/ and are packed into $OUT/gpu_records4.tgz.
 set -u -o pipefail
 OUT=${OUT:-/tmp/emps-gpu-out}; mkdir -p "$OUT"
@@ -23,7 +27,10 @@ t0=$(date +%s)
 # rebuild only when the native sources changed since the last call on this machine
 stamp=$(find impls/cpp impls/cuda CMakeLists.txt pyproject.toml -type f \( -name '*.cpp' -o \
         -name '*.cu' -o -name '*.h*' -o -name '*.txt' -o -name '*.toml' \) | sort | xargs cat | sha256sum)
-if [ "$(cat /tmp/emps_build_stamp 2>/dev/null)" != "$stamp" ]; then
+AGREE_REF=${AGREE_REF:-cpp}; REF_CACHE=${REF_CACHE:-$OUT/full3d_ref.json}
+if [ "${NO_BUILD:-0}" = 1 ]; then
+  echo "setup: native modules not built (NO_BUILD=1)"
+elif [ "$(cat /tmp/emps_build_stamp 2>/dev/null)" != "$stamp" ]; then
   python3 -m pip install --no-build-isolation --no-deps . > "$OUT/build.log" 2>&1 \
     || { tail -30 "$OUT/build.log"; exit 4; }
   echo "$stamp" > /tmp/emps_build_stamp
@@ -35,10 +42,10 @@ cli() { echo "== [$(( $(date +%s) - t0 )) s] $*"; timeout "$T" python3 -m harnes
 for st in $STAGES; do
   for i in $IMPLS; do
     case $st in
-      agree) cli check dam_break_2d --impls cpp,$i --steps 100 ;;
+      agree) cli check dam_break_2d --impls $AGREE_REF,$i --steps 100 ;;
       full3d) echo "== [$(( $(date +%s) - t0 )) s] full3d $i"
               timeout "$T" python3 -m harness.gpu_check --out "$OUT/f3_$i" --stages full3d \
-                --full3d-impl "$i" --ref-cache "$OUT/full3d_ref.json" 2>&1 | filt 4 ;;
+                --full3d-impl "$i" --ref-cache "$REF_CACHE" 2>&1 | filt 4 ;;
       t1) cli bench table1 --impls "$i" --steps "$STEPS1" --repeat 2 ;;
       t2) cli bench table2 --impls "$i" --steps "$STEPS2" --repeat 2 ;;
     esac
