@@ -12,7 +12,12 @@
 # NO_BUILD=1 skips building the native modules (none of the stages needs them when
 # AGREE_REF=python and REF_CACHE names a full3d reference run made elsewhere, e.g. by
 #   python -m harness.gpu_check --out /tmp/f3 --stages full3d --full3d-impl openmp \
-#       --ref-cache .gpuref/full3d_ref.json --ref-budget 900   on a CPU machine).
+#       --ref-cache FILE --ref-budget 900   on a CPU machine). One such run is kept:
+#   results/reference-runs/full3d_dam_break_3d_openmp2T_cpu2-7b9f48ac95.json (openmp, 2
+#   threads, cpu2-7b9f48ac95, 10,000 steps, 101 outputs; used only while its case hash is
+#   the current one). Call with no native build:
+#   NO_BUILD=1 AGREE_REF=python REF_CACHE=results/reference-runs/full3d_...json \
+#     IMPLS=... bash harness/gpu_issue4.sh "agree t1 t2 full3d"
 # Records land in results/records/<gpu machine>/ and are packed into $OUT/gpu_records4.tgz.
 set -u -o pipefail
 OUT=${OUT:-/tmp/emps-gpu-out}; mkdir -p "$OUT"
