@@ -658,7 +658,7 @@ def main(argv=None) -> int:
     ok, why = avail(need)
     if not ok:
         log(f"gpu_check: {need} unavailable: {why}")
-        RESULTS["error"] = why
+        RESULTS["error"] = f"{need} unavailable: {why}"
         save()
         return 2
     rc = 0
