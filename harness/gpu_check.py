@@ -42,6 +42,7 @@ import impls
 from impls.base import Options, State
 
 from .case import load_case
+from .machine import machine_info
 from .params import derive_params
 from .scene import build_scene
 
@@ -408,7 +409,6 @@ def _reference_series(case, scene, params, st0, nsteps, every):
         budget = max(30.0, min(REF_BUDGET, left() - 60))
         ser, secs, done = observe_run(name, case, scene, params, st0, nsteps, every, threads,
                                       budget=budget)
-        from .machine import machine_info
         ref = {"name": name, "threads": threads, "series": ser, "seconds": secs, "done": done,
                "machine": machine_info().get("machine_slug")}
         if REF_CACHE:
