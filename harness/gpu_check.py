@@ -654,18 +654,16 @@ def main(argv=None) -> int:
     os.makedirs(OUT, exist_ok=True)
     DEADLINE = time.time() + a.budget
     stages = [x.strip() for x in a.stages.split(",") if x.strip()]
-    need = a.full3d_impl if stages == ["full3d"] else "cuda"   # full3d alone needs only its impl
-    ok, why = avail(need)
-    if not ok:
-        log(f"gpu_check: {need} unavailable: {why}")
-        RESULTS["error"] = f"{need} unavailable: {why}"
-        save()
-        return 2
+    # the implementation each stage runs: full3d its --full3d-impl, every other stage cuda
+    for need in dict.fromkeys(FULL3D_IMPL if st == "full3d" else "cuda" for st in stages):
+        ok, why = avail(need)
+        if not ok:
+            log(f"gpu_check: {need} unavailable: {why}")
+            RESULTS["error"] = f"{need} unavailable: {why}"
+            save()
+            return 2
     rc = 0
-    for st in a.stages.split(","):
-        st = st.strip()
-        if not st:
-            continue
+    for st in stages:
         if left() < 20:
             log(f"stage {st}: skipped (time budget)")
             RESULTS.setdefault("skipped_stages", []).append(st)
