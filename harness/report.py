@@ -11,6 +11,8 @@ figures:
   table1.csv        dam_break_3d, 1 s: one row per machine x implementation/variant,
                     with the paper's column beside it
   table2.csv        marin_obstacle_3d per spacing: serial CPU, parallel CPU, GPU
+  table2_gpu.csv    marin_obstacle_3d, every GPU implementation per card and spacing, with
+                    each tuned variant's speed-up over its paper-style twin on that card
   comparison.csv    the side-by-side benchmark table (ratios, efficiency, Amdahl P)
   scaling.csv       strong and weak scaling points
   front_rms.csv     front error against Martin & Moyce per run
@@ -314,6 +316,60 @@ class Report:
                     "given.", ""]
         return df
 
+    # tuned GPU variant -> the paper-style one it is measured against
+    PAPER_STYLE = {"taichi-gpu-tuned": "taichi-gpu", "cuda": "cuda-classic"}
+
+    def table2_gpu(self):
+        """Every GPU implementation of the MARIN case, per card and spacing, with each tuned
+        variant's speed-up over its paper-style twin measured on the same card (issue 4's
+        tuned/paper ratio; Table 2 itself shows only the fastest GPU figure)."""
+        import pandas as pd
+        d = self.df
+        d = d[(d["case"] == "marin_obstacle_3d") & (~d["phase_timing"]) & (d["device"] == "gpu")
+              & (d["group"] != "weak")] if not d.empty else d
+        cols = ["machine_id", "gpu", "spacing", "particles", "impl", "precision", "steps",
+                "steps_full", "extrapolated", "ms_per_step", "ms_p25", "ms_p75",
+                "ns_per_particle_step", "run_s", "record_id", "paper_style_impl",
+                "x_paper_style", "paper_style_record"]
+        rows, md_rows = [], []
+        for mid in sorted(self.machines):
+            sub = d[d["machine_id"] == mid] if not d.empty else d
+            if sub.empty:
+                continue
+            b = tables.best(sub, ["impl", "precision", "spacing"], timing_group="table2")
+            b = b[b["precision"] == "f64"]
+            for sp in sorted(set(b["spacing"]), reverse=True):
+                s = b[b["spacing"] == sp].sort_values("ms_per_step")
+                by = {r["impl"]: r for _, r in s.iterrows()}
+                for _, r in s.iterrows():
+                    x = {c: r[c] for c in cols if c in r.index}
+                    ref = by.get(self.PAPER_STYLE.get(r["impl"]))
+                    x["paper_style_impl"] = ref["impl"] if ref is not None else None
+                    x["x_paper_style"] = (ref["ms_per_step"] / r["ms_per_step"]
+                                          if ref is not None and r["ms_per_step"] else None)
+                    x["paper_style_record"] = ref["record_id"] if ref is not None else None
+                    rows.append(x)
+                    md_rows.append([
+                        r["gpu"], sp, f"{int(r['particles']):,}", r["impl"],
+                        f"{int(r['steps'])}/{int(r['steps_full'])}",
+                        f"{tables.fnum(r['ms_per_step'], '{:.2f}')} "
+                        f"({tables.fnum(r['ms_p25'], '{:.2f}')}–{tables.fnum(r['ms_p75'], '{:.2f}')})",
+                        tables.fnum(r["ns_per_particle_step"], "{:.1f}"),
+                        tables.fsec(r["run_s"]) + (DAGGER if r["extrapolated"] else ""),
+                        (f"x{x['x_paper_style']:.1f} vs {ref['impl']} (`{ref['record_id']}`)"
+                         if ref is not None else "-"),
+                        f"`{r['record_id']}`"])
+        self._csv(pd.DataFrame(rows, columns=cols), "table2_gpu.csv")
+        headers = ["card", "spacing [m]", "particles", "implementation", "steps",
+                   "ms/step (p25–p75)", "ns/particle-step", "8 s run [s]", "tuned / paper-style",
+                   "record"]
+        self.md += ["### Table 2, every GPU implementation", "",
+                    tables.md_table(md_rows, headers) if md_rows else "_no current GPU records_", "",
+                    "float64. tuned / paper-style = ms/step of the paper-style twin "
+                    f"({', '.join(f'{v} for {k}' for k, v in self.PAPER_STYLE.items())}) over this "
+                    f"one's, both measured on the same card. {DAGGER} extrapolated from the "
+                    "measured steps.", ""]
+
     # --- figures -------------------------------------------------------------
     def figure4(self):
         from . import expdata
@@ -601,6 +657,7 @@ class Report:
         self.table1()
         self.comparison()
         t2 = self.table2()
+        self.table2_gpu()
         rms4 = self.figure4()
         self.md += ["## Figure 4: water front, dam_break_3d", "", "![](figure4_front.png)", ""]
         self.figure6()

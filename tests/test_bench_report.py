@@ -21,7 +21,7 @@ from harness.runner import RunConfig, run_case
 
 ROOT = Path(__file__).resolve().parent.parent
 
-REPORT_FILES = ["README.md", "table1.csv", "table2.csv", "comparison.csv", "scaling.csv",
+REPORT_FILES = ["README.md", "table1.csv", "table2.csv", "table2_gpu.csv", "comparison.csv", "scaling.csv",
                 "front_rms.csv", "records.csv", "figure4_front.png", "figure6_probes.png",
                 "figure7_speedup.png", "figure8_scaling.png", "figureA1_resolution.png"]
 
@@ -213,3 +213,23 @@ def test_impl_versions_follow_their_own_sources():
     for n, spec in impls.REGISTRY.items():
         for f in spec.sources:
             assert (Path(impls.__file__).parent / spec.family / f).is_file(), (n, f)
+
+
+def test_gpu_table_ratio_from_committed_gpu_records(tmp_path):
+    """Table 2's GPU sub-table on the committed records: every tuned / paper-style ratio
+    equals the ratio of the two records' median ms/step, read from the JSON lines
+    directly, and both records come from the same card."""
+    from harness.report import Report
+    Report(ROOT / "results", tmp_path).build()
+    rows = [r for r in _csv(tmp_path / "table2_gpu.csv") if r["x_paper_style"]]
+    if not rows:
+        pytest.skip("no tuned / paper-style GPU pair among the committed records")
+    recs = {r["id"]: r for r in load_records(ROOT / "results")}
+    for r in rows:
+        a, b = recs[r["record_id"]], recs[r["paper_style_record"]]
+        assert a["machine"]["machine_id"] == b["machine"]["machine_id"] == r["machine_id"]
+        assert a["case"]["spacing"] == b["case"]["spacing"]
+        ms = lambda x: x["timings"]["per_step_s"]["median"]
+        assert float(r["x_paper_style"]) == pytest.approx(ms(b) / ms(a), rel=1e-6)
+        assert b["impl"]["name"] == Report.PAPER_STYLE[a["impl"]["name"]]
+    assert "### Table 2, every GPU implementation" in (tmp_path / "README.md").read_text()
