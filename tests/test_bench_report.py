@@ -222,8 +222,8 @@ def test_gpu_table_ratio_from_committed_gpu_records(tmp_path):
     from harness.report import Report
     Report(ROOT / "results", tmp_path).build()
     rows = [r for r in _csv(tmp_path / "table2_gpu.csv") if r["x_paper_style"]]
-    if not rows:
-        pytest.skip("no tuned / paper-style GPU pair among the committed records")
+    # the committed H100 records hold taichi-gpu-tuned and taichi-gpu on all three spacings
+    assert len(rows) >= 3, rows
     recs = {r["id"]: r for r in load_records(ROOT / "results")}
     for r in rows:
         a, b = recs[r["record_id"]], recs[r["paper_style_record"]]
