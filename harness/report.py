@@ -235,11 +235,17 @@ class Report:
         self.md += lines or ["_no current records_", ""]
 
     # --- Table 2 --------------------------------------------------------------
+    def _marin_timed(self):
+        """The MARIN records Table 2 and its GPU sub-table time: no phase-timed runs, no
+        weak-scaling points."""
+        d = self.df
+        if d.empty:
+            return d
+        return d[(d["case"] == "marin_obstacle_3d") & (~d["phase_timing"]) & (d["group"] != "weak")]
+
     def table2(self):
         import pandas as pd
-        d = self.df
-        d = d[(d["case"] == "marin_obstacle_3d") & (~d["phase_timing"])] if not d.empty else d
-        d = d[d["group"] != "weak"] if not d.empty else d
+        d = self._marin_timed()
         rows, md_rows = [], []
         for mid in sorted(self.machines):
             sub = d[d["machine_id"] == mid] if not d.empty else d
@@ -324,9 +330,8 @@ class Report:
         variant's speed-up over its paper-style twin measured on the same card (issue 4's
         tuned/paper ratio; Table 2 itself shows only the fastest GPU figure)."""
         import pandas as pd
-        d = self.df
-        d = d[(d["case"] == "marin_obstacle_3d") & (~d["phase_timing"]) & (d["device"] == "gpu")
-              & (d["group"] != "weak")] if not d.empty else d
+        d = self._marin_timed()
+        d = d[d["device"] == "gpu"] if not d.empty else d
         cols = ["machine_id", "gpu", "spacing", "particles", "impl", "precision", "steps",
                 "steps_full", "extrapolated", "ms_per_step", "ms_p25", "ms_p75",
                 "ns_per_particle_step", "run_s", "record_id", "paper_style_impl",
