@@ -118,6 +118,23 @@ def versions() -> dict:
     return v
 
 
+# Tracked paths the harness itself writes (run records, availability, sweeps, reports):
+# a change there is output, not source, so it does not make a run "dirty". Without this,
+# every run of `make bench` after its first record was flagged dirty by that record.
+OUTPUT_PATHS = ("results", "reports")
+
+
+def git_source(root: Path) -> dict:
+    """Commit of the checkout at `root` and whether its tracked source differs from it
+    (changes under OUTPUT_PATHS ignored); None, None where `root` is no git checkout."""
+    commit = _run(["git", "-C", str(root), "rev-parse", "HEAD"])
+    if not commit:
+        return {"commit": None, "dirty": None}
+    status = _run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no",
+                   "--", "."] + [f":(exclude){p}" for p in OUTPUT_PATHS])
+    return {"commit": commit, "dirty": bool(status)}
+
+
 @functools.lru_cache(maxsize=1)
 def source_info() -> dict:
     """Git commit and dirty flag; EMPS_GIT_COMMIT / EMPS_GIT_DIRTY override
@@ -125,9 +142,4 @@ def source_info() -> dict:
     env_commit = os.environ.get("EMPS_GIT_COMMIT")
     if env_commit:
         return {"commit": env_commit, "dirty": os.environ.get("EMPS_GIT_DIRTY", "0") not in ("0", "")}
-    root = Path(__file__).resolve().parent.parent
-    commit = _run(["git", "-C", str(root), "rev-parse", "HEAD"])
-    if not commit:
-        return {"commit": None, "dirty": None}
-    status = _run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"])
-    return {"commit": commit, "dirty": bool(status)}
+    return git_source(Path(__file__).resolve().parent.parent)

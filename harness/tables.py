@@ -238,7 +238,11 @@ def comparison(df):
         x["speedup_vs_cpp"] = cpp["ms_per_step"] / ms if cpp is not None and ms else None
         x["speedup_vs_python"] = py["ms_per_step"] / ms if py is not None and ms else None
         one = ref(x["impl"], 1, x["precision"])
-        if x["threads"] and x["threads"] > 1 and one is not None and ms:
+        # thread speedup only between runs of the same horizon: the flow's cost per step
+        # grows as the column collapses (dam_break_3d: ~2x from the first 500 steps to the
+        # whole run), so a 500-step 2T run over a whole-run 1T one would claim >100 %
+        if (x["threads"] and x["threads"] > 1 and one is not None and ms
+                and one["steps"] == x["steps"]):
             s = one["ms_per_step"] / ms
             x["speedup_vs_1T"] = s
             x["parallel_efficiency"] = s / x["threads"]
@@ -268,14 +272,18 @@ def ratios(cmp) -> dict:
         s = cmp[(cmp["impl"] == name) & (cmp["threads"] == thr) & (cmp["precision"] == "f64")]
         return float(s.iloc[0]["ms_per_step"]) if len(s) else None
 
+    def steps(name, thr=1):
+        s = cmp[(cmp["impl"] == name) & (cmp["threads"] == thr) & (cmp["precision"] == "f64")]
+        return s.iloc[0]["steps"] if len(s) else None
+
     a, b = ms("cpp-classic"), ms("cpp")
-    if a and b:
+    if a and b and steps("cpp-classic") == steps("cpp"):
         out["cpp-classic / cpp"] = a / b
     om = cmp[(cmp["impl"] == "openmp") & (cmp["precision"] == "f64")]
     if len(om) > 1:
         nt = int(om["threads"].max())
         one, many = ms("openmp", 1), ms("openmp", nt)
-        if one and many:
+        if one and many and steps("openmp", 1) == steps("openmp", nt):
             out[f"openmp 1T / {nt}T"] = one / many
             out[f"openmp {nt}T efficiency"] = one / many / nt
     return out

@@ -233,3 +233,28 @@ def test_gpu_table_ratio_from_committed_gpu_records(tmp_path):
         assert float(r["x_paper_style"]) == pytest.approx(ms(b) / ms(a), rel=1e-6)
         assert b["impl"]["name"] == Report.PAPER_STYLE[a["impl"]["name"]]
     assert "### Table 2, every GPU implementation" in (tmp_path / "README.md").read_text()
+
+
+def test_thread_speedup_only_between_equal_horizons():
+    """x 1T, parallel efficiency and openmp 1T / NT compare runs of the same step count
+    only: a 500-step 2T run beside a whole-run 1T one (cheaper early steps) is no speedup."""
+    from harness import tables
+    recs = [r for r in load_records(ROOT / "results")
+            if r.get("status") == "ok" and r["impl"]["name"] == "openmp"
+            and r["case"]["name"] == "dam_break_3d" and r.get("steps") == 10000
+            and not (r["impl"].get("extra") or {}).get("phase_timing")]
+    one = next(r for r in recs if r["impl"]["threads"] == 1)
+    two = next(r for r in recs if r["impl"]["threads"] == 2
+               and r["machine"]["machine_id"] == one["machine"]["machine_id"])
+    cmp = tables.comparison(tables.frame([one, two]))
+    row2 = cmp[cmp["threads"] == 2].iloc[0]
+    ms = lambda x: x["timings"]["per_step_s"]["median"]
+    assert row2["speedup_vs_1T"] == pytest.approx(ms(one) / ms(two), rel=1e-9)
+    assert "openmp 1T / 2T" in tables.ratios(cmp)
+    short = copy.deepcopy(two)
+    short["steps"] = 500
+    cmp = tables.comparison(tables.frame([one, short]))
+    row2 = cmp[cmp["threads"] == 2].iloc[0]
+    assert row2["speedup_vs_1T"] is None or row2["speedup_vs_1T"] != row2["speedup_vs_1T"]
+    assert row2["parallel_efficiency"] is None or row2["parallel_efficiency"] != row2["parallel_efficiency"]
+    assert "openmp 1T / 2T" not in tables.ratios(cmp)

@@ -125,3 +125,26 @@ def test_validate_prints_front_error(capsys, tmp_path):
     assert rc == 0
     assert "RMS" in out
     assert (tmp_path / "validation" / "dam_break_2d__python__front.png").exists()
+
+
+def test_dirty_flag_ignores_harness_output_but_not_source(tmp_path):
+    """A record written by the harness (results/, reports/) must not flag the next run of
+    the same checkout dirty; a changed source file must."""
+    from harness.machine import git_source
+
+    def git(*a):
+        subprocess.run(["git", "-C", str(tmp_path), *a], check=True, capture_output=True)
+
+    for d in ("results", "reports", "harness"):
+        (tmp_path / d).mkdir()
+        (tmp_path / d / "f.txt").write_text("0\n")
+    git("init", "-q")
+    git("add", ".")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "-m", "init")
+    src = git_source(tmp_path)
+    assert len(src["commit"]) == 40 and src["dirty"] is False
+    (tmp_path / "results" / "f.txt").write_text("1\n")
+    (tmp_path / "reports" / "f.txt").write_text("1\n")
+    assert git_source(tmp_path)["dirty"] is False
+    (tmp_path / "harness" / "f.txt").write_text("1\n")
+    assert git_source(tmp_path)["dirty"] is True
