@@ -268,13 +268,16 @@ def ratios(cmp) -> dict:
     if cmp is None or cmp.empty:
         return out
 
-    def ms(name, thr=1):
+    def sel(name, thr, col):
         s = cmp[(cmp["impl"] == name) & (cmp["threads"] == thr) & (cmp["precision"] == "f64")]
-        return float(s.iloc[0]["ms_per_step"]) if len(s) else None
+        return s.iloc[0][col] if len(s) else None
+
+    def ms(name, thr=1):
+        v = sel(name, thr, "ms_per_step")
+        return float(v) if v is not None else None
 
     def steps(name, thr=1):
-        s = cmp[(cmp["impl"] == name) & (cmp["threads"] == thr) & (cmp["precision"] == "f64")]
-        return s.iloc[0]["steps"] if len(s) else None
+        return sel(name, thr, "steps")
 
     a, b = ms("cpp-classic"), ms("cpp")
     if a and b and steps("cpp-classic") == steps("cpp"):

@@ -255,6 +255,6 @@ def test_thread_speedup_only_between_equal_horizons():
     short["steps"] = 500
     cmp = tables.comparison(tables.frame([one, short]))
     row2 = cmp[cmp["threads"] == 2].iloc[0]
-    assert row2["speedup_vs_1T"] is None or row2["speedup_vs_1T"] != row2["speedup_vs_1T"]
-    assert row2["parallel_efficiency"] is None or row2["parallel_efficiency"] != row2["parallel_efficiency"]
+    import pandas as pd
+    assert pd.isna(row2["speedup_vs_1T"]) and pd.isna(row2["parallel_efficiency"])
     assert "openmp 1T / 2T" not in tables.ratios(cmp)
