@@ -18,6 +18,9 @@ lengths). In `full`, a run whose estimated time (from an earlier record on this
 machine, or a short unrecorded pilot) exceeds the time budget measures a fixed
 number of steps instead and is extrapolated to the full length; the record says
 so (timings.full_run_extrapolated, tags.extrapolated) and so do the reports.
+The choice is made once per implementation and case, by its fewest-thread run
+(the slowest), and holds for every thread count, so 1T and NT runs cover the
+same steps and their speedup compares like with like.
 Slow implementations (python) always measure a few steps and are extrapolated.
 """
 
@@ -333,6 +336,26 @@ def job_keys(job: Job, case, precision: str, steps_options: list[int], version: 
              _extra_key(job.extra)) for s in steps_options]
 
 
+def _step_options(job: Job, spec, full: int, p: dict) -> list[int]:
+    """The step counts a job may measure, preferred first (two: the whole run, or the
+    profile's measure_steps when the whole run would exceed the time budget)."""
+    if job.steps is not None:
+        return [min(job.steps, full)]
+    if spec.slow:
+        return [min(p["slow_steps"], full)]
+    if p["steps"] is not None:
+        return [min(p["steps"], full)]
+    if job.extrapolate_ok and p["budget_s"]:
+        return [full, min(p["measure_steps"], full)]
+    return [full]
+
+
+def _family(job: Job) -> tuple:
+    """Runs that differ only in their thread count (they share one horizon)."""
+    return (job.group, job.case, json.dumps(job.overrides, sort_keys=True), job.impl,
+            job.precision, _extra_key(job.extra))
+
+
 def _estimate_step_s(job: Job, case, precision: str, records: list[dict], mid: str) -> tuple:
     """Seconds per step for the budget rule: an earlier record here, else a pilot run."""
     for r in reversed(records):
@@ -378,24 +401,45 @@ def run_bench(ctx: Ctx, dry_run: bool = False, out=None) -> dict:
           file=out, flush=True)
     for name, reason in sorted(ctx.notrun.items()):
         print(f"  not run here: {name}: {reason}", file=out)
-    for k, job in enumerate(jobs, 1):
+    # every job's step options and existing record first: the horizon of a family (one
+    # implementation's runs of one case at its thread counts) is chosen once, by the run with
+    # the fewest threads (the slowest), so 1T and NT cover the same steps and their speedup
+    # compares like with like (the cost per step grows as the flow develops)
+    prep = []
+    for job in jobs:
         spec = impls.get(job.impl)
         case = load_case(job.case, job.overrides)
         precision = job.precision or case.data["run"]["precision"]
+        opts = _step_options(job, spec, case.n_steps, p)
+        keys = job_keys(job, case, precision, opts, versions[job.impl], mid, ctx.profile)
+        hit = next((have[kk] for kk in keys if kk in have), None)
+        prep.append((job, spec, case, precision, opts, hit))
+    family_steps: dict = {}
+
+    def horizon(idx: int) -> tuple[int, str]:
+        job, _, case, precision, opts, _ = prep[idx]
+        fam = _family(job)
+        if fam not in family_steps:
+            lead = min((q for q in prep if _family(q[0]) == fam), key=lambda q: q[0].threads)
+            ljob, _, _, _, lopts, lhit = lead
+            if lhit is not None and not ctx.force:
+                family_steps[fam] = (lhit["steps"], f" (the horizon of the {ljob.threads}T record "
+                                     f"{lhit['id']})" if lhit["steps"] < case.n_steps else "")
+            else:
+                est, src = _estimate_step_s(ljob, case, precision, records, mid)
+                total = est * case.n_steps * (ctx.repeat or p["repeat"])
+                if total > p["budget_s"]:
+                    family_steps[fam] = (lopts[1], (
+                        f" (estimated {total:.0f} s for {ljob.threads}T > budget "
+                        f"{p['budget_s']:.0f} s from {src}: {lopts[1]} steps measured at every "
+                        f"thread count, extrapolated to {case.n_steps})"))
+                else:
+                    family_steps[fam] = (lopts[0], "")
+        return family_steps[fam]
+
+    for k, (job, spec, case, precision, opts, hit) in enumerate(prep, 1):
         ver = versions[job.impl]
         full = case.n_steps
-        if job.steps is not None:
-            opts = [min(job.steps, full)]
-        elif spec.slow:
-            opts = [min(p["slow_steps"], full)]
-        elif p["steps"] is not None:
-            opts = [min(p["steps"], full)]
-        elif job.extrapolate_ok and p["budget_s"]:
-            opts = [full, min(p["measure_steps"], full)]
-        else:
-            opts = [full]
-        keys = job_keys(job, case, precision, opts, ver, mid, ctx.profile)
-        hit = next((have[kk] for kk in keys if kk in have), None)
         tag = f"[{k}/{len(jobs)}] {job.label()}"
         if hit is not None and not ctx.force:
             done.append(hit)
@@ -404,12 +448,7 @@ def run_bench(ctx: Ctx, dry_run: bool = False, out=None) -> dict:
         steps = opts[0]
         why = ""
         if len(opts) > 1 and not dry_run:
-            est, src = _estimate_step_s(job, case, precision, records, mid)
-            total = est * full * (ctx.repeat or p["repeat"])
-            if total > p["budget_s"]:
-                steps = opts[1]
-                why = (f" (estimated {total:.0f} s > budget {p['budget_s']:.0f} s from {src}: "
-                       f"{steps} steps measured, extrapolated to {full})")
+            steps, why = horizon(k - 1)
         planned.append(job)
         if dry_run:
             print(f"{tag}: would run ({'/'.join(map(str, opts))} steps)", file=out)

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+import impls
 from harness.case import load_case
 from harness.cli import main
 from harness.results import append_record, load_records
@@ -258,3 +259,35 @@ def test_thread_speedup_only_between_equal_horizons():
     import pandas as pd
     assert pd.isna(row2["speedup_vs_1T"]) and pd.isna(row2["parallel_efficiency"])
     assert "openmp 1T / 2T" not in tables.ratios(cmp)
+
+
+def test_one_horizon_for_every_thread_count(monkeypatch):
+    """In the full profile the step count of an implementation's runs is chosen once, by its
+    fewest-thread run: when the 1T estimate exceeds the budget, the 2T run measures the same
+    short horizon even though its own estimate would fit (else its speedup is no speedup)."""
+    from harness import bench
+    name = next((n for n in ("numba", "taichi-cpu-tuned", "taichi-cpu", "openmp")
+                 if impls.availability(n)[0]), None)
+    if name is None:
+        pytest.skip("no multi-threaded implementation is available here")
+    monkeypatch.setitem(bench.PROFILES["full"], "measure_steps", 10)
+    monkeypatch.setitem(bench.PROFILES["full"], "warmup", 2)
+    asked = []
+
+    def estimate(job, case, precision, records, mid):
+        asked.append(job.threads)
+        return (1.0 if job.threads == 1 else 1e-6), "test estimate"   # 1T: 10,000 s > 600 s
+
+    monkeypatch.setattr(bench, "_estimate_step_s", estimate)
+    args = ["bench", "table1", "--impls", name, "--case", "dam_break_2d", "--repeat", "1"]
+    assert main([*args, "--threads", "1,2"]) == 0
+    recs = [r for r in load_records() if r["impl"]["name"] == name]
+    assert sorted(r["impl"]["threads"] for r in recs) == [1, 2]
+    assert all(r["steps"] == 10 and r["tags"]["extrapolated"] for r in recs), \
+        [(r["impl"]["threads"], r["steps"]) for r in recs]
+    assert asked == [1]                      # the lead (1T) decides; no estimate for 2T
+    # a new thread count follows the horizon of the existing 1T record, with no new estimate
+    monkeypatch.setattr(bench, "_estimate_step_s", lambda *a: pytest.fail("estimated again"))
+    assert main([*args, "--threads", "1,2,3"]) == 0
+    recs = [r for r in load_records() if r["impl"]["name"] == name]
+    assert sorted((r["impl"]["threads"], r["steps"]) for r in recs) == [(1, 10), (2, 10), (3, 10)]
