@@ -416,8 +416,7 @@ def run_bench(ctx: Ctx, dry_run: bool = False, out=None) -> dict:
         prep.append((job, spec, case, precision, opts, hit))
     family_steps: dict = {}
 
-    def horizon(idx: int) -> tuple[int, str]:
-        job, _, case, precision, opts, _ = prep[idx]
+    def horizon(job: Job, case, precision: str) -> tuple[int, str]:
         fam = _family(job)
         if fam not in family_steps:
             lead = min((q for q in prep if _family(q[0]) == fam), key=lambda q: q[0].threads)
@@ -448,7 +447,7 @@ def run_bench(ctx: Ctx, dry_run: bool = False, out=None) -> dict:
         steps = opts[0]
         why = ""
         if len(opts) > 1 and not dry_run:
-            steps, why = horizon(k - 1)
+            steps, why = horizon(job, case, precision)
         planned.append(job)
         if dry_run:
             print(f"{tag}: would run ({'/'.join(map(str, opts))} steps)", file=out)
