@@ -155,6 +155,8 @@ class Report:
                      "ns_per_particle_step": r["ns_per_particle_step"],
                      "speedup_vs_cpp": r["speedup_vs_cpp"],
                      "speedup_vs_python": r["speedup_vs_python"],
+                     "cpp_horizon_differs": r["cpp_horizon_differs"],
+                     "python_horizon_differs": r["python_horizon_differs"],
                      "extrapolated": r["extrapolated"], "steps_measured": r["steps"],
                      "steps_full": r["steps_full"], "repeats": r["repeat"],
                      "paper_row": lab, "paper_solver_s": ps,
@@ -169,8 +171,8 @@ class Report:
                     f"{tables.fnum(r['ms_per_step'], '{:.2f}')} ({tables.fnum(r['ms_p25'], '{:.2f}')}–"
                     f"{tables.fnum(r['ms_p75'], '{:.2f}')})",
                     tables.fnum(r["ns_per_particle_step"], "{:,.0f}"),
-                    tables.fnum(r["speedup_vs_cpp"], "{:.2f}"),
-                    tables.fnum(r["speedup_vs_python"], "{:,.0f}"),
+                    tables.fratio(r, "speedup_vs_cpp", "cpp_horizon_differs", "{:.2f}"),
+                    tables.fratio(r, "speedup_vs_python", "python_horizon_differs", "{:,.0f}"),
                     f"{r['steps']}/{r['steps_full']}",
                     f"{lab}: {ps:,.2f} s" if ps else "-",
                     tables.fnum(x["paper_speedup_vs_cpp"], "{:.3g}"),
@@ -188,7 +190,8 @@ class Report:
                 md_rows.append([mname, ", ".join(names), "", "", reason, "", "", "", "", "", "", "", ""])
         cols = ["machine", "machine_id", "implementation", "threads", "precision", "solver_s",
                 "solver_s_lo", "solver_s_hi", "ms_per_step", "ms_p25", "ms_p75",
-                "ns_per_particle_step", "speedup_vs_cpp", "speedup_vs_python", "extrapolated",
+                "ns_per_particle_step", "speedup_vs_cpp", "speedup_vs_python",
+                "cpp_horizon_differs", "python_horizon_differs", "extrapolated",
                 "steps_measured", "steps_full", "repeats", "paper_row", "paper_solver_s",
                 "paper_speedup_vs_cpp", "record_id", "status", "reason"]
         df = pd.DataFrame(rows, columns=cols)
@@ -202,7 +205,8 @@ class Report:
                     "full 10,000 steps. Solver time spread: min–max over repeats (measured runs) or "
                     "p25–p75 of the per-step samples × steps (extrapolated). Speed-ups are against "
                     "`cpp` (1 thread) and `python` on the same machine; '-' where that one was "
-                    "not run there. Paper: Zhao, Jiang & Mochizuki 2024, Table 1.", ""]
+                    "not run there. Paper: Zhao, Jiang & Mochizuki 2024, Table 1.", "",
+                    tables.HORIZON_NOTE, ""]
         return df
 
     def comparison(self):
@@ -231,7 +235,7 @@ class Report:
         self._csv(df, "comparison.csv")
         self.md += ["## Side by side (emps bench default / issue 3): dam_break_3d", "",
                     "Amdahl P (phases) = 1 − the neighbour-build share of the 1-thread phase times "
-                    "(the serial part in the paper-style codes).", ""]
+                    "(the serial part in the paper-style codes). " + tables.HORIZON_NOTE, ""]
         self.md += lines or ["_no current records_", ""]
 
     # --- Table 2 --------------------------------------------------------------

@@ -237,6 +237,11 @@ def comparison(df):
         ms = x["ms_per_step"]
         x["speedup_vs_cpp"] = cpp["ms_per_step"] / ms if cpp is not None and ms else None
         x["speedup_vs_python"] = py["ms_per_step"] / ms if py is not None and ms else None
+        # a ratio between runs over different steps (python: a few steps; a 500-step run
+        # against a whole-run one) mixes the flow's cost per step with the code's speed:
+        # kept, but flagged so the tables mark it
+        x["cpp_horizon_differs"] = bool(cpp is not None and cpp["steps"] != x["steps"])
+        x["python_horizon_differs"] = bool(py is not None and py["steps"] != x["steps"])
         one = ref(x["impl"], 1, x["precision"])
         # thread speedup only between runs of the same horizon: the flow's cost per step
         # grows as the column collapses (dam_break_3d: ~2x from the first 500 steps to the
@@ -373,6 +378,19 @@ def text_table(rows: list[list], headers: list[str]) -> str:
     return "\n".join(out)
 
 
+HORIZON_MARK = "‡"
+HORIZON_NOTE = (f"{HORIZON_MARK} the two runs of this ratio cover different steps (e.g. `python` "
+                "only its first few, a 500-step run against a whole run); the cost per step of "
+                "the dam break grows as the column collapses (about 2x from the first 500 steps "
+                "to the whole run), so such a ratio is indicative, not a like-for-like speed-up.")
+
+
+def fratio(r, col: str, flag: str, fmt: str) -> str:
+    """A speed-up cell, marked when its two runs cover different steps."""
+    v = fnum(r.get(col), fmt)
+    return v + HORIZON_MARK if v != "-" and bool(r.get(flag)) else v
+
+
 def comparison_rows(cmp) -> tuple[list[list], list[str]]:
     headers = ["implementation", "threads", "prec", "steps", "ms/step (median)", "p25-p75 ms",
                "ns/particle-step", "x cpp", "x python", "x 1T", "par. eff.", "Amdahl P (phases)",
@@ -385,7 +403,8 @@ def comparison_rows(cmp) -> tuple[list[list], list[str]]:
             fnum(r["ms_per_step"], "{:.2f}"),
             f"{fnum(r['ms_p25'], '{:.2f}')}-{fnum(r['ms_p75'], '{:.2f}')}",
             fnum(r["ns_per_particle_step"], "{:.0f}"),
-            fnum(r.get("speedup_vs_cpp"), "{:.2f}"), fnum(r.get("speedup_vs_python"), "{:.0f}"),
+            fratio(r, "speedup_vs_cpp", "cpp_horizon_differs", "{:.2f}"),
+            fratio(r, "speedup_vs_python", "python_horizon_differs", "{:.0f}"),
             fnum(r.get("speedup_vs_1T"), "{:.2f}"), fnum(r.get("parallel_efficiency"), "{:.0%}"),
             fnum(r.get("amdahl_P_from_phases"), "{:.3f}"),
             fnum(r.get("bytes_per_particle"), "{:.0f}"), r["record_id"]])

@@ -261,6 +261,39 @@ def test_thread_speedup_only_between_equal_horizons():
     assert "openmp 1T / 2T" not in tables.ratios(cmp)
 
 
+def test_cross_horizon_speedups_are_marked(tmp_path):
+    """x cpp / x python between runs over different steps keep their value but carry the
+    horizon mark in both tables and a flag in table1.csv; a same-horizon ratio is unmarked."""
+    from harness import tables
+    from harness.report import Report
+    recs = [r for r in load_records(ROOT / "results")
+            if r.get("status") == "ok" and r["impl"]["name"] in ("cpp", "openmp")
+            and r["case"]["name"] == "dam_break_3d" and r.get("steps") == 10000
+            and r["impl"]["threads"] == 1 and tables.is_current(r)
+            and not (r["impl"].get("extra") or {}).get("phase_timing")]
+    cpp = next(r for r in recs if r["impl"]["name"] == "cpp")
+    omp = next(r for r in recs if r["impl"]["name"] == "openmp"
+               and r["machine"]["machine_id"] == cpp["machine"]["machine_id"])
+    rows = lambda c: {r[0]: r for r in tables.comparison_rows(c)[0]}
+    col = tables.comparison_rows(tables.comparison(tables.frame([cpp])))[1].index("x cpp")
+    same = rows(tables.comparison(tables.frame([cpp, omp])))
+    assert not same["openmp"][col].endswith(tables.HORIZON_MARK)
+    short = copy.deepcopy(omp)
+    short["steps"] = 500
+    cmp = tables.comparison(tables.frame([cpp, short]))
+    cell = rows(cmp)["openmp"][col]
+    assert cell.endswith(tables.HORIZON_MARK)
+    ms = lambda x: x["timings"]["per_step_s"]["median"]
+    assert float(cell[:-1]) == pytest.approx(ms(cpp) / ms(short), abs=0.006)
+    assert not rows(cmp)["cpp"][col].endswith(tables.HORIZON_MARK)
+    # the committed records: python runs a few steps only, so its ratios are all marked
+    Report(ROOT / "results", tmp_path).build()
+    t1 = [r for r in _csv(tmp_path / "table1.csv") if r["status"] == "run"]
+    flagged = [r for r in t1 if r["python_horizon_differs"] == "True"]
+    assert flagged and all(r["implementation"] != "python" for r in flagged)
+    assert tables.HORIZON_NOTE in (tmp_path / "README.md").read_text()
+
+
 def test_one_horizon_for_every_thread_count(monkeypatch):
     """In the full profile the step count of an implementation's runs is chosen once, by its
     fewest-thread run: when the 1T estimate exceeds the budget, the 2T run measures the same
