@@ -95,6 +95,24 @@ def test_phase_timing_same_result(name, case2d, ref2d):
     sv.close()
 
 
+def test_particle_order_same_result(case2d, ref2d):
+    """The tuned variant's particle loops in cell order or in index order give the same
+    state bit for bit (each neighbour sum runs in the same order); the CPU default is
+    index order; a value outside the allowed ones is refused naming the field."""
+    p, s = case2d
+    a, sa = _run("taichi-cpu-tuned", p, s, 20, threads=2, extra={"particle_order": "cell"})
+    b, sb = _run("taichi-cpu-tuned", p, s, 20, threads=2)
+    assert a.info()["particle_order"] == "cell" and b.info()["particle_order"] == "index"
+    assert np.array_equal(sa.pos, sb.pos) and np.array_equal(sa.vel, sb.vel)
+    assert np.array_equal(sa.prs, sb.prs)
+    assert np.abs(sb.pos - ref2d[20].pos).max() < 1e-10
+    a.close()
+    b.close()
+    for name, bad in (("taichi-cpu-tuned", "random"), ("taichi-cpu", "cell")):
+        with pytest.raises(ValueError, match=r"options\.extra\.particle_order: .*allows"):
+            impls.solver_class(name)(p, Options(extra={"particle_order": bad}))
+
+
 def test_info_fields(case2d):
     p, s = case2d
     sv, _ = _run("taichi-cpu-tuned", p, s, 1, extra={"fast_math": True})
@@ -124,8 +142,12 @@ from harness.scene import build_scene
 from impls.base import Options, State
 c = load_case("dam_break_2d"); sc = build_scene(c); p = derive_params(c)
 s = State(sc.pos.copy(), sc.vel.copy(), np.zeros(sc.n), sc.types.copy())
-for name in ("taichi-cpu", "taichi-cpu-tuned"):
-    for extra in ({}, {"phase_timing": True}):
+# the tuned kernels in both particle orders (cell order is the GPU's default)
+for name, extras in (("taichi-cpu", ({}, {"phase_timing": True})),
+                     ("taichi-cpu-tuned", ({}, {"phase_timing": True},
+                                           {"particle_order": "cell"},
+                                           {"particle_order": "cell", "phase_timing": True}))):
+    for extra in extras:
         sv = impls.solver_class(name)(p, Options(threads=1, extra=extra))
         sv.load(s.copy()); sv.prepare(); sv.advance(2); sv.state(); sv.close()
 """

@@ -21,7 +21,14 @@ Two variants, one kernel body each (`tuned` is a compile-time switch):
   rounding, is deterministic and equals the reference's); the x-neighbour
   cells of a row are contiguous in the sorted array, so the neighbour loop is
   9 flat ranges instead of 27 buckets; positions are gathered in cell order;
-  the particle loops of neighbour stages run in cell order (memory locality);
+  the particle loops of neighbour stages run in cell order on the GPU (warp
+  neighbours share cells) and in index order on the CPU (options.extra
+  'particle_order' = 'cell' | 'index' overrides): in cell order the writes
+  acc[i] / vel2[i] scatter over the arrays, and once the column has collapsed
+  two CPU threads then ran those stages only ~1.1x faster than one (measured
+  on the 2-core VM, step 6000 of dam_break_3d: 2T 14.1-15.1 ms/step in cell
+  order, 10.3-10.5 in index order, 1T ~19 both; results bit for bit equal,
+  since the neighbour order inside a sum is the same either way);
   one kernel launch per time step (all stages fused as top-level loops); the
   end-of-step pressure (step 8) is computed only after the last step of an
   advance(n) call, since the next step recomputes the pressure (step 5) before
@@ -159,8 +166,9 @@ def probe_cuda() -> None:
 class _Kernels:
     """Fields and kernels of one solver (one SNode tree, destroyed on close)."""
 
-    def __init__(self, n: int, nb: int, fp, tuned: bool):
+    def __init__(self, n: int, nb: int, fp, tuned: bool, cell_order: bool = False):
         self.tuned = tuned
+        self.cell_order = tuned and cell_order
         self.fp = fp
         nchunk = (nb + CHUNK - 1) // CHUNK
         fb = ti.FieldsBuilder()
@@ -384,13 +392,17 @@ class _Kernels:
 
     @ti.func
     def particle(self, k):
-        """The particle of loop index k: k itself (paper), or the k-th in cell
-        order (tuned; -1 past the non-ghosts)."""
+        """The particle of loop index k: k itself (paper), the k-th in cell
+        order (tuned, particle_order 'cell'; -1 past the non-ghosts), or k
+        unless it is a ghost (tuned, particle_order 'index'; -1 for a ghost)."""
         i = k
-        if ti.static(self.tuned):
+        if ti.static(self.cell_order):
             i = -1
             if k < self.start[self.ci[I_NB]]:
                 i = self.sidx[k]
+        elif ti.static(self.tuned):
+            if self.typ[k] == GHOST:
+                i = -1
         return i
 
     @ti.func
@@ -544,6 +556,13 @@ class _TaichiSolver(Solver):
         self.np_fp = np.float64 if opt.precision == "f64" else np.float32
         self.fast_math = bool(opt.extra.get("fast_math", False))
         self.phase_timing = bool(opt.extra.get("phase_timing", False))
+        order = opt.extra.get("particle_order",
+                              "cell" if self.TUNED and self.ARCH == "cuda" else "index")
+        allowed = ("cell", "index") if self.TUNED else ("index",)
+        if order not in allowed:
+            raise ValueError(f"options.extra.particle_order: {self.NAME} allows "
+                             f"{', '.join(allowed)}, not {order!r}")
+        self.particle_order = order
         self.threads = max(1, int(opt.threads or 1))
         p = params
         BucketGrid(p).adopt(self)
@@ -583,7 +602,7 @@ class _TaichiSolver(Solver):
         if self._host is None:
             raise RuntimeError(f"{self.NAME}: load() a state first")
         fp = ti.f64 if self.options.precision == "f64" else ti.f32
-        self._k = _Kernels(self.n, self.nb, fp, self.TUNED)
+        self._k = _Kernels(self.n, self.nb, fp, self.TUNED, self.particle_order == "cell")
         self._gen = _Runtime.gen
         self._write_params()
         pos, vel, prs, typ = self._host
@@ -684,7 +703,7 @@ class _TaichiSolver(Solver):
             src = hashlib.sha256(f.read()).hexdigest()[:12]
         return "|".join(str(v) for v in (
             ti.__version__, src, self.ARCH, self.options.precision, self.fast_math, self.TUNED,
-            self.phase_timing, self.threads if self.ARCH == "cpu" else 0, self.n, self.nb,
+            self.particle_order, self.phase_timing, self.threads if self.ARCH == "cpu" else 0, self.n, self.nb,
             self._k.tree.id))
 
     def _step_once(self, timing: bool, last: bool = True):
@@ -782,6 +801,7 @@ class _TaichiSolver(Solver):
             "buckets": [self.nbx, self.nby, self.nbz],
             "neighbour_search": ("parallel counting sort, cells sorted by index, 9 flat ranges"
                                  if self.TUNED else "linked-list buckets, serialised build, 27 buckets"),
+            "particle_order": self.particle_order,
             "kernel_launches_per_step": 1 if self.TUNED and not self.phase_timing else 9,
             "final_pressure": "after the last step of advance(n)" if self.TUNED else "every step",
             "phase_timing": self.phase_timing,
