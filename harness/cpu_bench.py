@@ -4,6 +4,8 @@ interleaved rounds (each round: every solver advances --chunk steps, clock read
 after synchronize), so machine noise hits them alike; median ms per step.
     python3 -m harness.cpu_bench [--case dam_break_3d] [--threads 1,2]
         [--impls taichi-cpu,taichi-cpu-tuned,numba,openmp] [--python-steps 2]
+An entry of --impls may carry solver options: `taichi-cpu-tuned[particle_order=cell]`
+(options.extra; values are strings, `true` / `false` booleans).
 """
 
 import argparse
@@ -12,6 +14,23 @@ import sys
 import time
 
 import numpy as np
+
+
+def parse_entry(text: str) -> tuple[str, dict]:
+    """`name` or `name[key=value;key=value]` -> (name, extra options)."""
+    text = text.strip()
+    if "[" not in text:
+        return text, {}
+    if not text.endswith("]"):
+        raise SystemExit(f"--impls: '{text}': options go in brackets, name[key=value]")
+    name, body = text[:-1].split("[", 1)
+    extra = {}
+    for kv in filter(None, body.split(";")):
+        if "=" not in kv:
+            raise SystemExit(f"--impls: '{text}': option '{kv}' is not key=value")
+        k, v = kv.split("=", 1)
+        extra[k.strip()] = {"true": True, "false": False}.get(v.strip().lower(), v.strip())
+    return name, extra
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -39,12 +58,14 @@ def main():
     rows = []
     for th in [int(x) for x in a.threads.split(",")]:
         solvers = {}
-        for nm in a.impls.split(","):
-            ok, why, cls = impls.availability(nm)
+        for entry in a.impls.split(","):
+            base, extra = parse_entry(entry)
+            nm = entry.strip()
+            ok, why, cls = impls.availability(base)
             if not ok:
                 print(f"  {nm}: unavailable ({why})")
                 continue
-            sv = cls(p, Options(threads=th))
+            sv = cls(p, Options(threads=th, extra=extra))
             sv.load(st0.copy())
             t0 = time.perf_counter()
             sv.prepare()
@@ -62,7 +83,7 @@ def main():
                 ts.append((time.perf_counter() - t0) / a.chunk * 1e3)
         for nm, (sv, prep, ts) in solvers.items():
             rows.append((nm, th, float(np.median(ts)), min(ts), prep, sv.info().get("cache_warm")))
-            print(f"  {nm:18s} threads={th}  ms/step median {np.median(ts):8.3f}  min {min(ts):8.3f}"
+            print(f"  {nm:40s} threads={th}  ms/step median {np.median(ts):8.3f}  min {min(ts):8.3f}"
                   f"  prepare {prep:6.2f} s  cache_warm {sv.info().get('cache_warm')}", flush=True)
             sv.close()
     if a.python_steps:

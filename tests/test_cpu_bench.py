@@ -1,0 +1,15 @@
+"""harness.cpu_bench: the --impls entries with solver options."""
+import pytest
+
+from harness.cpu_bench import parse_entry
+
+
+def test_parse_entry_options():
+    assert parse_entry("openmp") == ("openmp", {})
+    assert parse_entry(" taichi-cpu-tuned[particle_order=cell] ") == (
+        "taichi-cpu-tuned", {"particle_order": "cell"})
+    assert parse_entry("taichi-cpu[phase_timing=true;fast_math=False]") == (
+        "taichi-cpu", {"phase_timing": True, "fast_math": False})
+    for bad in ("taichi-cpu[particle_order=cell", "taichi-cpu[cell]"):
+        with pytest.raises(SystemExit, match="--impls"):
+            parse_entry(bad)
