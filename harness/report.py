@@ -158,6 +158,7 @@ class Report:
                      "cpp_horizon_differs": r["cpp_horizon_differs"],
                      "python_horizon_differs": r["python_horizon_differs"],
                      "extrapolated": r["extrapolated"], "steps_measured": r["steps"],
+                     "version_superseded": r["version_superseded"],
                      "steps_full": r["steps_full"], "repeats": r["repeat"],
                      "paper_row": lab, "paper_solver_s": ps,
                      "paper_speedup_vs_cpp": (tables.PAPER_TABLE1["C++"] / ps) if ps else None,
@@ -168,7 +169,8 @@ class Report:
                     _short(r["machine_title"]), r["impl"], int(r["threads"]), r["precision"],
                     f"{tables.fsec(r['run_s'])}{ext} ({tables.fsec(r['run_s_lo'])}–"
                     f"{tables.fsec(r['run_s_hi'])})",
-                    f"{tables.fnum(r['ms_per_step'], '{:.2f}')} ({tables.fnum(r['ms_p25'], '{:.2f}')}–"
+                    f"{tables.fnum(r['ms_per_step'], '{:.2f}')}{tables.fversion(r)} "
+                    f"({tables.fnum(r['ms_p25'], '{:.2f}')}–"
                     f"{tables.fnum(r['ms_p75'], '{:.2f}')})",
                     tables.fnum(r["ns_per_particle_step"], "{:,.0f}"),
                     tables.fratio(r, "speedup_vs_cpp", "cpp_horizon_differs", "{:.2f}"),
@@ -192,7 +194,7 @@ class Report:
                 "solver_s_lo", "solver_s_hi", "ms_per_step", "ms_p25", "ms_p75",
                 "ns_per_particle_step", "speedup_vs_cpp", "speedup_vs_python",
                 "cpp_horizon_differs", "python_horizon_differs", "extrapolated",
-                "steps_measured", "steps_full", "repeats", "paper_row", "paper_solver_s",
+                "version_superseded", "steps_measured", "steps_full", "repeats", "paper_row", "paper_solver_s",
                 "paper_speedup_vs_cpp", "record_id", "status", "reason"]
         df = pd.DataFrame(rows, columns=cols)
         self._csv(df, "table1.csv")
@@ -206,7 +208,7 @@ class Report:
                     "p25–p75 of the per-step samples × steps (extrapolated). Speed-ups are against "
                     "`cpp` (1 thread) and `python` on the same machine; '-' where that one was "
                     "not run there. Paper: Zhao, Jiang & Mochizuki 2024, Table 1.", "",
-                    tables.HORIZON_NOTE, ""]
+                    tables.HORIZON_NOTE, "", tables.VERSION_NOTE, ""]
         return df
 
     def comparison(self):
@@ -235,7 +237,8 @@ class Report:
         self._csv(df, "comparison.csv")
         self.md += ["## Side by side (emps bench default / issue 3): dam_break_3d", "",
                     "Amdahl P (phases) = 1 − the neighbour-build share of the 1-thread phase times "
-                    "(the serial part in the paper-style codes). " + tables.HORIZON_NOTE, ""]
+                    "(the serial part in the paper-style codes). " + tables.HORIZON_NOTE + " "
+                    + tables.VERSION_NOTE, ""]
         self.md += lines or ["_no current records_", ""]
 
     # --- Table 2 --------------------------------------------------------------

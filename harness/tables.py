@@ -180,10 +180,23 @@ def row(rec: dict) -> dict:
 
 
 def frame(records: Iterable[dict]):
+    """One row per record; `version_superseded` is True for a record made with another
+    implementation version (source fingerprint) than the newest record of the same
+    implementation on the same machine (tables keep such a record when it is still the
+    best one, e.g. a whole run, and mark it)."""
     import pandas as pd
     rows = [row(r) for r in records]
     cols = list(row({}).keys())
-    return pd.DataFrame(rows, columns=cols)
+    df = pd.DataFrame(rows, columns=cols)
+    newest: dict = {}
+    for r in rows:
+        k = (r["machine_id"], r["impl"])
+        if r["impl_version"] and (k not in newest or (r["date"] or "") > newest[k][0]):
+            newest[k] = (r["date"] or "", r["impl_version"])
+    df["version_superseded"] = [bool(r["impl_version"]) and
+                                newest.get((r["machine_id"], r["impl"]), ("", r["impl_version"]))[1]
+                                != r["impl_version"] for r in rows]
+    return df
 
 
 def _pref(r, timing_group: str | None = None) -> tuple:
@@ -385,6 +398,18 @@ HORIZON_NOTE = (f"{HORIZON_MARK} the two runs of this ratio cover different step
                 "to the whole run), so such a ratio is indicative, not a like-for-like speed-up.")
 
 
+VERSION_MARK = "§"
+VERSION_NOTE = (f"{VERSION_MARK} recorded with an earlier version of the implementation's source "
+                "than its newest records on that machine (the row is kept because it is still the "
+                "best record, e.g. the only whole run); `impl_version` in records.csv names each "
+                "record's version.")
+
+
+def fversion(r) -> str:
+    """The version mark of a row (empty for a record of the newest version)."""
+    return VERSION_MARK if bool(r.get("version_superseded")) else ""
+
+
 def fratio(r, col: str, flag: str, fmt: str) -> str:
     """A speed-up cell, marked when its two runs cover different steps."""
     v = fnum(r.get(col), fmt)
@@ -400,7 +425,7 @@ def comparison_rows(cmp) -> tuple[list[list], list[str]]:
         ext = " (extrapolated)" if r["extrapolated"] else ""
         rows.append([
             r["impl"], r["threads"], r["precision"], f"{r['steps']}/{r['steps_full']}{ext}",
-            fnum(r["ms_per_step"], "{:.2f}"),
+            fnum(r["ms_per_step"], "{:.2f}") + fversion(r),
             f"{fnum(r['ms_p25'], '{:.2f}')}-{fnum(r['ms_p75'], '{:.2f}')}",
             fnum(r["ns_per_particle_step"], "{:.0f}"),
             fratio(r, "speedup_vs_cpp", "cpp_horizon_differs", "{:.2f}"),

@@ -324,3 +324,30 @@ def test_one_horizon_for_every_thread_count(monkeypatch):
     assert main([*args, "--threads", "1,2,3"]) == 0
     recs = [r for r in load_records() if r["impl"]["name"] == name]
     assert sorted((r["impl"]["threads"], r["steps"]) for r in recs) == [(1, 10), (2, 10), (3, 10)]
+
+
+def test_superseded_version_rows_are_marked():
+    """A row whose record was made with an earlier implementation version than the newest
+    record of that implementation on the machine keeps its value but carries the version
+    mark (tables pick a whole run of an earlier version over a short run of the newest)."""
+    from harness import tables
+    recs = [r for r in load_records(ROOT / "results")
+            if r.get("status") == "ok" and r["impl"]["name"] == "cpp"
+            and r["case"]["name"] == "dam_break_3d" and r.get("steps") == 10000
+            and r["impl"]["threads"] == 1 and tables.is_current(r)
+            and not (r["impl"].get("extra") or {}).get("phase_timing")]
+    old = recs[0]
+    rows = lambda c: {r[0]: r for r in tables.comparison_rows(c)[0]}
+    col = tables.comparison_rows(tables.comparison(tables.frame([old])))[1].index("ms/step (median)")
+    assert not rows(tables.comparison(tables.frame([old])))["cpp"][col].endswith(tables.VERSION_MARK)
+    new = copy.deepcopy(old)
+    new["steps"] = 500
+    new["tags"] = {**(new.get("tags") or {}), "impl_version": "0123456789ab"}
+    new["date"] = "9999-01-01T00:00:00+00:00"
+    new["id"] = "newer"
+    cmp = tables.comparison(tables.frame([old, new]))
+    assert cmp.iloc[0]["record_id"] == old["id"]           # the whole run is still the best
+    assert rows(cmp)["cpp"][col].endswith(tables.VERSION_MARK)
+    # the newest version's own row is unmarked
+    solo = tables.comparison(tables.frame([new]))
+    assert not rows(solo)["cpp"][col].endswith(tables.VERSION_MARK)
