@@ -351,3 +351,33 @@ def test_superseded_version_rows_are_marked():
     # the newest version's own row is unmarked
     solo = tables.comparison(tables.frame([new]))
     assert not rows(solo)["cpp"][col].endswith(tables.VERSION_MARK)
+
+
+def test_quick_profile_runs_stay_out_of_the_timing_tables(tmp_path):
+    """A quick-profile (smoke) run is a record but not a benchmark: Table 1 takes the
+    full-profile run even when the quick one claims a faster step, and a machine with only a
+    quick run gets no timed row; the report says how many were left out."""
+    from harness import tables
+    from harness.report import Report
+    full = next(r for r in load_records(ROOT / "results")
+                if r.get("status") == "ok" and r["impl"]["name"] == "cpp"
+                and r["case"]["name"] == "dam_break_3d" and tables.is_current(r)
+                and (r.get("tags") or {}).get("profile") == "full"
+                and not (r["impl"].get("extra") or {}).get("phase_timing"))
+    quick = copy.deepcopy(full)
+    quick["id"], quick["steps"] = "quickrun0001", 20
+    quick["tags"] = {**quick["tags"], "profile": "quick"}
+    quick["timings"]["per_step_s"] = {k: v / 10 for k, v in quick["timings"]["per_step_s"].items()
+                                      if isinstance(v, (int, float))}
+    other = copy.deepcopy(quick)
+    other["id"] = "quickrun0002"
+    other["machine"] = {**other["machine"], "machine_id": "quickonly00"}
+    for r in (full, quick, other):
+        r.pop("_source", None)
+    d = tmp_path / "results" / "records" / "m"
+    d.mkdir(parents=True)
+    (d / "dam_break_3d__x.jsonl").write_text("".join(json.dumps(r) + "\n" for r in (full, quick, other)))
+    Report(tmp_path / "results", tmp_path / "out").build()
+    t1 = [r for r in _csv(tmp_path / "out" / "table1.csv") if r["status"] == "run"]
+    assert [r["record_id"] for r in t1] == [full["id"]]
+    assert "2 quick-profile smoke runs left out" in (tmp_path / "out" / "README.md").read_text()
