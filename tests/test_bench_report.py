@@ -67,7 +67,7 @@ def report_dir(tmp_path_factory):
         st["id"] = "stale0000000"
         st["case"]["hash"] = "0" * 16
         append_record(st, next((res / "records").rglob("*.jsonl")))
-        assert main(["report", "--results", str(res), "--out", str(out)]) == 0
+        assert main(["report", "--results", str(res), "--out", str(out), "--include-quick"]) == 0
     finally:
         if old is None:
             os.environ.pop("EMPS_RESULTS_DIR", None)
@@ -381,3 +381,6 @@ def test_quick_profile_runs_stay_out_of_the_timing_tables(tmp_path):
     t1 = [r for r in _csv(tmp_path / "out" / "table1.csv") if r["status"] == "run"]
     assert [r["record_id"] for r in t1] == [full["id"]]
     assert "2 quick-profile smoke runs left out" in (tmp_path / "out" / "README.md").read_text()
+    Report(tmp_path / "results", tmp_path / "out2", include_quick=True).build()
+    t1q = [r for r in _csv(tmp_path / "out2" / "table1.csv") if r["status"] == "run"]
+    assert {r["record_id"] for r in t1q} == {full["id"], other["id"]}   # full still preferred
