@@ -200,8 +200,8 @@ class Report:
                 "solver_s_lo", "solver_s_hi", "ms_per_step", "ms_p25", "ms_p75",
                 "ns_per_particle_step", "speedup_vs_cpp", "speedup_vs_python",
                 "cpp_horizon_differs", "python_horizon_differs", "extrapolated",
-                "version_superseded", "steps_measured", "steps_full", "repeats", "paper_row", "paper_solver_s",
-                "paper_speedup_vs_cpp", "record_id", "status", "reason"]
+                "version_superseded", "steps_measured", "steps_full", "repeats", "paper_row",
+                "paper_solver_s", "paper_speedup_vs_cpp", "record_id", "status", "reason"]
         df = pd.DataFrame(rows, columns=cols)
         self._csv(df, "table1.csv")
         headers = ["machine", "implementation", "threads", "prec", "solver time 1 s [s] (spread)",
