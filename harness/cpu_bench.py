@@ -5,7 +5,8 @@ after synchronize), so machine noise hits them alike; median ms per step.
     python3 -m harness.cpu_bench [--case dam_break_3d] [--threads 1,2]
         [--impls taichi-cpu,taichi-cpu-tuned,numba,openmp] [--python-steps 2]
 An entry of --impls may carry solver options: `taichi-cpu-tuned[particle_order=cell]`
-(options.extra; values are strings, `true` / `false` booleans).
+(options.extra; values parsed as `--set` parses them, TOML values, else strings; `True` /
+`False` are booleans too).
 """
 
 import argparse
@@ -18,6 +19,7 @@ import numpy as np
 
 def parse_entry(text: str) -> tuple[str, dict]:
     """`name` or `name[key=value;key=value]` -> (name, extra options)."""
+    from harness.case import parse_override
     text = text.strip()
     if "[" not in text:
         return text, {}
@@ -28,8 +30,8 @@ def parse_entry(text: str) -> tuple[str, dict]:
     for kv in filter(None, body.split(";")):
         if "=" not in kv:
             raise SystemExit(f"--impls: '{text}': option '{kv}' is not key=value")
-        k, v = kv.split("=", 1)
-        extra[k.strip()] = {"true": True, "false": False}.get(v.strip().lower(), v.strip())
+        k, v = parse_override(kv)
+        extra[k] = {"True": True, "False": False}.get(v, v) if isinstance(v, str) else v
     return name, extra
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
