@@ -1,0 +1,123 @@
+"""Run the `numba-cuda` kernels in Numba's CUDA simulator (no GPU needed) and compare
+them with the O(N^2) oracle (one step) and the python reference (several steps, over
+two advance() calls), on random jittered scenes with ghosts and close pairs.
+
+Run by tests/test_numba_cuda_sim.py in a subprocess, because NUMBA_ENABLE_CUDASIM must be
+set before numba is first imported. Prints one JSON object per scene on stdout.
+
+    NUMBA_ENABLE_CUDASIM=1 python tests/cudasim_numba_cuda.py 2 0.05 3 f64
+
+The simulator runs each CUDA thread as a Python thread with numpy arithmetic: it checks
+the kernels' logic (cell sort, prefix scan, cell ranges, collision, pressure, gradient,
+ghost handling, the deferred end-of-step pressure), not the GPU's rounding (no FMA) or its
+memory model.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+
+if os.environ.get("NUMBA_ENABLE_CUDASIM") != "1":
+    sys.exit("set NUMBA_ENABLE_CUDASIM=1 (this script checks numba-cuda in the CUDA simulator)")
+
+import impls  # noqa: E402
+from harness.case import load_case  # noqa: E402
+from harness.oracle import step as oracle_step  # noqa: E402
+from harness.params import derive_params  # noqa: E402
+from harness.scene import build_scene  # noqa: E402
+from impls.base import FLUID, GHOST, Options, State  # noqa: E402
+
+
+def scene(dim: int, spacing: float, seed: int = 5):
+    """dam_break_{dim}d at a coarse spacing, fluid jittered by +-0.35 l0 (so some pairs
+    come closer than rlim = 0.9 l0 and collide), random velocities, 1 in 20 fluid
+    particles a ghost, and one fluid particle pushed out of the domain in the first step."""
+    case = load_case(f"dam_break_{dim}d", [f"geometry.spacing={spacing}"])
+    sc = build_scene(case)
+    rng = np.random.default_rng(seed)
+    st = State(sc.pos.copy(), sc.vel.copy(), np.zeros(sc.n), sc.types.copy())
+    fl = np.nonzero(st.types == FLUID)[0]
+    st.pos[fl] += rng.uniform(-0.35, 0.35, size=(len(fl), dim)) * spacing
+    st.vel[fl] = rng.normal(0, 0.5, size=(len(fl), dim))
+    ghosts = rng.choice(fl, size=max(1, len(fl) // 20), replace=False)
+    st.types[ghosts] = GHOST
+    st.vel[ghosts] = 0.0
+    live = np.setdiff1d(fl, ghosts)
+    top = live[np.argmax(st.pos[live, -1])]          # leaves through the domain's top
+    p = derive_params(case)
+    st.pos[top, -1] = p.domain_max[-1] - 0.1 * spacing
+    st.vel[top, -1] = 10.0 * spacing / p.dt
+    return case, p, st, int(top)
+
+
+def min_fluid_pair_distance(pos, types) -> float:
+    """Smallest distance between a live fluid particle and any other live particle."""
+    live = np.nonzero(types != GHOST)[0]
+    fl = np.nonzero(types == FLUID)[0]
+    dd = np.linalg.norm(pos[fl][:, None, :] - pos[live][None, :, :], axis=2)
+    dd[fl[:, None] == live[None, :]] = np.inf
+    return float(dd.min())
+
+
+def main(argv):
+    dim, spacing, steps, precision = int(argv[0]), float(argv[1]), int(argv[2]), argv[3]
+    ok, reason, cls = impls.availability("numba-cuda")
+    if not ok:
+        print(json.dumps({"error": f"numba-cuda unavailable in the simulator: {reason}"}))
+        return 1
+    case, p, st, top = scene(dim, spacing)
+    ref_cls = impls.solver_class("python")
+    want1 = oracle_step(p, st.copy())
+    ref = ref_cls(p, Options())
+    ref.load(st.copy())
+    ref.advance(steps)
+    want = ref.state()
+
+    t0 = time.perf_counter()
+    sv = cls(p, Options(precision=precision))
+    sv.load(st.copy())
+    sv.prepare()
+    untouched = bool(np.array_equal(sv.state().pos, st.pos) and np.array_equal(sv.state().vel, st.vel))
+    sv.advance(1)
+    got1 = sv.state()
+    sv.advance(steps - 1)
+    sv.synchronize()
+    got = sv.state()
+    info = sv.info()
+    sv.close()
+    scale = max(1.0, float(np.abs(want.prs).max()))
+    out = {
+        "dim": dim, "spacing": spacing, "n": int(st.pos.shape[0]), "steps": steps,
+        "precision": precision, "sim_s": round(time.perf_counter() - t0, 1),
+        "prepare_left_state_untouched": untouched,
+        "min_fluid_pair_distance_l0": min_fluid_pair_distance(st.pos, st.types) / spacing,
+        "rlim_l0": p.rlim / spacing,
+        "ghosts_before": int((st.types == GHOST).sum()),
+        "ghosts_after": int((want.types == GHOST).sum()),
+        "pushed_out_is_ghost": bool(got1.types[top] == GHOST),
+        "step1_types_equal": bool(np.array_equal(got1.types, want1.types)),
+        "step1_dpos": float(np.abs(got1.pos - want1.pos).max()),
+        "step1_dvel": float(np.abs(got1.vel - want1.vel).max()),
+        "step1_dprs_rel": float(np.abs(got1.prs - want1.prs).max()) / max(1.0, float(np.abs(want1.prs).max())),
+        "types_equal": bool(np.array_equal(got.types, want.types)),
+        "dpos": float(np.abs(got.pos - want.pos).max()),
+        "dvel": float(np.abs(got.vel - want.vel).max()),
+        "dprs_rel": float(np.abs(got.prs - want.prs).max()) / scale,
+        "device": info.get("device"),
+        "kernel_launches_per_step": info.get("kernel_launches_per_step"),
+    }
+    print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
