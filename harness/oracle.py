@@ -1,6 +1,8 @@
 """An independent oracle: one EMPS step (spec section 2) on all pairs, O(N^2),
 in vectorised numpy, with no cell structure at all. Used by the tests to check
-every implementation's neighbour search and arithmetic on random scenes.
+every implementation's neighbour search and arithmetic on random scenes
+(jittered_state makes them; the oracle tests, the switch tests and the numba-cuda
+simulator check share it).
 """
 
 from __future__ import annotations
@@ -84,3 +86,19 @@ def step(p: Params, s: State) -> State:
     # 8. pressure again
     prs = _pressure(p, pos, types, rho)
     return State(pos=pos, vel=vel, prs=prs, types=types)
+
+
+def jittered_state(scene, dim: int, seed: int, ghosts: bool = True) -> State:
+    """The scene's initial state with every fluid particle moved by up to +-0.3 l0 per axis
+    (so some pairs come closer than rlim and collide), random N(0, 0.5) m/s velocities and,
+    when `ghosts`, 1 in 20 fluid particles made ghosts: a dense, irregular test scene."""
+    rng = np.random.default_rng(seed)
+    st = State(scene.pos.copy(), scene.vel.copy(), np.zeros(scene.n), scene.types.copy())
+    fluid = np.nonzero(st.types == FLUID)[0]
+    st.pos[fluid] += rng.uniform(-0.3, 0.3, size=(len(fluid), dim)) * scene.l0
+    st.vel[fluid] = rng.normal(0, 0.5, size=(len(fluid), dim))
+    if ghosts:
+        gh = rng.choice(fluid, size=max(1, len(fluid) // 20), replace=False)
+        st.types[gh] = GHOST
+        st.vel[gh] = 0.0
+    return st

@@ -31,29 +31,21 @@ if os.environ.get("NUMBA_ENABLE_CUDASIM") != "1":
 
 import impls  # noqa: E402
 from harness.case import load_case  # noqa: E402
-from harness.oracle import step as oracle_step  # noqa: E402
+from harness.oracle import jittered_state, step as oracle_step  # noqa: E402
 from harness.params import derive_params  # noqa: E402
 from harness.scene import build_scene  # noqa: E402
-from impls.base import FLUID, GHOST, Options, State  # noqa: E402
+from impls.base import FLUID, GHOST, Options  # noqa: E402
 
 
 def scene(dim: int, spacing: float, seed: int = 5):
-    """dam_break_{dim}d at a coarse spacing, fluid jittered by +-0.35 l0 (so some pairs
-    come closer than rlim = 0.9 l0 and collide), random velocities, 1 in 20 fluid
-    particles a ghost, and one fluid particle pushed out of the domain in the first step."""
+    """dam_break_{dim}d at a coarse spacing, jittered (harness.oracle.jittered_state: pairs
+    closer than rlim, random velocities, ghosts), and the highest live fluid particle
+    pushed out of the domain's top in the first step."""
     case = load_case(f"dam_break_{dim}d", [f"geometry.spacing={spacing}"])
-    sc = build_scene(case)
-    rng = np.random.default_rng(seed)
-    st = State(sc.pos.copy(), sc.vel.copy(), np.zeros(sc.n), sc.types.copy())
-    fl = np.nonzero(st.types == FLUID)[0]
-    st.pos[fl] += rng.uniform(-0.35, 0.35, size=(len(fl), dim)) * spacing
-    st.vel[fl] = rng.normal(0, 0.5, size=(len(fl), dim))
-    ghosts = rng.choice(fl, size=max(1, len(fl) // 20), replace=False)
-    st.types[ghosts] = GHOST
-    st.vel[ghosts] = 0.0
-    live = np.setdiff1d(fl, ghosts)
-    top = live[np.argmax(st.pos[live, -1])]          # leaves through the domain's top
     p = derive_params(case)
+    st = jittered_state(build_scene(case), dim, seed)
+    live = np.nonzero(st.types == FLUID)[0]
+    top = live[np.argmax(st.pos[live, -1])]
     st.pos[top, -1] = p.domain_max[-1] - 0.1 * spacing
     st.vel[top, -1] = 10.0 * spacing / p.dt
     return case, p, st, int(top)
@@ -74,7 +66,7 @@ def main(argv):
     if not ok:
         print(json.dumps({"error": f"numba-cuda unavailable in the simulator: {reason}"}))
         return 1
-    case, p, st, top = scene(dim, spacing)
+    _, p, st, top = scene(dim, spacing)
     ref_cls = impls.solver_class("python")
     want1 = oracle_step(p, st.copy())
     ref = ref_cls(p, Options())
@@ -92,7 +84,6 @@ def main(argv):
     sv.advance(steps - 1)
     sv.synchronize()
     got = sv.state()
-    info = sv.info()
     sv.close()
     scale = max(1.0, float(np.abs(want.prs).max()))
     out = {
@@ -112,8 +103,6 @@ def main(argv):
         "dpos": float(np.abs(got.pos - want.pos).max()),
         "dvel": float(np.abs(got.vel - want.vel).max()),
         "dprs_rel": float(np.abs(got.prs - want.prs).max()) / scale,
-        "device": info.get("device"),
-        "kernel_launches_per_step": info.get("kernel_launches_per_step"),
     }
     print(json.dumps(out))
     return 0

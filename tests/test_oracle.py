@@ -4,29 +4,18 @@ import numpy as np
 import pytest
 
 from harness.case import load_case
-from harness.oracle import neighbour_sets, step
+from harness.oracle import jittered_state, neighbour_sets, step
 from harness.params import derive_params
 from harness.scene import build_scene
-from impls.base import FLUID, GHOST, Options, State
+from impls.base import GHOST, Options
 
-from conftest import initial_state, require, threads_for
+from conftest import require, threads_for
 
 
-def random_scene(dim: int, seed: int, n_fluid: int = 150):
-    """A still tank with fluid particles at jittered random lattice sites,
-    random velocities and a few ghosts."""
-    rng = np.random.default_rng(seed)
+def random_scene(dim: int, seed: int):
+    """dam_break_{dim}d at l0 = 0.05 m, jittered, with random velocities and a few ghosts."""
     case = load_case(f"dam_break_{dim}d", ["geometry.spacing=0.05"])
-    scene = build_scene(case)
-    st = initial_state(scene)
-    fluid = np.nonzero(st.types == FLUID)[0]
-    l0 = scene.l0
-    st.pos[fluid] += rng.uniform(-0.3, 0.3, size=(len(fluid), dim)) * l0
-    st.vel[fluid] = rng.normal(0, 0.5, size=(len(fluid), dim))
-    ghosts = rng.choice(fluid, size=max(1, len(fluid) // 20), replace=False)
-    st.types[ghosts] = GHOST
-    st.vel[ghosts] = 0.0
-    return case, st
+    return case, jittered_state(build_scene(case), dim, seed)
 
 
 @pytest.mark.parametrize("dim", [2, 3])

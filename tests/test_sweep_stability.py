@@ -16,6 +16,7 @@ import impls
 from harness import machine
 from harness.case import CaseError, load_case
 from harness.cli import main
+from harness.oracle import jittered_state
 from harness.params import derive_params
 from harness.results import load_records
 from harness.runner import RunConfig, check_memory, run_case
@@ -24,7 +25,7 @@ from harness.sweep import (INACCURATE_FRONT_RMS, Axis, Sweep, classify, compute_
                            pareto, parse_vary, run_sweep, series_difference, SweepResult, Entry)
 from impls.base import FLUID, GHOST, Options
 
-from conftest import initial_state, require, threads_for
+from conftest import require, threads_for
 
 SHORT = ["run.end_time=0.002", "run.output_every=5"]          # 20 steps at dt = 1e-4
 
@@ -237,12 +238,7 @@ def test_millions_of_particles_refused_before_building(monkeypatch, capsys):
 
 # ----------------------------------------------------------------------------- switches
 def _jittered(case, seed=3):
-    rng = np.random.default_rng(seed)
-    st = initial_state(build_scene(case))
-    fl = np.nonzero(st.types == FLUID)[0]
-    st.pos[fl] += rng.uniform(-0.3, 0.3, size=(len(fl), case.dim)) * case.spacing
-    st.vel[fl] = rng.normal(0, 0.5, size=(len(fl), case.dim))
-    return st
+    return jittered_state(build_scene(case), case.dim, seed, ghosts=False)
 
 
 def _advance(name, case, st, steps=3):
