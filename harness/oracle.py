@@ -88,15 +88,16 @@ def step(p: Params, s: State) -> State:
     return State(pos=pos, vel=vel, prs=prs, types=types)
 
 
-def jittered_state(scene, dim: int, seed: int, ghosts: bool = True) -> State:
+def jittered_state(scene, seed: int, ghosts: bool = True) -> State:
     """The scene's initial state with every fluid particle moved by up to +-0.3 l0 per axis
     (so some pairs come closer than rlim and collide), random N(0, 0.5) m/s velocities and,
     when `ghosts`, 1 in 20 fluid particles made ghosts: a dense, irregular test scene."""
     rng = np.random.default_rng(seed)
     st = State(scene.pos.copy(), scene.vel.copy(), np.zeros(scene.n), scene.types.copy())
     fluid = np.nonzero(st.types == FLUID)[0]
-    st.pos[fluid] += rng.uniform(-0.3, 0.3, size=(len(fluid), dim)) * scene.l0
-    st.vel[fluid] = rng.normal(0, 0.5, size=(len(fluid), dim))
+    shape = (len(fluid), st.pos.shape[1])
+    st.pos[fluid] += rng.uniform(-0.3, 0.3, size=shape) * scene.l0
+    st.vel[fluid] = rng.normal(0, 0.5, size=shape)
     if ghosts:
         gh = rng.choice(fluid, size=max(1, len(fluid) // 20), replace=False)
         st.types[gh] = GHOST

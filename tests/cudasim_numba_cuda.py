@@ -43,12 +43,12 @@ def scene(dim: int, spacing: float, seed: int = 5):
     pushed out of the domain's top in the first step."""
     case = load_case(f"dam_break_{dim}d", [f"geometry.spacing={spacing}"])
     p = derive_params(case)
-    st = jittered_state(build_scene(case), dim, seed)
+    st = jittered_state(build_scene(case), seed)
     live = np.nonzero(st.types == FLUID)[0]
     top = live[np.argmax(st.pos[live, -1])]
     st.pos[top, -1] = p.domain_max[-1] - 0.1 * spacing
     st.vel[top, -1] = 10.0 * spacing / p.dt
-    return case, p, st, int(top)
+    return p, st, int(top)
 
 
 def min_fluid_pair_distance(pos, types) -> float:
@@ -66,7 +66,7 @@ def main(argv):
     if not ok:
         print(json.dumps({"error": f"numba-cuda unavailable in the simulator: {reason}"}))
         return 1
-    _, p, st, top = scene(dim, spacing)
+    p, st, top = scene(dim, spacing)
     ref_cls = impls.solver_class("python")
     want1 = oracle_step(p, st.copy())
     ref = ref_cls(p, Options())

@@ -15,7 +15,7 @@ from conftest import require, threads_for
 def random_scene(dim: int, seed: int):
     """dam_break_{dim}d at l0 = 0.05 m, jittered, with random velocities and a few ghosts."""
     case = load_case(f"dam_break_{dim}d", ["geometry.spacing=0.05"])
-    return case, jittered_state(build_scene(case), dim, seed)
+    return case, jittered_state(build_scene(case), seed)
 
 
 @pytest.mark.parametrize("dim", [2, 3])

@@ -238,7 +238,7 @@ def test_millions_of_particles_refused_before_building(monkeypatch, capsys):
 
 # ----------------------------------------------------------------------------- switches
 def _jittered(case, seed=3):
-    return jittered_state(build_scene(case), case.dim, seed, ghosts=False)
+    return jittered_state(build_scene(case), seed, ghosts=False)
 
 
 def _advance(name, case, st, steps=3):
