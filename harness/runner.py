@@ -23,7 +23,7 @@ import numpy as np
 import impls
 from impls.base import Options, State, Unavailable
 
-from . import machine
+from . import energy, machine
 from .case import Case, CaseError
 from .observables import Observer
 from .params import derive_params
@@ -186,6 +186,8 @@ def run_case(case: Case, cfg: RunConfig) -> RunResult:
     info: dict = {}
     warm = cfg.warmup_steps if cfg.warmup_steps is not None else (1 if spec.slow else 10)
     warm = min(warm, n_steps)
+    meter = energy.meter_for(spec.device)
+    timed_steps = 0
     try:
         t0 = time.perf_counter()
         solver = cls(params, options)
@@ -227,11 +229,14 @@ def run_case(case: Case, cfg: RunConfig) -> RunResult:
                     k = ev - cur
                     if prog.enabled and step_samples:
                         k = max(1, min(k, int(1.0 / max(step_samples[-1], 1e-9))))
+                    meter.begin()
                     t0 = time.perf_counter()
                     solver.advance(k)
                     solver.synchronize()
                     el = time.perf_counter() - t0
+                    meter.end()
                     total += el
+                    timed_steps += k
                     if first:
                         step_samples.append(el / k)
                     cur += k
@@ -276,6 +281,7 @@ def run_case(case: Case, cfg: RunConfig) -> RunResult:
                 solver.close()
             except Exception:
                 pass
+        meter.close()
 
     per_step = _spread(step_samples)
     full = case.n_steps
@@ -285,6 +291,7 @@ def run_case(case: Case, cfg: RunConfig) -> RunResult:
         "output_s": output_s,
         "wall_s": time.perf_counter() - t_wall0,
         "phases_s": phase,
+        "energy": _round(meter.summary(timed_steps * scene.n)),
     })
     if per_step:
         med = per_step["median"]
