@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import sys
 import time
@@ -511,7 +512,12 @@ def cmd_bench(args) -> int:
     names = [n.strip() for n in args.impls.split(",") if n.strip()] if args.impls else None
     for n in names or []:
         impls.get(n)
-    ctx = Ctx(name=args.name, profile=args.profile, p=PROFILES[args.profile], impls=names,
+    prof = dict(PROFILES[args.profile])
+    if args.budget is not None:
+        if not (math.isfinite(args.budget) and 0 < args.budget <= 86400):
+            raise ValueError(f"--budget: must be in (0, 86400] seconds, got {args.budget}")
+        prof["budget_s"] = args.budget
+    ctx = Ctx(name=args.name, profile=args.profile, p=prof, impls=names,
               threads=thr, force=args.force, case=args.case, steps=args.steps, repeat=args.repeat,
               ncores=ncores)
     res = run_bench(ctx, dry_run=args.dry_run)
@@ -535,5 +541,8 @@ def add_parser(sub) -> None:
     p.add_argument("--case", default=None, help="replace the plan's case (default, issue3, table1, scaling, resolution)")
     p.add_argument("--steps", type=int, default=None, help="measure exactly N steps (extrapolated when short)")
     p.add_argument("--repeat", type=int, default=None, help="timed repeats (default: the profile's)")
+    p.add_argument("--budget", type=float, default=None, metavar="SECONDS",
+                   help="time budget of one run (all repeats) before it is measured over the "
+                        "profile's measure_steps and extrapolated (full profile: 600)")
     p.add_argument("--dry-run", action="store_true", help="list what would run")
     p.set_defaults(func=cmd_bench)

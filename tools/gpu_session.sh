@@ -16,14 +16,15 @@
 #   scaling  emps bench scaling on the host's cores for the threaded CPU implementations
 # Each implementation runs in its own process (a CUDA error ends only its own context).
 # The GPU and threaded-CPU implementation lists come from the registry (impls/__init__.py);
-# IMPLS / SCALING_IMPLS override them. STEPS (default 1000) and REPEAT (2) apply to the
-# table stages, SCALING_STEPS (100) to scaling; T (seconds, default 150) bounds each command,
+# IMPLS / SCALING_IMPLS override them. table1 runs the whole 1 s (10,000 steps) where all
+# REPEAT (default 2) repeats fit in BUDGET seconds (default 40), else the profile's 500
+# steps, extrapolated (the bench's budget rule); STEPS (default 1000) applies to table2, SCALING_STEPS (100) to scaling; T (seconds, default 150) bounds each command,
 # SCALING_T (500) the scaling plan.
 # New records land in results/records/<machine>/ and are packed into $OUT/gpu_records.tgz.
 set -u -o pipefail
 OUT=${OUT:-/tmp/emps-gpu-out}; mkdir -p "$OUT"
 STAGES=${*:-"setup agree table1 table2 full3d"}
-T=${T:-150}; STEPS=${STEPS:-1000}; REPEAT=${REPEAT:-2}; SCALING_STEPS=${SCALING_STEPS:-100}
+T=${T:-150}; STEPS=${STEPS:-1000}; REPEAT=${REPEAT:-2}; BUDGET=${BUDGET:-40}; SCALING_STEPS=${SCALING_STEPS:-100}
 REF_CACHE=${REF_CACHE:-$(ls results/reference-runs/full3d_dam_break_3d_*.json 2>/dev/null | head -1)}
 export PYTHONPATH=/tmp/site${PYTHONPATH:+:$PYTHONPATH} PYTHONUNBUFFERED=1 ENABLE_TAICHI_HEADER_PRINT=0
 export CMAKE_BUILD_PARALLEL_LEVEL=$(nproc) EMPS_GIT_COMMIT=${EMPS_GIT_COMMIT:-$(git rev-parse HEAD 2>/dev/null)}
@@ -51,7 +52,7 @@ for st in $STAGES; do
     agree)   for i in ${IMPLS:-$(registry 's.device == "gpu"')}; do
                cli check dam_break_2d --impls "python,$i" --steps 100; done ;;
     table1)  for i in ${IMPLS:-$(registry 's.device == "gpu"')}; do
-               cli bench table1 --impls "$i" --steps "$STEPS" --repeat "$REPEAT"; done ;;
+               cli bench table1 --impls "$i" --budget "$BUDGET" --repeat "$REPEAT"; done ;;
     table2)  for i in ${IMPLS:-$(registry 's.device == "gpu"')}; do
                cli bench table2 --impls "$i" --steps "$STEPS" --repeat "$REPEAT"; done ;;
     full3d)  for i in ${IMPLS:-$(registry 's.device == "gpu"')}; do
