@@ -21,6 +21,8 @@ Stages (spec sections 2 and 5; the figures of issue 5):
             1 l0 at every output, ghost count within 1% of the particles
   ncu       Nsight Compute counters of the step kernels (bytes moved, time) -> achieved
             bandwidth against the measured copy ceiling
+  latency   dam_break_3d step time (graph replay, stream launches) against the sum of the
+            step's kernel durations (ncu): launches per step, gap, occupancy, L1 per kernel
 Scheme checked: ../shared/EMPS-SPEC.md. Deviations: none.
 """
 
@@ -491,6 +493,104 @@ def inner_ncu(case_label: str, tpp: int, div: int) -> None:
     print("inner-ncu done", flush=True)
 
 
+def inner_latency(steps: int) -> None:
+    """dam_break_3d on `cuda` without the graph: warm, then `steps` steps between
+    cuProfilerStart/Stop, so ncu (--profile-from-start off) sees one window of whole steps."""
+    import ctypes
+    case, scene, params, st0 = initial("dam_break_3d")
+    s = make("cuda", params, "f64", {"graph": False})
+    s.load(st0.copy())
+    s.prepare()
+    s.advance(20)
+    s.synchronize()
+    cu = ctypes.CDLL("libcuda.so.1")
+    cu.cuProfilerStart()
+    s.advance(steps)
+    s.synchronize()
+    cu.cuProfilerStop()
+    s.close()
+    print("inner-latency done", flush=True)
+
+
+LATENCY_STEPS = 4
+
+
+def latency_table(rows: list, steps: int) -> dict:
+    """ncu rows of `steps` whole steps -> per kernel name: launches and microseconds per
+    step, mean achieved occupancy and L1 throughput (% of peak), longest first."""
+    by: dict = {}
+    for r in rows:
+        t = r.get("gpu__time_duration.sum")
+        if not isinstance(t, float) or not t:
+            continue
+        us = t * {"ns": 1e-3, "nsecond": 1e-3, "us": 1.0, "usecond": 1.0, "ms": 1e3,
+                  "msecond": 1e3}.get(r.get("_unit_time", "ns"), 1e-3)
+        k = (r.get("kernel") or "?").split("(")[0].split("<")[0].replace("void ", "").strip()
+        d = by.setdefault(k, {"launches": 0, "us": 0.0, "occupancy_pct": [], "l1_pct": []})
+        d["launches"] += 1
+        d["us"] += us
+        for key, name in (("occupancy_pct", "sm__warps_active.avg.pct_of_peak_sustained_active"),
+                          ("l1_pct", "l1tex__throughput.avg.pct_of_peak_sustained_active")):
+            if isinstance(r.get(name), float):
+                d[key].append(r[name])
+    return {k: {"launches_per_step": d["launches"] / steps, "us_per_step": d["us"] / steps,
+                "occupancy_pct": float(np.mean(d["occupancy_pct"])) if d["occupancy_pct"] else None,
+                "l1_pct": float(np.mean(d["l1_pct"])) if d["l1_pct"] else None}
+            for k, d in sorted(by.items(), key=lambda kv: -kv[1]["us"])}
+
+
+def stage_latency(quick: bool) -> None:
+    """Where a dam_break_3d step's time goes on `cuda`: the sum of its kernels' durations
+    (ncu, each kernel replayed alone) against the step time of the graph replay, so the
+    difference is launch and dependency latency between kernels; with achieved occupancy
+    and L1 / L2 throughput per kernel."""
+    res = {"case": "dam_break_3d", "impl": "cuda", "precision": "f64"}
+    RESULTS["latency"] = res
+    case, scene, params, st0 = initial("dam_break_3d")
+    for graph in (True, False):
+        s = make("cuda", params, "f64", {"graph": graph})
+        s.load(st0.copy())
+        s.prepare()
+        s.advance(200)
+        s.synchronize()
+        t = time.perf_counter()
+        s.advance(1000)
+        s.synchronize()
+        res["us_per_step_graph" if graph else "us_per_step_stream"] = (time.perf_counter() - t) * 1e3
+        s.close()
+    ncu = shutil.which("ncu") or "/usr/local/cuda/bin/ncu"
+    if not os.path.exists(ncu):
+        res["ncu"] = "ncu not found"
+        save()
+        return
+    cmd = [ncu, "--target-processes", "all", "--clock-control", "none", "--csv",
+           "--profile-from-start", "off", "--metrics", ",".join(NCU_METRICS),
+           sys.executable, "-m", "harness.gpu_check", "--inner-latency", str(LATENCY_STEPS)]
+    try:
+        p = subprocess.run(cmd, capture_output=True, text=True, timeout=max(30, min(240, left() - 20)))
+        text = p.stdout + p.stderr
+    except subprocess.TimeoutExpired as exc:
+        text = f"timeout {exc}"
+    with open(os.path.join(OUT, "ncu_latency.csv"), "w") as f:
+        f.write(text)
+    kernels = latency_table(parse_ncu_csv(text), LATENCY_STEPS)
+    res["kernels"] = kernels
+    if kernels:
+        ksum = sum(v["us_per_step"] for v in kernels.values())
+        res["kernel_us_per_step"] = ksum
+        res["launches_per_step"] = sum(v["launches_per_step"] for v in kernels.values())
+        res["gap_us_per_step_graph"] = res["us_per_step_graph"] - ksum
+        log(f"latency: step {res['us_per_step_graph']:.1f} us (graph), {res['us_per_step_stream']:.1f} "
+            f"us (stream); kernels {ksum:.1f} us in {res['launches_per_step']:.1f} launches per step; "
+            f"gap {res['gap_us_per_step_graph']:.1f} us")
+        for k, v in kernels.items():
+            log(f"  {k[:30]:30s} {v['launches_per_step']:5.1f} x  {v['us_per_step']:7.2f} us  "
+                f"occupancy {v['occupancy_pct']}  L1 {v['l1_pct']}")
+    else:
+        log("latency: ncu gave no kernel rows (see ncu_latency.csv)")
+    save()
+
+
 def stage_ncu(quick: bool) -> None:
     res = {}
     RESULTS["ncu"] = res
@@ -619,7 +719,8 @@ BENCH_CASES = ["dam_break_3d", "marin_0.02", "marin_0.01"]
 REF_BUDGET = 150.0
 
 STAGES = {"device": stage_device, "agree": stage_agree, "sanitize": stage_sanitize,
-          "det": stage_det, "bench": stage_bench, "full3d": stage_full3d, "ncu": stage_ncu}
+          "det": stage_det, "bench": stage_bench, "full3d": stage_full3d, "ncu": stage_ncu,
+          "latency": stage_latency}
 
 
 def main(argv=None) -> int:
@@ -639,9 +740,13 @@ def main(argv=None) -> int:
                     help="JSON file keeping full3d's CPU reference run between processes")
     ap.add_argument("--inner-sanitize", type=int, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--inner-ncu", nargs=3, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--inner-latency", type=int, default=None, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.inner_sanitize is not None:
         inner_sanitize(a.inner_sanitize)
+        return 0
+    if a.inner_latency is not None:
+        inner_latency(a.inner_latency)
         return 0
     if a.inner_ncu is not None:
         inner_ncu(a.inner_ncu[0], int(a.inner_ncu[1]), int(a.inner_ncu[2]))

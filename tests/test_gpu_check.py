@@ -56,3 +56,22 @@ def test_full3d_alone_needs_only_its_implementation(tmp_path):
     assert rc == 2
     assert "taichi-gpu-tuned unavailable" in " ".join(
         str(v) for v in json.loads((out / "gpu_check.json").read_text()).values())
+
+
+def test_latency_table_per_step_by_kernel():
+    from harness.gpu_check import latency_table, parse_ncu_csv
+    head = '"ID","Kernel Name","Metric Name","Metric Unit","Metric Value"\n'
+    rows = []
+    for i, (k, t) in enumerate([("void emps::k_visc_pred<double, 16>(emps::DP<double>)", "10,000"),
+                                ("k_latch(int *)", "1,500"),
+                                ("void emps::k_visc_pred<double, 16>(emps::DP<double>)", "12,000"),
+                                ("k_latch(int *)", "2,500")]):
+        rows.append(f'"{i}","{k}","gpu__time_duration.sum","nsecond","{t}"')
+        rows.append(f'"{i}","{k}","sm__warps_active.avg.pct_of_peak_sustained_active","%","{30 + i}"')
+    tab = latency_table(parse_ncu_csv(head + "\n".join(rows)), steps=2)
+    assert list(tab) == ["emps::k_visc_pred", "k_latch"]          # longest first
+    assert tab["emps::k_visc_pred"]["us_per_step"] == pytest.approx(11.0)
+    assert tab["emps::k_visc_pred"]["launches_per_step"] == 1.0
+    assert tab["emps::k_visc_pred"]["occupancy_pct"] == pytest.approx(31.0)
+    assert tab["k_latch"]["us_per_step"] == pytest.approx(2.0)
+    assert tab["k_latch"]["l1_pct"] is None

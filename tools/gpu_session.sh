@@ -13,6 +13,8 @@
 #   table2   emps bench table2 (MARIN 0.04 / 0.03 / 0.02) for each GPU implementation
 #   full3d   each GPU implementation vs a CPU reference run over the whole dam_break_3d
 #            by observables (REF_CACHE: a reference run kept in results/reference-runs/)
+#   latency  where a dam_break_3d step of `cuda` goes: kernel durations (ncu) against the
+#            step time of the graph replay (harness.gpu_check latency)
 #   scaling  emps bench scaling on the host's cores for the threaded CPU implementations
 # Each implementation runs in its own process (a CUDA error ends only its own context).
 # The GPU and threaded-CPU implementation lists come from the registry (impls/__init__.py);
@@ -69,11 +71,14 @@ if res:
     json.dump(res, open(os.path.join(out, "full3d.json"), "w"), indent=0)
 PY
              rm -rf "$OUT"/f3_* ;;
+    latency) say "gpu_check device,latency"
+             timeout "$T" python3 -m harness.gpu_check --out "$OUT/latency" --stages device,latency \
+               2>&1 | filt 20 ;;
     scaling) n=$(nproc); thr=1; t=2; while [ $t -le "$n" ]; do thr="$thr,$t"; t=$((t * 2)); done
              si=${SCALING_IMPLS:-$(registry 's.device == "cpu" and s.threads')}
              T=${SCALING_T:-500} cli bench scaling --impls "$(echo $si | tr ' ' ',')" \
                --threads "$thr" --steps "$SCALING_STEPS" --repeat "$REPEAT" ;;
-    *) echo "unknown stage '$st'; stages: setup agree table1 table2 full3d scaling"; exit 2 ;;
+    *) echo "unknown stage '$st'; stages: setup agree table1 table2 full3d latency scaling"; exit 2 ;;
   esac
 done
 pack; ls -la "$OUT"; say "total"
