@@ -20,13 +20,13 @@
 # The GPU and threaded-CPU implementation lists come from the registry (impls/__init__.py);
 # IMPLS / SCALING_IMPLS override them. table1 runs the whole 1 s (10,000 steps) where all
 # REPEAT (default 2) repeats fit in BUDGET seconds (default 40), else the profile's 500
-# steps, extrapolated (the bench's budget rule); STEPS (default 1000) applies to table2, SCALING_STEPS (100) to scaling; T (seconds, default 150) bounds each command,
+# steps, extrapolated (the bench's budget rule); STEPS (default 500) applies to table2, SCALING_STEPS (100) to scaling; T (seconds, default 150) bounds each command,
 # SCALING_T (500) the scaling plan.
 # New records land in results/records/<machine>/ and are packed into $OUT/gpu_records.tgz.
 set -u -o pipefail
 OUT=${OUT:-/tmp/emps-gpu-out}; mkdir -p "$OUT"
 STAGES=${*:-"setup agree table1 table2 full3d"}
-T=${T:-150}; STEPS=${STEPS:-1000}; REPEAT=${REPEAT:-2}; BUDGET=${BUDGET:-40}; SCALING_STEPS=${SCALING_STEPS:-100}
+T=${T:-150}; STEPS=${STEPS:-500}; REPEAT=${REPEAT:-2}; BUDGET=${BUDGET:-40}; SCALING_STEPS=${SCALING_STEPS:-100}
 REF_CACHE=${REF_CACHE:-$(ls results/reference-runs/full3d_dam_break_3d_*.json 2>/dev/null | head -1)}
 export PYTHONPATH=/tmp/site${PYTHONPATH:+:$PYTHONPATH} PYTHONUNBUFFERED=1 ENABLE_TAICHI_HEADER_PRINT=0
 export CMAKE_BUILD_PARALLEL_LEVEL=$(nproc) EMPS_GIT_COMMIT=${EMPS_GIT_COMMIT:-$(git rev-parse HEAD 2>/dev/null)}
