@@ -38,7 +38,7 @@ check: setup
 
 ## on a machine with an NVIDIA GPU
 gpu-check: setup
-	$(VPY) -m harness.gpu_check --out results/gpu-check
+	$(VPY) -m tools.gpu_check --out results/gpu-check
 
 table1: setup
 	$(EMPS) bench table1 --profile $(PROFILE)

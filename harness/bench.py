@@ -1,6 +1,6 @@
 """`emps bench NAME`: make-style benchmark plans.
 
-    emps bench default|issue3|table1|table2|scaling|resolution|marin|all
+    emps bench default|classic|table1|table2|scaling|resolution|marin|all
                [--profile quick|full] [--impls a,b] [--threads 1,2] [--force]
                [--case CASE] [--steps N] [--repeat N] [--dry-run]
 
@@ -60,11 +60,11 @@ PROFILES = {
                             "dam_break_3d": (0.1, 0.08, 0.06, 0.05, 0.04, 0.03)},
              "resolution_steps": None, "marin_steps": None},
 }
-NAMES = ("default", "issue3", "table1", "table2", "scaling", "resolution", "marin", "all")
+NAMES = ("default", "classic", "table1", "table2", "scaling", "resolution", "marin", "all")
+# the plans whose runs make Table 1 and the side-by-side table ("issue3": the old name of
+# "classic", kept so that records tagged with it are still read)
+TABLE1_GROUPS = ("default", "classic", "issue3", "table1")
 PILOT_STEPS = 20
-# fastest first: the one implementation used for the long validation runs
-FAST_PREF = ["cuda", "taichi-gpu-tuned", "cuda-classic", "openmp", "cpp", "numba",
-             "taichi-cpu-tuned", "taichi-cpu", "cpp-classic", "python"]
 
 
 @dataclass
@@ -190,7 +190,7 @@ def _scaling_threads(ctx: Ctx) -> list[int]:
 
 
 def _fastest(ctx: Ctx) -> Optional[tuple[str, int]]:
-    for n in (ctx.impls or FAST_PREF):
+    for n in (ctx.impls or impls.by_speed()):
         if _avail(ctx, n):
             return n, (ctx.ncores if impls.get(n).threads else 1)
     return None
@@ -214,14 +214,13 @@ def plan_table2(ctx: Ctx) -> list[Job]:
                   ([1] if not impls.get(n).threads else [ctx.ncores])]
     else:
         chosen = []
-        serial = [n for n in ("cpp", "cpp-classic", "numba", "taichi-cpu-tuned", "taichi-cpu")
-                  if _avail(ctx, n)]
+        serial = [n for n in impls.by_speed(impls.with_role("serial")) if _avail(ctx, n)]
         if serial:
             chosen.append((serial[0], 1))
-        par = [n for n in ("openmp", "numba", "taichi-cpu-tuned", "taichi-cpu") if _avail(ctx, n)]
+        par = [n for n in impls.by_speed(impls.with_role("parallel")) if _avail(ctx, n)]
         if par and ctx.ncores > 1:
             chosen.append((par[0], ctx.ncores))
-        for n in ("cuda", "taichi-gpu", "taichi-gpu-tuned", "cuda-classic", "numba-cuda"):
+        for n in impls.with_role("gpu"):
             if _avail(ctx, n):
                 chosen.append((n, 1))
     jobs = []
@@ -254,7 +253,7 @@ def plan_scaling(ctx: Ctx) -> list[Job]:
     if ctx.case:
         case, ov = ctx.case, {}
     steps = ctx.steps or ctx.p["scaling_steps"]
-    names = _selected(ctx, ["openmp", "numba", "taichi-cpu-tuned", "taichi-cpu"])
+    names = _selected(ctx, impls.by_speed(impls.with_role("parallel")))
     names = [n for n in names if impls.get(n).threads]
     thr = _scaling_threads(ctx)
     jobs = [Job("strong", case, dict(ov), n, t, steps=steps) for n in names for t in thr]
@@ -288,18 +287,23 @@ def plan_marin(ctx: Ctx) -> list[Job]:
                 steps=ctx.steps or ctx.p["marin_steps"], extrapolate_ok=False)]
 
 
-ALL_IMPLS = list(tables.IMPL_ORDER)
+def classic_impls() -> list[str]:
+    """The reference, the baseline's paper-style twin, the baseline and the fastest parallel
+    implementation: the classic code against the tuned one, side by side."""
+    base = impls.role_of("baseline")
+    out = [impls.role_of("reference"), impls.get(base).twin, base,
+           impls.by_speed(impls.with_role("parallel"))[0]]
+    return [n for n in dict.fromkeys(out) if n]
 
 
 def make_plan(ctx: Ctx) -> list[Job]:
     n = ctx.name
     if n == "default":
-        return plan_case_all_impls(ctx, "default", ALL_IMPLS, phases=True)
-    if n == "issue3":
-        return plan_case_all_impls(ctx, "issue3", ["python", "cpp-classic", "cpp", "openmp"],
-                                   phases=False)
+        return plan_case_all_impls(ctx, "default", impls.names(), phases=True)
+    if n == "classic":
+        return plan_case_all_impls(ctx, "classic", classic_impls(), phases=False)
     if n == "table1":
-        return plan_case_all_impls(ctx, "table1", ALL_IMPLS, phases=False)
+        return plan_case_all_impls(ctx, "table1", impls.names(), phases=False)
     if n == "table2":
         return plan_table2(ctx)
     if n == "scaling":
@@ -521,10 +525,10 @@ def cmd_bench(args) -> int:
               threads=thr, force=args.force, case=args.case, steps=args.steps, repeat=args.repeat,
               ncores=ncores)
     res = run_bench(ctx, dry_run=args.dry_run)
-    if not args.dry_run and ctx.name in ("default", "issue3", "table1", "all"):
+    if not args.dry_run and ctx.name in ("default", "classic", "table1", "all"):
         print_comparison(ctx, [r for r in res["ran"] + res["done"]
                                if r.get("tags", {}).get("group", "").startswith(
-                                   ("default", "issue3", "table1"))])
+                                   TABLE1_GROUPS)])
     elif not args.dry_run:
         print_comparison(ctx, res["ran"] + res["done"])
     return 1 if res["failed"] else 0
@@ -538,7 +542,7 @@ def add_parser(sub) -> None:
     p.add_argument("--impls", default=None, help="comma-separated implementations (default: the plan's)")
     p.add_argument("--threads", default=None, help="comma-separated thread counts (default: 1 and all cores)")
     p.add_argument("--force", action="store_true", help="run even when an up-to-date record exists")
-    p.add_argument("--case", default=None, help="replace the plan's case (default, issue3, table1, scaling, resolution)")
+    p.add_argument("--case", default=None, help="replace the plan's case (default, classic, table1, scaling, resolution)")
     p.add_argument("--steps", type=int, default=None, help="measure exactly N steps (extrapolated when short)")
     p.add_argument("--repeat", type=int, default=None, help="timed repeats (default: the profile's)")
     p.add_argument("--budget", type=float, default=None, metavar="SECONDS",

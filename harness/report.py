@@ -37,6 +37,12 @@ import impls
 from . import tables
 from .results import load_records, results_dir
 
+BASE, REF = impls.role_of("baseline"), impls.role_of("reference")
+# Table 2's serial row on a machine: the baseline, its paper-style twin, then the other
+# serial / parallel CPU implementations (at 1 thread), fastest first
+SERIAL_PREF = list(dict.fromkeys(
+    [BASE, impls.get(BASE).twin] + impls.by_speed(impls.with_role("parallel") + impls.with_role("serial"))))
+
 DPI = 90
 DAGGER = "†"
 
@@ -205,14 +211,14 @@ class Report:
         df = pd.DataFrame(rows, columns=cols)
         self._csv(df, "table1.csv")
         headers = ["machine", "implementation", "threads", "prec", "solver time 1 s [s] (spread)",
-                   "ms/step median (p25–p75)", "ns/particle-step", "x cpp", "x python",
+                   "ms/step median (p25–p75)", "ns/particle-step", f"x {BASE}", f"x {REF}",
                    "steps measured", "paper (i5-9400F / RTX 3060 Ti)", "paper x C++", "record"]
         self.md += ["## Table 1: dam_break_3d, 1 s (10,000 steps of 1e-4 s), 19,136 particles", "",
                     tables.md_table(md_rows, headers) if md_rows else "_no current records_", "",
                     f"{DAGGER} extrapolated: the per-step median of the measured steps times the "
                     "full 10,000 steps. Solver time spread: min–max over repeats (measured runs) or "
                     "p25–p75 of the per-step samples × steps (extrapolated). Speed-ups are against "
-                    "`cpp` (1 thread) and `python` on the same machine; '-' where that one was "
+                    f"`{BASE}` (1 thread) and `{REF}` on the same machine; '-' where that one was "
                     "not run there. Paper: Zhao, Jiang & Mochizuki 2024, Table 1.", "",
                     tables.HORIZON_NOTE, "", tables.VERSION_NOTE, ""]
         return df
@@ -241,7 +247,7 @@ class Report:
                                     for k, v in rt.items()), ""]
         df = pd.concat(parts) if parts else pd.DataFrame(columns=["machine"])
         self._csv(df, "comparison.csv")
-        self.md += ["## Side by side (emps bench default / issue 3): dam_break_3d", "",
+        self.md += ["## Side by side (emps bench default / classic): dam_break_3d", "",
                     "Amdahl P (phases) = 1 − the neighbour-build share of the 1-thread phase times "
                     "(the serial part in the paper-style codes). " + tables.HORIZON_NOTE + " "
                     + tables.VERSION_NOTE, ""]
@@ -270,9 +276,7 @@ class Report:
                 s = b[b["spacing"] == sp]
                 ser = s[(s["device"] == "cpu") & (s["threads"] == 1)]
                 ser = ser.assign(_r=ser["impl"].map(
-                    lambda n: ["cpp", "cpp-classic", "openmp", "numba", "taichi-cpu-tuned",
-                               "taichi-cpu"].index(n) if n in ("cpp", "cpp-classic", "openmp", "numba",
-                                                               "taichi-cpu-tuned", "taichi-cpu") else 9))
+                    lambda n: SERIAL_PREF.index(n) if n in SERIAL_PREF else len(SERIAL_PREF)))
                 ser = ser.sort_values("_r")
                 par = s[(s["device"] == "cpu") & (s["threads"] > 1)].sort_values("run_s")
                 gpu = s[s["device"] == "gpu"].sort_values("run_s")
@@ -336,8 +340,8 @@ class Report:
                     "given.", "", tables.VERSION_NOTE, ""]
         return df
 
-    # tuned GPU variant -> the paper-style one it is measured against
-    PAPER_STYLE = {"taichi-gpu-tuned": "taichi-gpu", "cuda": "cuda-classic"}
+    # tuned GPU variant -> the paper-style one it is measured against (registry twins)
+    PAPER_STYLE = {n: s.twin for n, s in impls.REGISTRY.items() if s.device == "gpu" and s.twin}
 
     def table2_gpu(self):
         """Every GPU implementation of the MARIN case, per card and spacing, with each tuned

@@ -128,6 +128,10 @@ def validate_config(case: Case, cfg: RunConfig) -> tuple:
         raise RunError(f"--steps: must be >= 0, got {cfg.steps}")
     if cfg.repeat < 1:
         raise RunError(f"--repeat: must be >= 1, got {cfg.repeat}")
+    try:
+        spec.check_options(cfg.extra)
+    except ValueError as exc:
+        raise RunError(str(exc)) from None
     return spec, precision
 
 

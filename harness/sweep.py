@@ -624,7 +624,7 @@ def switch_sweeps(impl: str, threads: int, steps: int, repeat: int) -> list[Swee
                                             for t in ("viscosity", "collision", "gravity")],
                      {}, threads, steps=steps, repeat=repeat, name="switch_all_off"))
     # where the time goes, all terms on (implementations with options.extra['phase_timing'])
-    if impl.startswith("taichi") or impl == "numba":
+    if impls.get(impl).phases:
         sws.append(Sweep("dam_break_3d", impl, [Axis("impl.phase_timing", [True])], {}, threads,
                          steps=steps, repeat=1, name="phases"))
     return sws
@@ -1373,6 +1373,12 @@ def cmd_still_tank(args) -> int:
 
 
 # --------------------------------------------------------------------------- CLI
+def _study_default(study: str) -> str:
+    """The implementation a study runs by default (the registry's `studies`)."""
+    found = impls.for_study(study)
+    return found[0] if found else impls.role_of("baseline")
+
+
 def add_parser(sub) -> None:
     p = sub.add_parser("sweep", help="run the product of parameter values (resumable), with metrics")
     p.add_argument("case", help="case name in cases/ or a path to a .toml file")
@@ -1399,8 +1405,8 @@ def add_parser(sub) -> None:
 
     p = sub.add_parser("tradeoff", help="tradeoff sweeps and reports/tradeoff.md (resumable)")
     p.add_argument("--case", default="dam_break_2d")
-    p.add_argument("--impl", default="taichi-cpu")
-    p.add_argument("--fast-math-impl", default="taichi-cpu")
+    p.add_argument("--impl", default=_study_default("tradeoff"))
+    p.add_argument("--fast-math-impl", default=_study_default("fast_math"))
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--run", default="tradeoff,switches,slice",
                    help="parts to run (the others are only collected from existing records): "
@@ -1408,10 +1414,10 @@ def add_parser(sub) -> None:
     p.add_argument("--only", default=None, help="comma-separated sweep names to run within --run")
     p.add_argument("--force", action="store_true",
                    help="run the points of the parts in --run again (another timing sample each)")
-    p.add_argument("--impl3d", default="cpp,taichi-cpu-tuned",
+    p.add_argument("--impl3d", default=",".join(impls.for_study("switch3d")),
                    help="implementations (comma-separated) for the dam_break_3d switch timings and "
                         "the 2D/3D slice")
-    p.add_argument("--compare-impls", default="cpp,numba,taichi-cpu,taichi-cpu-tuned",
+    p.add_argument("--compare-impls", default=",".join(impls.for_study("compare")),
                    help="an extra tradeoff sweep over implementations x precision at the base point "
                         "('' for none)")
     p.add_argument("--threads3d", type=int, default=1)
@@ -1424,7 +1430,7 @@ def add_parser(sub) -> None:
 
     p = sub.add_parser("stability-map", help="dt x c x nu stability map (resumable) and its report")
     p.add_argument("case", nargs="?", default="dam_break_2d")
-    p.add_argument("--impl", default="taichi-cpu")
+    p.add_argument("--impl", default=_study_default("stability"))
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--dt", default="1e-4,2e-4,4e-4,6e-4,7.5e-4,9e-4,1.05e-3,1.2e-3,1.5e-3,1.8e-3")
     p.add_argument("--c", default="11,22,33,44,66")
@@ -1439,7 +1445,7 @@ def add_parser(sub) -> None:
 
     p = sub.add_parser("still-tank", help="long run of a closed tank at rest: hydrostatic drift, leaks")
     p.add_argument("case", nargs="?", default="still_tank_3d")
-    p.add_argument("--impl", default="taichi-cpu")
+    p.add_argument("--impl", default=_study_default("still_tank"))
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--precision", choices=["f64", "f32"], default=None)
     p.add_argument("--end-time", type=float, default=10.0)

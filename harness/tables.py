@@ -15,6 +15,8 @@ from typing import Iterable, Optional
 
 import numpy as np
 
+import impls
+
 # The paper's figures (EMPS-SPEC section 7).
 PAPER_TABLE1 = {  # label -> solver time for dam_break_3d, 1 s
     "C++": 200.54, "Python": 47540.92, "Taichi 1 core": 200.51, "Taichi 6 cores": 38.87,
@@ -33,20 +35,8 @@ PAPER_AMDAHL_P = 0.998
 
 
 def paper_label(impl: str, threads: int) -> Optional[str]:
-    """The paper's Table 1 row an implementation/variant stands beside."""
-    if impl == "python":
-        return "Python"
-    if impl in ("cpp", "cpp-classic"):
-        return "C++"
-    if impl in ("taichi-cpu", "taichi-cpu-tuned"):
-        return "Taichi 1 core" if threads == 1 else "Taichi 6 cores"
-    if impl in ("openmp", "openmp-classic") and threads > 1:
-        return "OpenMP 6 cores"
-    if impl in ("taichi-gpu", "taichi-gpu-tuned"):
-        return "Taichi GPU"
-    if impl in ("cuda", "cuda-classic"):
-        return "CUDA"
-    return None
+    """The paper's Table 1 row an implementation/variant stands beside (registry)."""
+    return impls.get(impl).paper_label(threads) if impl in impls.REGISTRY else None
 
 
 @functools.lru_cache(maxsize=256)
@@ -218,12 +208,8 @@ def best(df, keys: list[str], timing_group: str | None = None):
     return d.drop_duplicates(subset=keys, keep="first").sort_index()
 
 
-IMPL_ORDER = ["python", "cpp-classic", "openmp-classic", "cpp", "openmp", "numba", "taichi-cpu", "taichi-cpu-tuned",
-              "taichi-gpu", "taichi-gpu-tuned", "numba-cuda", "cuda-classic", "cuda"]
-
-
 def impl_rank(name: str) -> int:
-    return IMPL_ORDER.index(name) if name in IMPL_ORDER else len(IMPL_ORDER)
+    return impls.rank(name)
 
 
 def comparison(df):
@@ -243,7 +229,7 @@ def comparison(df):
         s = d[(d["impl"] == name) & (d["threads"] == thr) & (d["precision"] == prec)]
         return s.iloc[0] if len(s) else None
 
-    cpp, py = ref("cpp"), ref("python")
+    cpp, py = ref(impls.role_of("baseline")), ref(impls.role_of("reference"))
     out = []
     for _, r in d.iterrows():
         x = r.to_dict()
@@ -297,16 +283,19 @@ def ratios(cmp) -> dict:
     def steps(name, thr=1):
         return sel(name, thr, "steps")
 
-    a, b = ms("cpp-classic"), ms("cpp")
-    if a and b and steps("cpp-classic") == steps("cpp"):
-        out["cpp-classic / cpp"] = a / b
-    om = cmp[(cmp["impl"] == "openmp") & (cmp["precision"] == "f64")]
+    base = impls.role_of("baseline")
+    twin = impls.get(base).twin
+    a, b = ms(twin), ms(base)
+    if a and b and steps(twin) == steps(base):
+        out[f"{twin} / {base}"] = a / b
+    par = impls.by_speed(impls.with_role("parallel"))[0]
+    om = cmp[(cmp["impl"] == par) & (cmp["precision"] == "f64")]
     if len(om) > 1:
         nt = int(om["threads"].max())
-        one, many = ms("openmp", 1), ms("openmp", nt)
-        if one and many and steps("openmp", 1) == steps("openmp", nt):
-            out[f"openmp 1T / {nt}T"] = one / many
-            out[f"openmp {nt}T efficiency"] = one / many / nt
+        one, many = ms(par, 1), ms(par, nt)
+        if one and many and steps(par, 1) == steps(par, nt):
+            out[f"{par} 1T / {nt}T"] = one / many
+            out[f"{par} {nt}T efficiency"] = one / many / nt
     return out
 
 
@@ -418,7 +407,8 @@ def fratio(r, col: str, flag: str, fmt: str) -> str:
 
 def comparison_rows(cmp) -> tuple[list[list], list[str]]:
     headers = ["implementation", "threads", "prec", "steps", "ms/step (median)", "p25-p75 ms",
-               "ns/particle-step", "x cpp", "x python", "x 1T", "par. eff.", "Amdahl P (phases)",
+               "ns/particle-step", f"x {impls.role_of('baseline')}", f"x {impls.role_of('reference')}",
+               "x 1T", "par. eff.", "Amdahl P (phases)",
                "B/particle", "record"]
     rows = []
     for _, r in cmp.iterrows():

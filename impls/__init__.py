@@ -1,8 +1,10 @@
 """Registry of EMPS implementations: one name per implementation, used as the
 registry key, test id, result field and report row.
 
-Each entry declares what it supports (dimensions, precisions, threads, device)
-and a loader. A loader that raises (ImportError, Unavailable, ...) makes the
+Each entry declares what it supports (dimensions, precisions, threads, device,
+options), its place in the reports (registration order is the report order; roles;
+the paper's row it stands beside; its paper-style twin) and a loader. Benchmark plans,
+report rows, tests and the support matrix are all derived from this one list. A loader that raises (ImportError, Unavailable, ...) makes the
 implementation unavailable with that reason; importing this package never
 fails because a native module or a GPU is missing.
 """
@@ -17,6 +19,10 @@ from dataclasses import dataclass, field
 from typing import Callable, Optional
 
 from .base import Options, Params, Solver, State, Unavailable  # noqa: F401
+from .options import PHASE_TIMING, Opt
+from .options import validate as _validate_options
+
+ROLES = ("reference", "baseline", "serial", "parallel", "gpu")
 
 
 @dataclass
@@ -33,6 +39,24 @@ class ImplSpec:
     loader_kwargs: dict = field(default_factory=dict)
     bytes_per_particle: int = 200   # estimate for the memory check, float64
     sources: tuple = ()             # files of the folder its version hashes (default: all)
+    # its place in plans and reports:
+    roles: tuple = ()               # ROLES: "reference" (python, the agreement reference),
+                                    # "baseline" (speed-ups are against it, 1 thread),
+                                    # "serial" / "parallel" (Table 2 and scaling candidates),
+                                    # "gpu" (every GPU implementation)
+    speed_rank: int = 99            # fastest first: picks the implementation of long runs
+    twin: Optional[str] = None      # the paper-style variant a tuned one is measured against
+    paper: tuple = (None, None)     # the paper's Table 1 row at 1 thread / at several
+    phases: bool = False            # phase_times() reports per-phase seconds
+    options: dict = field(default_factory=dict)   # options.extra schema: name -> Opt
+    studies: tuple = ()             # studies that run it by default (tradeoff, switch3d, ...)
+
+    def paper_label(self, threads: int) -> Optional[str]:
+        return self.paper[0] if threads <= 1 else self.paper[1]
+
+    def check_options(self, extra: Optional[dict]) -> dict:
+        """Raises ValueError naming the option when `extra` does not fit the schema."""
+        return _validate_options(self.name, self.options, extra)
 
     def load(self):
         mod = importlib.import_module(f"impls.{self.family.replace('-', '_')}")
@@ -46,49 +70,127 @@ def register(spec: ImplSpec) -> None:
     REGISTRY[spec.name] = spec
 
 
+_TAICHI_OPTS = {"fast_math": Opt("bool", "Taichi's fast_math (off by default)"), **PHASE_TIMING}
+_ORDER_INDEX = {"particle_order": Opt("choice", "particle loop order", choices=("index",))}
+_ORDER_TUNED = {"particle_order": Opt("choice", "particle loop order: cell order or index order",
+                                      choices=("cell", "index"))}
+_CPP_TUNED_OPTS = {
+    "schedule": Opt("str", "OpenMP loop schedule", pattern=r"(static|dynamic|guided|auto)(,[1-9][0-9]{0,5})?"),
+    "eager_final_pressure": Opt("bool", "compute step 8 every step, not only at the end of advance()"),
+    "list_cap": Opt("int", "initial neighbour-list slots per particle", min=1, max=4096),
+    "cells_per_re": Opt("int", "cells per influence radius", min=1, max=4),
+    **PHASE_TIMING}
+_CUDA_COMMON = {"pad": Opt("float", "cell padding (fraction of re) before a rebuild", min=0.0, max=1.0),
+                "block": Opt("int", "threads per block", min=32, max=1024),
+                "device": Opt("int", "CUDA device index", min=0, max=63)}
+_NUMBA_SHARED = ("__init__.py", "common.py", "compat.py")
+
 register(ImplSpec("python", "python", "pure-Python loops, bucket search of Algorithm 2 (reference)",
-                  slow=True, bytes_per_particle=600))
+                  slow=True, bytes_per_particle=600, roles=("reference",), speed_rank=100,
+                  paper=("Python", None)))
 register(ImplSpec("cpp-classic", "cpp", "serial C++17, straightforward port of the paper's loops",
                   precisions=("f64", "f32"), loader_kwargs={"variant": "cpp-classic"},
-                  bytes_per_particle=112))
+                  bytes_per_particle=112, speed_rank=9, paper=("C++", None), phases=True,
+                  options=dict(PHASE_TIMING)))
 register(ImplSpec("openmp-classic", "cpp", "C++17 + OpenMP on the paper's loops (the paper's OpenMP code)",
                   precisions=("f64", "f32"), threads=True, loader_kwargs={"variant": "openmp-classic"},
-                  bytes_per_particle=112))
+                  bytes_per_particle=112, paper=(None, "OpenMP 6 cores"), phases=True,
+                  options=dict(PHASE_TIMING)))
 register(ImplSpec("cpp", "cpp", "serial C++17, tuned cell lists (pybind11)",
                   precisions=("f64", "f32"), loader_kwargs={"variant": "cpp"},
-                  bytes_per_particle=392))
+                  bytes_per_particle=392, roles=("baseline", "serial"), speed_rank=5,
+                  twin="cpp-classic", paper=("C++", None), phases=True, options=_CPP_TUNED_OPTS,
+                  studies=("switch3d", "compare")))
 register(ImplSpec("openmp", "cpp", "C++17 + OpenMP over particles (same source as cpp)",
                   precisions=("f64", "f32"), threads=True, loader_kwargs={"variant": "openmp"},
-                  bytes_per_particle=392))
-_NUMBA_SHARED = ("__init__.py", "common.py", "compat.py")
+                  bytes_per_particle=392, roles=("parallel",), speed_rank=4, twin="openmp-classic",
+                  paper=(None, "OpenMP 6 cores"), phases=True, options=_CPP_TUNED_OPTS))
 register(ImplSpec("numba", "numba", "Numba @njit(parallel=True), prange over particles",
                   precisions=("f64", "f32"), threads=True,
-                  sources=_NUMBA_SHARED + ("solver.py",)))
+                  sources=_NUMBA_SHARED + ("solver.py",), roles=("serial", "parallel"),
+                  speed_rank=6, phases=True, studies=("compare",),
+                  options={"cells_per_re": Opt("int", "cells per influence radius", min=1, max=4),
+                           "threading_layer": Opt("choice", "Numba threading layer",
+                                                  choices=("default", "safe", "forksafe", "threadsafe",
+                                                           "workqueue", "omp", "tbb")),
+                           **PHASE_TIMING}))
 register(ImplSpec("taichi-cpu", "taichi", "Taichi on the CPU, paper-style kernels, serial bucket build",
                   precisions=("f64", "f32"), threads=True,
-                  loader_kwargs={"arch": "cpu", "tuned": False}))
+                  loader_kwargs={"arch": "cpu", "tuned": False}, roles=("serial", "parallel"),
+                  speed_rank=8, paper=("Taichi 1 core", "Taichi 6 cores"), phases=True,
+                  options={**_TAICHI_OPTS, **_ORDER_INDEX},
+                  studies=("tradeoff", "fast_math", "stability", "still_tank", "compare")))
 register(ImplSpec("taichi-cpu-tuned", "taichi", "Taichi on the CPU, parallel counting-sort cell lists",
                   precisions=("f64", "f32"), threads=True,
-                  loader_kwargs={"arch": "cpu", "tuned": True}))
+                  loader_kwargs={"arch": "cpu", "tuned": True}, roles=("serial", "parallel"),
+                  speed_rank=7, twin="taichi-cpu", paper=("Taichi 1 core", "Taichi 6 cores"),
+                  phases=True, options={**_TAICHI_OPTS, **_ORDER_TUNED},
+                  studies=("switch3d", "compare")))
 register(ImplSpec("taichi-gpu", "taichi", "Taichi on CUDA, paper-style kernels, serial bucket build",
                   device="gpu", precisions=("f64", "f32"),
-                  loader_kwargs={"arch": "cuda", "tuned": False}))
+                  loader_kwargs={"arch": "cuda", "tuned": False}, roles=("gpu",),
+                  paper=("Taichi GPU", None), phases=True, options={**_TAICHI_OPTS, **_ORDER_INDEX}))
 register(ImplSpec("taichi-gpu-tuned", "taichi", "Taichi on CUDA, parallel counting-sort cell lists",
                   device="gpu", precisions=("f64", "f32"),
-                  loader_kwargs={"arch": "cuda", "tuned": True}))
+                  loader_kwargs={"arch": "cuda", "tuned": True}, roles=("gpu",), speed_rank=2,
+                  twin="taichi-gpu", paper=("Taichi GPU", None), phases=True,
+                  options={**_TAICHI_OPTS, **_ORDER_TUNED}))
 register(ImplSpec("numba-cuda", "numba", "numba-cuda kernels, one thread per particle",
                   device="gpu", precisions=("f64", "f32"), loader="load_cuda",
-                  sources=_NUMBA_SHARED + ("gpu_solver.py",)))
+                  sources=_NUMBA_SHARED + ("gpu_solver.py",), roles=("gpu",), phases=True,
+                  options=dict(PHASE_TIMING)))
 register(ImplSpec("cuda-classic", "cuda", "CUDA, one thread per particle, linked-list buckets as the paper's",
-                  device="gpu", precisions=("f64", "f32"), loader_kwargs={"variant": "cuda-classic"}))
+                  device="gpu", precisions=("f64", "f32"), loader_kwargs={"variant": "cuda-classic"},
+                  roles=("gpu",), speed_rank=3, paper=("CUDA", None), options=dict(_CUDA_COMMON)))
 register(ImplSpec("cuda", "cuda", "CUDA tuned: sorted cells, fused kernels, resident state, CUDA graph",
-                  device="gpu", precisions=("f64", "f32"), loader_kwargs={"variant": "cuda"}))
+                  device="gpu", precisions=("f64", "f32"), loader_kwargs={"variant": "cuda"},
+                  roles=("gpu",), speed_rank=1, twin="cuda-classic", paper=("CUDA", None),
+                  options={**_CUDA_COMMON,
+                           "deterministic": Opt("bool", "order inside each cell by original index"),
+                           "tpp": Opt("choice", "threads per particle", choices=(1, 2, 4, 8, 16, 32)),
+                           "cell_div": Opt("int", "cells per 1.1 re", min=1, max=2),
+                           "chunk": Opt("int", "steps per captured graph", min=1, max=1024),
+                           "graph": Opt("bool", "replay the step loop as a CUDA graph"),
+                           "conditional": Opt("bool", "rebuilds in conditional graph nodes")}))
 
 _AVAIL: dict[str, tuple] = {}
 
 
 def names() -> list[str]:
+    """Every implementation, in report order (the order of registration)."""
     return list(REGISTRY)
+
+
+def rank(name: str) -> int:
+    """Report position of `name` (unknown names last)."""
+    order = names()
+    return order.index(name) if name in order else len(order)
+
+
+def with_role(role: str) -> list[str]:
+    """The implementations of one role, in report order."""
+    if role not in ROLES:
+        raise ValueError(f"role '{role}': allowed {', '.join(ROLES)}")
+    return [n for n, s in REGISTRY.items() if role in s.roles]
+
+
+def by_speed(candidates=None) -> list[str]:
+    """`candidates` (default: all), fastest first by speed_rank, report order within a rank."""
+    pool = list(REGISTRY) if candidates is None else [n for n in candidates if n in REGISTRY]
+    return sorted(pool, key=lambda n: (REGISTRY[n].speed_rank, rank(n)))
+
+
+def for_study(study: str) -> list[str]:
+    """The implementations a study runs by default, in report order."""
+    return [n for n, s in REGISTRY.items() if study in s.studies]
+
+
+def role_of(role: str) -> str:
+    """The one implementation of a single-member role (reference, baseline)."""
+    found = with_role(role)
+    if len(found) != 1:
+        raise LookupError(f"registry: role '{role}' has {len(found)} implementations, expected 1")
+    return found[0]
 
 
 class UnknownImplementation(KeyError):

@@ -1,7 +1,7 @@
-"""harness.cpu_bench: the --impls entries with solver options."""
+"""tools.cpu_bench: the --impls entries with solver options."""
 import pytest
 
-from harness.cpu_bench import parse_entry
+from tools.cpu_bench import parse_entry
 
 
 def test_parse_entry_options():

@@ -1,4 +1,4 @@
-"""harness.gpu_check's full3d stage on the CPU: a GPU call compares its implementation
+"""tools.gpu_check's full3d stage on the CPU: a GPU call compares its implementation
 against a CPU reference run kept in a cache file (made on another machine), so the
 cache must be read, keyed by the case, and able to make the check fail."""
 
@@ -7,7 +7,7 @@ import json
 import pytest
 
 import impls
-from harness import gpu_check
+from tools import gpu_check
 
 
 def _need(*names):
@@ -59,7 +59,7 @@ def test_full3d_alone_needs_only_its_implementation(tmp_path):
 
 
 def test_latency_table_per_step_by_kernel():
-    from harness.gpu_check import latency_table, parse_ncu_csv
+    from tools.gpu_check import latency_table, parse_ncu_csv
     head = '"ID","Kernel Name","Metric Name","Metric Unit","Metric Value"\n'
     rows = []
     for i, (k, t) in enumerate([("void emps::k_visc_pred<double, 16>(emps::DP<double>)", "10,000"),

@@ -14,7 +14,7 @@
 #   full3d   each GPU implementation vs a CPU reference run over the whole dam_break_3d
 #            by observables (REF_CACHE: a reference run kept in results/reference-runs/)
 #   latency  where a dam_break_3d step of `cuda` goes: kernel durations (ncu) against the
-#            step time of the graph replay (harness.gpu_check latency)
+#            step time of the graph replay (tools.gpu_check latency)
 #   scaling  emps bench scaling on the host's cores for the threaded CPU implementations
 # Each implementation runs in its own process (a CUDA error ends only its own context).
 # The GPU and threaded-CPU implementation lists come from the registry (impls/__init__.py);
@@ -59,7 +59,7 @@ for st in $STAGES; do
                cli bench table2 --impls "$i" --steps "$STEPS" --repeat "$REPEAT"; done ;;
     full3d)  for i in ${IMPLS:-$(registry 's.device == "gpu"')}; do
                say "full3d $i"
-               timeout "$T" python3 -m harness.gpu_check --out "$OUT/f3_$i" --stages full3d \
+               timeout "$T" python3 -m tools.gpu_check --out "$OUT/f3_$i" --stages full3d \
                  --full3d-impl "$i" ${REF_CACHE:+--ref-cache "$REF_CACHE"} 2>&1 | filt 4
              done
              python3 - "$OUT" <<'PY'
@@ -72,7 +72,7 @@ if res:
 PY
              rm -rf "$OUT"/f3_* ;;
     latency) say "gpu_check device,latency"
-             timeout "$T" python3 -m harness.gpu_check --out "$OUT/latency" --stages device,latency \
+             timeout "$T" python3 -m tools.gpu_check --out "$OUT/latency" --stages device,latency \
                2>&1 | filt 20 ;;
     scaling) n=$(nproc); thr=1; t=2; while [ $t -le "$n" ]; do thr="$thr,$t"; t=$((t * 2)); done
              si=${SCALING_IMPLS:-$(registry 's.device == "cpu" and s.threads')}

@@ -22,7 +22,7 @@ from impls.base import Options, Params, Solver, State
 
 from . import import_module
 
-# chosen by measurement (python -m impls.cpp.bench, dam_break_3d, 2-core Xeon, fastest of
+# chosen by measurement (python -m tools.cpp_bench, dam_break_3d, 2-core Xeon, fastest of
 # 60-200 single-step rounds): 2-thread speed-up guided 1.88-1.99, static 1.75-1.89,
 # dynamic,64 1.69-1.79 over 1 thread
 DEFAULT_SCHEDULE = "guided"

@@ -1,6 +1,6 @@
 """Side-by-side timing of the emps_cpp variants (a measurement script, not a test).
 
-    python -m impls.cpp.bench [--case dam_break_3d] [--start 200] [--steps 10]
+    python -m tools.cpp_bench [--case dam_break_3d] [--start 200] [--steps 10]
                               [--rounds 15] [--config cpp-classic --config cpp ...]
 
 Every configuration is loaded from the same initial state and advanced to --start

@@ -2,7 +2,7 @@
 implementation). Solvers of one thread count are created together and timed in
 interleaved rounds (each round: every solver advances --chunk steps, clock read
 after synchronize), so machine noise hits them alike; median ms per step.
-    python3 -m harness.cpu_bench [--case dam_break_3d] [--threads 1,2]
+    python3 -m tools.cpu_bench [--case dam_break_3d] [--threads 1,2]
         [--impls taichi-cpu,taichi-cpu-tuned,numba,openmp] [--python-steps 2]
 An entry of --impls may carry solver options: `taichi-cpu-tuned[particle_order=cell]`
 (options.extra; values parsed as `--set` parses them, TOML values, else strings; `True` /
@@ -47,7 +47,8 @@ def main():
     ap.add_argument("--case", default="dam_break_3d")
     ap.add_argument("--set", action="append", default=[])
     ap.add_argument("--threads", default="1,2")
-    ap.add_argument("--impls", default="taichi-cpu,taichi-cpu-tuned,numba,openmp-classic,openmp")
+    ap.add_argument("--impls", default=",".join(n for n, s in impls.REGISTRY.items()
+                                                if s.device == "cpu" and s.threads))
     ap.add_argument("--chunk", type=int, default=10)
     ap.add_argument("--rounds", type=int, default=7)
     ap.add_argument("--python-steps", type=int, default=2)

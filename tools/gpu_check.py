@@ -1,6 +1,6 @@
 """GPU checks and GPU benchmarks of the CUDA implementations, in one script.
 
-    python3 -m harness.gpu_check --out DIR [--stages device,agree,sanitize,det,bench,full3d,ncu]
+    python3 -m tools.gpu_check --out DIR [--stages device,agree,sanitize,det,bench,full3d,ncu]
                                  [--budget SECONDS] [--quick]
 
 Builds nothing: the project must be installed first (`pip install --no-build-isolation
@@ -8,7 +8,7 @@ Builds nothing: the project must be installed first (`pip install --no-build-iso
 an NVIDIA GPU (`make gpu-check`) and writes DIR/gpu_check.json (all numbers, with the
 card's name), DIR/gpu_check.log and the tool logs; prints a compact table last.
 
-Stages (spec sections 2 and 5; the figures of issue 5):
+Stages (spec sections 2 and 5):
   device    card name (nvidia-smi), device properties, device-to-device copy ceiling
   agree     python vs cuda-classic vs cuda (and cpp/openmp when built) on dam_break_2d
             from the harness's initial state: max |dpos| after 1 step (< 1e-12 m) and
@@ -43,10 +43,10 @@ import numpy as np
 import impls
 from impls.base import Options, State
 
-from .case import load_case
-from .machine import machine_info
-from .params import derive_params
-from .scene import build_scene
+from harness.case import load_case
+from harness.machine import machine_info
+from harness.params import derive_params
+from harness.scene import build_scene
 
 RESULTS: dict = {}
 OUT = "."
@@ -254,7 +254,7 @@ def stage_sanitize(quick: bool) -> None:
             res[tool] = "skipped (time budget)"
             continue
         cmd = [cs, "--tool", tool, "--error-exitcode", "7", "--print-limit", "20",
-               sys.executable, "-m", "harness.gpu_check", "--inner-sanitize", str(steps)]
+               sys.executable, "-m", "tools.gpu_check", "--inner-sanitize", str(steps)]
         t = time.perf_counter()
         try:
             p = subprocess.run(cmd, capture_output=True, text=True, timeout=max(30, min(240, left() - 30)))
@@ -370,7 +370,7 @@ def stage_bench(quick: bool) -> None:
 
 
 def observe_run(name, case, scene, params, st0, nsteps, every, threads=1, extra=None, budget=None):
-    from .observables import Observer
+    from harness.observables import Observer
     s = make(name, params, "f64", extra, threads)
     s.load(st0.copy())
     s.prepare()
@@ -565,7 +565,7 @@ def stage_latency(quick: bool) -> None:
         return
     cmd = [ncu, "--target-processes", "all", "--clock-control", "none", "--csv",
            "--profile-from-start", "off", "--metrics", ",".join(NCU_METRICS),
-           sys.executable, "-m", "harness.gpu_check", "--inner-latency", str(LATENCY_STEPS)]
+           sys.executable, "-m", "tools.gpu_check", "--inner-latency", str(LATENCY_STEPS)]
     try:
         p = subprocess.run(cmd, capture_output=True, text=True, timeout=max(30, min(240, left() - 20)))
         text = p.stdout + p.stderr
@@ -604,7 +604,7 @@ def stage_ncu(quick: bool) -> None:
     base = [ncu, "--target-processes", "all", "--clock-control", "none", "--csv",
             "--kernel-name", "regex:k_(visc_pred|coll_pres|grad_corr)", "--launch-skip", "3",
             "--launch-count", "4"]
-    inner = [sys.executable, "-m", "harness.gpu_check", "--inner-ncu", "marin_0.02", str(tpp), str(div)]
+    inner = [sys.executable, "-m", "tools.gpu_check", "--inner-ncu", "marin_0.02", str(tpp), str(div)]
     text = ""
     for extra in (["--metrics", ",".join(NCU_METRICS)], ["--section", "SpeedOfLight"]):
         try:
