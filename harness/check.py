@@ -14,9 +14,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 import impls
-from impls.base import Options, State
+from impls.base import State
 
 from .case import Case
+from .drive import states_at
 from .params import derive_params
 from .runner import RunConfig, build_scene_cached, run_case, validate_config
 
@@ -60,17 +61,9 @@ class CheckResult:
 
 
 def _run_state(case: Case, name: str, steps: int, threads: int, state0: State) -> State:
-    spec, precision = validate_config(case, RunConfig(impl=name, threads=threads, precision="f64"))
-    cls = impls.solver_class(name)
-    solver = cls(derive_params(case), Options(precision="f64", threads=threads))
-    try:
-        solver.load(state0.copy())
-        solver.prepare()
-        solver.advance(steps)
-        solver.synchronize()
-        return solver.state()
-    finally:
-        solver.close()
+    validate_config(case, RunConfig(impl=name, threads=threads, precision="f64"))
+    states, _, _ = states_at(name, derive_params(case), state0, [steps], "f64", threads)
+    return states[steps]
 
 
 def check(case: Case, names: list[str], steps: int, threads: int = 1,
@@ -97,7 +90,7 @@ def check(case: Case, names: list[str], steps: int, threads: int = 1,
 
 def _check_state(case, names, steps, threads, worst_n, skipped) -> CheckResult:
     scene = build_scene_cached(case)
-    state0 = State(scene.pos.copy(), scene.vel.copy(), np.zeros(scene.n), scene.types.copy())
+    state0 = scene.initial_state()
     states = {n: _run_state(case, n, steps, threads if impls.get(n).threads else 1, state0)
               for n in names}
     ref = names[0]

@@ -93,7 +93,7 @@ def jittered_state(scene, seed: int, ghosts: bool = True) -> State:
     (so some pairs come closer than rlim and collide), random N(0, 0.5) m/s velocities and,
     when `ghosts`, 1 in 20 fluid particles made ghosts: a dense, irregular test scene."""
     rng = np.random.default_rng(seed)
-    st = State(scene.pos.copy(), scene.vel.copy(), np.zeros(scene.n), scene.types.copy())
+    st = scene.initial_state()
     fluid = np.nonzero(st.types == FLUID)[0]
     shape = (len(fluid), st.pos.shape[1])
     st.pos[fluid] += rng.uniform(-0.3, 0.3, size=shape) * scene.l0

@@ -169,8 +169,7 @@ def run_case(case: Case, cfg: RunConfig) -> RunResult:
     t_wall0 = time.perf_counter()
     scene = build_scene_cached(case)
     params = derive_params(case)
-    state0 = State(pos=scene.pos.copy(), vel=scene.vel.copy(), prs=np.zeros(scene.n),
-                   types=scene.types.copy())
+    state0 = scene.initial_state()
     options = Options(precision=precision, threads=cfg.threads, extra=dict(cfg.extra))
     t_scene = time.perf_counter() - t_wall0
 

@@ -51,6 +51,12 @@ class Scene:
     def n(self) -> int:
         return int(self.types.shape[0])
 
+    def initial_state(self):
+        """The state a run starts from: copies of the positions, velocities and types, p = 0."""
+        from impls.base import State
+        return State(pos=self.pos.copy(), vel=self.vel.copy(), prs=np.zeros(self.n),
+                     types=self.types.copy())
+
 
 def _grid(case: Case):
     geo = case.data["geometry"]

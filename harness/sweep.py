@@ -51,9 +51,10 @@ from typing import Any, Callable, Optional
 import numpy as np
 
 import impls
-from impls.base import FLUID, GHOST, Options, State, Unavailable
+from impls.base import FLUID, GHOST, State, Unavailable
 
 from . import machine
+from .drive import Driver
 from .case import Case, CaseError, load_case, parse_override
 from .results import load_records, results_dir
 
@@ -1216,12 +1217,9 @@ def still_tank_long(case_name: str, impl: str, end_time: float, threads: int = 1
     H = surface0 + 0.5 * l0          # depth from the floor's inner face
     inner = [int(round(x / l0)) for x in case.data["geometry"]["tank_inner"]]
     inner.append(int(round(case.data["geometry"]["wall_top"] / l0)))
-    st0 = State(scene.pos.copy(), scene.vel.copy(), np.zeros(scene.n), scene.types.copy())
-    solver = cls(params, Options(precision=prec, threads=threads, extra={}))
-    solver.load(st0.copy())
-    t0 = time.perf_counter()
-    solver.prepare()
-    compile_s = time.perf_counter() - t0
+    solver = Driver(impl, params, prec, threads)
+    solver.load(scene.initial_state())
+    compile_s = solver.prepare()
     n_steps = case.n_steps
     out_every = case.output_every
     wsteps = int(round(window / dt))
@@ -1235,10 +1233,7 @@ def still_tank_long(case_name: str, impl: str, end_time: float, threads: int = 1
     mass = rho * l0 ** case.dim
     while step < n_steps:
         k = min(out_every, n_steps - step)
-        t1 = time.perf_counter()
-        solver.advance(k)
-        solver.synchronize()
-        solver_s += time.perf_counter() - t1
+        solver_s += solver.advance(k)
         step += k
         st = solver.state()
         fl = st.types == FLUID

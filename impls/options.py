@@ -33,6 +33,12 @@ class Opt:
     def check(self, value: Any) -> Any:
         """The value, normalised, or ValueError (message without the option's name)."""
         k = self.kind
+        if k in ("int", "float") and isinstance(value, str):     # from a command line
+            try:
+                value = float(value) if k == "float" or not value.strip().lstrip("+-").isdigit() \
+                    else int(value)
+            except ValueError:
+                raise ValueError(f"got {value!r}; allowed: {self.allowed()}") from None
         if k == "bool":
             if isinstance(value, bool):
                 return value

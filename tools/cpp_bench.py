@@ -24,11 +24,10 @@ import time
 
 import numpy as np
 
-import impls
 from harness.case import load_case
+from harness.drive import Driver
 from harness.params import derive_params
 from harness.scene import build_scene
-from impls.base import Options, State
 
 DEFAULT_CONFIGS = ["cpp-classic", "cpp", "openmp:1", "openmp:2"]
 
@@ -49,15 +48,15 @@ def run(case_name: str, configs: list[str], start: int, steps: int, rounds: int,
     case = load_case(case_name, overrides or [])
     sc = build_scene(case)
     p = derive_params(case)
-    st0 = State(sc.pos.copy(), sc.vel.copy(), np.zeros(sc.n), sc.types.copy())
+    st0 = sc.initial_state()
     sims = []
     for cfg in configs:
         name, threads, extra = parse_config(cfg)
-        cls = impls.solver_class(name)
-        s = cls(p, Options(threads=threads, extra=extra))
-        s.load(st0.copy())
-        s.prepare()
-        s.advance(start)
+        d = Driver(name, p, "f64", threads, extra)
+        d.load(st0)
+        d.prepare()
+        d.advance(start)
+        s = d.solver
         s._sim.reset_phase_times()
         sims.append((cfg, s, []))
     best_phases = {}

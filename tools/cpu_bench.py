@@ -42,7 +42,7 @@ def main():
     from harness.params import derive_params
     from harness.scene import build_scene
     import impls
-    from impls.base import Options, State
+    from harness.drive import Driver
     ap = argparse.ArgumentParser()
     ap.add_argument("--case", default="dam_break_3d")
     ap.add_argument("--set", action="append", default=[])
@@ -56,7 +56,7 @@ def main():
     c = load_case(a.case, a.set)
     sc = build_scene(c)
     p = derive_params(c)
-    st0 = State(sc.pos.copy(), sc.vel.copy(), np.zeros(sc.n), sc.types.copy())
+    st0 = sc.initial_state()
     print(f"case {a.case} {a.set} N={sc.n}  cpus={os.cpu_count()}")
     rows = []
     for th in [int(x) for x in a.threads.split(",")]:
@@ -64,39 +64,32 @@ def main():
         for entry in a.impls.split(","):
             base, extra = parse_entry(entry)
             nm = entry.strip()
-            ok, why, cls = impls.availability(base)
+            ok, why, _ = impls.availability(base)
             if not ok:
                 print(f"  {nm}: unavailable ({why})")
                 continue
-            sv = cls(p, Options(threads=th, extra=extra))
-            sv.load(st0.copy())
-            t0 = time.perf_counter()
-            sv.prepare()
-            prep = time.perf_counter() - t0
+            sv = Driver(base, p, "f64", th, extra)
+            sv.load(st0)
+            prep = sv.prepare()
             sv.advance(2)
-            sv.synchronize()
             solvers[nm] = (sv, prep, [])
         for _ in range(a.rounds):
             for nm, (sv, _, ts) in solvers.items():
-                if hasattr(sv, "_ensure"):
-                    sv._ensure()       # taichi: re-init outside the clock if another solver reset it
-                t0 = time.perf_counter()
-                sv.advance(a.chunk)
-                sv.synchronize()
-                ts.append((time.perf_counter() - t0) / a.chunk * 1e3)
+                if hasattr(sv.solver, "_ensure"):
+                    sv.solver._ensure()   # taichi: re-init outside the clock if another solver reset it
+                ts.append(sv.advance(a.chunk) / a.chunk * 1e3)
         for nm, (sv, prep, ts) in solvers.items():
             rows.append((nm, th, float(np.median(ts)), min(ts), prep, sv.info().get("cache_warm")))
             print(f"  {nm:40s} threads={th}  ms/step median {np.median(ts):8.3f}  min {min(ts):8.3f}"
                   f"  prepare {prep:6.2f} s  cache_warm {sv.info().get('cache_warm')}", flush=True)
             sv.close()
     if a.python_steps:
-        from impls.python.solver import PythonSolver
-        r = PythonSolver(p, Options())
-        r.load(st0.copy())
-        r.advance(1)
-        t0 = time.perf_counter()
-        r.advance(a.python_steps)
-        print(f"  python             threads=1  ms/step {1e3 * (time.perf_counter() - t0) / a.python_steps:8.1f}"
+        ref = impls.role_of("reference")
+        with Driver(ref, p) as r:
+            r.load(st0)
+            r.advance(1)
+            sec = r.advance(a.python_steps)
+        print(f"  {ref:18s} threads=1  ms/step {1e3 * sec / a.python_steps:8.1f}"
               f"  ({a.python_steps} steps)")
 
 

@@ -41,9 +41,10 @@ import traceback
 import numpy as np
 
 import impls
-from impls.base import Options, State
+from impls.base import State
 
 from harness.case import load_case
+from harness.drive import Driver, states_at
 from harness.machine import machine_info
 from harness.params import derive_params
 from harness.scene import build_scene
@@ -75,31 +76,17 @@ def initial(case_name: str, overrides=None):
     case = load_case(case_name, overrides or [])
     scene = build_scene(case)
     params = derive_params(case)
-    st = State(scene.pos.copy(), scene.vel.copy(), np.zeros(scene.n), scene.types.copy())
+    st = scene.initial_state()
     return case, scene, params, st
 
 
-def make(name: str, params, precision="f64", extra=None, threads=1):
-    cls = impls.solver_class(name)
-    return cls(params, Options(precision=precision, threads=threads, extra=dict(extra or {})))
+def make(name: str, params, precision="f64", extra=None, threads=1) -> Driver:
+    return Driver(name, params, precision, threads, extra)
 
 
 def snapshots(name, params, st0, steps_list, precision="f64", extra=None, threads=1):
     """States after each cumulative step count in steps_list, and solver seconds."""
-    s = make(name, params, precision, extra, threads)
-    s.load(st0.copy())
-    s.prepare()
-    out, done, secs = {}, 0, 0.0
-    for k in steps_list:
-        t = time.perf_counter()
-        s.advance(k - done)
-        s.synchronize()
-        secs += time.perf_counter() - t
-        done = k
-        out[k] = s.state()
-    info = s.info()
-    s.close()
-    return out, secs, info
+    return states_at(name, params, st0, steps_list, precision, threads, extra)
 
 
 def diff(a: State, b: State) -> dict:
@@ -288,19 +275,13 @@ def stage_det(quick: bool) -> None:
 
 
 def timed_run(name, params, st0, warm, steps, precision="f64", extra=None):
-    s = make(name, params, precision, extra)
-    s.load(st0.copy())
-    s.prepare()
-    if warm:
+    with make(name, params, precision, extra) as s:
+        s.load(st0)
+        s.prepare()
         s.advance(warm)
-    s.synchronize()
-    t = time.perf_counter()
-    s.advance(steps)
-    s.synchronize()
-    secs = time.perf_counter() - t
-    st = s.state()
-    info = s.info()
-    s.close()
+        secs = s.advance(steps)
+        st = s.state()
+        info = s.info()
     bad = bool(np.isnan(st.pos).any())
     return secs, info, st, bad
 
@@ -371,23 +352,18 @@ def stage_bench(quick: bool) -> None:
 
 def observe_run(name, case, scene, params, st0, nsteps, every, threads=1, extra=None, budget=None):
     from harness.observables import Observer
-    s = make(name, params, "f64", extra, threads)
-    s.load(st0.copy())
-    s.prepare()
     obs = Observer(case, scene, params)
-    obs.record(0, s.state())
-    t = time.perf_counter()
-    done = 0
-    while done < nsteps:
-        k = min(every, nsteps - done)
-        s.advance(k)
-        s.synchronize()
-        done += k
-        obs.record(done, s.state())
-        if budget is not None and time.perf_counter() - t > budget:
-            break
-    s.close()
-    return obs.series, time.perf_counter() - t, done
+    with make(name, params, "f64", extra, threads) as s:
+        s.load(st0)
+        s.prepare()
+        obs.record(0, s.state())
+        t = time.perf_counter()
+        while s.step < nsteps:
+            s.advance(min(every, nsteps - s.step))
+            obs.record(s.step, s.state())
+            if budget is not None and time.perf_counter() - t > budget:
+                break
+        return obs.series, time.perf_counter() - t, s.step
 
 
 def _reference_series(case, scene, params, st0, nsteps, every):
@@ -485,11 +461,10 @@ def inner_ncu(case_label: str, tpp: int, div: int) -> None:
     ov = {"marin_0.02": ["geometry.spacing=0.02"],
           "marin_0.01": ["geometry.spacing=0.01", "run.dt=2.5e-4"]}[case_label]
     case, scene, params, st0 = initial("marin_obstacle_3d", ov)
-    s = make("cuda", params, "f64", {"graph": False, "tpp": tpp, "cell_div": div})
-    s.load(st0.copy())
-    s.prepare()
-    s.advance(4)
-    s.synchronize()
+    with make("cuda", params, "f64", {"graph": False, "tpp": tpp, "cell_div": div}) as s:
+        s.load(st0)
+        s.prepare()
+        s.advance(4)
     print("inner-ncu done", flush=True)
 
 
@@ -498,17 +473,14 @@ def inner_latency(steps: int) -> None:
     cuProfilerStart/Stop, so ncu (--profile-from-start off) sees one window of whole steps."""
     import ctypes
     case, scene, params, st0 = initial("dam_break_3d")
-    s = make("cuda", params, "f64", {"graph": False})
-    s.load(st0.copy())
-    s.prepare()
-    s.advance(20)
-    s.synchronize()
-    cu = ctypes.CDLL("libcuda.so.1")
-    cu.cuProfilerStart()
-    s.advance(steps)
-    s.synchronize()
-    cu.cuProfilerStop()
-    s.close()
+    with make("cuda", params, "f64", {"graph": False}) as s:
+        s.load(st0)
+        s.prepare()
+        s.advance(20)
+        cu = ctypes.CDLL("libcuda.so.1")
+        cu.cuProfilerStart()
+        s.advance(steps)
+        cu.cuProfilerStop()
     print("inner-latency done", flush=True)
 
 
@@ -548,16 +520,11 @@ def stage_latency(quick: bool) -> None:
     RESULTS["latency"] = res
     case, scene, params, st0 = initial("dam_break_3d")
     for graph in (True, False):
-        s = make("cuda", params, "f64", {"graph": graph})
-        s.load(st0.copy())
-        s.prepare()
-        s.advance(200)
-        s.synchronize()
-        t = time.perf_counter()
-        s.advance(1000)
-        s.synchronize()
-        res["us_per_step_graph" if graph else "us_per_step_stream"] = (time.perf_counter() - t) * 1e3
-        s.close()
+        with make("cuda", params, "f64", {"graph": graph}) as s:
+            s.load(st0)
+            s.prepare()
+            s.advance(200)
+            res["us_per_step_graph" if graph else "us_per_step_stream"] = s.advance(1000) * 1e3
     ncu = shutil.which("ncu") or "/usr/local/cuda/bin/ncu"
     if not os.path.exists(ncu):
         res["ncu"] = "ncu not found"
