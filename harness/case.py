@@ -14,6 +14,7 @@ import hashlib
 import json
 import math
 import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,7 +26,8 @@ except ModuleNotFoundError:  # pragma: no cover
 
 import jsonschema
 
-from .schema import CASE_SCHEMA
+from .schema import (CASE_SCHEMA, INT_MAX_STEPS, NAME_PATTERN, OPTION_LIMITS, PROBE_NAME_PATTERN,
+                     _range_text)
 
 # Defaults filled in before validation, so the hash covers the values used.
 DEFAULTS: dict = {
@@ -103,9 +105,12 @@ def parse_override(text: str) -> tuple[str, Any]:
     key, raw = key.strip(), raw.strip()
     if not key:
         raise CaseError(f"--set: '{text}' has no field name")
+    if len(text) > 10_000:
+        raise CaseError(f"--set {key[:60]}: the value is {len(text):,} characters long; allowed: "
+                        "at most 10,000")
     try:
         value = tomllib.loads(f"v = {raw}")["v"]
-    except tomllib.TOMLDecodeError:
+    except (tomllib.TOMLDecodeError, RecursionError, KeyError):
         value = raw
     return key, value
 
@@ -145,7 +150,8 @@ def _schema_error_message(err: jsonschema.ValidationError) -> str:
         return f"{err.message} in {parent}; allowed keys: {allowed}"
     if err.validator == "required":
         return f"{path}: {err.message}"
-    msg = f"{path}: {err.message}"
+    text = err.message if len(err.message) <= 200 else err.message[:200] + "..."
+    msg = f"{path}: {text}"
     if desc:
         msg += f" (allowed: {desc})"
     return msg
@@ -206,8 +212,127 @@ def case_hash(data: dict) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
+def schema_node(parts: list) -> dict | None:
+    """The CASE_SCHEMA node of a field path (['geometry', 'fluid', 0, 'min', 1])."""
+    node: Any = CASE_SCHEMA
+    for part in parts:
+        if not isinstance(node, dict):
+            return None
+        if node.get("type") == "array" or "items" in node:
+            node = node.get("items")
+        elif "properties" in node and str(part) in node["properties"]:
+            node = node["properties"][str(part)]
+        else:
+            return None
+    return node if isinstance(node, dict) else None
+
+
+def _allowed(parts: list) -> str:
+    node = schema_node(parts)
+    desc = node.get("description") if node else None
+    return desc or "a finite number"
+
+
+def _check_finite(node: Any, parts: list) -> None:
+    """Every number of the case is finite (NaN passes every JSON Schema bound)."""
+    if isinstance(node, dict):
+        for k, v in node.items():
+            _check_finite(v, parts + [k])
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            _check_finite(v, parts + [i])
+    elif isinstance(node, float) and not math.isfinite(node):
+        path = ".".join(str(p) for p in parts)
+        raise CaseError(f"{path} = {node}: not a finite number; allowed: {_allowed(parts)}")
+
+
+def check_number(field: str, value: Any, lo: float, hi: float, integer: bool = False,
+                 lo_excl: bool = False) -> Any:
+    """A command-line (or any other) number: finite, of the right kind, in [lo, hi].
+    Returns it (int for integer fields); raises CaseError naming the field, the value and
+    the allowed range."""
+    kind = "an integer" if integer else "a number"
+    rng = _range_text(lo, hi, lo_excl)
+    if isinstance(value, str):
+        text = value.strip()
+        try:
+            value = int(text) if integer else float(text)
+        except ValueError:
+            raise CaseError(f"{field} = {value[:60]!r}: not {kind}; allowed: {kind} in {rng}") from None
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise CaseError(f"{field} = {value!r}: not {kind}; allowed: {kind} in {rng}")
+    if isinstance(value, float) and not math.isfinite(value):
+        raise CaseError(f"{field} = {value}: not a finite number; allowed: {kind} in {rng}")
+    if integer and isinstance(value, float):
+        if value != int(value):
+            raise CaseError(f"{field} = {value}: not {kind}; allowed: {kind} in {rng}")
+        value = int(value)
+    if value < lo or value > hi or (lo_excl and value == lo):
+        raise CaseError(f"{field} = {value}: out of range; allowed: {kind} in {rng}")
+    return value
+
+
+def check_option(name: str, value: Any) -> Any:
+    """A command-line number by its option name (schema.OPTION_LIMITS); None passes."""
+    if value is None:
+        return None
+    lo, hi, integer = OPTION_LIMITS[name]
+    return check_number(name, value, lo, hi, integer)
+
+
+def option_type(name: str):
+    """argparse type= for a bounded command-line number: a bad value is a usage error
+    (exit 2) naming the option, the value and the range."""
+    import argparse
+
+    def parse(text: str):
+        try:
+            return check_option(name, text)
+        except CaseError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+    parse.__name__ = name.lstrip("-")
+    return parse
+
+
+def _full_match(path: str, value: str, pattern: str) -> None:
+    if not re.fullmatch(pattern, value):
+        raise CaseError(f"{path} = {value[:80]!r}: allowed: a full match of {pattern}")
+
+
+INTEGER_FIELDS = (("schema_version",), ("physics", "dimension"), ("geometry", "wall_layers"),
+                  ("run", "output_every"), ("run", "stability", "check_every"))
+
+
+def _normalise_integers(data: dict) -> None:
+    """2.0 for an integer field passes JSON Schema; it becomes 2 so that range(dim) works."""
+    for parts in INTEGER_FIELDS:
+        node: Any = data
+        for p in parts[:-1]:
+            node = node.get(p, {}) if isinstance(node, dict) else {}
+        v = node.get(parts[-1]) if isinstance(node, dict) else None
+        if isinstance(v, float) and v.is_integer():
+            node[parts[-1]] = int(v)
+
+
+def _check_names(data: dict) -> None:
+    geo, obs = data["geometry"], data["observables"]
+    _full_match("case.name", data["case"]["name"], NAME_PATTERN)
+    for b, blk in enumerate(geo["fluid"]):
+        _full_match(f"geometry.fluid.{b}.name", blk["name"], NAME_PATTERN)
+    for o, ob in enumerate(geo["obstacles"]):
+        _full_match(f"geometry.obstacles.{o}.name", ob["name"], NAME_PATTERN)
+    for p, pr in enumerate(obs.get("probes", [])):
+        _full_match(f"observables.probes.{p}.name", pr["name"], PROBE_NAME_PATTERN)
+        if "reference_column" in pr:
+            _full_match(f"observables.probes.{p}.reference_column", pr["reference_column"],
+                        PROBE_NAME_PATTERN)
+    if "front" in obs:
+        _full_match("observables.front.fluid_block", obs["front"]["fluid_block"], NAME_PATTERN)
+
+
 def _check_semantics(data: dict) -> None:
     ph, geo, run, obs = data["physics"], data["geometry"], data["run"], data["observables"]
+    _check_names(data)
     dim = ph["dimension"]
 
     def need_len(path: str, vec: list, n: int, what: str) -> None:
@@ -242,6 +367,15 @@ def _check_semantics(data: dict) -> None:
     for o, ob in enumerate(geo["obstacles"]):
         need_len(f"geometry.obstacles.{o}.min", ob["min"], dim, "one per dimension")
         need_len(f"geometry.obstacles.{o}.max", ob["max"], dim, "one per dimension")
+        for a in range(dim):
+            lo, hi = ob["min"][a], ob["max"][a]
+            if lo > hi:
+                raise CaseError(f"geometry.obstacles.{o}.min.{a} = {lo} > max.{a} = {hi}; "
+                                f"allowed: min <= max")
+            if lo < -tol or hi > inner_hi[a] + tol:
+                raise CaseError(
+                    f"geometry.obstacles.{o} ('{ob['name']}'): axis {a} range [{lo}, {hi}] m lies "
+                    f"outside the tank's inner extent [0, {inner_hi[a]}] m; allowed: inside the tank")
     dlo = [m - p * l0 for m, p in zip(geo["domain"]["min"], geo["domain"].get("pad_min", [0] * dim))]
     dhi = [m + p * l0 for m, p in zip(geo["domain"]["max"], geo["domain"].get("pad_max", [0] * dim))]
     for a in range(dim):
@@ -250,6 +384,10 @@ def _check_semantics(data: dict) -> None:
     if run["end_time"] < run["dt"]:
         raise CaseError(f"run.end_time = {run['end_time']} s is shorter than run.dt = {run['dt']} s; "
                         f"allowed: end_time >= dt")
+    steps = run["end_time"] / run["dt"]
+    if steps > INT_MAX_STEPS:
+        raise CaseError(f"run.end_time = {run['end_time']} s / run.dt = {run['dt']} s gives {steps:.3g} "
+                        f"steps; allowed: at most {INT_MAX_STEPS:,} steps")
     if "front" in obs["record"]:
         if "front" not in obs:
             raise CaseError("observables.front: 'front' is recorded but [observables.front] is missing")
@@ -264,10 +402,17 @@ def _check_semantics(data: dict) -> None:
 
 
 def validate_data(data: dict) -> None:
+    """The one validation of a case: every number finite, then the schema (types, ranges,
+    names), then the semantic pass (lengths per dimension, water and obstacles inside the
+    tank, non-empty domain, step count). Raises CaseError naming the field."""
+    if not isinstance(data, dict):
+        raise CaseError("invalid case: the top level must be a table")
+    _check_finite(data, [])
     validator = jsonschema.Draft202012Validator(CASE_SCHEMA)
     errors = sorted(validator.iter_errors(data), key=lambda e: (len(e.absolute_path), str(e.absolute_path)))
     if errors:
         raise CaseError("invalid case: " + "; ".join(_schema_error_message(e) for e in errors[:5]))
+    _normalise_integers(data)
     _check_semantics(data)
 
 

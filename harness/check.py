@@ -18,7 +18,7 @@ from impls.base import Options, State
 
 from .case import Case
 from .params import derive_params
-from .runner import RunConfig, build_scene_cached, run_case, validate_config
+from .runner import RunConfig, build_scene_cached, check_memory, run_case, validate_config
 
 STATE_STEPS_MAX = 100
 
@@ -89,6 +89,11 @@ def check(case: Case, names: list[str], steps: int, threads: int = 1,
             raise impls.Unavailable(f"{n} is not available here: {reason}")
     if len(run_names) < 2:
         raise ValueError(f"--impls: need at least two available implementations, got {run_names}")
+    for n in run_names:       # bounded options and the whole run's memory, before any allocation
+        spec, _ = validate_config(case, RunConfig(impl=n, steps=steps,
+                                                  threads=threads if impls.get(n).threads else 1,
+                                                  precision="f64"))
+        check_memory(case, spec, "f64", steps)
     ref = run_names[0]
     if steps <= STATE_STEPS_MAX:
         return _check_state(case, run_names, steps, threads, worst_n, skipped)

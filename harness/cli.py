@@ -9,7 +9,8 @@ Further subcommands (bench, report, sweep, render) come from harness modules
 that register themselves through add_parser(subparsers).
 
 Exit status: 0 ok; 1 disagreement / failed run; 2 bad input or unavailable
-implementation (no record written).
+implementation (no record written). Runs execute their implementation in a child process
+(EMPS_IN_PROCESS=1: in this one).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "0")
 import impls
 from impls.base import Unavailable
 
-from .case import CaseError, load_case
+from .case import CaseError, load_case, option_type
 
 PLUGINS = ("harness.bench", "harness.report", "harness.sweep", "harness.render", "harness.matrix")
 
@@ -39,8 +40,10 @@ def _case_args(p: argparse.ArgumentParser) -> None:
 
 
 def _run_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--steps", type=int, default=None, help="number of steps (default: end_time / dt)")
-    p.add_argument("--threads", type=int, default=1, help="threads for threaded CPU implementations")
+    p.add_argument("--steps", type=option_type("--steps"), default=None,
+                   help="number of steps (default: end_time / dt)")
+    p.add_argument("--threads", type=option_type("--threads"), default=1,
+                   help="threads for threaded CPU implementations")
     p.add_argument("--precision", choices=["f64", "f32"], default=None,
                    help="floating-point precision (default: the case's run.precision)")
     p.add_argument("--strict", action="store_true",
@@ -65,9 +68,11 @@ def cmd_list(args) -> int:
 
 
 def case_info(case) -> dict:
+    from . import memory
     from .params import derive_params, lattice_constants
     from .runner import build_scene_cached
     from .stability import courant
+    est = memory.check(case)
     scene = build_scene_cached(case)
     p = derive_params(case)
     n0, lam_l02, nn = lattice_constants(case.dim, case.data["physics"]["influence_radius"])
@@ -84,6 +89,9 @@ def case_info(case) -> dict:
         "c_over_u_estimated": lim.c_over_u_est, "warnings": lim.warnings,
         "domain_m": {"min": list(p.domain_min), "max": list(p.domain_max)},
         "observables": case.observables,
+        "memory_estimate_bytes": {**est["parts"], "total": est["host_bytes"],
+                                  "note": "the harness with a reference implementation; "
+                                          "`emps run` checks the chosen one's"},
     }
 
 
@@ -98,12 +106,13 @@ def cmd_info(args) -> int:
 
 
 def cmd_run(args) -> int:
-    from .runner import RunConfig, run_case
+    from .runner import RunConfig, run_case, validate_config
     case = load_case(args.case, args.overrides)
     cfg = RunConfig(impl=args.impl, steps=args.steps, threads=args.threads, precision=args.precision,
                     repeat=args.repeat, warmup_steps=args.warmup, strict=args.strict,
                     progress=not args.no_progress and sys.stderr.isatty() or args.progress,
                     record=not args.no_record)
+    validate_config(case, cfg)          # before any folder is made from these names
     if args.snapshots:
         from .render import parse_snapshots, snapshot_run_dir
         cfg.snapshot_every = parse_snapshots(args.snapshots)
@@ -135,6 +144,8 @@ def cmd_check(args) -> int:
     from .check import check
     case = load_case(args.case, args.overrides)
     names = [n.strip() for n in args.impls.split(",") if n.strip()]
+    for n in names:
+        impls.get(n)
     res = check(case, names, args.steps, threads=args.threads, skip_unavailable=args.skip_unavailable)
     print(res.table())
     print("AGREE" if res.ok else "DISAGREE")
@@ -153,12 +164,13 @@ def cmd_validate(args) -> int:
     res = run_case(case, cfg)
     rec, s = res.record, res.series
     out = {"impl": args.impl, "case": case.name, "status": rec["status"], "record": rec["id"]}
-    reports = Path(args.reports) / "validation"
+    from .paths import confined
+    reports = confined(args.reports, "validation")
     if "front" in case.observables:
         err = front_error(s, rec["observables"]["front_Zmax"])
         out["front"] = {k: v for k, v in err.items() if k != "points"}
         png = plot_front({f"{args.impl} ({rec['impl']['precision']})": s},
-                         reports / f"{case.name}__{args.impl}__front.png",
+                         confined(reports, f"{case.name}__{args.impl}__front.png"),
                          title=f"{case.name}: water front, {args.impl}")
         out["plot"] = str(png)
         print(f"front vs Martin & Moyce (n^2 = 2), {err['n_points']} points "
@@ -191,8 +203,10 @@ def build_parser() -> argparse.ArgumentParser:
     _case_args(p)
     p.add_argument("--impl", required=True)
     _run_args(p)
-    p.add_argument("--repeat", type=int, default=1, help="repeat the timed run (median and spread)")
-    p.add_argument("--warmup", type=int, default=None, help="warm-up steps before timing")
+    p.add_argument("--repeat", type=option_type("--repeat"), default=1,
+                   help="repeat the timed run (median and spread)")
+    p.add_argument("--warmup", type=option_type("--warmup"), default=None,
+                   help="warm-up steps before timing")
     p.add_argument("--no-record", action="store_true", help="do not write a record")
     p.add_argument("--progress", action="store_true", help="progress bar even when not a terminal")
     p.add_argument("--no-progress", action="store_true")
@@ -204,8 +218,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("check", help="agreement between implementations (spec section 5)")
     _case_args(p)
     p.add_argument("--impls", required=True, help="comma-separated; the first is the reference")
-    p.add_argument("--steps", type=int, default=1)
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--steps", type=option_type("--steps"), default=1)
+    p.add_argument("--threads", type=option_type("--threads"), default=2)
     p.add_argument("--skip-unavailable", action="store_true",
                    help="skip unavailable implementations (with the reason) instead of failing")
     p.set_defaults(func=cmd_check)
@@ -231,8 +245,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    from . import runner
     ap = build_parser()
     args = ap.parse_args(argv)
+    # every run of the command line executes its implementation in a child process (a native
+    # crash becomes an `error` record); EMPS_IN_PROCESS=1 runs it in this process instead
+    before = runner.ISOLATE
+    runner.ISOLATE = os.environ.get("EMPS_IN_PROCESS", "0") in ("", "0")
     try:
         return int(args.func(args) or 0)
     except (CaseError, Unavailable, impls.UnknownImplementation, ValueError) as exc:
@@ -241,6 +260,8 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("emps: interrupted", file=sys.stderr)
         return 130
+    finally:
+        runner.ISOLATE = before
 
 
 if __name__ == "__main__":

@@ -31,8 +31,11 @@ def parse_snapshots(text: str) -> int:
 
 
 def snapshot_run_dir(case: str, impl: str, root: Path | None = None) -> Path:
+    from .paths import confined, safe_name
     stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
-    d = (root or Path("reports") / "snapshots") / f"{case}__{impl}__{stamp}"
+    safe_name("case.name", case)
+    safe_name("--impl", impl)
+    d = confined(root or Path("reports") / "snapshots", f"{case}__{impl}__{stamp}")
     d.mkdir(parents=True, exist_ok=True)
     return d
 

@@ -5,17 +5,27 @@ warm-up, solver time, and output time (state copy-out + observables) are
 measured apart; the solver clock is read only after `synchronize()`. Per-step
 times are taken per chunk of steps between outputs; repeats restart from the
 initial state and give the median and spread of the solver time.
+
+Before anything is allocated: the options are checked (bounded numbers, threads beyond the
+machine's cores a recorded warning), the whole run's memory estimate against the budget
+(harness.memory), and the results folder for writability and room (harness.paths), so a run
+never finishes only to lose its record. With isolation (the command line's default) the
+implementation runs in a spawned child process, timed there as in-process; a child killed
+by a signal (segfault, abort, OOM killer) is recorded as `error` with detector `signal`.
 """
 
 from __future__ import annotations
 
 import datetime as _dt
 import math
+import os
+import signal
 import statistics
 import sys
 import time
 import uuid
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Optional
 
 import numpy as np
@@ -24,11 +34,12 @@ import impls
 from impls.base import Options, State, Unavailable
 
 from . import machine
-from .case import Case, CaseError
+from .case import Case, CaseError, check_option
 from .observables import Observer
 from .params import derive_params
+from .paths import OutputError, check_output
 from .results import RECORD_VERSION, append_record, records_file, results_dir
-from .scene import build_scene, estimate_particles
+from .scene import build_scene
 from .stability import Monitor, courant
 
 
@@ -52,6 +63,8 @@ class RunConfig:
     tags: dict = field(default_factory=dict)   # e.g. {"profile": "table1"}
     snapshot_every: int = 0              # > 0: write a VTK snapshot every N steps (first repeat)
     snapshot_dir: Optional[str] = None   # where (harness.render.write_snapshot)
+    isolate: Optional[bool] = None       # run the implementation in a child process
+                                         # (None: runner.ISOLATE, which the command line sets)
 
 
 @dataclass
@@ -112,56 +125,166 @@ class Progress:
 
 
 def validate_config(case: Case, cfg: RunConfig) -> tuple:
-    spec = impls.get(cfg.impl) if cfg.impl in impls.REGISTRY else None
+    spec = impls.get(cfg.impl) if isinstance(cfg.impl, str) and cfg.impl in impls.REGISTRY else None
     if spec is None:
-        raise RunError(f"--impl: unknown implementation '{cfg.impl}'; allowed: {', '.join(impls.names())}")
+        shown = cfg.impl[:80] if isinstance(cfg.impl, str) else cfg.impl
+        raise RunError(f"--impl: unknown implementation {shown!r}; allowed: {', '.join(impls.names())}")
     precision = cfg.precision or case.data["run"]["precision"]
     if precision not in spec.precisions:
         raise RunError(f"--precision: {cfg.impl} supports {', '.join(spec.precisions)}, not '{precision}'")
     if case.dim not in spec.dims:
         raise RunError(f"physics.dimension: {cfg.impl} supports {spec.dims}, not {case.dim}")
-    if not isinstance(cfg.threads, int) or cfg.threads < 1:
-        raise RunError(f"--threads: must be an integer >= 1, got {cfg.threads}")
+    cfg.threads = check_option("--threads", cfg.threads)
+    cfg.steps = check_option("--steps", cfg.steps)
+    cfg.repeat = check_option("--repeat", cfg.repeat)
+    cfg.warmup_steps = check_option("--warmup", cfg.warmup_steps)
     if cfg.threads > 1 and not spec.threads:
         raise RunError(f"--threads: {cfg.impl} is single-threaded; allowed: 1")
-    if cfg.steps is not None and cfg.steps < 0:
-        raise RunError(f"--steps: must be >= 0, got {cfg.steps}")
-    if cfg.repeat < 1:
-        raise RunError(f"--repeat: must be >= 1, got {cfg.repeat}")
+    if not isinstance(cfg.extra, dict):
+        raise RunError(f"impl options: {cfg.extra!r} is not a table")
     return spec, precision
 
 
-def check_memory(case: Case, spec, precision: str) -> int:
-    n_est = estimate_particles(case)
-    per = spec.bytes_per_particle * (0.6 if precision == "f32" else 1.0)
-    need = int(n_est * per) + 64 * 2**20
-    if spec.device == "gpu":
-        g = machine.gpus()
-        avail = g[0]["memory_free_mib"] * 2**20 if g else None
-        where = "GPU memory free"
-    else:
-        avail = machine.available_memory_bytes()
-        where = "memory available"
-    if avail is not None and need > 0.8 * avail:
-        raise CaseError(f"geometry.spacing = {case.spacing} m gives up to {n_est:,} particles; "
-                        f"{spec.name} needs about {need / 2**30:.1f} GiB, more than 80% of the "
-                        f"{avail / 2**30:.1f} GiB {where}; allowed: a coarser spacing")
-    return n_est
+def oversubscribed(threads: int) -> Optional[str]:
+    """A warning when more threads than logical cores are asked for (the timing is then
+    oversubscribed; the record says so)."""
+    cores = os.cpu_count() or 1
+    if threads > cores:
+        return (f"--threads = {threads} is more than the {cores} logical cores of this machine: "
+                f"the timing is oversubscribed (recorded as impl.oversubscribed)")
+    return None
+
+
+def check_memory(case: Case, spec, precision: str, steps: Optional[int] = None,
+                 extra: Optional[dict] = None) -> int:
+    """The whole run's memory estimate (harness.memory) against the budget; the particle bound."""
+    from . import memory
+    return memory.check(case, spec, precision, steps, extra)["particles_max"]
+
+
+def record_bytes_estimate(case: Case, steps: int) -> int:
+    """Upper bound on one record's size on disk (metadata + series as JSON text)."""
+    n_out = steps // case.output_every + 2
+    cols = 12 + len(case.data["observables"].get("probes", [])) + 3
+    hydro = 64 * 1024 if "hydrostatic" in case.observables else 0
+    return 64 * 1024 + hydro + n_out * cols * 26
+
+
+def _record_path(case: Case, cfg: RunConfig) -> Path:
+    group = cfg.tags.get("bench") or cfg.tags.get("sweep") or "runs"
+    return records_file(machine.machine_info()["machine_slug"], results_dir(),
+                        f"{case.name}__{group}")
+
+
+# Whether run_case runs the implementation in a child process when RunConfig.isolate is None.
+# The command line (harness.cli.main) turns it on; EMPS_IN_PROCESS=1 turns it off there.
+ISOLATE = False
 
 
 def run_case(case: Case, cfg: RunConfig) -> RunResult:
     spec, precision = validate_config(case, cfg)
-    ok, reason, cls = impls.availability(cfg.impl)
-    if not ok:
-        raise Unavailable(f"{cfg.impl} is not available here: {reason}")
-    check_memory(case, spec, precision)
+    isolate = ISOLATE if cfg.isolate is None else bool(cfg.isolate)
+    if not isolate:
+        ok, reason, cls = impls.availability(cfg.impl)
+        if not ok:
+            raise Unavailable(f"{cfg.impl} is not available here: {reason}")
     n_steps = case.n_steps if cfg.steps is None else cfg.steps
-    limits = courant(case, build_scene_cached(case).blocks)
+    check_memory(case, spec, precision, n_steps, cfg.extra)
+    path = None
+    if cfg.record:
+        path = _record_path(case, cfg)
+        check_output(path, record_bytes_estimate(case, n_steps))
+    scene = build_scene_cached(case)
+    limits = courant(case, scene.blocks)
     if limits.warnings and cfg.strict:
         raise CaseError("stability limits (--strict): " + "; ".join(limits.warnings))
-    for w in limits.warnings:
+    warnings = list(limits.warnings)
+    over = oversubscribed(cfg.threads)
+    if over:
+        warnings.append(over)
+    for w in warnings:
         print(f"warning: {w}", file=sys.stderr)
 
+    job = {"case": case, "cfg": cfg, "precision": precision, "n_steps": n_steps}
+    if isolate:
+        out = _execute_isolated(job)
+    else:
+        out = _execute(job, cls)
+
+    params = derive_params(case)
+    timings = out["timings"]
+    per_step = timings.get("per_step_s") or {}
+    full = case.n_steps
+    steps_done = out["steps_done"]
+    if per_step:
+        med = per_step["median"]
+        timings["ns_per_particle_step"] = med / scene.n * 1e9
+        timings["full_run_s"] = med * full
+        timings["full_run_extrapolated"] = steps_done < full
+    minfo = machine.machine_info()
+    record = {
+        "record_version": RECORD_VERSION,
+        "id": uuid.uuid4().hex[:12],
+        "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "status": out["status"],
+        "failure": out["failure"],
+        "impl": {"name": cfg.impl, "family": spec.family, "device": spec.device,
+                 "precision": precision, "threads": cfg.threads, "extra": cfg.extra,
+                 "info": out["info"], **({"oversubscribed": True} if over else {})},
+        "case": {"name": case.name, "hash": case.hash, "overrides": case.overrides,
+                 "dim": case.dim, "spacing": case.spacing, "dt": params.dt,
+                 "steps_full": full, "Cc": limits.Cc, "Cu_est": limits.Cu_est,
+                 "observables": case.observables},
+        "particles": {k: v for k, v in scene.counts.items() if k != "lattice"},
+        "steps": steps_done,
+        "steps_requested": n_steps,
+        "repeat": cfg.repeat,
+        "timings": timings,
+        "observables": out["summary"],
+        "series": out["series"],
+        "machine": minfo,
+        "versions": machine.versions(),
+        "source": machine.source_info(),
+        "tags": cfg.tags,
+    }
+    if warnings:
+        record["warnings"] = warnings
+    record = _round(record)
+    if path is not None:
+        try:
+            append_record(record, path)
+        except OSError as exc:
+            raise RecordWriteError(_rescue(record, path, exc)) from None
+        path = str(path)
+    return RunResult(record=record, state=out["final_state"] if cfg.keep_state else None,
+                     series=out["series"], path=path)
+
+
+class RecordWriteError(OutputError):
+    """The record could not be written after the run (the folder was checked before it);
+    the record is saved elsewhere and the message says where."""
+
+
+def _rescue(record: dict, path: Path, exc: OSError) -> str:
+    import json
+    import tempfile
+    msg = f"record {record['id']}: could not be written to {path} ({exc.strerror or exc})"
+    for folder in (tempfile.gettempdir(), str(Path.home())):
+        try:
+            p = Path(folder) / f"emps-unsaved-{record['id']}.json"
+            p.write_text(json.dumps(record, sort_keys=True, allow_nan=True) + "\n")
+            return msg + f"; saved to {p} instead (append it to {path.name} once there is room)"
+        except OSError:
+            continue
+    return msg + "; it could not be saved anywhere"
+
+
+def _execute(job: dict, cls, report=None) -> dict:
+    """Build the scene, run the implementation, time it: everything of one run that touches
+    the implementation. In-process, or in the child of _execute_isolated (report(step) tells
+    the parent how far the run got)."""
+    case, cfg, precision, n_steps = job["case"], job["cfg"], job["precision"], job["n_steps"]
+    spec = impls.get(cfg.impl)
     t_wall0 = time.perf_counter()
     scene = build_scene_cached(case)
     params = derive_params(case)
@@ -248,6 +371,8 @@ def run_case(case: Case, cfg: RunConfig) -> RunResult:
                     write_snapshot(cfg.snapshot_dir, ev, ev * params.dt, st, params.dim)
                 output_s += time.perf_counter() - t0
                 steps_done = ev
+                if report is not None:
+                    report(ev)
                 if bad:
                     status = "unstable"
                     failure = {"detector": bad[0], "detail": bad[1], "step": ev, "t": ev * params.dt}
@@ -274,57 +399,114 @@ def run_case(case: Case, cfg: RunConfig) -> RunResult:
         if solver is not None:
             try:
                 solver.close()
-            except Exception:
-                pass
+            except Exception as exc:  # the run's result stands; say what failed
+                print(f"warning: {cfg.impl}: close() failed: {type(exc).__name__}: {exc}",
+                      file=sys.stderr)
 
-    per_step = _spread(step_samples)
-    full = case.n_steps
     timings.update({
         "solver_s": _spread(solver_totals),
-        "per_step_s": per_step,
+        "per_step_s": _spread(step_samples),
         "output_s": output_s,
         "wall_s": time.perf_counter() - t_wall0,
         "phases_s": phase,
     })
-    if per_step:
-        med = per_step["median"]
-        timings["ns_per_particle_step"] = med / scene.n * 1e9
-        timings["full_run_s"] = med * full
-        timings["full_run_extrapolated"] = steps_done < full
-    minfo = machine.machine_info()
-    record = {
-        "record_version": RECORD_VERSION,
-        "id": uuid.uuid4().hex[:12],
-        "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-        "status": status,
-        "failure": failure,
-        "impl": {"name": cfg.impl, "family": spec.family, "device": spec.device,
-                 "precision": precision, "threads": cfg.threads, "extra": cfg.extra, "info": info},
-        "case": {"name": case.name, "hash": case.hash, "overrides": case.overrides,
-                 "dim": case.dim, "spacing": case.spacing, "dt": params.dt,
-                 "steps_full": full, "Cc": limits.Cc, "Cu_est": limits.Cu_est,
-                 "observables": case.observables},
-        "particles": {k: v for k, v in scene.counts.items() if k != "lattice"},
-        "steps": steps_done,
-        "steps_requested": n_steps,
-        "repeat": cfg.repeat,
-        "timings": timings,
-        "observables": observer.summary(),
-        "series": observer.series,
-        "machine": minfo,
-        "versions": machine.versions(),
-        "source": machine.source_info(),
-        "tags": cfg.tags,
-    }
-    record = _round(record)
-    path = None
-    if cfg.record:
-        group = cfg.tags.get("bench") or cfg.tags.get("sweep") or "runs"
-        p = records_file(minfo["machine_slug"], results_dir(), f"{case.name}__{group}")
-        append_record(record, p)
-        path = str(p)
-    return RunResult(record=record, state=final_state if cfg.keep_state else None,
-                     series=observer.series, path=path)
+    return {"status": status, "failure": failure, "timings": timings, "info": info,
+            "summary": observer.summary(), "series": observer.series, "steps_done": steps_done,
+            "final_state": final_state if cfg.keep_state else None}
+
+
+def _child(conn, job: dict) -> None:
+    """Entry point of the child process: availability, then _execute; the result goes back
+    through conn. A signal that kills it leaves the parent to record the failure."""
+    try:
+        ok, reason, cls = impls.availability(job["cfg"].impl)
+        if not ok:
+            conn.send(("unavailable", reason))
+            return
+        conn.send(("started", os.getpid()))
+        out = _execute(job, cls, report=lambda step: conn.send(("step", step)))
+        conn.send(("done", out))
+    except (Unavailable, RunError, CaseError) as exc:
+        conn.send(("refused", (type(exc).__name__, str(exc))))
+    except KeyboardInterrupt:
+        pass
+    except Exception as exc:       # outside the solver's run (scene, observers): still classified
+        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+    finally:
+        conn.close()
+
+
+def _signal_name(code: int) -> str:
+    try:
+        return signal.Signals(code).name
+    except ValueError:
+        return f"signal {code}"
+
+
+def _execute_isolated(job: dict) -> dict:
+    """_execute in a spawned child process: a segfault, an abort or the OOM killer inside the
+    implementation becomes an `error` result naming the signal, never a lost run."""
+    import multiprocessing as mp
+    ctx = mp.get_context("spawn")
+    parent, child = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_child, args=(child, job), name=f"emps-{job['cfg'].impl}")
+    proc.start()
+    child.close()
+    result, step, started, crash = None, 0, False, None
+    try:
+        while True:
+            try:
+                if parent.poll(0.2):
+                    kind, payload = parent.recv()
+                    if kind == "step":
+                        step = payload
+                    elif kind == "started":
+                        started = True
+                    elif kind == "done":
+                        result = payload
+                        break
+                    elif kind == "unavailable":
+                        raise Unavailable(f"{job['cfg'].impl} is not available here: {payload}")
+                    elif kind == "error":
+                        crash = payload
+                        break
+                    elif kind == "refused":
+                        raise {"CaseError": CaseError, "Unavailable": Unavailable}.get(
+                            payload[0], RunError)(payload[1])
+                elif not proc.is_alive():
+                    if not parent.poll(0):
+                        break
+            except (EOFError, OSError):
+                break
+        proc.join()
+    except BaseException:
+        if proc.is_alive():
+            proc.terminate()
+            proc.join(5)
+            if proc.is_alive():
+                proc.kill()
+                proc.join()
+        raise
+    finally:
+        parent.close()
+    if result is not None:
+        return result
+    code = proc.exitcode
+    if crash is not None:
+        detector, detail = "exception", crash
+    elif code is not None and code < 0:
+        detector, detail = "signal", (f"the implementation's process was killed by "
+                                      f"{_signal_name(-code)} (signal {-code})")
+    else:
+        detector, detail = "exit", f"the implementation's process exited with status {code}"
+    if not started and crash is None:
+        detail += " before the run started"
+    dt = job["case"].dt
+    return {"status": "error", "failure": {"detector": detector, "detail": detail, "step": step,
+                                           "t": step * dt},
+            "timings": {"solver_s": {}, "per_step_s": {}, "output_s": 0.0, "phases_s": {}},
+            "info": {}, "summary": {"outputs": 0}, "series": {}, "steps_done": step,
+            "final_state": None}
 
 
 _SCENES: dict = {}

@@ -17,17 +17,72 @@ PROBE_REFERENCES = ("marin_kleefsman_2005", "none")
 TOP_KINDS = ("open", "closed")
 OBSTACLE_SHAPES = ("box",)
 
-_num = {"type": "number"}
+# Every number of a case has a stated range: JSON Schema bounds alone let NaN through
+# (every comparison with NaN is false) and say nothing of magnitudes that overflow what
+# is derived from them (cell counts, step counts, c^2), so each range is finite and the
+# semantic pass in harness.case rejects non-finite values first, naming the field.
+LENGTH_MAX_M = 1.0e4          # any coordinate or length of a case, m
+PAD_MAX = 1.0e4               # domain padding, spacings
+SPACING_RANGE = (1.0e-6, 100.0)
+DT_RANGE = (1.0e-9, 10.0)
+END_TIME_MAX_S = 1.0e6
+INT_MAX_STEPS = 10**9         # steps of one run (case end_time / dt, or --steps)
+NAME_PATTERN = r"[a-z0-9_]{1,64}"          # case, fluid block and obstacle names (full match)
+PROBE_NAME_PATTERN = r"[A-Za-z0-9_]{1,64}"  # probe names, reference columns (full match)
+TEXT_MAX = 2000               # description, source
+
+# Command-line numbers, checked by the same helper as the case (harness.case.check_number):
+# option -> (low, high, integer). Threads beyond the machine's logical cores are accepted with a
+# warning (recorded: impl.oversubscribed) up to THREADS_MAX.
+THREADS_MAX = 256
+OPTION_LIMITS: dict = {
+    "--steps": (0, INT_MAX_STEPS, True),
+    "--threads": (1, THREADS_MAX, True),
+    "--repeat": (1, 1000, True),
+    "--warmup": (0, 10**6, True),
+    "--threshold": (0.0, 1.0e6, False),
+    "--end-time": (1.0e-9, END_TIME_MAX_S, False),
+    "--check-every": (1, INT_MAX_STEPS, True),
+    "--switch-steps": (0, INT_MAX_STEPS, True),
+    "--switch-repeat": (1, 1000, True),
+    "--slice-end": (1.0e-9, END_TIME_MAX_S, False),
+    "--threads3d": (1, THREADS_MAX, True),
+}
 
 
-def _vec(desc: str, min_items: int = 1, max_items: int = 3) -> dict:
-    return {"type": "array", "items": _num, "minItems": min_items, "maxItems": max_items,
-            "description": desc}
+def _fmt(x: float) -> str:
+    return f"{x:g}"
 
 
-def _pos(desc: str, exclusive: bool = True) -> dict:
-    key = "exclusiveMinimum" if exclusive else "minimum"
-    return {"type": "number", key: 0, "description": desc}
+def _range_text(lo: float, hi: float, lo_excl: bool = False, hi_excl: bool = False) -> str:
+    return f"{'(' if lo_excl else '['}{_fmt(lo)}, {_fmt(hi)}{')' if hi_excl else ']'}"
+
+
+def _num(desc: str, lo: float, hi: float, lo_excl: bool = False, integer: bool = False) -> dict:
+    """A finite number in a stated range; the range is part of the description."""
+    d = {"type": "integer" if integer else "number",
+         "exclusiveMinimum" if lo_excl else "minimum": lo, "maximum": hi,
+         "description": f"{desc}, in {_range_text(lo, hi, lo_excl)}"}
+    return d
+
+
+def _vec(desc: str, min_items: int = 1, max_items: int = 3, lo: float = -LENGTH_MAX_M,
+         hi: float = LENGTH_MAX_M, lo_excl: bool = False) -> dict:
+    return {"type": "array", "items": _num(desc, lo, hi, lo_excl), "minItems": min_items,
+            "maxItems": max_items, "description": f"{desc}, each in {_range_text(lo, hi, lo_excl)}"}
+
+
+def _pos(desc: str, hi: float, exclusive: bool = True) -> dict:
+    return _num(desc, 0, hi, lo_excl=exclusive)
+
+
+def _name(desc: str, pattern: str = NAME_PATTERN) -> dict:
+    return {"type": "string", "pattern": f"^{pattern}$", "maxLength": 64,
+            "description": f"{desc} (full match of {pattern})"}
+
+
+def _text() -> dict:
+    return {"type": "string", "maxLength": TEXT_MAX}
 
 
 CASE_SCHEMA: dict = {
@@ -41,10 +96,9 @@ CASE_SCHEMA: dict = {
         "case": {
             "type": "object", "additionalProperties": False, "required": ["name"],
             "properties": {
-                "name": {"type": "string", "pattern": "^[a-z0-9_]+$",
-                         "description": "case name: lower-case letters, digits, _"},
-                "description": {"type": "string"},
-                "source": {"type": "string", "description": "where the case comes from"},
+                "name": _name("case name: lower-case letters, digits, _, at most 64"),
+                "description": _text(),
+                "source": _text(),
             },
         },
         "physics": {
@@ -52,17 +106,14 @@ CASE_SCHEMA: dict = {
             "required": ["dimension", "sound_speed", "gravity"],
             "properties": {
                 "dimension": {"enum": [2, 3], "description": "2 or 3"},
-                "fluid_density": _pos("kg/m^3, > 0"),
-                "wall_density": _pos("kg/m^3, > 0"),
-                "kinematic_viscosity": _pos("m^2/s, >= 0", exclusive=False),
-                "gravity": _vec("m/s^2, one component per dimension (vertical last)", 2, 3),
-                "sound_speed": _pos("artificial sound speed c, m/s, > 0"),
-                "influence_radius": {"type": "number", "exclusiveMinimum": 1.0, "maximum": 6.0,
-                                     "description": "re / l0, in (1, 6]"},
-                "restitution": {"type": "number", "minimum": 0.0, "maximum": 1.0,
-                                "description": "collision restitution ratio e, in [0, 1]"},
-                "collision_distance": {"type": "number", "exclusiveMinimum": 0.0, "maximum": 1.0,
-                                       "description": "rlim / l0, in (0, 1]"},
+                "fluid_density": _pos("kg/m^3", 1.0e5),
+                "wall_density": _pos("kg/m^3", 1.0e5),
+                "kinematic_viscosity": _pos("m^2/s", 10.0, exclusive=False),
+                "gravity": _vec("m/s^2, one component per dimension (vertical last)", 2, 3, -1.0e3, 1.0e3),
+                "sound_speed": _pos("artificial sound speed c, m/s", 1.0e4),
+                "influence_radius": _num("re / l0", 1.0, 6.0, lo_excl=True),
+                "restitution": _num("collision restitution ratio e", 0.0, 1.0),
+                "collision_distance": _num("rlim / l0", 0.0, 1.0, lo_excl=True),
                 "terms": {
                     "type": "object", "additionalProperties": False,
                     "properties": {t: {"type": "boolean"} for t in TERMS},
@@ -74,18 +125,18 @@ CASE_SCHEMA: dict = {
             "type": "object", "additionalProperties": False,
             "required": ["spacing", "tank_inner", "wall_top", "fluid", "domain"],
             "properties": {
-                "spacing": _pos("initial particle spacing l0, m, > 0"),
-                "wall_layers": {"type": "integer", "minimum": 1, "maximum": 10,
-                                "description": "wall particle layers, 1..10"},
-                "tank_inner": _vec("inner horizontal lengths of the tank, m (2D: [x]; 3D: [x, y])", 1, 2),
-                "wall_top": _pos("height of the side walls' last row, m, > 0"),
+                "spacing": _num("initial particle spacing l0, m", *SPACING_RANGE),
+                "wall_layers": _num("wall particle layers", 1, 10, integer=True),
+                "tank_inner": _vec("inner horizontal lengths of the tank, m (2D: [x]; 3D: [x, y])", 1, 2,
+                                   0.0, LENGTH_MAX_M, lo_excl=True),
+                "wall_top": _pos("height of the side walls' last row, m", LENGTH_MAX_M),
                 "top": {"enum": list(TOP_KINDS), "description": "open or closed (a lid of wall_layers rows)"},
                 "fluid": {
                     "type": "array", "minItems": 1,
                     "items": {
                         "type": "object", "additionalProperties": False, "required": ["name", "min", "max"],
                         "properties": {
-                            "name": {"type": "string", "pattern": "^[a-z0-9_]+$"},
+                            "name": _name("block name"),
                             "min": _vec("m, one component per dimension", 2, 3),
                             "max": _vec("m, one component per dimension", 2, 3),
                         },
@@ -97,7 +148,7 @@ CASE_SCHEMA: dict = {
                         "type": "object", "additionalProperties": False,
                         "required": ["name", "shape", "min", "max"],
                         "properties": {
-                            "name": {"type": "string", "pattern": "^[a-z0-9_]+$"},
+                            "name": _name("block name"),
                             "shape": {"enum": list(OBSTACLE_SHAPES)},
                             "min": _vec("m", 2, 3),
                             "max": _vec("m", 2, 3),
@@ -110,8 +161,8 @@ CASE_SCHEMA: dict = {
                     "properties": {
                         "min": _vec("m", 2, 3),
                         "max": _vec("m", 2, 3),
-                        "pad_min": _vec("in spacings, added below min", 2, 3),
-                        "pad_max": _vec("in spacings, added above max", 2, 3),
+                        "pad_min": _vec("in spacings, added below min", 2, 3, 0.0, PAD_MAX),
+                        "pad_max": _vec("in spacings, added above max", 2, 3, 0.0, PAD_MAX),
                     },
                 },
             },
@@ -119,22 +170,21 @@ CASE_SCHEMA: dict = {
         "run": {
             "type": "object", "additionalProperties": False, "required": ["dt", "end_time"],
             "properties": {
-                "dt": _pos("time step, s, > 0"),
-                "end_time": _pos("simulated end time, s, >= dt"),
-                "output_every": {"type": "integer", "minimum": 1,
-                                 "description": "steps between outputs, >= 1"},
+                "dt": _num("time step, s", *DT_RANGE),
+                "end_time": _pos("simulated end time, s, >= dt", END_TIME_MAX_S),
+                "output_every": _num("steps between outputs", 1, INT_MAX_STEPS, integer=True),
                 "precision": {"enum": list(PRECISIONS), "description": "f64 or f32"},
                 "stability": {
                     "type": "object", "additionalProperties": False,
                     "properties": {
-                        "check_every": {"type": "integer", "minimum": 1,
-                                        "description": "steps between blow-up checks, >= 1"},
-                        "early_leak_time": _pos("s; a fluid particle leaving the domain before this is a blow-up", False),
-                        "max_speed_over_c": _pos("a speed above this many sound speeds is a blow-up, > 0"),
-                        "ke_growth_factor": {"type": "number", "exclusiveMinimum": 1.0,
-                                             "description": "kinetic energy above this times the initial energy budget is a blow-up, > 1"},
-                        "max_ghost_fraction": {"type": "number", "exclusiveMinimum": 0.0, "maximum": 1.0,
-                                               "description": "more fluid than this fraction lost to ghosts is a blow-up, in (0, 1]"},
+                        "check_every": _num("steps between blow-up checks", 1, INT_MAX_STEPS, integer=True),
+                        "early_leak_time": _pos("s; a fluid particle leaving the domain before this is a blow-up",
+                                                END_TIME_MAX_S, False),
+                        "max_speed_over_c": _pos("a speed above this many sound speeds is a blow-up", 1.0e3),
+                        "ke_growth_factor": _num("kinetic energy above this times the initial energy budget "
+                                                 "is a blow-up", 1.0, 1.0e12, lo_excl=True),
+                        "max_ghost_fraction": _num("more fluid than this fraction lost to ghosts is a blow-up",
+                                                   0.0, 1.0, lo_excl=True),
                     },
                 },
             },
@@ -147,7 +197,7 @@ CASE_SCHEMA: dict = {
                 "front": {
                     "type": "object", "additionalProperties": False, "required": ["fluid_block"],
                     "properties": {
-                        "fluid_block": {"type": "string", "description": "name of the collapsing fluid block"},
+                        "fluid_block": _name("name of the collapsing fluid block"),
                         "reference": {"enum": list(FRONT_REFERENCES)},
                     },
                 },
@@ -156,9 +206,9 @@ CASE_SCHEMA: dict = {
                     "items": {
                         "type": "object", "additionalProperties": False, "required": ["name", "at"],
                         "properties": {
-                            "name": {"type": "string", "pattern": "^[A-Za-z0-9_]+$"},
+                            "name": _name("probe name", PROBE_NAME_PATTERN),
                             "at": _vec("horizontal position, m (2D: [x]; 3D: [x, y])", 1, 2),
-                            "reference_column": {"type": "string"},
+                            "reference_column": _name("column of the reference data", PROBE_NAME_PATTERN),
                         },
                     },
                 },
@@ -166,7 +216,7 @@ CASE_SCHEMA: dict = {
                 "hydrostatic": {
                     "type": "object", "additionalProperties": False,
                     "properties": {
-                        "average_from": _pos("s; time-average the pressure profile from this time on", False),
+                        "average_from": _pos("s; time-average the pressure profile from this time on", END_TIME_MAX_S, False),
                     },
                 },
             },

@@ -32,6 +32,9 @@ class ImplSpec:
     loader: str = "load"            # function in impls.<family> returning the Solver class
     loader_kwargs: dict = field(default_factory=dict)
     bytes_per_particle: int = 200   # estimate for the memory check, float64
+    bytes_per_cell: int = 32        # the cell grid's arrays, per cell (memory check)
+    cells_per_re: int = 1           # default cells per influence radius (memory check)
+    neighbour_slots_per_lattice_neighbour: float = 2.0   # neighbour-list slots (memory check)
     sources: tuple = ()             # files of the folder its version hashes (default: all)
 
     def load(self):
@@ -56,13 +59,13 @@ register(ImplSpec("openmp-classic", "cpp", "C++17 + OpenMP on the paper's loops 
                   bytes_per_particle=112))
 register(ImplSpec("cpp", "cpp", "serial C++17, tuned cell lists (pybind11)",
                   precisions=("f64", "f32"), loader_kwargs={"variant": "cpp"},
-                  bytes_per_particle=392))
+                  bytes_per_particle=392, cells_per_re=2))
 register(ImplSpec("openmp", "cpp", "C++17 + OpenMP over particles (same source as cpp)",
                   precisions=("f64", "f32"), threads=True, loader_kwargs={"variant": "openmp"},
-                  bytes_per_particle=392))
+                  bytes_per_particle=392, cells_per_re=2))
 _NUMBA_SHARED = ("__init__.py", "common.py", "compat.py")
 register(ImplSpec("numba", "numba", "Numba @njit(parallel=True), prange over particles",
-                  precisions=("f64", "f32"), threads=True,
+                  precisions=("f64", "f32"), threads=True, cells_per_re=2,
                   sources=_NUMBA_SHARED + ("solver.py",)))
 register(ImplSpec("taichi-cpu", "taichi", "Taichi on the CPU, paper-style kernels, serial bucket build",
                   precisions=("f64", "f32"), threads=True,

@@ -47,8 +47,21 @@ def other_impl(request):
 def _isolated_results(tmp_path, monkeypatch):
     """Records written by tests go to a temporary folder, never to results/."""
     monkeypatch.setenv("EMPS_RESULTS_DIR", str(tmp_path / "results"))
+    # the command line runs implementations in a child process; tests that call main() run
+    # them in-process (faster) unless they unset this (tests/test_bad_input.py does)
+    monkeypatch.setenv("EMPS_IN_PROCESS", "1")
     monkeypatch.chdir(ROOT)
     yield
+
+
+def minimal_record(rec_id: str, **fields) -> dict:
+    """The smallest valid record (harness.results.RECORD_SCHEMA), for tests of the store."""
+    rec = {"record_version": 1, "id": rec_id, "date": "2026-01-01T00:00:00+00:00", "status": "ok",
+           "failure": None, "impl": {"name": "python", "precision": "f64", "threads": 1},
+           "case": {"name": "dam_break_2d", "hash": "0" * 16}, "particles": {"total": 1},
+           "steps": 1, "steps_requested": 1, "timings": {}, "machine": {"machine_id": "m"}}
+    rec.update(fields)
+    return rec
 
 
 def initial_state(scene) -> State:

@@ -15,6 +15,8 @@ from harness.cli import main
 from harness.results import append_record, load_records, select
 from harness.runner import RunConfig, run_case
 
+from conftest import minimal_record
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -68,7 +70,7 @@ def test_sigkill_leaves_earlier_records_intact(tmp_path):
     rdir = Path(os.environ["EMPS_RESULTS_DIR"])
     path = rdir / "records" / "m.jsonl"
     for i in range(3):
-        append_record({"id": f"early{i}", "payload": "x" * 1000}, path)
+        append_record(minimal_record(f"early{i}", payload="x" * 1000), path)
     before = path.read_bytes()
     writer = (
         "import sys; sys.path.insert(0, %r)\n"
@@ -76,8 +78,8 @@ def test_sigkill_leaves_earlier_records_intact(tmp_path):
         "from harness.results import append_record\n"
         "i = 0\n"
         "while True:\n"
-        "    append_record({'id': f'late{i}', 'payload': 'y' * 200000}, Path(%r)); i += 1\n"
-    ) % (str(ROOT), str(path))
+        "    append_record({**%r, 'id': f'late{i}', 'payload': 'y' * 200000}, Path(%r)); i += 1\n"
+    ) % (str(ROOT), minimal_record("late"), str(path))
     for delay in (0.05, 0.13, 0.31):
         proc = subprocess.Popen([sys.executable, "-c", writer])
         time.sleep(delay)
