@@ -38,7 +38,7 @@ from typing import Optional
 import impls
 
 from . import machine, tables
-from .case import load_case
+from .case import check_option, load_case, option_type
 from .results import load_records, results_dir
 
 PROFILES = {
@@ -507,7 +507,8 @@ def print_comparison(ctx: Ctx, recs: list[dict], out=None) -> None:
 
 def cmd_bench(args) -> int:
     ncores = machine.machine_info().get("logical_cores") or 1
-    thr = [int(x) for x in args.threads.split(",")] if args.threads else None
+    thr = [check_option("--threads", x) for x in args.threads.split(",") if x.strip()] \
+        if args.threads else None
     names = [n.strip() for n in args.impls.split(",") if n.strip()] if args.impls else None
     for n in names or []:
         impls.get(n)
@@ -533,7 +534,7 @@ def add_parser(sub) -> None:
     p.add_argument("--threads", default=None, help="comma-separated thread counts (default: 1 and all cores)")
     p.add_argument("--force", action="store_true", help="run even when an up-to-date record exists")
     p.add_argument("--case", default=None, help="replace the plan's case (default, issue3, table1, scaling, resolution)")
-    p.add_argument("--steps", type=int, default=None, help="measure exactly N steps (extrapolated when short)")
-    p.add_argument("--repeat", type=int, default=None, help="timed repeats (default: the profile's)")
+    p.add_argument("--steps", type=option_type("--steps"), default=None, help="measure exactly N steps (extrapolated when short)")
+    p.add_argument("--repeat", type=option_type("--repeat"), default=None, help="timed repeats (default: the profile's)")
     p.add_argument("--dry-run", action="store_true", help="list what would run")
     p.set_defaults(func=cmd_bench)

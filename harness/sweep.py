@@ -54,7 +54,9 @@ import impls
 from impls.base import FLUID, GHOST, Options, State, Unavailable
 
 from . import machine
-from .case import Case, CaseError, load_case, parse_override
+from .case import (Case, CaseError, check_number, check_option, load_case, option_type,
+                   parse_override)
+from .paths import confined, safe_name
 from .results import load_records, results_dir
 
 # A finished run whose front RMS error against Martin & Moyce exceeds this is
@@ -125,9 +127,8 @@ def parse_vary(text: str) -> Axis:
             if v not in ("f64", "f32"):
                 raise CaseError(f"--vary {key}: '{v}' is not a precision; allowed: f64, f32")
     if ax.kind == "threads":
-        for v in values:
-            if not isinstance(v, int) or v < 1:
-                raise CaseError(f"--vary {key}: '{v}' is not a thread count (integer >= 1)")
+        values = [check_option("--threads", v) for v in values]
+        ax = Axis(key, values)
     if ax.kind == "impl":
         for v in values:
             impls.get(str(v))
@@ -279,6 +280,8 @@ def run_sweep(sw: Sweep, *, dry_run: bool = False, repeat: Optional[int] = None,
     from .runner import RunConfig, RunError, run_case, validate_config
     log = log or (lambda s: None)
     repeat = sw.repeat if repeat is None else repeat
+    if sw.name is not None:
+        safe_name("--name", sw.name)      # the summary's file name: checked before any run
     pts = sw.points()
     # resolve every point first: a bad axis value fails before anything runs
     cases = []
@@ -348,7 +351,9 @@ def _fmt_labels(labels: dict) -> str:
 def write_sweep_summary(res: SweepResult) -> Path:
     d = results_dir() / "sweeps"
     d.mkdir(parents=True, exist_ok=True)
-    path = d / f"{res.sweep.name or res.sweep.case}-{res.sweep.id}.json"
+    label = res.sweep.name or (res.entries[0].case.name if res.entries and res.entries[0].case
+                               else Path(res.sweep.case).stem)
+    path = confined(d, f"{safe_name('--name', label)}-{res.sweep.id}.json")
     out = {"sweep": res.sweep.id, "name": res.sweep.name, "definition": res.sweep.definition(),
            "machine": machine.machine_info()["machine_id"], "points": []}
     for e in res.entries:
@@ -563,6 +568,8 @@ def _machine_line() -> str:
 
 # --------------------------------------------------------------------------- emps sweep
 def cmd_sweep(args) -> int:
+    if args.name is not None:
+        safe_name("--name", args.name)
     axes = [parse_vary(v) for v in args.vary]
     if not axes:
         raise CaseError("--vary: give at least one axis, e.g. --vary run.dt=1e-4,2e-4")
@@ -1049,7 +1056,8 @@ def plot_stability(res: SweepResult, path: Path, title: str) -> Path:
 
 
 def write_stability_report(res: SweepResult, out: Path, args) -> Path:
-    case = res.sweep.case
+    case = safe_name("case.name", res.entries[0].case.name if res.entries and res.entries[0].case
+                     else Path(res.sweep.case).stem)
     png = plot_stability(res, out / f"stability_{case}.png",
                          f"{case} to t = {args.end_time} s on {res.sweep.impl}: stable / inaccurate "
                          f"(front RMS > {args.threshold:g}) / unstable")
@@ -1090,11 +1098,11 @@ def write_stability_report(res: SweepResult, out: Path, args) -> Path:
                      _f(m.get("front_rms"), ".3f"), _f(m.get("solver_s"), ".3g")])
     lines += [_md_table(["nu", "c", "dt", "Cc", "Cu est", "max Cu", "class", "detector", "step",
                          "front RMS", "solver s"], rows), ""]
-    path = out / f"stability_{case}.md"
+    path = confined(out, f"stability_{case}.md")
     path.write_text("\n".join(lines) + "\n")
     jd = results_dir() / "sweeps"
     jd.mkdir(parents=True, exist_ok=True)
-    (jd / f"stability_{case}.json").write_text(json.dumps(
+    confined(jd, f"stability_{case}.json").write_text(json.dumps(
         {"sweep": res.sweep.id, "boundary": bnd,
          "points": [{"labels": e.point.labels, "metrics": e.metrics} for e in res.entries]},
         indent=1, default=str) + "\n")
@@ -1150,15 +1158,16 @@ def stability_findings(res: SweepResult, bnd: list) -> list[str]:
     return out
 
 
-def _floats(s: str) -> list:
-    return [float(x) for x in s.split(",") if x.strip()]
+def _floats(s: str, field: str = "value") -> list:
+    return [check_number(field, x, -math.inf, math.inf) for x in s.split(",") if x.strip()]
 
 
 def cmd_stability_map(args) -> int:
     log = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
     base = dict(parse_override(s) for s in args.overrides)
-    sw = stability_sweep(args.case, args.impl, args.threads, _floats(args.dt), _floats(args.c),
-                         _floats(args.nu), args.end_time, args.check_every)
+    sw = stability_sweep(args.case, args.impl, args.threads, _floats(args.dt, "--dt"),
+                         _floats(args.c, "--c"), _floats(args.nu, "--nu"), args.end_time,
+                         args.check_every)
     sw.base_overrides.update(base)
     log(f"== stability map {sw.id}: {len(sw.points())} points on {sw.impl}")
     res = run_sweep(sw, log=log, threshold=args.threshold)
@@ -1313,7 +1322,7 @@ def write_still_tank_report(r: dict, out: Path) -> Path:
     axs[2].legend(fontsize=6); axs[2].grid(alpha=0.3)
     fig.suptitle(f"{r['case']} on {r['impl']} ({r['precision']}), {r['end_time']} s", fontsize=9)
     fig.tight_layout()
-    png = out / f"stability_{r['case']}.png"
+    png = confined(out, f"stability_{safe_name('case.name', r['case'])}.png")
     fig.savefig(png, dpi=110)
     plt.close(fig)
     ws = [w for w in r["windows"] if "layers" in w]
@@ -1356,11 +1365,11 @@ def write_still_tank_report(r: dict, out: Path) -> Path:
                   f"- fluid through a wall layer at the end: {last['leaks']['through_first_layer']}; "
                   f"ghosts {last['leaks']['n_ghost']}; max penetration {last['leaks']['max_penetration_l0']:.3f} l0",
                   ""]
-    path = out / f"stability_{r['case']}.md"
+    path = confined(out, f"stability_{safe_name('case.name', r['case'])}.md")
     path.write_text("\n".join(lines) + "\n")
     jd = results_dir() / "sweeps"
     jd.mkdir(parents=True, exist_ok=True)
-    (jd / f"stability_{r['case']}.json").write_text(json.dumps(r, indent=1, default=str) + "\n")
+    confined(jd, f"stability_{r['case']}.json").write_text(json.dumps(r, indent=1, default=str) + "\n")
     return path
 
 
@@ -1382,12 +1391,12 @@ def add_parser(sub) -> None:
                         "(RunConfig.extra, e.g. impl.fast_math=true,false); repeatable, product")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE",
                    help="fixed override for every point")
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--threads", type=option_type("--threads"), default=1)
     p.add_argument("--precision", choices=["f64", "f32"], default=None)
-    p.add_argument("--steps", type=int, default=None, help="steps per run (default: the case's)")
-    p.add_argument("--repeat", type=int, default=1)
+    p.add_argument("--steps", type=option_type("--steps"), default=None, help="steps per run (default: the case's)")
+    p.add_argument("--repeat", type=option_type("--repeat"), default=1)
     p.add_argument("--name", default=None, help="a name for the sweep (summary file, tags)")
-    p.add_argument("--threshold", type=float, default=INACCURATE_FRONT_RMS,
+    p.add_argument("--threshold", type=option_type("--threshold"), default=INACCURATE_FRONT_RMS,
                    help=f"front RMS error above which a finished run is 'inaccurate' "
                         f"(default {INACCURATE_FRONT_RMS})")
     p.add_argument("--dry-run", action="store_true", help="list what would run, run nothing")
@@ -1401,7 +1410,7 @@ def add_parser(sub) -> None:
     p.add_argument("--case", default="dam_break_2d")
     p.add_argument("--impl", default="taichi-cpu")
     p.add_argument("--fast-math-impl", default="taichi-cpu")
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--threads", type=option_type("--threads"), default=1)
     p.add_argument("--run", default="tradeoff,switches,slice",
                    help="parts to run (the others are only collected from existing records): "
                         "tradeoff, switches, slice; '' = regenerate the report only")
@@ -1414,25 +1423,25 @@ def add_parser(sub) -> None:
     p.add_argument("--compare-impls", default="cpp,numba,taichi-cpu,taichi-cpu-tuned",
                    help="an extra tradeoff sweep over implementations x precision at the base point "
                         "('' for none)")
-    p.add_argument("--threads3d", type=int, default=1)
-    p.add_argument("--switch-steps", type=int, default=300)
-    p.add_argument("--switch-repeat", type=int, default=3)
-    p.add_argument("--slice-end", type=float, default=1.0)
-    p.add_argument("--threshold", type=float, default=INACCURATE_FRONT_RMS)
+    p.add_argument("--threads3d", type=option_type("--threads3d"), default=1)
+    p.add_argument("--switch-steps", type=option_type("--switch-steps"), default=300)
+    p.add_argument("--switch-repeat", type=option_type("--switch-repeat"), default=3)
+    p.add_argument("--slice-end", type=option_type("--slice-end"), default=1.0)
+    p.add_argument("--threshold", type=option_type("--threshold"), default=INACCURATE_FRONT_RMS)
     p.add_argument("--reports", default="reports")
     p.set_defaults(func=cmd_tradeoff)
 
     p = sub.add_parser("stability-map", help="dt x c x nu stability map (resumable) and its report")
     p.add_argument("case", nargs="?", default="dam_break_2d")
     p.add_argument("--impl", default="taichi-cpu")
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--threads", type=option_type("--threads"), default=1)
     p.add_argument("--dt", default="1e-4,2e-4,4e-4,6e-4,7.5e-4,9e-4,1.05e-3,1.2e-3,1.5e-3,1.8e-3")
     p.add_argument("--c", default="11,22,33,44,66")
     p.add_argument("--nu", default="1e-6,1e-4,1e-3,1e-2")
-    p.add_argument("--end-time", type=float, default=0.4)
-    p.add_argument("--check-every", type=int, default=10)
+    p.add_argument("--end-time", type=option_type("--end-time"), default=0.4)
+    p.add_argument("--check-every", type=option_type("--check-every"), default=10)
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE")
-    p.add_argument("--threshold", type=float, default=INACCURATE_FRONT_RMS)
+    p.add_argument("--threshold", type=option_type("--threshold"), default=INACCURATE_FRONT_RMS)
     p.add_argument("--discussion-file", default=None, help="markdown to insert after the boundary table")
     p.add_argument("--reports", default="reports")
     p.set_defaults(func=cmd_stability_map)
@@ -1440,8 +1449,8 @@ def add_parser(sub) -> None:
     p = sub.add_parser("still-tank", help="long run of a closed tank at rest: hydrostatic drift, leaks")
     p.add_argument("case", nargs="?", default="still_tank_3d")
     p.add_argument("--impl", default="taichi-cpu")
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--threads", type=option_type("--threads"), default=1)
     p.add_argument("--precision", choices=["f64", "f32"], default=None)
-    p.add_argument("--end-time", type=float, default=10.0)
+    p.add_argument("--end-time", type=option_type("--end-time"), default=10.0)
     p.add_argument("--reports", default="reports")
     p.set_defaults(func=cmd_still_tank)

@@ -36,9 +36,10 @@ class ImplSpec:
     cells_per_re: int = 1           # default cells per influence radius (memory check)
     neighbour_slots_per_lattice_neighbour: float = 2.0   # neighbour-list slots (memory check)
     sources: tuple = ()             # files of the folder its version hashes (default: all)
+    module: Optional[str] = None    # loader module (default impls.<family>; plugins name theirs)
 
     def load(self):
-        mod = importlib.import_module(f"impls.{self.family.replace('-', '_')}")
+        mod = importlib.import_module(self.module or f"impls.{self.family.replace('-', '_')}")
         return getattr(mod, self.loader)(**self.loader_kwargs)
 
 
@@ -88,6 +89,20 @@ register(ImplSpec("cuda", "cuda", "CUDA tuned: sorted cells, fused kernels, resi
                   device="gpu", precisions=("f64", "f32"), loader_kwargs={"variant": "cuda"}))
 
 _AVAIL: dict[str, tuple] = {}
+
+
+def _load_plugins() -> None:
+    """EMPS_IMPL_PLUGINS=mod1,mod2: modules that register() further implementations (out of
+    the tree, or test doubles); one that fails to import is reported, never fatal."""
+    import os
+    for mod in filter(None, (m.strip() for m in os.environ.get("EMPS_IMPL_PLUGINS", "").split(","))):
+        try:
+            importlib.import_module(mod)
+        except Exception as exc:
+            sys.stderr.write(f"emps: warning: EMPS_IMPL_PLUGINS: {mod}: {type(exc).__name__}: {exc}\n")
+
+
+_load_plugins()
 
 
 def names() -> list[str]:

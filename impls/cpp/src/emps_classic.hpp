@@ -65,7 +65,10 @@ public:
         // AlcBkt: DB = re (1 + CRT_NUM), one spare bucket on each side
         DB = p.re * (1.0 + CRT_NUM);
         DBinv = 1.0 / DB;
-        for (int a = 0; a < D; ++a) nB[a] = int((p.dmax[a] - p.dmin[a]) * DBinv) + 3;
+        double nBd[D];
+        for (int a = 0; a < D; ++a) nBd[a] = std::floor((p.dmax[a] - p.dmin[a]) * DBinv) + 3;
+        check_cell_count(nBd, D, "bucket grid");
+        for (int a = 0; a < D; ++a) nB[a] = int(nBd[a]);
         nBx = nB[0];
         nBxy = (D == 3) ? nB[0] * nB[1] : nB[0];
         nBxyz = nBxy * nB[D - 1];

@@ -11,6 +11,7 @@
 #include <cstddef>
 #include <cstdint>
 #include <map>
+#include <stdexcept>
 #include <memory>
 #include <string>
 #include <vector>
@@ -30,6 +31,34 @@ struct ParamsC {
     bool viscosity = true, collision = true, gravity = true;
     std::array<double, 3> dmin{0, 0, 0}, dmax{0, 0, 0};
 };
+
+// The native layer defends itself (the harness checks first): every parameter finite, the
+// lengths positive, and a cell grid whose count fits an int with room to spare.
+inline void check_params(const ParamsC& p) {
+    const double v[] = {p.l0, p.re, p.n0, p.lam, p.A1, p.A2, p.A3, p.rho_fluid, p.rho_wall,
+                        p.nu, p.c, p.dt, p.restitution, p.rlim, p.g[0], p.g[1], p.g[2],
+                        p.dmin[0], p.dmin[1], p.dmin[2], p.dmax[0], p.dmax[1], p.dmax[2]};
+    for (double x : v)
+        if (!std::isfinite(x)) throw std::invalid_argument("params: every value must be finite");
+    if (!(p.l0 > 0) || !(p.re > 0) || !(p.dt > 0))
+        throw std::invalid_argument("params: l0, re and dt must be > 0");
+    for (int a = 0; a < p.dim; ++a)
+        if (!(p.dmax[a] > p.dmin[a])) throw std::invalid_argument("params: empty domain");
+}
+
+// Cells per axis (as doubles, before any int conversion); throws when their product or
+// any one of them would not fit comfortably in an int.
+inline void check_cell_count(const double* per_axis, int d, const char* what) {
+    double total = 1.0;
+    for (int a = 0; a < d; ++a) {
+        if (!std::isfinite(per_axis[a]) || per_axis[a] < 1 || per_axis[a] > 1.0e9)
+            throw std::length_error(std::string(what) + ": cell count per axis out of range");
+        total *= per_axis[a];
+    }
+    if (total > 1.0e9)
+        throw std::length_error(std::string(what) + ": " + std::to_string(total) +
+                                " cells, more than the limit of 1e9");
+}
 
 // Phases timed inside advance(); cumulative seconds since load().
 enum Phase {

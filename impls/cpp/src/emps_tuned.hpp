@@ -108,6 +108,7 @@ public:
         prs0.assign(prs, prs + n);
         typ0.assign(typ, typ + n);
         // grid: the domain plus every loaded non-ghost particle, one spare cell each side
+        double nbd[D];
         for (int a = 0; a < D; ++a) {
             gmin[a] = P.dmin[a];
             double gmax = P.dmax[a];
@@ -119,8 +120,10 @@ public:
                     gmax = std::max(gmax, x);
                 }
             }
-            nb[a] = int((gmax - gmin[a]) * inv_cw) + 1 + 2 * M;
+            nbd[a] = std::floor((gmax - gmin[a]) * inv_cw) + 1 + 2 * M;
         }
+        check_cell_count(nbd, D, "cell grid");
+        for (int a = 0; a < D; ++a) nb[a] = int(nbd[a]);
         stride_row = nb[0];
         stride_pl = (D == 3) ? nb[0] * nb[1] : nb[0];
         ncells = stride_pl * nb[D - 1];

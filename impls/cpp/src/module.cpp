@@ -48,6 +48,7 @@ ParamsC params_from(const py::dict& d) {
         p.dmin[a] = lo[a];
         p.dmax[a] = hi[a];
     }
+    check_params(p);
     return p;
 }
 
