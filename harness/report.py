@@ -35,7 +35,7 @@ import numpy as np
 import impls
 
 from . import tables
-from .results import load_records, results_dir
+from .results import read_records, results_dir
 
 DPI = 90
 DAGGER = "†"
@@ -92,7 +92,8 @@ class Report:
     def __init__(self, results: Path, out: Path, include_quick: bool = False):
         self.results, self.out = Path(results), Path(out)
         self.include_quick = include_quick
-        recs = load_records(self.results)
+        self.read = read_records(self.results)
+        recs = self.read.records
         cur, stale = tables.split_current(recs)
         self.stale = stale
         self.records = [r for r in cur if r.get("status") in ("ok", "unstable")]
@@ -669,6 +670,10 @@ class Report:
                        "(--include-quick)). " if self.include_quick else
                        f"{self.quick} quick-profile smoke runs left out of the timing tables and "
                        "figures; `emps report --include-quick` shows them). ")
+                    + f"{self.read.n_skipped} unreadable or invalid lines skipped"
+                    + (f" ({', '.join(w for w, _ in self.read.skipped[:5])}"
+                       + (", ..." if self.read.n_skipped > 5 else "") + ")" if self.read.skipped else "")
+                    + f", {self.read.duplicates} duplicate record ids counted once. "
                     + "Every number names its machine and record id (`records.csv` maps an id to its "
                     "file and line).", "", "Machines:", ""]
         for mid, m in sorted(self.machines.items()):
@@ -726,7 +731,8 @@ def cmd_report(args) -> int:
     rep = Report(Path(args.results) if args.results else results_dir(), Path(args.out),
                  include_quick=args.include_quick)
     files = rep.build()
-    print(f"emps report: {len(rep.records)} current records ({len(rep.stale)} stale ignored) -> "
+    print(f"emps report: {len(rep.records)} current records ({len(rep.stale)} stale ignored, "
+          f"{rep.read.n_skipped} bad lines skipped, {rep.read.duplicates} duplicates counted once) -> "
           f"{len(files)} files in {args.out}/")
     for f in files:
         print(f"  {f}")
