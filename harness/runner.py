@@ -501,11 +501,12 @@ def _execute_isolated(job: dict) -> dict:
         detector, detail = "exit", f"the implementation's process exited with status {code}"
     if not started and crash is None:
         detail += " before the run started"
-    dt = job["case"].dt
+    case = job["case"]
+    empty = Observer(case, build_scene_cached(case), derive_params(case))
     return {"status": "error", "failure": {"detector": detector, "detail": detail, "step": step,
-                                           "t": step * dt},
+                                           "t": step * case.dt},
             "timings": {"solver_s": {}, "per_step_s": {}, "output_s": 0.0, "phases_s": {}},
-            "info": {}, "summary": {"outputs": 0}, "series": {}, "steps_done": step,
+            "info": {}, "summary": empty.summary(), "series": empty.series, "steps_done": step,
             "final_state": None}
 
 

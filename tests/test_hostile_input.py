@@ -236,6 +236,7 @@ def test_table_is_large_enough():
     assert len({r[0] for r in TABLE}) == len(TABLE)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("row", TABLE, ids=[r[0] for r in TABLE])
 def test_bad_input_is_a_clean_error(row, table_results):
     rid, argv, needle, _ = row
@@ -245,6 +246,7 @@ def test_bad_input_is_a_clean_error(row, table_results):
     assert "emps" in res["err"] and "error" in res["err"]
 
 
+@pytest.mark.slow
 def test_table_tally(table_results, capsys):
     kinds = [k for _, k in table_results.values()]
     tally = {"tried": len(kinds), "clean errors": kinds.count("clean"),

@@ -41,6 +41,7 @@
 #include <cmath>
 #include <cstring>
 #include <sstream>
+#include <stdexcept>
 #include <type_traits>
 #include <vector>
 
@@ -603,6 +604,17 @@ static DP<T> make_dp(const SimParams& sp, double width, int reach) {
     P.dt2 = T(sp.dt) * T(sp.dt);
   }
   P.h = T(width);
+  {  // the harness checks first; the module still refuses a grid whose count overflows an int
+    double total = 1.0;
+    for (int a = 0; a < 3; ++a) {
+      const bool flat = (sp.dim == 2 && a == 1);
+      const double n = flat ? 1.0 : std::floor((sp.dmax[a] - sp.dmin[a]) / width) + 1 + 2 * reach;
+      if (!std::isfinite(n) || n < 1 || n > 1.0e9)
+        throw std::length_error("emps_cuda: cell count per axis out of range");
+      total *= n;
+    }
+    if (total > 1.0e9) throw std::length_error("emps_cuda: more than 1e9 cells");
+  }
   for (int a = 0; a < 3; ++a) {
     const bool flat = (sp.dim == 2 && a == 1);
     P.reach[a] = flat ? 0 : reach;

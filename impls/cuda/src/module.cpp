@@ -7,7 +7,9 @@
 #include <pybind11/pybind11.h>
 #include <pybind11/stl.h>
 
+#include <cmath>
 #include <cstring>
+#include <stdexcept>
 
 #include "emps_cuda.h"
 
@@ -91,6 +93,20 @@ PYBIND11_MODULE(emps_cuda, m) {
         get3(pd, "g", sp.g, sp.dim);
         get3(pd, "domain_min", sp.dmin, sp.dim);
         get3(pd, "domain_max", sp.dmax, sp.dim);
+        {  // every parameter finite, lengths positive (the harness checks first)
+          const double v[] = {sp.l0, sp.re, sp.n0, sp.A1, sp.A2, sp.A3, sp.rho_fluid, sp.rho_wall,
+                              sp.dt, sp.restitution, sp.rlim};
+          for (double x : v)
+            if (!std::isfinite(x)) throw std::invalid_argument("emps_cuda: params must be finite");
+          for (int a = 0; a < 3; ++a) {   // 2D sits in (x, 0, z): its y axis is flat
+            if (!std::isfinite(sp.g[a]) || !std::isfinite(sp.dmin[a]) || !std::isfinite(sp.dmax[a]))
+              throw std::invalid_argument("emps_cuda: g and the domain must be finite");
+            if (!(sp.dim == 2 && a == 1) && !(sp.dmax[a] > sp.dmin[a]))
+              throw std::invalid_argument("emps_cuda: the domain must not be empty");
+          }
+          if (!(sp.l0 > 0) || !(sp.re > 0) || !(sp.dt > 0))
+            throw std::invalid_argument("emps_cuda: l0, re and dt must be > 0");
+        }
         emps::SimOptions so;
         so.variant = get<std::string>(od, "variant", so.variant);
         so.f32 = get<std::string>(od, "precision", "f64") == "f32";
