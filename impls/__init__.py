@@ -38,6 +38,9 @@ class ImplSpec:
     loader: str = "load"            # function in impls.<family> returning the Solver class
     loader_kwargs: dict = field(default_factory=dict)
     bytes_per_particle: int = 200   # estimate for the memory check, float64
+    bytes_per_cell: int = 32        # the cell grid's arrays, per cell (memory check)
+    cells_per_re: int = 1           # default cells per influence radius (memory check)
+    neighbour_slots_per_lattice_neighbour: float = 2.0   # neighbour-list slots (memory check)
     sources: tuple = ()             # files of the folder its version hashes (default: all)
     # its place in plans and reports:
     roles: tuple = ()               # ROLES: "reference" (python, the agreement reference),
@@ -57,9 +60,10 @@ class ImplSpec:
     def check_options(self, extra: Optional[dict]) -> dict:
         """Raises ValueError naming the option when `extra` does not fit the schema."""
         return _validate_options(self.name, self.options, extra)
+    module: Optional[str] = None    # loader module (default impls.<family>; plugins name theirs)
 
     def load(self):
-        mod = importlib.import_module(f"impls.{self.family.replace('-', '_')}")
+        mod = importlib.import_module(self.module or f"impls.{self.family.replace('-', '_')}")
         return getattr(mod, self.loader)(**self.loader_kwargs)
 
 
@@ -98,15 +102,15 @@ register(ImplSpec("openmp-classic", "cpp", "C++17 + OpenMP on the paper's loops 
                   options=dict(PHASE_TIMING)))
 register(ImplSpec("cpp", "cpp", "serial C++17, tuned cell lists (pybind11)",
                   precisions=("f64", "f32"), loader_kwargs={"variant": "cpp"},
-                  bytes_per_particle=392, roles=("baseline", "serial"), speed_rank=5,
+                  bytes_per_particle=392, cells_per_re=2, roles=("baseline", "serial"), speed_rank=5,
                   twin="cpp-classic", paper=("C++", None), phases=True, options=_CPP_TUNED_OPTS,
                   studies=("switch3d", "compare")))
 register(ImplSpec("openmp", "cpp", "C++17 + OpenMP over particles (same source as cpp)",
                   precisions=("f64", "f32"), threads=True, loader_kwargs={"variant": "openmp"},
-                  bytes_per_particle=392, roles=("parallel",), speed_rank=4, twin="openmp-classic",
+                  bytes_per_particle=392, cells_per_re=2, roles=("parallel",), speed_rank=4, twin="openmp-classic",
                   paper=(None, "OpenMP 6 cores"), phases=True, options=_CPP_TUNED_OPTS))
 register(ImplSpec("numba", "numba", "Numba @njit(parallel=True), prange over particles",
-                  precisions=("f64", "f32"), threads=True,
+                  precisions=("f64", "f32"), threads=True, cells_per_re=2,
                   sources=_NUMBA_SHARED + ("solver.py",), roles=("serial", "parallel"),
                   speed_rank=6, phases=True, studies=("compare",),
                   options={"cells_per_re": Opt("int", "cells per influence radius", min=1, max=4),
@@ -154,6 +158,20 @@ register(ImplSpec("cuda", "cuda", "CUDA tuned: sorted cells, fused kernels, resi
                            "conditional": Opt("bool", "rebuilds in conditional graph nodes")}))
 
 _AVAIL: dict[str, tuple] = {}
+
+
+def _load_plugins() -> None:
+    """EMPS_IMPL_PLUGINS=mod1,mod2: modules that register() further implementations (out of
+    the tree, or test doubles); one that fails to import is reported, never fatal."""
+    import os
+    for mod in filter(None, (m.strip() for m in os.environ.get("EMPS_IMPL_PLUGINS", "").split(","))):
+        try:
+            importlib.import_module(mod)
+        except Exception as exc:
+            sys.stderr.write(f"emps: warning: EMPS_IMPL_PLUGINS: {mod}: {type(exc).__name__}: {exc}\n")
+
+
+_load_plugins()
 
 
 def names() -> list[str]:
