@@ -199,9 +199,12 @@ class Case:
 
 def case_hash(data: dict) -> str:
     """Hash of the resolved case (everything that can change a result)."""
+    from .schema import MEASUREMENT_KEYS
     d = copy.deepcopy(data)
     d.get("case", {}).pop("description", None)
     d.get("case", {}).pop("source", None)
+    for k in MEASUREMENT_KEYS:   # measurement definitions: their own hash (harness.measure)
+        d.get("observables", {}).pop(k, None)
     blob = json.dumps(d, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 

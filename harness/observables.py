@@ -1,6 +1,11 @@
 """Observables (spec section 4), computed by the harness from a State, the
 same for every implementation. Only what the case asks for is computed,
 besides the always-on scalars (counts, kinetic energy, max |u|, max p, Cu).
+Experiment-like measurements (water-height gauges, the residual column height
+at the back wall, wall pressure sensors) are defined in harness.measure and
+recorded whenever the case defines them (observables.gauges / sensors /
+column_height): gauge_<name> [m], colh_m [m], sensor_<name> [Pa] (raw, at the
+output step) and sensor_<name>_ma [Pa] (centred moving average).
 """
 
 from __future__ import annotations
@@ -12,6 +17,7 @@ import numpy as np
 from impls.base import FLUID, GHOST, Params, State
 
 from .case import Case
+from .measure import Measurer
 from .scene import Scene
 
 
@@ -45,6 +51,32 @@ class Observer:
             self.hydro_sum: dict = {}
             self.hydro_n = 0
         self.dt = params.dt
+        self.meas = Measurer(case, scene, self.l0, self.dim)
+        for g in self.meas.gauges:
+            self.series[f"gauge_{g['name']}"] = []
+        if self.meas.colh:
+            self.series["colh_m"] = []
+        for sn in self.meas.sensors:
+            self.series[f"sensor_{sn['name']}"] = []
+        self._sampled = -1
+        self._finished = False
+
+    # --- experiment-like measurements ------------------------------------------
+    @property
+    def sample_every(self) -> int:
+        """Steps between pressure-sensor samples (0: none); the runner adds these steps
+        to its events and calls sample() there."""
+        return self.meas.sample_every
+
+    def sample_steps(self, n_steps: int) -> set:
+        k = self.sample_every
+        return set(range(0, n_steps + 1, k)) if k else set()
+
+    def sample(self, step: int, state: State) -> None:
+        if not self.meas.sensors or step == self._sampled or step % self.meas.sample_every:
+            return
+        self._sampled = step
+        self.meas.sample(step * self.dt, state)
 
     # --- always-on ------------------------------------------------------
     def scalars(self, state: State) -> dict:
@@ -97,6 +129,20 @@ class Observer:
         if "probes" in self.wanted:
             for name, at in self.probes:
                 self.series[f"probe_{name}"].append(self.probe_height(state, at))
+        if self.meas.gauges or self.meas.colh or self.meas.sensors:
+            pos_count = self.meas._counting(state) if (self.meas.gauges or self.meas.colh) else None
+            for g in self.meas.gauges:
+                self.series[f"gauge_{g['name']}"].append(self.meas.gauge(state, g, pos_count))
+            if self.meas.colh:
+                self.series["colh_m"].append(self.meas.column_height(state, pos_count))
+            if self.meas.sensors:
+                if step != self._sampled:
+                    self._sampled = step
+                    vals = self.meas.sample(t, state)
+                else:
+                    vals = {sn["name"]: self.meas.samples[sn["name"]][-1] for sn in self.meas.sensors}
+                for name, v in vals.items():
+                    self.series[f"sensor_{name}"].append(v)
         if "hydrostatic" in self.wanted and t >= self.avg_from - 1e-12:
             fluid = state.types == FLUID
             layer = np.rint(state.pos[fluid, -1] / self.l0).astype(int)
@@ -109,7 +155,17 @@ class Observer:
             self.hydro_n += 1
         return s
 
+    def finish(self) -> None:
+        """Filtered sensor series (needs the samples after each output time)."""
+        if self._finished or not self.meas.sensors:
+            return
+        self._finished = True
+        ma = self.meas.moving_average(self.series["t"])
+        for name, v in ma.items():
+            self.series[f"sensor_{name}_ma"] = v
+
     def summary(self) -> dict:
+        self.finish()
         s = self.series
         out = {"outputs": len(s["step"])}
         if s["step"]:
@@ -122,6 +178,8 @@ class Observer:
             out["front_Zmax"] = self.front_Zmax
         if "hydrostatic" in self.wanted:
             out["hydrostatic"] = self.hydrostatic_profile()
+        if self.meas.gauges or self.meas.colh or self.meas.sensors:
+            out["measurements"] = self.meas.describe()
         return out
 
     def hydrostatic_profile(self) -> dict:

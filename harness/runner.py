@@ -205,7 +205,8 @@ def run_case(case: Case, cfg: RunConfig) -> RunResult:
         # event steps: outputs and checks
         snap = cfg.snapshot_every if cfg.snapshot_dir and cfg.snapshot_every > 0 else 0
         events = sorted(set(range(0, n_steps + 1, out_every)) | set(range(0, n_steps + 1, check_every))
-                        | {n_steps} | (set(range(0, n_steps + 1, snap)) if snap else set()))
+                        | {n_steps} | (set(range(0, n_steps + 1, snap)) if snap else set())
+                        | observer.sample_steps(n_steps))
         if snap:
             from .render import write_snapshot
         for rep in range(cfg.repeat):
@@ -243,6 +244,8 @@ def run_case(case: Case, cfg: RunConfig) -> RunResult:
                 st = solver.state()
                 if is_out:
                     observer.record(ev, st)
+                else:
+                    observer.sample(ev, st)   # pressure sensors between outputs
                 bad = monitor.check(ev, st) if (ev % check_every == 0 or ev == n_steps) else None
                 if snap and (ev % snap == 0 or ev == n_steps):
                     write_snapshot(cfg.snapshot_dir, ev, ev * params.dt, st, params.dim)

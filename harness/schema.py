@@ -12,12 +12,20 @@ from __future__ import annotations
 PRECISIONS = ("f64", "f32")
 TERMS = ("viscosity", "gravity", "collision")
 OBSERVABLES = ("front", "probes", "hydrostatic")
-FRONT_REFERENCES = ("martin_moyce_1952_n2eq2", "none")
+FRONT_REFERENCES = ("martin_moyce_1952_n2eq2", "martin_moyce_1952_n2eq1", "none")
 PROBE_REFERENCES = ("marin_kleefsman_2005", "none")
+# Experiment-like measurements (harness/measure.py). They change what is recorded, never
+# the flow, so the case hash leaves them out (a record keeps their own hash instead).
+MEASUREMENT_KEYS = ("gauges", "sensors", "column_height", "measurement")
+HEIGHT_REFERENCES = ("martin_moyce_1952_n2eq2_height", "martin_moyce_1952_n2eq1_height", "none")
+SERIES_REFERENCES = ("marin_spheric2", "marin_kleefsman_2005", "none")
+GAUGE_METHODS = ("fluid_fraction", "highest_particle")
 TOP_KINDS = ("open", "closed")
 OBSTACLE_SHAPES = ("box",)
 
 _num = {"type": "number"}
+# finite numbers only (TOML allows inf and nan)
+_fin = {"type": "number", "minimum": -1e12, "maximum": 1e12}
 
 
 def _vec(desc: str, min_items: int = 1, max_items: int = 3) -> dict:
@@ -163,6 +171,62 @@ CASE_SCHEMA: dict = {
                     },
                 },
                 "probe_reference": {"enum": list(PROBE_REFERENCES)},
+                "gauges": {
+                    "type": "array",
+                    "description": "water-height gauges: vertical lines, height above the floor face [m]",
+                    "items": {
+                        "type": "object", "additionalProperties": False, "required": ["name", "at"],
+                        "properties": {
+                            "name": {"type": "string", "pattern": "^[A-Za-z0-9_]+$"},
+                            "at": {"type": "array", "items": _fin, "minItems": 1, "maxItems": 2,
+                                   "description": "horizontal position, m (2D: [x]; 3D: [x, y])"},
+                            "method": {"enum": list(GAUGE_METHODS),
+                                       "description": "fluid_fraction (free surface where the "
+                                                      "interpolated fluid fraction falls below 1/2) "
+                                                      "or highest_particle"},
+                            "reference": {"enum": list(SERIES_REFERENCES)},
+                            "column": {"type": "string", "description": "reference column (default: the name)"},
+                        },
+                    },
+                },
+                "sensors": {
+                    "type": "array",
+                    "description": "pressure sensors on a wall or obstacle face [Pa]",
+                    "items": {
+                        "type": "object", "additionalProperties": False,
+                        "required": ["name", "at", "normal"],
+                        "properties": {
+                            "name": {"type": "string", "pattern": "^[A-Za-z0-9_]+$"},
+                            "at": {"type": "array", "items": _fin, "minItems": 2, "maxItems": 3,
+                                   "description": "m: horizontal position(s), then height above the floor face"},
+                            "normal": {"type": "array", "items": _fin, "minItems": 2, "maxItems": 3,
+                                       "description": "face normal into the fluid (any length > 0)"},
+                            "include_walls": {"type": "boolean",
+                                              "description": "average wall particles' pressure too (default false)"},
+                            "reference": {"enum": list(SERIES_REFERENCES)},
+                            "column": {"type": "string", "description": "reference column (default: the name)"},
+                        },
+                    },
+                },
+                "column_height": {
+                    "type": "object", "additionalProperties": False, "required": ["fluid_block"],
+                    "description": "residual column height at the back wall [m]",
+                    "properties": {
+                        "fluid_block": {"type": "string", "description": "name of the collapsing fluid block"},
+                        "reference": {"enum": list(HEIGHT_REFERENCES)},
+                    },
+                },
+                "measurement": {
+                    "type": "object", "additionalProperties": False,
+                    "properties": {
+                        "sample_every": {"type": "integer", "minimum": 1, "maximum": 100000,
+                                         "description": "steps between pressure-sensor samples, >= 1"},
+                        "filter_window": {"type": "number", "exclusiveMinimum": 0, "maximum": 10.0,
+                                          "description": "s; centred moving-average window of the sensors, in (0, 10]"},
+                        "kernel_support": {"type": "number", "minimum": 1.5, "maximum": 4.0,
+                                           "description": "gauge/sensor kernel support radius in spacings, [1.5, 4]"},
+                    },
+                },
                 "hydrostatic": {
                     "type": "object", "additionalProperties": False,
                     "properties": {
