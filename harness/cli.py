@@ -4,7 +4,8 @@
   emps info CASE [--set k=v ...]             particle counts, n0, lambda, steps, Courant numbers (JSON)
   emps run CASE --impl NAME [options]        one run, one record in results/
   emps check CASE --impls a,b,... [--steps N]    agreement (exit 1 on disagreement)
-  emps validate CASE --impl NAME             front against Martin & Moyce, plot under reports/
+  emps validate CASE --impl NAME             score against the case's reference data, plots under reports/
+                                             (--convergence h1,h2,h3,...: convergence study)
 Further subcommands (bench, report, sweep, render) come from harness modules
 that register themselves through add_parser(subparsers).
 
@@ -142,37 +143,9 @@ def cmd_check(args) -> int:
 
 
 def cmd_validate(args) -> int:
-    from .runner import RunConfig, run_case
-    from .validate import front_error, plot_front, probe_error
-    case = load_case(args.case, args.overrides)
-    if "front" not in case.observables and "probes" not in case.observables:
-        raise CaseError(f"observables.record: case '{case.name}' records neither 'front' nor 'probes'; "
-                        "nothing to validate")
-    cfg = RunConfig(impl=args.impl, steps=args.steps, threads=args.threads, precision=args.precision,
-                    progress=sys.stderr.isatty(), record=not args.no_record)
-    res = run_case(case, cfg)
-    rec, s = res.record, res.series
-    out = {"impl": args.impl, "case": case.name, "status": rec["status"], "record": rec["id"]}
-    reports = Path(args.reports) / "validation"
-    if "front" in case.observables:
-        err = front_error(s, rec["observables"]["front_Zmax"])
-        out["front"] = {k: v for k, v in err.items() if k != "points"}
-        png = plot_front({f"{args.impl} ({rec['impl']['precision']})": s},
-                         reports / f"{case.name}__{args.impl}__front.png",
-                         title=f"{case.name}: water front, {args.impl}")
-        out["plot"] = str(png)
-        print(f"front vs Martin & Moyce (n^2 = 2), {err['n_points']} points "
-              f"({err.get('excluded_beyond_wall', 0)} beyond the far wall left out): "
-              f"RMS {err['rms']:.4f}, max {err['max']:.4f}, mean {err.get('mean', float('nan')):+.4f} (in Z)")
-        for pt in err["points"]:
-            print(f"  T {pt['T']:5.2f}  Z_exp {pt['Z_exp']:5.2f}  Z_sim {pt['Z_sim']:5.2f}")
-    if "probes" in case.observables:
-        out["probes"] = probe_error(s, case.data["observables"]["probes"])
-        for name, e in out["probes"].items():
-            print(f"probe {name}: RMS {e['rms_m']:.4f} m, max {e['max_m']:.4f} m over {e['n_points']} outputs")
-    if args.json:
-        print(json.dumps(out, indent=2))
-    return 0 if rec["status"] == "ok" else 1
+    """Scores against the reference data sets the case names (harness/validate_run.py)."""
+    from .validate_run import cmd_validate as run_validate
+    return run_validate(args)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -210,13 +183,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="skip unavailable implementations (with the reason) instead of failing")
     p.set_defaults(func=cmd_check)
 
-    p = sub.add_parser("validate", help="compare with experiments (Martin & Moyce front; MARIN probes)")
+    p = sub.add_parser("validate", help="score against the reference data sets the case names (front, "
+                                        "column height, MARIN gauges and sensors); --convergence study")
     _case_args(p)
     p.add_argument("--impl", required=True)
     _run_args(p)
     p.add_argument("--reports", default="reports", help="folder for the plot")
     p.add_argument("--no-record", action="store_true")
     p.add_argument("--json", action="store_true")
+    p.add_argument("--convergence", default=None, metavar="H1,H2,H3[,...]",
+                   help="convergence study: run at these spacings (m) with the domain fixed in metres")
+    p.add_argument("--force", action="store_true", help="--convergence: run again even with a current record")
     p.set_defaults(func=cmd_validate)
 
     for mod in PLUGINS:
