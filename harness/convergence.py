@@ -21,8 +21,9 @@ every run is defined and before the front reaches the far wall):
 - resolution error of the finest run = RMS(f_f - f*); model error = RMS of f*
   against the experiment at the data points; and each run's RMS against the
   experiment, and its best time shift (a diagnostic, never applied).
-An order outside [0.25, 4] means the runs are not in the asymptotic range;
-the extrapolation is then given with that warning.
+An order outside [0.25, 4] (or none: successive differences that do not
+shrink) means the runs are not in the asymptotic range; the extrapolation is
+then made with an assumed first order (p = 1) and flagged as such.
 """
 
 from __future__ import annotations
@@ -89,7 +90,12 @@ def study(curves: list, exp_x: np.ndarray, exp_y: np.ndarray, n_grid: int = 200)
         e23 = float(np.sqrt(np.mean((Y[i + 1] - Y[i + 2]) ** 2)))
         triples.append({"h": hs[i:i + 3], "p": _triple_order(hs[i], hs[i + 1], hs[i + 2], e12, e23)})
     p = fit["p"]
-    ext = richardson(Y_f, Y[-2], h_f, hs[-2], p) if math.isfinite(p) and len(Y) >= 2 else None
+    asym = bool(math.isfinite(p) and P_RANGE[0] <= p <= P_RANGE[1])
+    p_used = p if asym else 1.0          # outside the asymptotic range: first order, assumed
+    ext = richardson(Y_f, Y[-2], h_f, hs[-2], p_used) if len(Y) >= 2 else None
+    # successive differences: a converging sequence has them shrink like h^p
+    succ = [{"h": [hs[i], hs[i + 1]], "rms_diff": float(np.sqrt(np.mean((Y[i] - Y[i + 1]) ** 2))),
+             "mean_diff": float(np.mean(Y[i + 1] - Y[i]))} for i in range(len(hs) - 1)]
     exp_x, exp_y = np.asarray(exp_x, float), np.asarray(exp_y, float)
     m = (exp_x >= lo) & (exp_x <= hi)
 
@@ -108,11 +114,12 @@ def study(curves: list, exp_x: np.ndarray, exp_y: np.ndarray, n_grid: int = 200)
                      "time_shift": ts["shift"], "rms_shifted": ts["rms_shifted"]})
     out = {"grid": [lo, hi], "n_exp_points": int(m.sum()), "order": fit, "triples": triples,
            "rows": rows, "x": x.tolist(), "curves": {str(h): y.tolist() for h, y in zip(hs, Y)},
-           "asymptotic": bool(math.isfinite(p) and P_RANGE[0] <= p <= P_RANGE[1])}
+           "asymptotic": asym, "successive": succ}
     if ext is not None:
         r, mx = vs_exp(ext)
         ts = best_time_shift(x, ext, exp_x[m], exp_y[m])
         out["extrapolated"] = {"rms_vs_exp": r, "max_vs_exp": mx, "curve": ext.tolist(),
+                               "p_used": p_used, "p_assumed": not asym,
                                "finest_resolution_error": float(np.sqrt(np.mean((Y_f - ext) ** 2))),
                                "time_shift": ts["shift"], "rms_shifted": ts["rms_shifted"]}
     return out

@@ -52,6 +52,10 @@ class Observer:
             self.hydro_n = 0
         self.dt = params.dt
         self.meas = Measurer(case, scene, self.l0, self.dim)
+        fh = (obs.get("measurement") or {}).get("front_height")
+        self.front_h = float(fh) if (fh is not None and "front" in self.wanted) else None
+        if self.front_h is not None:
+            self.series["front_Z_fixed"] = []
         for g in self.meas.gauges:
             self.series[f"gauge_{g['name']}"] = []
         if self.meas.colh:
@@ -103,6 +107,14 @@ class Observer:
             return float("nan")
         return float(state.pos[m, 0].max() + self.l0 / 2)
 
+    def front_fixed(self, state: State) -> float:
+        """The front of the fluid within front_height (m, fixed) of the floor face, + l0/2."""
+        fluid = state.types == FLUID
+        m = fluid & (state.pos[:, -1] < -self.l0 / 2 + self.front_h)
+        if not m.any():
+            return float("nan")
+        return float(state.pos[m, 0].max() + self.l0 / 2)
+
     def probe_height(self, state: State, at) -> float:
         fluid = state.types == FLUID
         hd2 = np.zeros(len(state.types))
@@ -126,6 +138,8 @@ class Observer:
             self.series["front_x"].append(xf)
             self.series["front_Z"].append(Z)
             self.series["front_T"].append(t * math.sqrt(2 * self.g_mag / self.front_L))
+            if self.front_h is not None:
+                self.series["front_Z_fixed"].append((self.front_fixed(state) - self.x_wall) / self.front_L)
         if "probes" in self.wanted:
             for name, at in self.probes:
                 self.series[f"probe_{name}"].append(self.probe_height(state, at))

@@ -705,6 +705,10 @@ class Report:
                                          for _, r in rms.iterrows()],
                                         ["case", "l0 [m]", "impl", "machine", "t end [s]", "points",
                                          "RMS", "max", "record"]), ""]
+        from .report_validation import section as validation_section
+        vmd, vfiles = validation_section(self.records, self.out)
+        self.md += vmd
+        self.files += vfiles
         idx = self.df[["record_id", "source", "date", "machine_id", "machine", "impl", "threads",
                        "precision", "case", "spacing", "particles", "steps", "steps_full",
                        "extrapolated", "profile", "bench", "group", "impl_version"]] \

@@ -225,6 +225,10 @@ CASE_SCHEMA: dict = {
                                           "description": "s; centred moving-average window of the sensors, in (0, 10]"},
                         "kernel_support": {"type": "number", "minimum": 1.5, "maximum": 4.0,
                                            "description": "gauge/sensor kernel support radius in spacings, [1.5, 4]"},
+                        "front_height": {"type": "number", "exclusiveMinimum": 0, "maximum": 10.0,
+                                         "description": "m; also record the front of the fluid within this "
+                                                        "height of the floor face (front_Z_fixed), a "
+                                                        "threshold fixed in metres, in (0, 10]"},
                     },
                 },
                 "hydrostatic": {

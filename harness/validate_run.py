@@ -165,6 +165,21 @@ def convergence_from_records(recs: list) -> dict:
         st.update({"dataset": refs["front"], "label": ds.label, "xlabel": "T", "ylabel": "Z",
                    "scaling": ds.scaling})
         studies["front"] = st
+        if all("front_Z_fixed" in (r.get("series") or {}) for _, r in recs):
+            curves = []
+            for ch, rec in recs:
+                s = rec["series"]
+                T = np.asarray(s["front_T"], float) * math.sqrt(ds.time_factor / 2.0)
+                Z = np.asarray(s["front_Z_fixed"], float)
+                zmax = rec["observables"].get("front_Zmax", float("inf"))
+                hit = np.nonzero(Z >= zmax - 1e-9)[0]
+                n = int(hit[0]) if len(hit) else len(Z)
+                curves.append((ch.spacing, T[:n], Z[:n]))
+            st = study(curves, T_e[T_e > 0], Z_e[T_e > 0])
+            fh = case0.data["observables"]["measurement"]["front_height"]
+            st.update({"dataset": refs["front"], "label": ds.label, "xlabel": "T", "ylabel": "Z",
+                       "scaling": ds.scaling + f"; front of the fluid within {fh:g} m of the floor"})
+            studies["front_fixed_height"] = st
     if "column_height" in refs and all(measurement_current(r, c) for c, r in recs):
         ds = expdata.load(refs["column_height"])
         curves = []
@@ -199,9 +214,11 @@ def print_convergence(res: dict) -> None:
               f"log-residual {o['fit_rms_log']:.3f}); three-grid orders "
               + ", ".join(f"{t['p']:.2f}" for t in st["triples"])
               + ("" if st["asymptotic"] else "  [not in the asymptotic range]"))
+        print("  successive differences (RMS, mean): " + "; ".join(
+            f"{d['h'][0]:g}->{d['h'][1]:g}: {d['rms_diff']:.4f}, {d['mean_diff']:+.4f}" for d in st["successive"]))
         ex = st.get("extrapolated")
         if ex:
-            print(f"  Richardson-extrapolated: RMS vs exp {ex['rms_vs_exp']:.4f} (max {ex['max_vs_exp']:.4f}; "
+            print(f"  Richardson-extrapolated (p = {ex['p_used']:.2f}{', assumed' if ex['p_assumed'] else ''}): RMS vs exp {ex['rms_vs_exp']:.4f} (max {ex['max_vs_exp']:.4f}; "
                   f"time shift {ex['time_shift']:+.3f} -> {ex['rms_shifted']:.4f}); finest run's "
                   f"resolution error {ex['finest_resolution_error']:.4f}")
 
@@ -225,7 +242,8 @@ def plot_convergence(res: dict, path: Path) -> Path:
         ex = st.get("extrapolated")
         if ex:
             ax.plot(x, ex["curve"], "k-", lw=2.0, alpha=0.5,
-                    label=f"Richardson, p = {st['order']['p']:.2f} (RMS {ex['rms_vs_exp']:.3f})")
+                    label=f"Richardson, p = {ex['p_used']:.2f}{' (assumed)' if ex['p_assumed'] else ''} "
+                          f"(RMS {ex['rms_vs_exp']:.3f})")
         ax.set_xlabel(st["xlabel"])
         ax.set_ylabel(st["ylabel"])
         ax.set_title(f"{res['case']}: {name}, domain fixed in metres", fontsize=10)
