@@ -147,6 +147,29 @@ class ValidationSection:
         df.to_csv(p, index=False, float_format="%.6g")
         self.files.append(p)
         self._convergence()
+        self.md += ["### Notes on the spec and the data", "",
+                    "- EMPS-SPEC section 4 defines the probe height as the highest fluid particle within "
+                    "1.5 l0 (+ l0/2 above the first row's centre): it counts splash and reads l0/2 low "
+                    "(the floor face is at -l0/2). Kept as the legacy `probes` (and as `method = "
+                    "\"highest_particle\"`, now floor-referenced); the gauges above replace it for "
+                    "validation.",
+                    "- The spec's front counts fluid within 2 l0 of the floor: a threshold that shrinks with "
+                    "the spacing, so the observable itself changes under refinement "
+                    "(`observables.measurement.front_height` records a fixed-height front beside it).",
+                    "- Lattice geometry: obstacle and water blocks are sets of lattice sites, so the model's "
+                    "faces lie up to l0/2 from the nominal ones. At 0.04 m the MARIN box spans sites "
+                    "z = 0..0.16 m, i.e. 0.20 m from the floor face to its top face against 0.161 m, and "
+                    "its front face is at x = 0.82 m against 0.8245 m; the water column is 0.56 m deep "
+                    "(14 rows) against 0.55 m. Sensors are snapped onto the model's faces.",
+                    "- MARIN sensor y (0.471 m) is uncertain by about +-0.03 m (the SPHERIC sketch allows "
+                    "the mirror value 0.529 m); the source file's H1 and H3 labels are swapped (the data "
+                    "here are ordered by position, as the file header explains). The pressure record is "
+                    "zeroed before release while Kleefsman et al. draw a ~1000 Pa pre-impact level: the "
+                    "baseline (mean over t < 0.3 s) is removed before comparing.",
+                    "- Martin & Moyce times: T = n t sqrt(g/a) for the fronts (sqrt(2g/a) for n^2 = 2, "
+                    "sqrt(g/a) for n^2 = 1) but tau = t sqrt(g/a) for the residual heights of both "
+                    "columns. The late n^2 = 1 front points (certonomous, T > 3.9) are third-hand "
+                    "digitizations and are drawn, not scored.", ""]
         return self.md, self.files
 
     def _row(self, c, r, dataset, observable, rms, mx, unit, extra=""):
@@ -399,20 +422,56 @@ class ValidationSection:
                                "[0.25, 4] fits): the extrapolation assumes p = 1 and is indicative only")
                             + ".", ""]
                 if ex:
-                    fin = st["rows"][-1]
-                    self.md += [f"Of the finest run's RMS {fin['rms_vs_exp']:.3f} against the experiment, "
-                                f"the extrapolated (zero-spacing) method keeps {ex['rms_vs_exp']:.3f}: that part "
-                                "is the model's (the weakly compressible EMPS with its collision model, "
-                                "2D, no air), not resolution's; the finest run is "
-                                f"{ex['finest_resolution_error']:.3f} from the extrapolated curve. The best "
-                                f"time shift of the extrapolated curve is {ex['time_shift']:+.2f} "
-                                "(positive: the method is ahead of the experiment).", ""]
+                    self.md += [_interpret(st, ex, obs), ""]
+            ghosts = [x for x in res["runs"] if x["ghosts_end"]]
+            if ghosts:
+                self.md += ["Ghosts (particles that left the fixed domain) at the end: "
+                            + ", ".join(f"{x['ghosts_end']} at l0 = {x['h']:g} m" for x in ghosts)
+                            + " (water overtopping the far wall in the run-up, after the scored window; "
+                            "with the old pads in spacings the finer domains were smaller and lost more).", ""]
         df = pd.DataFrame(rows, columns=["case", "machine_id", "impl", "threads", "observable", "dataset",
                                          "spacing", "rms_vs_exp", "max_vs_exp", "rms_vs_finest",
                                          "time_shift", "order_p"])
         p = self.out / "convergence.csv"
         df.to_csv(p, index=False, float_format="%.6g")
         self.files.append(p)
+
+
+def _interpret(st: dict, ex: dict, obs: str) -> str:
+    """What the numbers of one convergence study say, in words."""
+    rows = st["rows"]
+    r = [x["rms_vs_exp"] for x in rows]
+    hs = [x["h"] for x in rows]
+    fin = rows[-1]
+    succ = [d["rms_diff"] for d in st["successive"]]
+    shrinking = all(b < a for a, b in zip(succ, succ[1:]))
+    parts = []
+    if all(b > a for a, b in zip(r, r[1:])):
+        parts.append(f"Refinement moves this observable away from the experiment (RMS "
+                     + " → ".join(f"{x:.3f}" for x in r) + f" as l0 goes {hs[0]:g} → {hs[-1]:g} m).")
+    parts.append(("The runs converge: successive differences shrink (" if shrinking else
+                  "Successive differences do not shrink steadily (")
+                 + ", ".join(f"{d:.3f}" for d in succ) + ").")
+    parts.append(f"The extrapolated (zero-spacing) curve is {ex['rms_vs_exp']:.3f} RMS from the experiment "
+                 f"and the finest run {ex['finest_resolution_error']:.3f} from the extrapolated curve: of the "
+                 f"finest run's {fin['rms_vs_exp']:.3f}, resolution accounts for at most "
+                 f"{ex['finest_resolution_error']:.3f}; the rest is the model's.")
+    parts.append(f"A constant time shift of {ex['time_shift']:+.2f} brings the extrapolated curve to "
+                 f"{ex['rms_shifted']:.3f} RMS: most of the model's gap is a lead in time, not a wrong "
+                 "speed.")
+    if obs.startswith("front"):
+        parts.append("Why: the scheme is inviscid at the front tip (nu = 1e-6, no turbulence or bed "
+                     "friction, no air, no surface tension), so as the numerical dissipation of the coarse "
+                     "runs (a thick, smeared tip) goes away it tends to the ideal dam-break front, which "
+                     "runs ahead of the measured one; and the simulated column is released instantly "
+                     "while the experiment's release takes a finite time (peer comparisons shift the "
+                     "simulated time for this reason, e.g. lethe by 0.175). The coarse runs' better RMS "
+                     "is compensation of errors, not accuracy.")
+        if obs == "front":
+            parts.append("The spec's front also counts fluid within 2 l0 of the floor, a threshold that "
+                         "shrinks with l0 (a thinner leading film counts at finer spacing); the "
+                         "fixed-height front (0.04 m) below separates that from the flow.")
+    return " ".join(parts)
 
 
 def section(records: list, out: Path) -> tuple:
