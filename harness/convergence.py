@@ -21,9 +21,10 @@ every run is defined and before the front reaches the far wall):
 - resolution error of the finest run = RMS(f_f - f*); model error = RMS of f*
   against the experiment at the data points; and each run's RMS against the
   experiment, and its best time shift (a diagnostic, never applied).
-An order outside [0.25, 4] (or none: successive differences that do not
-shrink) means the runs are not in the asymptotic range; the extrapolation is
-then made with an assumed first order (p = 1) and flagged as such.
+An order outside [0.25, 4], a fit that misses a run by more than about 10 %
+(log-residual > 0.1) or a three-grid order that does not exist means the runs
+are not in the asymptotic range; the extrapolation is then made with an
+assumed first order (p = 1) and flagged as such.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ import math
 import numpy as np
 
 P_RANGE = (0.25, 4.0)
+FIT_TOL = 0.1        # log-residual of the order fit (about 10 % in e) for the asymptotic range
 
 
 def observed_order(h: list, e: list, h_f: float) -> dict:
@@ -90,7 +92,10 @@ def study(curves: list, exp_x: np.ndarray, exp_y: np.ndarray, n_grid: int = 200)
         e23 = float(np.sqrt(np.mean((Y[i + 1] - Y[i + 2]) ** 2)))
         triples.append({"h": hs[i:i + 3], "p": _triple_order(hs[i], hs[i + 1], hs[i + 2], e12, e23)})
     p = fit["p"]
-    asym = bool(math.isfinite(p) and P_RANGE[0] <= p <= P_RANGE[1])
+    # asymptotic: an order in range that fits every coarser run (log-residual <= FIT_TOL) and
+    # consecutive three-grid orders that exist
+    asym = bool(math.isfinite(p) and P_RANGE[0] <= p <= P_RANGE[1] and fit["fit_rms_log"] <= FIT_TOL
+                and all(math.isfinite(t["p"]) for t in triples))
     p_used = p if asym else 1.0          # outside the asymptotic range: first order, assumed
     ext = richardson(Y_f, Y[-2], h_f, hs[-2], p_used) if len(Y) >= 2 else None
     # successive differences: a converging sequence has them shrink like h^p

@@ -418,11 +418,15 @@ class ValidationSection:
                             "successive differences (RMS / mean): " + "; ".join(
                                 f"{d['h'][0]:g}→{d['h'][1]:g}: {d['rms_diff']:.3f} / {d['mean_diff']:+.3f}"
                                 for d in st["successive"])
-                            + ("" if st["asymptotic"] else ". Not in the asymptotic range (no order in "
-                               "[0.25, 4] fits): the extrapolation assumes p = 1 and is indicative only")
+                            + ("" if st["asymptotic"] else ". Not in the asymptotic range (no order "
+                               "in [0.25, 4] fits every run to 10 %, or a three-grid order does not "
+                               "exist): the extrapolation assumes p = 1 and is indicative only")
                             + ".", ""]
                 if ex:
                     self.md += [_interpret(st, ex, obs), ""]
+            note = _threshold_note(res["studies"])
+            if note:
+                self.md += [note, ""]
             ghosts = [x for x in res["runs"] if x["ghosts_end"]]
             if ghosts:
                 self.md += ["Ghosts (particles that left the fixed domain) at the end: "
@@ -467,11 +471,21 @@ def _interpret(st: dict, ex: dict, obs: str) -> str:
                      "while the experiment's release takes a finite time (peer comparisons shift the "
                      "simulated time for this reason, e.g. lethe by 0.175). The coarse runs' better RMS "
                      "is compensation of errors, not accuracy.")
-        if obs == "front":
-            parts.append("The spec's front also counts fluid within 2 l0 of the floor, a threshold that "
-                         "shrinks with l0 (a thinner leading film counts at finer spacing); the "
-                         "fixed-height front (0.04 m) below separates that from the flow.")
     return " ".join(parts)
+
+
+def _threshold_note(studies: dict) -> str:
+    a, b = studies.get("front"), studies.get("front_fixed_height")
+    if not a or not b:
+        return ""
+    d = max(abs(x["rms_vs_exp"] - y["rms_vs_exp"]) for x, y in zip(a["rows"], b["rows"]))
+    if d < 0.02:
+        return (f"The spec's front counts fluid within 2 l0 of the floor, a threshold that shrinks with "
+                f"l0; the front within a fixed 0.04 m gives the same RMS to within {d:.3f} at every "
+                "spacing, so the drift under refinement is the flow's, not the threshold's.")
+    return (f"The spec's front counts fluid within 2 l0 of the floor, a threshold that shrinks with l0; "
+            f"the front within a fixed 0.04 m differs by up to {d:.3f} in RMS: part of the drift under "
+            "refinement is the threshold's.")
 
 
 def section(records: list, out: Path) -> tuple:
