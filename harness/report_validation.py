@@ -85,10 +85,15 @@ def _groups(curves: list, tol: float) -> list:
 
 
 def _group_label(labels: list) -> str:
+    """One legend entry for runs that agree: implementation names once, runs and machines
+    counted, wrapped."""
+    import textwrap
     if len(labels) == 1:
         return labels[0]
-    names = ", ".join(dict.fromkeys(lb.split(" (")[0] for lb in labels))
-    return f"{names} ({len(labels)} runs, within l0/2)"
+    names = ", ".join(dict.fromkeys(lb.split(" ")[0] for lb in labels))
+    machines = len({lb.split(" (")[-1] for lb in labels})
+    text = f"{names} ({len(labels)} runs on {machines} machine{'s' if machines > 1 else ''}, within l0/2)"
+    return "\n".join(textwrap.wrap(text, 80))
 
 
 class ValidationSection:
@@ -236,6 +241,7 @@ class ValidationSection:
                     ax.plot(g["x"], g["y"], STYLES[k % 4], marker=MARKERS[k % 8], markevery=(k % n, n), ms=3.5,
                             lw=1.2, label=f"{c.name}, l0={c.spacing:g}: {_group_label(g['labels'])}")
                     k += 1
+            ax.set_xlim(0, 1.25 * float(np.nanmax(c_["T"])))
             ax.set_xlabel("T = t √(g/a)" if ds.time_factor == 1.0 else "T = t √(2g/a)")
             ax.set_ylabel("Z = z / a")
             ax.set_title(f"{ds.label}", fontsize=10)
@@ -281,6 +287,7 @@ class ValidationSection:
                     ax.plot(gr["x"], gr["y"], STYLES[k % 4], marker=MARKERS[k % 8], markevery=(k % n, n),
                             ms=3.5, lw=1.2, label=f"{c.name}, l0={c.spacing:g}: {_group_label(gr['labels'])}")
                     k += 1
+            ax.set_xlim(0, 1.2 * float(np.nanmax(ds.columns["tau"])))
             ax.set_xlabel("τ = t √(g/a)")
             ax.set_ylabel("H = η / (n² a)")
             ax.set_title(ds.label, fontsize=10)

@@ -230,3 +230,32 @@ def test_convergence_pads_fixed_in_metres():
         c = load_case("dam_break_2d", fixed_pad_overrides(case, h))
         lo, hi = c.domain()
         assert np.allclose(lo, case.domain()[0]) and np.allclose(hi, case.domain()[1])
+
+
+def test_marin_scores_of_the_experiment_itself_are_zero(tmp_path):
+    """The experiment's own record, sampled as a run would be, scores RMS ~ 0 and a peak
+    ratio of 1 (gauges, sensors, peak time), and draws its figures."""
+    from harness.measure import measurement_hash
+    from harness.validate import plot_marin, score
+    case = load_case("marin_obstacle_3d")
+    ds = expdata.load("marin_spheric2")
+    t = np.round(np.arange(0, 7.0, 0.01), 10)
+    te = ds.columns["t_s"]
+    s = {"t": t.tolist()}
+    for k in range(1, 5):
+        s[f"gauge_H{k}"] = np.interp(t, te, ds.columns[expdata.series_column(ds, f"H{k}")]).tolist()
+    for k in range(1, 9):
+        col = ds.columns[f"P{k}_Pa"]
+        v = col - col[te < 0.3].mean()
+        s[f"sensor_P{k}"] = np.interp(t, te, v).tolist()
+        s[f"sensor_P{k}_ma"] = centred_moving_average(te, v, t, 0.01)
+    rec = {"id": "x", "impl": {"name": "exp", "threads": 1}, "steps": 14000, "series": s,
+           "observables": {"measurements": {"hash": measurement_hash(case.data)}}}
+    sc = score(rec, case)
+    for name, e in sc["gauges"].items():
+        assert e["rms"] < 2e-3, name
+    p1 = sc["sensors"]["P1"]
+    assert p1["rms"] < 50 and abs(p1["peak_ratio"] - 1) < 0.05 and abs(p1["peak_dt"]) <= 0.01
+    assert 0.39 < p1["t_peak_exp"] < 0.45 and 9000 < p1["peak_exp"] < 11000
+    for what in ("gauges", "sensors"):
+        assert plot_marin({"experiment as a run": s}, case, tmp_path / f"{what}.png", what).exists()
