@@ -186,7 +186,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("validate", help="score against the reference data sets the case names (front, "
                                         "column height, MARIN gauges and sensors); --convergence study")
     _case_args(p)
-    p.add_argument("--impl", required=True)
+    p.add_argument("--impl", required=False, default=None,
+                   help="implementation to run (required unless --record)")
     _run_args(p)
     p.add_argument("--reports", default="reports", help="folder for the plot")
     p.add_argument("--no-record", action="store_true")
@@ -194,6 +195,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--convergence", default=None, metavar="H1,H2,H3[,...]",
                    help="convergence study: run at these spacings (m) with the domain fixed in metres")
     p.add_argument("--force", action="store_true", help="--convergence: run again even with a current record")
+    p.add_argument("--record", default=None, metavar="ID",
+                   help="score an existing record (results/records) instead of running")
     p.set_defaults(func=cmd_validate)
 
     for mod in PLUGINS:

@@ -352,13 +352,17 @@ class ValidationSection:
         import pandas as pd
         from .validate_run import convergence_from_records, plot_convergence
         groups: dict = {}
+        studied = {(r["case"]["name"], r["machine"].get("machine_id"), r["impl"]["name"], r["impl"]["threads"])
+                   for r in self.records if (r.get("tags") or {}).get("bench") == "convergence"}
         for r in self.records:
-            if (r.get("tags") or {}).get("bench") != "convergence" or r.get("status") != "ok":
-                continue
             c = r["case"]
+            k = (c["name"], r["machine"].get("machine_id"), r["impl"]["name"], r["impl"]["threads"])
+            if k not in studied or r.get("status") != "ok" or r.get("steps") != c.get("steps_full"):
+                continue
+            if not _same_domain_in_metres(c):
+                continue
             if tables.current_hash(c["name"], c.get("overrides") or {}) != c.get("hash"):
                 continue
-            k = (c["name"], r["machine"].get("machine_id"), r["impl"]["name"], r["impl"]["threads"])
             groups.setdefault(k, {})
             sp = c["spacing"]
             old = groups[k].get(sp)
@@ -446,6 +450,31 @@ class ValidationSection:
         p = self.out / "convergence.csv"
         df.to_csv(p, index=False, float_format="%.6g")
         self.files.append(p)
+
+
+_BASE: dict = {}
+
+
+def _same_domain_in_metres(c: dict) -> bool:
+    """A record of the case at another spacing with the domain fixed in metres (only the
+    spacing and the pads overridden), or the case as in its file."""
+    ov = c.get("overrides") or {}
+    if set(ov) - {"geometry.spacing", "geometry.domain.pad_min", "geometry.domain.pad_max"}:
+        return False
+    name = c["name"]
+    if name not in _BASE:
+        try:
+            _BASE[name] = load_case(name)
+        except CaseError:
+            _BASE[name] = None
+    base = _BASE[name]
+    if base is None:
+        return False
+    try:
+        other = load_case(name, ov)
+    except CaseError:
+        return False
+    return all(np.allclose(a, b, atol=1e-9) for a, b in zip(base.domain(), other.domain()))
 
 
 def _interpret(st: dict, ex: dict, obs: str) -> str:

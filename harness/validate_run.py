@@ -38,6 +38,10 @@ def cmd_validate(args) -> int:
     notes = check_references(case)
     for n in notes:
         print(f"reference {n}")
+    if getattr(args, "record", None):
+        return _score_record(case, args)
+    if not args.impl:
+        raise CaseError("--impl: name the implementation to run (or --record ID to score a record)")
     if getattr(args, "convergence", None):
         return _convergence(case, args)
     from .runner import RunConfig, run_case
@@ -60,6 +64,28 @@ def cmd_validate(args) -> int:
         print(f"  plot -> {p}")
     if args.json:
         print(json.dumps(out, indent=2, default=float))
+    return 0 if rec["status"] == "ok" else 1
+
+
+def _score_record(case, args) -> int:
+    """Score an existing record of this case (same case hash) without running."""
+    from .results import load_records, results_dir
+    recs = [r for r in load_records(results_dir()) if r.get("id") == args.record]
+    if not recs:
+        raise CaseError(f"--record: no record '{args.record}' under {results_dir()}/records")
+    rec = recs[0]
+    if rec.get("case", {}).get("hash") != case.hash:
+        raise CaseError(f"--record {args.record}: made for case hash {rec.get('case', {}).get('hash')} "
+                        f"('{rec.get('case', {}).get('name')}'), not this case's {case.hash}; allowed: a "
+                        "record of the same case and overrides")
+    print(f"record {rec['id']}: {rec['impl']['name']} {rec['impl']['threads']}T {rec['impl']['precision']} "
+          f"on {rec['machine'].get('cpu_model')}, {rec['steps']} steps, {rec['status']}")
+    sc = score(rec, case)
+    print_score(sc)
+    for p in plot_record(rec, case, Path(args.reports) / "validation"):
+        print(f"  plot -> {p}")
+    if args.json:
+        print(json.dumps({k: v for k, v in sc.items()}, indent=2, default=float))
     return 0 if rec["status"] == "ok" else 1
 
 
