@@ -11,7 +11,8 @@ study, so every run has the same domain in metres (a pad in spacings would
 shrink the domain as the spacing shrinks and lose splash to ghosts).
 
 Arithmetic (on a common grid of the observable's dimensionless time, where
-every run is defined and before the front reaches the far wall):
+every run is defined, before the front reaches the far wall and no later than
+the experiment's last point):
 - e_i = RMS over the grid of (f_i - f_finest) for every coarser run i;
 - the observed order p fits e_i = C (h_i^p - h_f^p) (f_h = f* + C h^p), by
   least squares in log e over p in (0, 8]; with three runs this is the classic
@@ -77,8 +78,11 @@ def study(curves: list, exp_x: np.ndarray, exp_y: np.ndarray, n_grid: int = 200)
     order; exp_x/exp_y: the experiment's points. Returns the table and the curves."""
     from .validate import best_time_shift
     curves = sorted(curves, key=lambda c: -c[0])          # coarse -> fine
+    exp_x, exp_y = np.asarray(exp_x, float), np.asarray(exp_y, float)
     lo = max(float(np.min(c[1])) for c in curves)
     hi = min(float(np.max(c[1])) for c in curves)
+    if len(exp_x):                         # the range the experiment covers, no further
+        hi = min(hi, float(np.max(exp_x)))
     x = np.linspace(lo, hi, n_grid)
     Y = [np.interp(x, np.asarray(c[1], float), np.asarray(c[2], float)) for c in curves]
     hs = [float(c[0]) for c in curves]
@@ -101,7 +105,6 @@ def study(curves: list, exp_x: np.ndarray, exp_y: np.ndarray, n_grid: int = 200)
     # successive differences: a converging sequence has them shrink like h^p
     succ = [{"h": [hs[i], hs[i + 1]], "rms_diff": float(np.sqrt(np.mean((Y[i] - Y[i + 1]) ** 2))),
              "mean_diff": float(np.mean(Y[i + 1] - Y[i]))} for i in range(len(hs) - 1)]
-    exp_x, exp_y = np.asarray(exp_x, float), np.asarray(exp_y, float)
     m = (exp_x >= lo) & (exp_x <= hi)
 
     def vs_exp(y):
