@@ -425,7 +425,8 @@ class ValidationSection:
                             tables.md_table(tr, ["l0 [m]", "RMS vs experiment", "max vs experiment",
                                                  "RMS vs finest", "best time shift", "RMS shifted"]), "",
                             f"Observed order p = {o['p']:.2f} (log-residual of the fit {o['fit_rms_log']:.3f}; "
-                            "three-grid orders " + ", ".join(f"{t['p']:.2f}" for t in st["triples"]) + "); "
+                            "three-grid orders " + ", ".join("none" if not math.isfinite(t["p"]) else f"{t['p']:.2f}"
+                                                for t in st["triples"]) + "); "
                             "successive differences (RMS / mean): " + "; ".join(
                                 f"{d['h'][0]:g}→{d['h'][1]:g}: {d['rms_diff']:.3f} / {d['mean_diff']:+.3f}"
                                 for d in st["successive"])
@@ -496,9 +497,13 @@ def _interpret(st: dict, ex: dict, obs: str) -> str:
                  f"and the finest run {ex['finest_resolution_error']:.3f} from the extrapolated curve: of the "
                  f"finest run's {fin['rms_vs_exp']:.3f}, resolution accounts for at most "
                  f"{ex['finest_resolution_error']:.3f}; the rest is the model's.")
-    parts.append(f"A constant time shift of {ex['time_shift']:+.2f} brings the extrapolated curve to "
-                 f"{ex['rms_shifted']:.3f} RMS: most of the model's gap is a lead in time, not a wrong "
-                 "speed.")
+    if ex["rms_shifted"] < 0.5 * ex["rms_vs_exp"]:
+        parts.append(f"A constant time shift of {ex['time_shift']:+.2f} brings the extrapolated curve to "
+                     f"{ex['rms_shifted']:.3f} RMS: most of the model's gap is a lead in time, not a wrong "
+                     "speed.")
+    else:
+        parts.append(f"No time shift removes the gap (best {ex['time_shift']:+.2f}, RMS "
+                     f"{ex['rms_shifted']:.3f}): it is in the shape, not the timing.")
     if obs.startswith("front"):
         parts.append("Why: the scheme is inviscid at the front tip (nu = 1e-6, no turbulence or bed "
                      "friction, no air, no surface tension), so as the numerical dissipation of the coarse "
