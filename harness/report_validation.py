@@ -242,6 +242,7 @@ class ValidationSection:
                             lw=1.2, label=f"{c.name}, l0={c.spacing:g}: {_group_label(g['labels'])}")
                     k += 1
             ax.set_xlim(0, 1.25 * float(np.nanmax(c_["T"])))
+            ax.set_ylim(0.8, 1.3 * float(np.nanmax(c_["Z"])))
             ax.set_xlabel("T = t √(g/a)" if ds.time_factor == 1.0 else "T = t √(2g/a)")
             ax.set_ylabel("Z = z / a")
             ax.set_title(f"{ds.label}", fontsize=10)
