@@ -186,7 +186,7 @@ def _scaling_threads(ctx: Ctx) -> list[int]:
     while t < n:
         out.append(t)
         t *= 2
-    return sorted(set(out + [n])) if n <= 8 else sorted(set(out + [n]))
+    return sorted(set(out + [n]))
 
 
 def _fastest(ctx: Ctx) -> Optional[tuple[str, int]]:

@@ -205,9 +205,12 @@ class Case:
 
 def case_hash(data: dict) -> str:
     """Hash of the resolved case (everything that can change a result)."""
+    from .schema import MEASUREMENT_KEYS
     d = copy.deepcopy(data)
     d.get("case", {}).pop("description", None)
     d.get("case", {}).pop("source", None)
+    for k in MEASUREMENT_KEYS:   # measurement definitions: their own hash (harness.measure)
+        d.get("observables", {}).pop(k, None)
     blob = json.dumps(d, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
@@ -440,13 +443,3 @@ def resolve_case(data: dict, path: str = "<memory>", overrides: list[str] | dict
     validate_data(data)
     name = data["case"]["name"]
     return Case(name=name, path=path, data=data, overrides=applied)
-
-
-def fmt_float(x: float) -> str:
-    if x == 0 or (1e-3 <= abs(x) < 1e5):
-        return f"{x:.6g}"
-    return f"{x:.4e}"
-
-
-def isclose(a: float, b: float) -> bool:
-    return math.isclose(a, b, rel_tol=1e-12, abs_tol=1e-15)

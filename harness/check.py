@@ -87,7 +87,6 @@ def check(case: Case, names: list[str], steps: int, threads: int = 1,
                                                   threads=threads if impls.get(n).threads else 1,
                                                   precision="f64"))
         check_memory(case, spec, "f64", steps)
-    ref = run_names[0]
     if steps <= STATE_STEPS_MAX:
         return _check_state(case, run_names, steps, threads, worst_n, skipped)
     return _check_observables(case, run_names, steps, threads, skipped)

@@ -27,7 +27,6 @@ record id; extrapolated figures are marked with a dagger.
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
@@ -346,7 +345,7 @@ class Report:
 
     def table2_gpu(self):
         """Every GPU implementation of the MARIN case, per card and spacing, with each tuned
-        variant's speed-up over its paper-style twin measured on the same card (issue 4's
+        variant's speed-up over its paper-style twin measured on the same card (the
         tuned/paper ratio; Table 2 itself shows only the fastest GPU figure)."""
         import pandas as pd
         d = self._marin_timed()
@@ -714,6 +713,10 @@ class Report:
                                          for _, r in rms.iterrows()],
                                         ["case", "l0 [m]", "impl", "machine", "t end [s]", "points",
                                          "RMS", "max", "record"]), ""]
+        from .report_validation import section as validation_section
+        vmd, vfiles = validation_section(self.records, self.out)
+        self.md += vmd
+        self.files += vfiles
         idx = self.df[["record_id", "source", "date", "machine_id", "machine", "impl", "threads",
                        "precision", "case", "spacing", "particles", "steps", "steps_full",
                        "extrapolated", "profile", "bench", "group", "impl_version"]] \

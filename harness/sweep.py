@@ -36,8 +36,6 @@ Subcommands built on it (each resumable, each writes reports from records):
 
 from __future__ import annotations
 
-import argparse
-import copy
 import hashlib
 import itertools
 import json

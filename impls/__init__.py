@@ -16,7 +16,7 @@ import importlib
 import io
 import sys
 from dataclasses import dataclass, field
-from typing import Callable, Optional
+from typing import Optional
 
 from .base import Options, Params, Solver, State, Unavailable  # noqa: F401
 from .options import PHASE_TIMING, Opt

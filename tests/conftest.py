@@ -19,7 +19,6 @@ import impls  # noqa: E402
 from impls.base import State  # noqa: E402
 
 ALL_IMPLS = list(impls.REGISTRY)
-FAST_IMPLS = [n for n in ALL_IMPLS if not impls.REGISTRY[n].slow]
 
 
 def require(name: str):

@@ -22,8 +22,6 @@ import os
 import statistics
 import time
 
-import numpy as np
-
 from harness.case import load_case
 from harness.drive import Driver
 from harness.params import derive_params

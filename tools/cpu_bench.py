@@ -1,4 +1,4 @@
-"""CPU timing of the Taichi and Numba solvers side by side (issue 4; not an
+"""CPU timing of the threaded CPU solvers side by side (not an
 implementation). Solvers of one thread count are created together and timed in
 interleaved rounds (each round: every solver advances --chunk steps, clock read
 after synchronize), so machine noise hits them alike; median ms per step.
@@ -12,7 +12,6 @@ An entry of --impls may carry solver options: `taichi-cpu-tuned[particle_order=c
 import argparse
 import os
 import sys
-import time
 
 import numpy as np
 
