@@ -30,7 +30,8 @@ from impls.base import Unavailable
 
 from .case import CaseError, load_case, option_type
 
-PLUGINS = ("harness.bench", "harness.report", "harness.sweep", "harness.render", "harness.matrix")
+PLUGINS = ("harness.bench", "harness.report", "harness.sweep", "harness.study_tradeoff",
+           "harness.study_stability", "harness.study_still_tank", "harness.render", "harness.matrix")
 
 
 def _case_args(p: argparse.ArgumentParser) -> None:

@@ -2,7 +2,7 @@
 
 The harness builds the initial state and the parameters from a case and hands
 the same `Params` and `State` to every implementation; no implementation reads
-case files. Scheme: ../shared/EMPS-SPEC.md (copied rules in README, "Adding an
+case files. Scheme: docs/EMPS-SPEC.md (copied rules in README, "Adding an
 implementation").
 
 Life cycle, timed separately by the harness:
@@ -17,7 +17,6 @@ Life cycle, timed separately by the harness:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Optional
 
 import numpy as np
 
@@ -66,7 +65,6 @@ class State:
 class Options:
     precision: str = "f64"    # "f64" | "f32"
     threads: int = 1
-    variant: Optional[str] = None
     extra: dict = field(default_factory=dict)
 
 

@@ -272,7 +272,7 @@ def test_physics_switches_honoured(other_impl, term):
 # ----------------------------------------------------------------------------- reports
 def test_stability_map_and_reports_from_python_runs(tmp_path):
     import argparse
-    from harness.sweep import stability_sweep, write_stability_report, measured_boundary
+    from harness.study_stability import measured_boundary, stability_sweep, write_stability_report
     sw = stability_sweep("dam_break_2d", "python", 1, [1e-3, 1e-2], [22.0], [1e-6], 0.02, 1)
     sw.base_overrides["geometry.spacing"] = 0.04
     res = run_sweep(sw)
@@ -298,7 +298,7 @@ def test_tradeoff_report_collects_without_running(tmp_path, capsys):
 
 
 def test_still_tank_driver_and_report(tmp_path):
-    from harness.sweep import still_tank_long, write_still_tank_report
+    from harness.study_still_tank import still_tank_long, write_still_tank_report
     r = still_tank_long("still_tank_2d", "python", end_time=0.1, window=0.05)
     assert r["status"] == "ok" and r["steps"] == 200 and len(r["windows"]) == 2
     w = r["windows"][-1]

@@ -23,7 +23,7 @@ Stages (spec sections 2 and 5):
             bandwidth against the measured copy ceiling
   latency   dam_break_3d step time (graph replay, stream launches) against the sum of the
             step's kernel durations (ncu): launches per step, gap, occupancy, L1 per kernel
-Scheme checked: ../shared/EMPS-SPEC.md. Deviations: none.
+Scheme checked: docs/EMPS-SPEC.md. Deviations: none.
 """
 
 from __future__ import annotations

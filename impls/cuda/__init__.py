@@ -1,6 +1,6 @@
 """`cuda-classic` and `cuda`: CUDA EMPS solvers (pybind11 module `emps_cuda`).
 
-Scheme: ../../shared/EMPS-SPEC.md section 2, kernels in src/emps_cuda.cu (its header
+Scheme: docs/EMPS-SPEC.md section 2, kernels in src/emps_cuda.cu (its header
 says how each variant follows the spec). `load(variant)` returns the Solver class or
 raises ImportError (module not built: no nvcc at install time) or Unavailable (no
 usable CUDA device, with the cudaGetDeviceCount message). Deviations: see solver.py.

@@ -1,6 +1,6 @@
 """`numba-cuda`: EMPS with numba-cuda kernels, one thread per particle.
 
-Scheme: ../shared/EMPS-SPEC.md section 2, in the order and with the arithmetic
+Scheme: docs/EMPS-SPEC.md section 2, in the order and with the arithmetic
 of the python reference (impls/python/solver.py); fastmath off. The state
 stays on the GPU between advance() calls.
 

@@ -1,6 +1,6 @@
 """`python`: the pure-Python reference EMPS solver (the oracle).
 
-Plain Python loops over particles, following ../shared/EMPS-SPEC.md section 2
+Plain Python loops over particles, following docs/EMPS-SPEC.md section 2
 step by step, with the bucket (linked-list cell) search of the paper's
 Algorithm 2: bfst / blst / nxt arrays, buckets of width re, a 3x3(x3) bucket
 stencil, ghosts left out. Readability first; it is slow by design.

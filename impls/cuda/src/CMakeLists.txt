@@ -1,5 +1,5 @@
 # impls/cuda/src/CMakeLists.txt: the `emps_cuda` pybind11 module (cuda-classic, cuda).
-# Scheme: EMPS-SPEC.md section 2 (kernels in emps_cuda.cu). Built only when CMake finds a
+# Scheme: docs/EMPS-SPEC.md section 2 (kernels in emps_cuda.cu). Built only when CMake finds a
 # CUDA compiler (check_language); otherwise a message, and the implementations report
 # themselves unavailable. Never fails the project's build for want of CUDA.
 include(CheckLanguage)

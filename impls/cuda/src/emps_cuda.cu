@@ -1,6 +1,6 @@
 // emps_cuda.cu: the CUDA engines behind `cuda-classic` and `cuda` (module emps_cuda).
 //
-// Scheme: EMPS-SPEC.md section 2, step by step, in float64 or float32 (template T):
+// Scheme: docs/EMPS-SPEC.md section 2, step by step, in float64 or float32 (template T):
 // neighbour structure; viscosity + gravity; predictor + domain check; collision (new
 // velocities from old ones, written back together); pressure of every non-ghost;
 // pressure gradient with p_hat = min(p_i, p_j); corrector (x += a dt^2) + domain check;

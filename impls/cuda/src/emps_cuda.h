@@ -1,6 +1,6 @@
 // emps_cuda.h: the plain C++ interface between the pybind11 module (module.cpp,
 // compiled by the host compiler) and the CUDA engines (emps_cuda.cu, nvcc).
-// Scheme: ../../../../shared/EMPS-SPEC.md section 2 (see emps_cuda.cu for the
+// Scheme: docs/EMPS-SPEC.md section 2 (see emps_cuda.cu for the
 // kernels and how each variant follows it). No CUDA type crosses this header.
 #pragma once
 

@@ -1,5 +1,5 @@
 // module.cpp: pybind11 bindings of the CUDA EMPS engines (module `emps_cuda`).
-// Scheme: EMPS-SPEC.md section 2, implemented in emps_cuda.cu (variants cuda-classic and
+// Scheme: docs/EMPS-SPEC.md section 2, implemented in emps_cuda.cu (variants cuda-classic and
 // cuda). This file only converts arrays and dicts; CUDA errors arrive as emps::CudaError
 // and are raised in Python as emps_cuda.CudaError (a RuntimeError) with the CUDA message.
 // Deviations: none (2D arrays are padded to 3D with y = 0 here, and cut back on output).
