@@ -39,27 +39,10 @@ from typing import Optional
 import impls
 
 from . import machine, tables
+from .profiles import PROFILES, scaling_threads, weak_points
 from .case import check_option, load_case, option_type
 from .results import load_records, results_dir
 
-PROFILES = {
-    "quick": {"steps": 20, "slow_steps": 2, "repeat": 1, "warmup": 2, "budget_s": None,
-              "measure_steps": 20, "phase_steps": 10, "scaling_steps": 20,
-              "table2_spacings": (0.06, 0.05, 0.04), "strong": ("dam_break_3d", {}),
-              "weak_case": "marin_obstacle_3d", "weak_spacings": (0.08, 0.07, 0.06, 0.05, 0.04),
-              "resolution": {"dam_break_2d": (0.1, 0.08, 0.06, 0.05),
-                             "dam_break_3d": (0.1, 0.08)},
-              "resolution_steps": 1000, "marin_steps": 200},
-    "full": {"steps": None, "slow_steps": 5, "repeat": 3, "warmup": 10, "budget_s": 600.0,
-             "measure_steps": 500, "phase_steps": 200, "scaling_steps": 500,
-             "table2_spacings": (0.04, 0.03, 0.02),
-             "strong": ("marin_obstacle_3d", {"geometry.spacing": 0.03}),
-             "weak_case": "marin_obstacle_3d",
-             "weak_spacings": (0.04, 0.035, 0.03, 0.025, 0.02, 0.0175, 0.015),
-             "resolution": {"dam_break_2d": (0.1, 0.08, 0.06, 0.05, 0.04, 0.03, 0.02, 0.015, 0.01),
-                            "dam_break_3d": (0.1, 0.08, 0.06, 0.05, 0.04, 0.03)},
-             "resolution_steps": None, "marin_steps": None},
-}
 NAMES = ("default", "classic", "table1", "table2", "scaling", "resolution", "marin", "all")
 # the plans whose runs make Table 1 and the side-by-side table ("issue3": the old name of
 # "classic", kept so that records tagged with it are still read)
@@ -179,14 +162,7 @@ def _thread_list(ctx: Ctx, name: str) -> list[int]:
 
 
 def _scaling_threads(ctx: Ctx) -> list[int]:
-    if ctx.threads:
-        return sorted(set(ctx.threads))
-    n = ctx.ncores
-    t, out = 1, []
-    while t < n:
-        out.append(t)
-        t *= 2
-    return sorted(set(out + [n]))
+    return scaling_threads(ctx.ncores, ctx.threads)
 
 
 def _fastest(ctx: Ctx) -> Optional[tuple[str, int]]:
@@ -232,20 +208,7 @@ def plan_table2(ctx: Ctx) -> list[Job]:
 
 
 def _weak_points(ctx: Ctx, threads: list[int]) -> list[tuple[float, int]]:
-    from .scene import estimate_particles
-    cands = []
-    for sp in ctx.p["weak_spacings"]:
-        c = load_case(ctx.p["weak_case"], {"geometry.spacing": sp})
-        cands.append((sp, estimate_particles(c)))
-    base = cands[0][1]
-    out, used = [], set()
-    for t in threads:
-        sp, n = min(cands, key=lambda c: abs(__import__("math").log(c[1] / (t * base))))
-        if sp in used:
-            continue
-        used.add(sp)
-        out.append((sp, t))
-    return out
+    return weak_points(ctx.p, threads)
 
 
 def plan_scaling(ctx: Ctx) -> list[Job]:
@@ -484,10 +447,46 @@ def run_bench(ctx: Ctx, dry_run: bool = False, out=None) -> dict:
     return {"jobs": jobs, "ran": ran, "done": done, "failed": failed, "planned": planned}
 
 
+def _plain_comparison(recs: list[dict], out) -> None:
+    """The side-by-side table without pandas: per case, the runs of this machine in report
+    order, ms/step median (p25-p75), ns/particle-step and the speed-up over the baseline
+    where both ran the same steps."""
+    mid = machine.machine_info()["machine_id"]
+    base = impls.role_of("baseline")
+    by_case: dict = {}
+    for r in recs:
+        if r.get("machine", {}).get("machine_id") == mid and r.get("timings", {}).get("per_step_s"):
+            by_case.setdefault((r["case"]["name"], r["case"]["hash"]), []).append(r)
+    for (case, _), rs in sorted(by_case.items()):
+        rs.sort(key=lambda r: (impls.rank(r["impl"]["name"]), r["impl"]["threads"], r["impl"]["precision"]))
+        ref = next((r for r in rs if r["impl"]["name"] == base and r["impl"]["threads"] == 1
+                    and r["impl"]["precision"] == "f64"), None)
+        rows = []
+        for r in rs:
+            ps = r["timings"]["per_step_s"]
+            x = (f"{ref['timings']['per_step_s']['median'] / ps['median']:.2f}"
+                 if ref is not None and ref["steps"] == r["steps"] else "-")
+            rows.append([r["impl"]["name"], r["impl"]["threads"], r["impl"]["precision"],
+                         f"{r['steps']}/{r['case']['steps_full']}", f"{ps['median'] * 1e3:.2f}",
+                         f"{ps['p25'] * 1e3:.2f}-{ps['p75'] * 1e3:.2f}",
+                         f"{r['timings'].get('ns_per_particle_step', float('nan')):.0f}", x, r["id"]])
+        print(f"\n{case} ({rs[0]['particles'].get('total', 0):,} particles):", file=out)
+        print(tables.text_table(rows, ["implementation", "threads", "prec", "steps", "ms/step",
+                                       "p25-p75", "ns/particle-step", f"x {base}", "record"]), file=out)
+
+
 def print_comparison(ctx: Ctx, recs: list[dict], out=None) -> None:
-    """The side-by-side table of the bench's case on this machine."""
+    """The side-by-side table of the bench's case on this machine (the full table needs
+    pandas, the report extra; without it a plain one)."""
     out = out or sys.stdout
     if not recs:
+        return
+    try:
+        import pandas  # noqa: F401
+    except ImportError:
+        _plain_comparison(recs, out)
+        for name, reason in sorted(ctx.notrun.items()):
+            print(f"  {name}: not run here: {reason}", file=out)
         return
     df = tables.frame(recs)
     mid = machine.machine_info()["machine_id"]

@@ -133,7 +133,10 @@ def surface_crossing(z: np.ndarray, phi: np.ndarray, level: float = 0.5) -> floa
 class Measurer:
     """Gauges, column height and pressure sensors of one case (see module doc)."""
 
-    def __init__(self, case: Case, scene, l0: float, dim: int):
+    def __init__(self, case: Case, scene, l0: float, dim: int, strict: bool = True):
+        """strict: a gauge too close to a wall or obstacle for its kernel at this spacing is a
+        CaseError; else (a run whose flow does not depend on it, e.g. a coarse benchmark) the
+        gauge is left out of the run with the reason in `self.left_out`."""
         obs = case.data.get("observables", {})
         self.l0, self.dim = l0, dim
         self.cfg = measurement_config(case)
@@ -151,8 +154,15 @@ class Measurer:
         # inner faces of the side walls, per horizontal axis
         self.faces = [(-l0 / 2.0, (n - 1) * l0 + l0 / 2.0) for n in n_inner]
         self.obstacles = [ob for ob in case.data["geometry"].get("obstacles", [])]
-        for g in self.gauges:
-            self._check_clear(g, "observables.gauges")
+        self.left_out: dict = {}
+        for g in list(self.gauges):
+            try:
+                self._check_clear(g, "observables.gauges")
+            except CaseError as exc:
+                if strict:
+                    raise
+                self.left_out[g["name"]] = str(exc)
+                self.gauges.remove(g)
         if self.colh:
             blk = scene.blocks[self.colh["fluid_block"]]
             self.colh_x = blk["x_index"][0] * l0 - l0 / 2.0

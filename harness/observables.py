@@ -51,7 +51,9 @@ class Observer:
             self.hydro_sum: dict = {}
             self.hydro_n = 0
         self.dt = params.dt
-        self.meas = Measurer(case, scene, self.l0, self.dim)
+        # a benchmark at a coarse spacing runs even where a gauge's kernel does not fit
+        # (the gauge is left out, with the reason in the summary); `emps validate` is strict
+        self.meas = Measurer(case, scene, self.l0, self.dim, strict=False)
         fh = (obs.get("measurement") or {}).get("front_height")
         self.front_h = float(fh) if (fh is not None and "front" in self.wanted) else None
         if self.front_h is not None:
@@ -186,6 +188,8 @@ class Observer:
             out.update({"final_n_fluid": s["n_fluid"][-1], "final_n_ghost": s["n_ghost"][-1],
                         "final_ke": s["ke"][-1], "max_u": max(s["u_max"]),
                         "max_p": max(s["p_max"]), "max_Cu": max(s["Cu"])})
+        if self.meas.left_out:
+            out["gauges_left_out"] = dict(self.meas.left_out)
         if "front" in self.wanted and s.get("front_Z"):
             out["final_front_Z"] = s["front_Z"][-1]
             out["front_L"] = self.front_L

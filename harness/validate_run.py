@@ -39,6 +39,11 @@ def cmd_validate(args) -> int:
     notes = check_references(case)
     for n in notes:
         print(f"reference {n}")
+    # every gauge must fit its kernel at this spacing (a run leaves such a gauge out; a
+    # validation refuses it, naming the gauge)
+    from .measure import Measurer
+    from .scene import build_scene
+    Measurer(case, build_scene(case), case.spacing, case.dim, strict=True)
     if getattr(args, "record", None):
         return _score_record(case, args)
     if not args.impl:

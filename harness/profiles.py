@@ -1,0 +1,59 @@
+"""Benchmark profiles as data: run lengths, repeats, budgets, the cases and spacings of each
+plan, and the scaling points derived from them. Read by the planner (harness.bench) and
+by the report (which finds scaling records by these points); it imports neither."""
+
+from __future__ import annotations
+
+import math
+from typing import Optional
+
+from .case import load_case
+
+PROFILES = {
+    "quick": {"steps": 20, "slow_steps": 2, "repeat": 1, "warmup": 2, "budget_s": None,
+              "measure_steps": 20, "phase_steps": 10, "scaling_steps": 20,
+              "table2_spacings": (0.06, 0.05, 0.04), "strong": ("dam_break_3d", {}),
+              "weak_case": "marin_obstacle_3d", "weak_spacings": (0.08, 0.07, 0.06, 0.05, 0.04),
+              "resolution": {"dam_break_2d": (0.1, 0.08, 0.06, 0.05),
+                             "dam_break_3d": (0.1, 0.08)},
+              "resolution_steps": 1000, "marin_steps": 200},
+    "full": {"steps": None, "slow_steps": 5, "repeat": 3, "warmup": 10, "budget_s": 600.0,
+             "measure_steps": 500, "phase_steps": 200, "scaling_steps": 500,
+             "table2_spacings": (0.04, 0.03, 0.02),
+             "strong": ("marin_obstacle_3d", {"geometry.spacing": 0.03}),
+             "weak_case": "marin_obstacle_3d",
+             "weak_spacings": (0.04, 0.035, 0.03, 0.025, 0.02, 0.0175, 0.015),
+             "resolution": {"dam_break_2d": (0.1, 0.08, 0.06, 0.05, 0.04, 0.03, 0.02, 0.015, 0.01),
+                            "dam_break_3d": (0.1, 0.08, 0.06, 0.05, 0.04, 0.03)},
+             "resolution_steps": None, "marin_steps": None},
+}
+
+
+def scaling_threads(ncores: int, threads: Optional[list] = None) -> list[int]:
+    """Thread counts of the scaling plan: the powers of two below the core count, and it."""
+    if threads:
+        return sorted(set(threads))
+    t, out = 1, []
+    while t < ncores:
+        out.append(t)
+        t *= 2
+    return sorted(set(out + [ncores]))
+
+
+def weak_points(p: dict, threads: list[int]) -> list[tuple[float, int]]:
+    """(spacing, threads) of the weak-scaling plan: per thread count, the spacing whose
+    particle count is nearest (in log) to threads x the coarsest one's."""
+    from .scene import estimate_particles
+    cands = []
+    for sp in p["weak_spacings"]:
+        c = load_case(p["weak_case"], {"geometry.spacing": sp})
+        cands.append((sp, estimate_particles(c)))
+    base = cands[0][1]
+    out, used = [], set()
+    for t in threads:
+        sp, n = min(cands, key=lambda c: abs(math.log(c[1] / (t * base))))
+        if sp in used:
+            continue
+        used.add(sp)
+        out.append((sp, t))
+    return out
