@@ -26,7 +26,6 @@ Slow implementations (python) always measure a few steps and are extrapolated.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import os
@@ -38,7 +37,7 @@ from typing import Optional
 
 import impls
 
-from . import machine, tables
+from . import machine, plan, tables
 from .profiles import PROFILES, scaling_threads, weak_points
 from .case import check_option, load_case, option_type
 from .results import load_records, results_dir
@@ -61,6 +60,11 @@ class Job:
     precision: Optional[str] = None
     extra: dict = field(default_factory=dict)
     extrapolate_ok: bool = True     # False: a run that must cover the whole time (figures)
+
+    def point(self) -> dict:
+        """What distinguishes this run within its plan (the record's point tag)."""
+        return {"overrides": dict(self.overrides), "threads": self.threads,
+                **({"extra": dict(self.extra)} if self.extra else {})}
 
     def label(self) -> str:
         ov = ",".join(f"{k.split('.')[-1]}={v}" for k, v in self.overrides.items())
@@ -86,35 +90,7 @@ class Ctx:
 
 # --- implementation versions and availability ----------------------------------
 
-_SRC_EXT = (".py", ".cpp", ".hpp", ".h", ".cu", ".cuh", ".txt", ".toml")
-
-
-def impl_version(name: str) -> str:
-    """Fingerprint of the implementation's source folder, or of the files its registry
-    entry names in `sources` (and its class's BUILD_ID/VERSION)."""
-    spec = impls.get(name)
-    root = Path(impls.__file__).resolve().parent / spec.family.replace("-", "_")
-    if not root.is_dir():
-        root = Path(impls.__file__).resolve().parent / spec.family
-    h = hashlib.sha256()
-    if spec.sources:                    # implementations sharing a folder, not their files
-        files = [root / f for f in sorted(spec.sources)]
-        missing = [str(f) for f in files if not f.is_file()]
-        if missing:
-            raise FileNotFoundError(f"impls registry: {name}.sources names missing files {missing}")
-    else:
-        files = sorted(p for p in root.rglob("*") if p.is_file() and p.suffix in _SRC_EXT
-                       and "__pycache__" not in p.parts)
-    for p in files:
-        h.update(str(p.relative_to(root)).encode())
-        h.update(p.read_bytes())
-    h.update((Path(impls.__file__).resolve().parent / "base.py").read_bytes())
-    ok, _, cls = impls.availability(name)
-    if ok and cls is not None:
-        bid = getattr(cls, "BUILD_ID", None) or getattr(cls, "VERSION", None)
-        if bid:
-            h.update(str(bid).encode())
-    return h.hexdigest()[:12]
+impl_version = plan.impl_version
 
 
 def write_availability(checked: dict, root: Path | None = None) -> Path:
@@ -286,22 +262,7 @@ def make_plan(ctx: Ctx) -> list[Job]:
 # --- keys, matching, running ----------------------------------------------------
 
 def _extra_key(extra: dict | None) -> str:
-    return json.dumps(extra or {}, sort_keys=True)
-
-
-def record_key(rec: dict) -> tuple:
-    tags = rec.get("tags") or {}
-    imp = rec.get("impl", {})
-    return (rec.get("case", {}).get("hash"), imp.get("name"), imp.get("precision"),
-            imp.get("threads"), rec.get("steps_requested"),
-            rec.get("machine", {}).get("machine_id"), tags.get("impl_version"),
-            tags.get("profile"), _extra_key(imp.get("extra")))
-
-
-def job_keys(job: Job, case, precision: str, steps_options: list[int], version: str,
-             machine_id: str, profile: str) -> list[tuple]:
-    return [(case.hash, job.impl, precision, job.threads, s, machine_id, version, profile,
-             _extra_key(job.extra)) for s in steps_options]
+    return plan.extra_key(extra)
 
 
 def _step_options(job: Job, spec, full: int, p: dict) -> list[int]:
@@ -342,14 +303,11 @@ def _estimate_step_s(job: Job, case, precision: str, records: list[dict], mid: s
 
 def run_bench(ctx: Ctx, dry_run: bool = False, out=None) -> dict:
     out = out or sys.stdout    # looked up per call: a default bound at import outlives its stream
-    from .runner import RunConfig, run_case
+    from .runner import RunConfig
     jobs = make_plan(ctx)
     mid = machine.machine_info()["machine_id"]
     records = load_records()
-    have = {}
-    for r in records:
-        if r.get("status") in ("ok", "unstable"):
-            have.setdefault(record_key(r), r)
+    index = plan.RecordIndex(records)
     versions: dict = {}
     done, ran, failed, planned = [], [], [], []
     p = ctx.p
@@ -379,16 +337,16 @@ def run_bench(ctx: Ctx, dry_run: bool = False, out=None) -> dict:
         case = load_case(job.case, job.overrides)
         precision = job.precision or case.data["run"]["precision"]
         opts = _step_options(job, spec, case.n_steps, p)
-        keys = job_keys(job, case, precision, opts, versions[job.impl], mid, ctx.profile)
-        hit = next((have[kk] for kk in keys if kk in have), None)
-        prep.append((job, spec, case, precision, opts, hit))
+        keys = [plan.run_key(case.hash, job.impl, precision, job.threads, st, mid,
+                             versions[job.impl], ctx.profile, job.extra) for st in opts]
+        prep.append((job, spec, case, precision, opts, index.get(keys), keys))
     family_steps: dict = {}
 
     def horizon(job: Job, case, precision: str) -> tuple[int, str]:
         fam = _family(job)
         if fam not in family_steps:
             lead = min((q for q in prep if _family(q[0]) == fam), key=lambda q: q[0].threads)
-            ljob, _, _, _, lopts, lhit = lead
+            ljob, _, _, _, lopts, lhit, _ = lead
             if lhit is not None and not ctx.force:
                 family_steps[fam] = (lhit["steps"], f" (the horizon of the {ljob.threads}T record "
                                      f"{lhit['id']})" if lhit["steps"] < case.n_steps else "")
@@ -404,44 +362,26 @@ def run_bench(ctx: Ctx, dry_run: bool = False, out=None) -> dict:
                     family_steps[fam] = (lopts[0], "")
         return family_steps[fam]
 
-    for k, (job, spec, case, precision, opts, hit) in enumerate(prep, 1):
-        ver = versions[job.impl]
-        full = case.n_steps
-        tag = f"[{k}/{len(jobs)}] {job.label()}"
-        if hit is not None and not ctx.force:
-            done.append(hit)
-            print(f"{tag}: up to date (record {hit['id']}, {hit['steps']} steps)", file=out, flush=True)
-            continue
-        steps = opts[0]
-        why = ""
-        if len(opts) > 1 and not dry_run:
-            steps, why = horizon(job, case, precision)
-        planned.append(job)
-        if dry_run:
-            print(f"{tag}: would run ({'/'.join(map(str, opts))} steps)", file=out)
-            continue
-        print(f"{tag}: running {steps} steps{why}", file=out, flush=True)
-        repeat = ctx.repeat or p["repeat"]
-        warm = 1 if spec.slow else p["warmup"]
-        tags = {"profile": ctx.profile, "bench": ctx.name, "group": job.group,
-                "impl_version": ver, "extrapolated": steps < full}
-        cfg = RunConfig(impl=job.impl, steps=steps, threads=job.threads, precision=precision,
-                        repeat=repeat, warmup_steps=warm, extra=dict(job.extra), tags=tags)
-        t0 = time.perf_counter()
-        try:
-            res = run_case(case, cfg)
-        except Exception as exc:  # a bad configuration: report and go on with the plan
-            failed.append((job, f"{type(exc).__name__}: {exc}"))
-            print(f"{tag}: FAILED before a record: {exc}", file=out, flush=True)
-            continue
-        rec = res.record
-        ran.append(rec)
-        records.append(rec)
-        have.setdefault(record_key(rec), rec)
-        ps = rec["timings"].get("per_step_s") or {}
-        print(f"{tag}: {rec['status']} in {time.perf_counter() - t0:.1f} s, "
-              f"{ps.get('median', float('nan')) * 1e3:.2f} ms/step, record {rec['id']}",
-              file=out, flush=True)
+    def make_config(job, spec, case, precision, opts):
+        def config():
+            steps, why = (horizon(job, case, precision) if len(opts) > 1 else (opts[0], ""))
+            tags = {"profile": ctx.profile, "bench": ctx.name, "study": ctx.name,
+                    "group": job.group, "point": job.point(), "impl_version": versions[job.impl],
+                    "extrapolated": steps < case.n_steps}
+            return RunConfig(impl=job.impl, steps=steps, threads=job.threads, precision=precision,
+                             repeat=ctx.repeat or p["repeat"], warmup_steps=1 if spec.slow else p["warmup"],
+                             extra=dict(job.extra), tags=tags), why
+        return config
+
+    tasks = [plan.Task(job.label(), case, keys, make_config(job, spec, case, precision, opts),
+                       {"job": job}) for job, spec, case, precision, opts, _, keys in prep]
+    outcomes = plan.execute(tasks, index, force=ctx.force, dry_run=dry_run,
+                            log=lambda m: print(m, file=out, flush=True))
+    done = [o.record for o in outcomes if o.action == "reused"]
+    ran = [o.record for o in outcomes if o.action == "ran"]
+    failed = [(o.task.data["job"], o.message) for o in outcomes
+              if o.action in ("failed", "refused", "unavailable")]
+    planned = [o.task.data["job"] for o in outcomes if o.action != "reused"]
     print(f"emps bench {ctx.name}: {len(ran)} run, {len(done)} up to date, {len(failed)} failed"
           + (f", {len(planned)} would run" if dry_run else ""), file=out, flush=True)
     return {"jobs": jobs, "ran": ran, "done": done, "failed": failed, "planned": planned}
@@ -481,9 +421,8 @@ def print_comparison(ctx: Ctx, recs: list[dict], out=None) -> None:
     out = out or sys.stdout
     if not recs:
         return
-    try:
-        import pandas  # noqa: F401
-    except ImportError:
+    import importlib.util
+    if importlib.util.find_spec("pandas") is None:
         _plain_comparison(recs, out)
         for name, reason in sorted(ctx.notrun.items()):
             print(f"  {name}: not run here: {reason}", file=out)

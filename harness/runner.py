@@ -176,7 +176,7 @@ def record_bytes_estimate(case: Case, steps: int) -> int:
 
 
 def _record_path(case: Case, cfg: RunConfig) -> Path:
-    group = cfg.tags.get("bench") or cfg.tags.get("sweep") or "runs"
+    group = cfg.tags.get("study") or cfg.tags.get("bench") or cfg.tags.get("sweep") or "runs"
     return records_file(machine.machine_info()["machine_slug"], results_dir(),
                         f"{case.name}__{group}")
 
@@ -250,7 +250,8 @@ def run_case(case: Case, cfg: RunConfig) -> RunResult:
         "machine": minfo,
         "versions": machine.versions(),
         "source": machine.source_info(),
-        "tags": cfg.tags,
+        # every record names the version of the code that ran (the plan engine's key)
+        "tags": {**cfg.tags, "impl_version": cfg.tags.get("impl_version") or _version(cfg.impl)},
     }
     if warnings:
         record["warnings"] = warnings
@@ -263,6 +264,14 @@ def run_case(case: Case, cfg: RunConfig) -> RunResult:
         path = str(path)
     return RunResult(record=record, state=out["final_state"] if cfg.keep_state else None,
                      series=out["series"], path=path)
+
+
+def _version(name: str) -> Optional[str]:
+    from .plan import impl_version
+    try:
+        return impl_version(name)
+    except (OSError, KeyError):       # an implementation outside the registry's folders
+        return None
 
 
 class RecordWriteError(OutputError):

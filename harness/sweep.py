@@ -11,9 +11,11 @@ same dotted names as `--set`), or one of the run options:
     impl            -> the implementation (several in one sweep)
     impl.KEY        -> RunConfig.extra[KEY], e.g. impl.fast_math=true,false (taichi)
 
-Resumable: a point is skipped when a record with the same case hash,
-implementation, precision, threads, extra options, steps and machine exists
-(status ok or unstable; a crashed run is run again), whatever sweep wrote it.
+Resumable, through the one plan engine (harness.plan): a point is skipped when a record
+with the same run key exists (case hash, implementation and its version, precision,
+threads, solver options, steps, machine; status ok or unstable, so a crashed run is run
+again), whatever sweep wrote it. Records are tagged with the study (the sweep's name) and
+the point, and land in results/records/<machine>/<case>__<study>.jsonl.
 
 Per point, from the record: solver time; the front error against Martin &
 Moyce (harness.validate.front_error) when the case records a front; the H2/H4
@@ -42,7 +44,6 @@ import itertools
 import json
 import math
 import sys
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Optional
@@ -50,9 +51,8 @@ from typing import Any, Callable, Optional
 import numpy as np
 
 import impls
-from impls.base import Unavailable
 
-from . import machine
+from . import machine, plan
 from .case import Case, CaseError, check_option, load_case, option_type, parse_override
 from .paths import confined, safe_name
 from .results import load_records, results_dir
@@ -214,35 +214,9 @@ class Sweep:
         return pts
 
 
-def _norm(x: Any) -> str:
-    return json.dumps(x, sort_keys=True, separators=(",", ":"), default=str)
-
-
-def run_key(case_hash: str, impl: str, precision: str, threads: int, extra: dict, steps: int,
-            machine_id: str) -> tuple:
-    return (case_hash, impl, precision, int(threads), _norm(extra or {}), int(steps), machine_id)
-
-
 def record_key(rec: dict) -> tuple:
-    im = rec.get("impl", {})
-    return run_key(rec.get("case", {}).get("hash"), im.get("name"), im.get("precision"),
-                   im.get("threads", 1), im.get("extra") or {}, rec.get("steps_requested", -1),
-                   rec.get("machine", {}).get("machine_id"))
-
-
-def index_records(records: list[dict], samples: Optional[dict] = None) -> dict:
-    """key -> latest record with status ok or unstable (and, into `samples`, key -> all of them:
-    repeated runs of one point, e.g. `emps sweep --force`, are timing samples)."""
-    idx: dict = {}
-    for r in records:
-        if r.get("status") not in ("ok", "unstable"):
-            continue
-        k = record_key(r)
-        if samples is not None:
-            samples.setdefault(k, []).append(r)
-        if k not in idx or r.get("date", "") >= idx[k].get("date", ""):
-            idx[k] = r
-    return idx
+    """The run key of a record (the one plan engine's, harness.plan)."""
+    return plan.record_key(rec)
 
 
 @dataclass
@@ -275,7 +249,7 @@ def run_sweep(sw: Sweep, *, dry_run: bool = False, repeat: Optional[int] = None,
               log: Optional[Callable[[str], None]] = None, threshold: float = INACCURATE_FRONT_RMS,
               write_summary: bool = True, force: bool = False,
               forced: Optional[set] = None) -> SweepResult:
-    from .runner import RunConfig, RunError, run_case, validate_config
+    from .runner import RunConfig
     log = log or (lambda s: None)
     repeat = sw.repeat if repeat is None else repeat
     if sw.name is not None:
@@ -287,54 +261,29 @@ def run_sweep(sw: Sweep, *, dry_run: bool = False, repeat: Optional[int] = None,
         c = load_case(sw.case, p.overrides)
         cases.append(c)
     minfo = machine.machine_info()
-    samples: dict = {}
-    idx = index_records(load_records(), samples)
-    entries = []
+    index = plan.RecordIndex(load_records())
     sid = sw.id
-    for n, (p, case) in enumerate(zip(pts, cases), 1):
-        impls.get(p.impl)
+    versions = {n: plan.impl_version(n) for n in sorted({p.impl for p in pts})}
+    study = sw.name or sw.case
+    tasks = []
+    for p, case in zip(pts, cases):
         precision = p.precision or case.data["run"]["precision"]
         steps = case.n_steps if sw.steps is None else sw.steps
-        key = run_key(case.hash, p.impl, precision, p.threads, p.extra, steps, minfo["machine_id"])
-        tag = f"[{n}/{len(pts)}] {_fmt_labels(p.labels)}"
-        if key in idx and not (force and not dry_run and key not in (forced or set())):
-            entries.append(Entry(p, case, "resumed", idx[key], samples=samples.get(key, [])))
-            log(f"{tag}: resumed (record {idx[key]['id']})")
-            continue
-        if dry_run:
-            entries.append(Entry(p, case, "dry-run"))
-            log(f"{tag}: would run ({case.n_steps if sw.steps is None else sw.steps} steps)")
-            continue
-        cfg = RunConfig(impl=p.impl, steps=sw.steps, threads=p.threads, precision=p.precision,
-                        repeat=repeat, extra=dict(p.extra),
-                        tags={"sweep": sid, "sweep_name": sw.name or sw.case,
-                              "sweep_point": p.labels})
-        try:
-            validate_config(case, cfg)
-            ok, reason, _ = impls.availability(p.impl)
-            if not ok:
-                raise Unavailable(f"{p.impl} is not available here: {reason}")
-            t0 = time.perf_counter()
-            res = run_case(case, cfg)
-        except Unavailable as exc:
-            entries.append(Entry(p, case, "unavailable", message=str(exc)))
-            log(f"{tag}: unavailable: {exc}")
-            continue
-        except (CaseError, RunError) as exc:   # memory refusal, --strict, f32 on an f64-only impl...
-            entries.append(Entry(p, case, "refused", message=str(exc)))
-            log(f"{tag}: refused: {exc}")
-            continue
-        rec = res.record
-        if forced is not None:
-            forced.add(key)        # a point shared by several sweeps is forced once per invocation
-        samples.setdefault(key, []).append(rec)
-        entries.append(Entry(p, case, "ran", rec, samples=samples[key]))
-        idx[key] = rec
-        fail = rec.get("failure")
-        log(f"{tag}: {rec['status']}"
-            + (f" ({fail['detector']} at step {fail['step']})" if fail else "")
-            + f", solver {rec['timings']['solver_s'].get('median', 0):.2f} s"
-            + f" [{time.perf_counter() - t0:.1f} s wall]")
+        key = plan.run_key(case.hash, p.impl, precision, p.threads, steps, minfo["machine_id"],
+                           versions[p.impl], None, p.extra)
+
+        def config(p=p):
+            return RunConfig(impl=p.impl, steps=sw.steps, threads=p.threads, precision=p.precision,
+                             repeat=repeat, extra=dict(p.extra),
+                             tags={"study": study, "point": p.labels, "sweep": sid,
+                                   "sweep_name": study, "sweep_point": p.labels,
+                                   "impl_version": versions[p.impl]}), ""
+        tasks.append(plan.Task(_fmt_labels(p.labels), case, [key], config, {"point": p}))
+    outcomes = plan.execute(tasks, index, force=force, dry_run=dry_run, log=log, forced=forced)
+    actions = {"reused": "resumed", "failed": "refused"}
+    entries = [Entry(o.task.data["point"], o.task.case, actions.get(o.action, o.action), o.record,
+                     message=o.message, samples=index.samples(o.task.keys[0]))
+               for o in outcomes]
     result = SweepResult(sw, entries)
     compute_metrics(result, threshold=threshold)
     if write_summary and not dry_run:
