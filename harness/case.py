@@ -423,6 +423,10 @@ def load_case(name_or_path: str, overrides: list[str] | dict | None = None) -> C
             data = tomllib.load(f)
     except tomllib.TOMLDecodeError as exc:
         raise CaseError(f"{path}: not valid TOML: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise CaseError(f"{path}: not UTF-8 text (byte {exc.start}); allowed: a TOML case file") from None
+    except OSError as exc:
+        raise CaseError(f"{path}: cannot be read: {exc.strerror or exc}") from None
     return resolve_case(data, str(path), overrides)
 
 

@@ -104,7 +104,7 @@ def estimate(case: Case, spec=None, precision: str = "f64", steps: Optional[int]
     extra = extra or {}
     try:
         m = int(extra.get("cells_per_re", spec.cells_per_re))
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         m = spec.cells_per_re
     m = min(max(m, 1), 4)
     from .params import lattice_constants

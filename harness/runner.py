@@ -142,6 +142,9 @@ def validate_config(case: Case, cfg: RunConfig) -> tuple:
         raise RunError(f"--threads: {cfg.impl} is single-threaded; allowed: 1")
     if not isinstance(cfg.extra, dict):
         raise RunError(f"impl options: {cfg.extra!r} is not a table")
+    for k, v in cfg.extra.items():     # impl.KEY values: the implementation checks their range
+        if isinstance(v, float) and not math.isfinite(v):
+            raise RunError(f"impl.{k} = {v}: not a finite number")
     return spec, precision
 
 
@@ -311,7 +314,12 @@ def _execute(job: dict, cls, report=None) -> dict:
     warm = min(warm, n_steps)
     try:
         t0 = time.perf_counter()
-        solver = cls(params, options)
+        try:
+            solver = cls(params, options)
+        except (ValueError, TypeError, OverflowError, KeyError) as exc:
+            # an option (impl.KEY) or parameter the implementation refuses: bad input, no record
+            raise RunError(f"impl options {dict(cfg.extra)}: {cfg.impl} refused them: "
+                           f"{type(exc).__name__}: {exc}") from None
         solver.load(state0.copy())
         timings["setup_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()

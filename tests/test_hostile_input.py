@@ -165,6 +165,8 @@ TABLE = [
     ("check-impl", ["check", "dam_break_2d", "--impls", "python,../x"], "--impl", None),
     ("sweep-vary-impl", SW + ["--vary", "impl=../../x"], "--impl", None),
     ("unknown-case", ["info", "no_such_case"], "no_such_case", None),
+    ("case-file-garbage", ["run", "{tmp}/garbage.toml", "--impl", "cpp"], "not UTF-8", None),
+    ("case-file-not-toml", ["run", "{tmp}/broken.toml", "--impl", "cpp"], "not valid TOML", None),
     # --- where the record goes
     ("results-under-a-file", R2, "results folder", {"EMPS_RESULTS_DIR": "{tmp}/afile/results"}),
     ("results-in-proc", R2, "results folder", {"EMPS_RESULTS_DIR": "/proc/emps-results"}),
@@ -189,10 +191,14 @@ def run_cli(argv: list, tmp: Path, extra: dict | None = None, timeout: float = 3
     work = tmp / "a" / "b" / "work"
     work.mkdir(parents=True, exist_ok=True)
     (tmp / "afile").write_text("a file, not a folder\n")
+    (tmp / "garbage.toml").write_bytes(b"\xff\xfe\x00 not text")
+    (tmp / "broken.toml").write_text("schema_version = 1\n[case\nname = 'x'\n")
+    fixtures = {tmp / n for n in ("afile", "garbage.toml", "broken.toml")}
+    argv = [a.format(tmp=tmp) if "{tmp}" in a else a for a in argv]
     t0 = time.perf_counter()
     p = subprocess.run([sys.executable, "-m", "harness.cli", *argv], cwd=work, env=_env(tmp, extra),
                        capture_output=True, text=True, timeout=timeout, stdin=subprocess.DEVNULL)
-    files = [f for f in tmp.rglob("*") if f.is_file() and f != tmp / "afile"]
+    files = [f for f in tmp.rglob("*") if f.is_file() and f not in fixtures]
     return {"rc": p.returncode, "out": p.stdout, "err": p.stderr, "files": files, "work": work,
             "wall_s": time.perf_counter() - t0}
 
@@ -314,6 +320,20 @@ def test_oversubscribed_threads_are_recorded(tmp_path):
     rec = json.loads(f.read_text())
     assert rec["impl"]["oversubscribed"] is True and rec["impl"]["threads"] == n
     assert any("oversubscribed" in w for w in rec["warnings"])
+
+
+def test_refused_impl_options_write_no_record(tmp_path):
+    """impl.KEY values the implementation refuses (or non-finite ones) are refused points of
+    the sweep, with the reason; only the valid point is run and recorded."""
+    res = run_cli(["sweep", "dam_break_2d", "--impl", "cpp", "--steps", "1", "--vary",
+                   'impl.cells_per_re=1e9,inf,2,-1,"x"'], tmp_path)
+    assert "Traceback (most recent call last)" not in res["err"], res["err"]
+    assert res["rc"] == 0, res["err"]
+    assert "ran 1, resumed 0, refused 4" in res["out"]
+    assert "impl.cells_per_re = inf: not a finite number" in res["err"]
+    (f,) = [f for f in res["files"] if f.suffix == ".jsonl"]
+    (rec,) = [json.loads(x) for x in f.read_text().splitlines()]
+    assert rec["status"] == "ok" and rec["impl"]["extra"] == {"cells_per_re": 2}
 
 
 # --- full disk: found before the run, not after --------------------------------------------
