@@ -143,6 +143,9 @@ def validate_config(case: Case, cfg: RunConfig) -> tuple:
         raise RunError(f"--threads: {cfg.impl} is single-threaded; allowed: 1")
     if not isinstance(cfg.extra, dict):
         raise RunError(f"impl options: {cfg.extra!r} is not a table")
+    for k, v in cfg.extra.items():     # impl.KEY values: finite, then the registry's schema
+        if isinstance(v, float) and not math.isfinite(v):
+            raise RunError(f"impl.{k} = {v}: not a finite number")
     try:
         spec.check_options(cfg.extra)
     except ValueError as exc:
@@ -324,7 +327,12 @@ def _execute(job: dict, cls, report=None) -> dict:
     meter = energy.meter_for(spec.device)
     timed_steps = 0
     try:
-        solver = Driver(cfg.impl, params, precision, cfg.threads, cfg.extra)
+        try:
+            solver = Driver(cfg.impl, params, precision, cfg.threads, cfg.extra)
+        except (ValueError, TypeError, OverflowError, KeyError) as exc:
+            # an option (impl.KEY) or parameter the implementation refuses: bad input, no record
+            raise RunError(f"impl options {dict(cfg.extra)}: {cfg.impl} refused them: "
+                           f"{type(exc).__name__}: {exc}") from None
         solver.load(state0)
         timings["setup_s"] = solver.setup_s
         timings["compile_s"] = solver.prepare()
