@@ -19,7 +19,8 @@ Gauge (vertical line at a horizontal position): the fluid fraction
 phi(z) = sum_j l0^d W(|x - x_j|) over the fluid particles and the floor's wall
 particles (those below the floor face; they fill the half-space under the
 water so that phi is continuous from the floor up; side-wall and obstacle
-particles do not count, so a gauge must stand at least R from them). The
+particles do not count, so a gauge should stand at least R from them; one
+closer is computed and flagged in the record's warnings). The
 water height is the first height above the floor face, scanning upwards, where
 phi falls below one half (linear interpolation between samples l0/4 apart).
 A half-space of particles gives phi = 1/2 exactly at its face, so a still
@@ -55,7 +56,7 @@ import numpy as np
 
 from impls.base import FLUID, WALL, State
 
-from .case import Case, CaseError
+from .case import Case
 
 MEAS_DEFAULTS = {"sample_every": 1, "filter_window": 0.01, "kernel_support": 2.6}
 
@@ -151,6 +152,7 @@ class Measurer:
         # inner faces of the side walls, per horizontal axis
         self.faces = [(-l0 / 2.0, (n - 1) * l0 + l0 / 2.0) for n in n_inner]
         self.obstacles = [ob for ob in case.data["geometry"].get("obstacles", [])]
+        self.warnings: list = []
         for g in self.gauges:
             self._check_clear(g, "observables.gauges")
         if self.colh:
@@ -169,9 +171,10 @@ class Measurer:
         for a, c in enumerate(g["at"]):
             lo, hi = self.faces[a]
             if min(c - lo, hi - c) < self.R:
-                raise CaseError(
+                self.warnings.append(
                     f"{where} '{g['name']}': at {g['at']} m lies within the gauge kernel support "
-                    f"({self.R:.4g} m = {self.support} l0) of a side wall; allowed: at least that far")
+                    f"({self.R:.4g} m = {self.support} l0) of a side wall: its fluid fraction misses "
+                    "the wall's side and reads low")
         for ob in self.obstacles:
             d2 = 0.0
             for a, c in enumerate(g["at"]):
@@ -179,9 +182,9 @@ class Measurer:
                 d = max(lo - c, 0.0, c - hi)
                 d2 += d * d
             if math.sqrt(d2) < self.R:
-                raise CaseError(
+                self.warnings.append(
                     f"{where} '{g['name']}': at {g['at']} m lies within the gauge kernel support "
-                    f"({self.R:.4g} m) of obstacle '{ob['name']}'; allowed: at least that far")
+                    f"({self.R:.4g} m) of obstacle '{ob['name']}': it reads low near the obstacle")
 
     # --- gauges ---------------------------------------------------------------
     def _counting(self, state: State) -> np.ndarray:
@@ -230,15 +233,18 @@ class Measurer:
         perp = np.linalg.norm(rel - along[:, None] * n[None, :], axis=1)
         m = (perp < 0.75 * self.l0) & (np.abs(along) < 3.0 * self.l0)
         if not m.any():
-            raise CaseError(f"observables.sensors '{s['name']}': no wall particle within 3 l0 of "
-                            f"{s['at']} along the normal {s['normal']}; a sensor sits on a wall or "
-                            "obstacle face")
+            self.warnings.append(f"observables.sensors '{s['name']}': no wall particle within 3 l0 of "
+                                 f"{s['at']} along the normal {s['normal']} (a sensor sits on a wall or "
+                                 "obstacle face): not measured (NaN)")
+            return np.full(len(x), np.nan)
         return x + (float(along[m].max()) + self.l0 / 2.0) * n
 
     def sensor(self, state: State, k: int) -> float:
         if self.sensor_pts[k] is None:
             self.sensor_pts[k] = self._snap(state, k)
         x = self.sensor_pts[k]
+        if not np.all(np.isfinite(x)):
+            return float("nan")
         s = self.sensors[k]
         types = state.types
         m = (types == FLUID) | ((types == WALL) if s.get("include_walls", False) else False)
@@ -273,6 +279,7 @@ class Measurer:
 
     def describe(self) -> dict:
         out = {"hash": self.hash, "kernel": f"Wendland C2, support {self.support} l0",
+               "warnings": list(self.warnings),
                 "sample_every": self.sample_every, "filter_window_s": self.window,
                 "sensor_points": {s["name"]: (None if p is None else [float(c) for c in p])
                                   for s, p in zip(self.sensors, self.sensor_pts)}}

@@ -391,6 +391,7 @@ def score(rec: dict, case: Case) -> dict:
         out["front"] = front_error(s, obs.get("front_Zmax", float("inf")), refs["front"])
     meas_ok = measurement_current(rec, case)
     out["measurements_current"] = meas_ok
+    out["warnings"] = list((obs.get("measurements") or {}).get("warnings") or [])
     if meas_ok:
         if "column_height" in refs:
             out["column_height"] = column_height_error(s, obs["measurements"], refs["column_height"], g)
@@ -429,6 +430,8 @@ def print_score(sc: dict, show_points: bool = True) -> None:
               f"(raw {e['rms_raw']:.0f}), max {e['max']:.0f} Pa; impact peak {e['peak_sim']:.0f} Pa at "
               f"{e['t_peak_sim']:.3f} s vs {e['peak_exp']:.0f} Pa at {e['t_peak_exp']:.3f} s "
               f"(ratio {e['peak_ratio']:.2f}, dt {e['peak_dt']:+.3f} s)")
+    for w in sc.get("warnings") or []:
+        print(f"warning: {w}")
     for name, e in (sc.get("probes") or {}).items():
         print(f"probe {name} (highest particle, legacy): RMS {e['rms_m']:.4f} m, max {e['max_m']:.4f} m "
               f"over {e['n_points']} outputs")

@@ -54,15 +54,15 @@ def test_gauge_reads_still_water_depth_from_the_floor_face(name, at):
         assert m.gauge(st2, m.gauges[1]) > depth + gap * l0    # the old one counts the splash
 
 
-def test_gauge_dry_floor_reads_zero_and_refuses_a_line_at_a_wall():
+def test_gauge_dry_floor_reads_zero_and_flags_a_line_at_a_wall():
     case = _gauge_case("dam_break_2d", [0.8])
     scene = build_scene(case)
     st = initial_state(scene)
     m = Measurer(case, scene, case.spacing, 2)
-    assert m.gauge(st, m.gauges[0]) < 0.05 * case.spacing
-    with pytest.raises(Exception, match="kernel support"):
-        bad = _gauge_case("dam_break_2d", [0.99])
-        Measurer(bad, build_scene(bad), bad.spacing, 2)
+    assert m.gauge(st, m.gauges[0]) < 0.05 * case.spacing and not m.warnings
+    bad = _gauge_case("dam_break_2d", [0.99])
+    mb = Measurer(bad, build_scene(bad), bad.spacing, 2)
+    assert any("kernel support" in w for w in mb.describe()["warnings"])
 
 
 def test_column_height_at_the_back_wall_reads_the_column():
