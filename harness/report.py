@@ -241,7 +241,7 @@ class Report:
                                     for k, v in rt.items()), ""]
         df = pd.concat(parts) if parts else pd.DataFrame(columns=["machine"])
         self._csv(df, "comparison.csv")
-        self.md += ["## Side by side (emps bench default / issue 3): dam_break_3d", "",
+        self.md += ["## Side by side (emps bench default): dam_break_3d", "",
                     "Amdahl P (phases) = 1 − the neighbour-build share of the 1-thread phase times "
                     "(the serial part in the paper-style codes). " + tables.HORIZON_NOTE + " "
                     + tables.VERSION_NOTE, ""]
