@@ -20,7 +20,7 @@ Scores:
   compared after the same centred moving average (window of the case,
   default 0.01 s) on both sides and after removing the experiment's
   pre-impact baseline (mean over t < 0.3 s); impact peak = the maximum of the
-  filtered pressure over 0-1 s, with its time, simulated against measured.
+  filtered pressure over 0-6 s, with its time, simulated against measured.
 
 The convergence study (`emps validate CASE --convergence 0.02,0.01,...`) runs
 the case at several spacings with the domain fixed in metres (pads converted
@@ -41,7 +41,7 @@ from . import expdata
 from .case import Case, CaseError
 
 T_RANGE_MARIN = (0.0, 6.0)          # s, the scored window of the MARIN record
-PEAK_WINDOW = (0.0, 1.0)            # s, where the first impact peak is sought
+PEAK_WINDOW = T_RANGE_MARIN        # s, where the impact peak (the largest filtered pressure) is sought
 BASELINE_BEFORE = 0.3               # s, the experiment's pre-impact baseline window
 ASPECT_TOL = 0.05                   # relative tolerance on the column aspect ratio
 MARIN_TOL = 0.02                    # m, tolerance on MARIN tank / column / box / gauge positions
