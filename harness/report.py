@@ -104,6 +104,14 @@ class Report:
         self.quick = int((self.df["profile"] == "quick").sum()) if not self.df.empty else 0
         self.timed = self.df if (include_quick or self.df.empty) \
             else self.df[self.df["profile"] != "quick"]
+        # validation runs (emps validate, or any run that sampled pressure sensors between
+        # outputs, stopping every few steps for the harness) are not benchmarks: no timing
+        sampled = {r["id"] for r in self.records
+                   if ((r.get("observables") or {}).get("measurements") or {}).get("sample_every")
+                   or (r.get("tags") or {}).get("bench") in ("validation", "convergence")}
+        self.sampled = len(sampled)
+        if sampled and not self.timed.empty:
+            self.timed = self.timed[~self.timed["record_id"].isin(sampled)]
         self.avail = load_availability(self.results)
         self.md: list[str] = []
         self.files: list[Path] = []
@@ -669,6 +677,8 @@ class Report:
                        "(--include-quick)). " if self.include_quick else
                        f"{self.quick} quick-profile smoke runs left out of the timing tables and "
                        "figures; `emps report --include-quick` shows them). ")
+                    + (f"{self.sampled} validation runs (`emps validate`, or sensors sampled between "
+                       "outputs) are left out of the timing tables. " if self.sampled else "")
                     + "Every number names its machine and record id (`records.csv` maps an id to its "
                     "file and line).", "", "Machines:", ""]
         for mid, m in sorted(self.machines.items()):
