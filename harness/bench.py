@@ -370,7 +370,7 @@ def run_bench(ctx: Ctx, dry_run: bool = False, out=None) -> dict:
                     "extrapolated": steps < case.n_steps}
             return RunConfig(impl=job.impl, steps=steps, threads=job.threads, precision=precision,
                              repeat=ctx.repeat or p["repeat"], warmup_steps=1 if spec.slow else p["warmup"],
-                             extra=dict(job.extra), tags=tags), why
+                             extra=dict(job.extra), tags=tags, sample_sensors=False), why
         return config
 
     tasks = [plan.Task(job.label(), case, keys, make_config(job, spec, case, precision, opts),

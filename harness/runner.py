@@ -60,6 +60,9 @@ class RunConfig:
     strict: bool = False
     record: bool = True
     keep_state: bool = False             # return the final State in the result
+    # pressure sensors sampled every `sample_every` steps (a measurement run); False: at the
+    # output steps only, so a benchmark is not cut into one-step chunks by its sensors
+    sample_sensors: bool = True
     extra: dict = field(default_factory=dict)
     tags: dict = field(default_factory=dict)   # e.g. {"profile": "table1"}
     snapshot_every: int = 0              # > 0: write a VTK snapshot every N steps (first repeat)
@@ -341,6 +344,8 @@ def _execute(job: dict, cls, report=None) -> dict:
             timings["warmup_steps"] = warm
             solver.load(state0)
         # event steps: outputs and checks
+        if not cfg.sample_sensors:
+            observer.meas.sample_every = 0
         snap = cfg.snapshot_every if cfg.snapshot_dir and cfg.snapshot_every > 0 else 0
         events = sorted(set(range(0, n_steps + 1, out_every)) | set(range(0, n_steps + 1, check_every))
                         | {n_steps} | (set(range(0, n_steps + 1, snap)) if snap else set())

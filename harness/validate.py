@@ -20,7 +20,7 @@ Scores:
   compared after the same centred moving average (window of the case,
   default 0.01 s) on both sides and after removing the experiment's
   pre-impact baseline (mean over t < 0.3 s); impact peak = the maximum of the
-  filtered pressure over 0-1 s, with its time, simulated against measured.
+  filtered pressure over 0-6 s, with its time, simulated against measured.
 
 The convergence study (`emps validate CASE --convergence 0.02,0.01,...`) runs
 the case at several spacings with the domain fixed in metres (pads converted
@@ -41,7 +41,7 @@ from . import expdata
 from .case import Case, CaseError
 
 T_RANGE_MARIN = (0.0, 6.0)          # s, the scored window of the MARIN record
-PEAK_WINDOW = (0.0, 1.0)            # s, where the first impact peak is sought
+PEAK_WINDOW = T_RANGE_MARIN        # s, where the impact peak (the largest filtered pressure) is sought
 BASELINE_BEFORE = 0.3               # s, the experiment's pre-impact baseline window
 ASPECT_TOL = 0.05                   # relative tolerance on the column aspect ratio
 MARIN_TOL = 0.02                    # m, tolerance on MARIN tank / column / box / gauge positions
@@ -391,6 +391,7 @@ def score(rec: dict, case: Case) -> dict:
         out["front"] = front_error(s, obs.get("front_Zmax", float("inf")), refs["front"])
     meas_ok = measurement_current(rec, case)
     out["measurements_current"] = meas_ok
+    out["warnings"] = list((obs.get("measurements") or {}).get("warnings") or [])
     if meas_ok:
         if "column_height" in refs:
             out["column_height"] = column_height_error(s, obs["measurements"], refs["column_height"], g)
@@ -429,6 +430,8 @@ def print_score(sc: dict, show_points: bool = True) -> None:
               f"(raw {e['rms_raw']:.0f}), max {e['max']:.0f} Pa; impact peak {e['peak_sim']:.0f} Pa at "
               f"{e['t_peak_sim']:.3f} s vs {e['peak_exp']:.0f} Pa at {e['t_peak_exp']:.3f} s "
               f"(ratio {e['peak_ratio']:.2f}, dt {e['peak_dt']:+.3f} s)")
+    for w in sc.get("warnings") or []:
+        print(f"warning: {w}")
     for name, e in (sc.get("probes") or {}).items():
         print(f"probe {name} (highest particle, legacy): RMS {e['rms_m']:.4f} m, max {e['max_m']:.4f} m "
               f"over {e['n_points']} outputs")

@@ -58,7 +58,7 @@ def report_dir(tmp_path_factory):
                      "--case", "dam_break_2d", "--steps", "100"]) == 0
         # Table 2 / Figure 6 style: the MARIN case at a coarse spacing, a few steps
         case = load_case("marin_obstacle_3d", {"geometry.spacing": 0.1})
-        run_case(case, RunConfig(impl="python", steps=20, warmup_steps=0,
+        run_case(case, RunConfig(impl="python", steps=20, warmup_steps=0, sample_sensors=False,
                                  tags={"profile": "quick", "bench": "table2", "group": "table2"}))
         # a stale record: same run, a case hash that is no longer the current one
         recs = load_records(res)

@@ -60,3 +60,18 @@ def test_bench_and_sweep_share_one_key():
     # no version recorded: satisfies no plan
     old = {**rec, "tags": {"profile": "full"}}
     assert plan.record_key(old) != k
+
+
+def test_bench_runs_are_not_cut_by_pressure_sensors(capsys):
+    """MARIN has sensors sampled every step in a measurement run; a benchmark run samples
+    them at its outputs only, so its timed chunks span whole output intervals."""
+    from harness.case import load_case
+    from harness.runner import RunConfig, run_case
+    case = load_case("marin_obstacle_3d", {"geometry.spacing": 0.1, "run.output_every": 10})
+    meas = run_case(case, RunConfig(impl="cpp", steps=20, warmup_steps=0, record=False))
+    bench = run_case(case, RunConfig(impl="cpp", steps=20, warmup_steps=0, record=False,
+                                     sample_sensors=False))
+    assert meas.record["observables"]["measurements"]["sample_every"] >= 1
+    assert bench.record["observables"]["measurements"]["sample_every"] == 0
+    assert meas.record["timings"]["per_step_s"]["n"] > bench.record["timings"]["per_step_s"]["n"]
+    assert bench.record["timings"]["per_step_s"]["n"] == 2
