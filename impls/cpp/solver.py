@@ -7,11 +7,15 @@ out (harness particle order). Scheme: EMPS-SPEC section 2, in src/emps_classic.h
 (cpp-classic, openmp-classic) and src/emps_tuned.hpp (cpp, openmp). Deviations: none
 (see there). Options: `options.threads` (the two OpenMP variants), `options.precision`
 f64 | f32; the classic variants take no other option but phase_timing; the tuned ones, in
-`options.extra`: schedule ("static", "dynamic,64", "guided", ...: the OpenMP loop
-schedule), eager_final_pressure (bool: compute step 8 every step, not only at the last
-step of each advance call), list_cap (initial neighbour-list slots per particle),
-cells_per_re (cells per influence radius, 1 .. 4), phase_timing (accepted and
-ignored: the phases are always timed, at negligible cost). Other keys are refused.
+`options.extra` (each speed device can be switched off, so its gain can be measured):
+skin (Verlet skin in l0, 0 .. 2, default 0.3; 0 = candidate lists rebuilt at every position
+update), reorder (0/1: renumber the fluid in cell order at every rebuild), parallel_sort
+(0/1: the cell build's counting sort in parallel in `openmp` with more than one thread),
+cells_per_re (cells per search radius re + skin, 1 .. 4), schedule ("static", "dynamic,64",
+"guided", ...: the OpenMP loop schedule), eager_final_pressure (0/1: compute step 8 every
+step, not only at the last step of each advance call), list_cap (initial list slots per
+particle), phase_timing (accepted and ignored: the phases are always timed, at negligible
+cost). Other keys are refused; values out of range are refused with the allowed range.
 """
 
 from __future__ import annotations
@@ -28,6 +32,14 @@ from . import import_module
 DEFAULT_SCHEDULE = "guided"
 
 
+def _flag(variant: str, key: str, value) -> str:
+    if value in (True, 1, "1", "true", "True"):
+        return "1"
+    if value in (None, False, 0, "0", "false", "False"):
+        return "0"
+    raise ValueError(f"{variant}: option {key}: allowed 0, 1, true, false (got {value!r})")
+
+
 def params_dict(p: Params) -> dict:
     return {
         "dim": p.dim, "l0": p.l0, "re": p.re, "n0": p.n0, "lam": p.lam, "A1": p.A1, "A2": p.A2,
@@ -41,7 +53,8 @@ def params_dict(p: Params) -> dict:
 
 class CppSolver(Solver):
     variant = "cpp"
-    OPTION_KEYS = ("schedule", "eager_final_pressure", "list_cap", "cells_per_re", "phase_timing")
+    OPTION_KEYS = ("skin", "reorder", "parallel_sort", "cells_per_re", "schedule",
+                   "eager_final_pressure", "list_cap", "phase_timing")
 
     def __init__(self, params: Params, options: Options):
         super().__init__(params, options)
@@ -53,11 +66,12 @@ class CppSolver(Solver):
             raise ValueError(f"{self.variant}: unknown option(s) {sorted(unknown)}; "
                              f"allowed: {', '.join(keys)}")
         opts = {"schedule": str(extra.get("schedule", DEFAULT_SCHEDULE))}
-        if extra.get("eager_final_pressure") not in (None, False, 0, "0", "false", "False"):
-            opts["eager_final_pressure"] = "1"
-        for key in ("list_cap", "cells_per_re"):
+        for key in ("eager_final_pressure", "reorder", "parallel_sort"):
             if key in extra:
-                opts[key] = str(int(extra[key]))
+                opts[key] = _flag(self.variant, key, extra[key])
+        for key in ("skin", "list_cap", "cells_per_re"):
+            if key in extra:
+                opts[key] = str(extra[key])
         threads = int(options.threads or 1) if self.variant.startswith("openmp") else 1
         self._sim = mod.Sim(self.variant, options.precision, params_dict(params), threads, opts)
 

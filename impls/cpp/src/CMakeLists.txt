@@ -3,14 +3,16 @@
 # classic.cpp and classic_omp.cpp another (emps_classic.hpp), the second of each pair with
 # the OpenMP flags; a compiler without OpenMP only drops the two OpenMP variants.
 # Flags: -O3 for every source, no fast-math; FP contraction off so that a -march with
-# FMA cannot change the arithmetic (EMPS_CPP_NATIVE=ON adds -march=native).
+# FMA cannot change the arithmetic; -fno-math-errno (sqrt of a negative number sets no
+# errno, which lets the weight loops use the vector sqrt; the results are the same);
+# EMPS_CPP_NATIVE=ON adds -march=native.
 option(EMPS_CPP_NATIVE "compile emps_cpp with -march=native" OFF)
 
 pybind11_add_module(emps_cpp MODULE module.cpp classic.cpp tuned_serial.cpp)
 
 set(EMPS_CPP_OPTS "")
 if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang|IntelLLVM")
-  list(APPEND EMPS_CPP_OPTS -O3 -ffp-contract=off -Wno-unknown-pragmas)
+  list(APPEND EMPS_CPP_OPTS -O3 -ffp-contract=off -fno-math-errno -Wno-unknown-pragmas)
   if(EMPS_CPP_NATIVE)
     list(APPEND EMPS_CPP_OPTS -march=native)
   endif()

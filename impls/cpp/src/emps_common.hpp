@@ -33,8 +33,9 @@ struct ParamsC {
 
 // Phases timed inside advance(); cumulative seconds since load().
 enum Phase {
-    PH_NB_BUILD = 0,   // cell / bucket build (serial in every variant)
-    PH_NB_LIST,        // neighbour-list build at the predicted positions (cpp/openmp)
+    PH_NB_BUILD = 0,   // cell / bucket build (counting sort; serial in the classic variants)
+    PH_NB_LIST,        // exact neighbour lists (r < re) from the candidate lists (cpp/openmp)
+    PH_VERLET,         // candidate (Verlet) lists within re + skin, at a rebuild (cpp/openmp)
     PH_VISC,           // viscosity + gravity
     PH_MOVE,           // predictor, corrector, domain checks
     PH_COLL,           // collision
@@ -44,7 +45,8 @@ enum Phase {
     PH_COUNT
 };
 inline const char* phase_name(int p) {
-    static const char* names[PH_COUNT] = {"neighbour_build", "neighbour_list", "viscosity", "move",
+    static const char* names[PH_COUNT] = {"neighbour_build", "neighbour_list", "verlet_build",
+                                          "viscosity", "move",
                                           "collision", "pressure", "gradient", "other"};
     return names[p];
 }

@@ -3,25 +3,47 @@
 // variant `cpp`) and tuned_omp.cpp (-fopenmp: the same loops run in parallel over
 // particles, variant `openmp`). Templated on the real type (double, float) and the
 // dimension (2D: a row stencil in x-z only, 3D: in x-y-z).
-// Scheme: EMPS-SPEC section 2, steps 1-8 in order, with these speed devices (none
-// changes the numerics beyond the summation order of the neighbour sums):
-// - SoA arrays; walls stored first and sorted by cell once (walls never move), fluid
-//   after them, re-sorted by a serial counting sort into cells of width re / M (option
-//   cells_per_re = M, default 2: about 20 % faster per step than 1 on dam_break_3d) after every position
-//   update (start of step = previous post-corrector build, after the predictor, after
-//   the corrector); ghosts are dropped from the arrays at the build that follows;
+// Scheme: EMPS-SPEC section 2, steps 1-8 in order. The neighbour set is the spec's at
+// every use (every non-ghost j != i with r < re, the strict test on the same arithmetic
+// as before); the speed devices below change only the order of the neighbour sums.
+// Each one is an option (Options.extra), so that its gain can be measured:
+// - Verlet (skin) lists, option skin (in l0, default 0.3; 0 = rebuild at every position
+//   update): at a rebuild, every fluid particle gets the list of its candidates, the
+//   particles within re + skin, and every wall near the fluid the list of its fluid
+//   candidates. The lists are kept across steps until the two largest fluid
+//   displacements since the rebuild add up to more than the skin (any pair's separation
+//   changes by at most the sum of both displacements; walls never move), so no pair
+//   within re at any position update can be missing. Rounding is covered by a margin
+//   of 16 ulp of the coordinates on the candidate radius.
+// - exact lists: after every position update (start of step = end of the previous one,
+//   after the predictor) one pass over the candidates keeps those with r < re, as
+//   (j, w) pairs, and sums the fluid number density on the way; viscosity, collision
+//   and both gradient passes read them (r_ij and r^2 are recomputed there by the same
+//   operations, so they are bit for bit those of the filter). Ghosts are parked at +inf,
+//   so they fail r < re at once and drop out of every list without a rebuild.
+// - cell build at a rebuild only: counting sort of the live fluid into cells of width
+//   (re + skin) / M (option cells_per_re = M, 1 .. 4, default 2), walls stored first and
+//   sorted by cell once (walls never move); the sort is serial or, in `openmp` with
+//   more than one thread, parallel (option parallel_sort: per-thread histograms over
+//   static chunks, a two-level prefix sum; stable, so the order does not depend on the
+//   thread count);
+// - renumbering (option reorder, default 1): at every rebuild the fluid arrays are
+//   permuted into cell order, so that a particle's neighbours lie close in memory;
+//   reorder=0 keeps the fluid in load order and sorts an index array only;
 // - precomputed stencil: (2M+1)^(d-1) rows of 2M+1 cells, each row one contiguous index
-//   range (M = 2: 25 rows of 5 cells in 3D, 5 in 2D; M = 1: 9 rows of 3, 2D 3 rows);
-// - one neighbour list (j, w) per fluid particle at the predicted positions, built once
-//   and reused by collision, pressure and both gradient passes (r_ij and r^2 are
-//   recomputed there, by the same operations, so they are bit for bit those of the build);
+//   range, cells whose nearest points are >= re + skin apart left out;
 // - wall pressure: a wall's wall-wall number density is constant (walls never move and
-//   never become ghosts), so it is summed once at load; a wall with no fluid particle
-//   in its stencil cells keeps that constant pressure, the others add the fluid
-//   neighbours' weights to it;
-// - step 8 (the end-of-step pressure) is needed only for output, because the next step
-//   recomputes the pressure before anything reads it: it is computed at the last step
-//   of every advance(n) call (option eager_final_pressure=1 computes it every step).
+//   never become ghosts), so it is summed once at load; a wall with no fluid candidate
+//   keeps that constant pressure, the others add their fluid neighbours' weights;
+// - collision: the filter counts each particle's pairs closer than rlim, and the
+//   collision pass visits only the particles that have one;
+// - step 8 (the end-of-step pressure of the walls) is needed only for output, because
+//   the next step recomputes the pressure before anything reads it: it is computed at
+//   the last step of every advance(n) call (option eager_final_pressure=1: every step);
+//   the fluid's is a by-product of the end-of-step filter;
+// - one OpenMP parallel region per step, orphaned work-sharing loops inside it.
+// Every particle's sums run in the same order whatever the thread count, so openmp at
+// any thread count is cpp bit for bit.
 // Deviations from the spec: none. The domain check keeps MIN <= x <= MAX (NaN becomes a
 // ghost), as the python reference does.
 #pragma once
@@ -37,13 +59,12 @@
 #error "define EMPS_TUNED_NS before including emps_tuned.hpp"
 #endif
 
-// Kernels hold orphaned work-sharing loops; step() opens one parallel region per stretch
-// between two serial cell builds (3 per step), so a step forks 3 times, not 10.
 #ifdef _OPENMP
 #include <omp.h>
 #define EMPS_PARALLEL _Pragma("omp parallel num_threads(nth)")
 #define EMPS_FOR _Pragma("omp for schedule(runtime)")
 #define EMPS_FOR_NOWAIT _Pragma("omp for schedule(runtime) nowait")
+#define EMPS_FOR_STATIC _Pragma("omp for schedule(static)")
 #define EMPS_MASTER _Pragma("omp master")
 #define EMPS_SINGLE _Pragma("omp single")
 #define EMPS_BARRIER _Pragma("omp barrier")
@@ -52,6 +73,7 @@
 #define EMPS_PARALLEL
 #define EMPS_FOR
 #define EMPS_FOR_NOWAIT
+#define EMPS_FOR_STATIC
 #define EMPS_MASTER
 #define EMPS_SINGLE
 #define EMPS_BARRIER
@@ -60,6 +82,30 @@
 
 namespace emps {
 namespace EMPS_TUNED_NS {
+
+inline int thread_id() {
+#ifdef _OPENMP
+    return omp_get_thread_num();
+#else
+    return 0;
+#endif
+}
+inline int team_size() {
+#ifdef _OPENMP
+    return omp_get_num_threads();
+#else
+    return 1;
+#endif
+}
+
+inline bool opt_flag(const std::map<std::string, std::string>& o, const char* k, bool def) {
+    auto it = o.find(k);
+    if (it == o.end()) return def;
+    const std::string& v = it->second;
+    if (v == "1" || v == "true" || v == "True") return true;
+    if (v == "0" || v == "false" || v == "False") return false;
+    throw std::invalid_argument(std::string(k) + ": allowed 0, 1 (got '" + v + "')");
+}
 
 template <typename Real, int D>
 class Tuned final : public SimBase {
@@ -80,24 +126,50 @@ public:
         e1 = Real(1.0 + p.restitution);
         dt = Real(p.dt);
         dt2 = Real(p.dt * p.dt);
+        double L = 0;
         for (int a = 0; a < D; ++a) {
             g[a] = Real(p.g[a]);
             lo[a] = Real(p.dmin[a]);
             hi[a] = Real(p.dmax[a]);
+            L = std::max(L, std::max(std::fabs(p.dmin[a]), std::fabs(p.dmax[a])));
         }
-        auto it = opts.find("cells_per_re");
-        M = it != opts.end() ? std::stoi(it->second) : 2;
-        if (M < 1 || M > 4) throw std::invalid_argument("cells_per_re: allowed 1 .. 4");
-        // cell width re / M with a relative margin far above the rounding of the cell index
-        cw = p.re / M * (1.0 + 1e-6);
-        inv_cw = 1.0 / cw;
-        it = opts.find("eager_final_pressure");
-        eager = it != opts.end() && it->second != "0";
-        it = opts.find("schedule");
+        auto num = [&](const char* k, double def, double lo_, double hi_) {
+            auto it = opts.find(k);
+            if (it == opts.end()) return def;
+            double v;
+            try {
+                size_t used = 0;
+                v = std::stod(it->second, &used);
+                if (used != it->second.size()) throw std::invalid_argument("");
+            } catch (const std::exception&) {
+                throw std::invalid_argument(std::string(k) + ": not a number: '" + it->second + "'");
+            }
+            if (!(v >= lo_ && v <= hi_))
+                throw std::invalid_argument(std::string(k) + ": allowed " + trim(lo_) + " .. " +
+                                            trim(hi_) + " (got " + it->second + ")");
+            return v;
+        };
+        skin_l0 = num("skin", 0.3, 0.0, 2.0);
+        skin = skin_l0 * p.l0;
+        M = int(num("cells_per_re", 2, 1, 4));
+        if (double(M) != num("cells_per_re", 2, 1, 4))
+            throw std::invalid_argument("cells_per_re: allowed 1, 2, 3, 4");
+        reorder = opt_flag(opts, "reorder", true);
+        psort = opt_flag(opts, "parallel_sort", true);
+        eager = opt_flag(opts, "eager_final_pressure", false);
+        auto it = opts.find("schedule");
         sched = it != opts.end() ? it->second : std::string("guided");
-        it = opts.find("list_cap");
-        // slots per particle: a lattice has 32 (2D: 12) neighbours; grown when exceeded
-        cap = it != opts.end() ? std::stoi(it->second) : (D == 3 ? 48 : 20);
+        // slots per particle: re + 0.3 l0 holds about 56 lattice points in 3D (2D: 20);
+        // grown when exceeded
+        ccap = int(num("list_cap", D == 3 ? 64 : 24, 1, 4096));
+        wcap = D == 3 ? 32 : 12;
+        // rounding margin on the candidate radius (coordinates up to L, 16 ulp)
+        tol = 16.0 * double(std::numeric_limits<Real>::epsilon()) * (L + p.re + skin);
+        rc = p.re + skin + tol;
+        rc2 = Real(rc * rc);
+        // cell width rc / M with a relative margin far above the rounding of the cell index
+        cw = rc / M * (1.0 + 1e-6);
+        inv_cw = 1.0 / cw;
     }
 
     void load(const double* pos, const double* vel, const double* prs, const int8_t* typ,
@@ -107,7 +179,7 @@ public:
         vel0.assign(vel, vel + size_t(n) * D);
         prs0.assign(prs, prs + n);
         typ0.assign(typ, typ + n);
-        // grid: the domain plus every loaded non-ghost particle, one spare cell each side
+        // grid: the domain plus every loaded non-ghost particle, M spare cells each side
         for (int a = 0; a < D; ++a) {
             gmin[a] = P.dmin[a];
             double gmax = P.dmax[a];
@@ -125,11 +197,10 @@ public:
         stride_pl = (D == 3) ? nb[0] * nb[1] : nb[0];
         ncells = stride_pl * nb[D - 1];
         // precomputed stencil: rows (dz, dy) of cells dx = -xr .. xr, one contiguous range
-        // each; cells whose nearest points are >= re apart are left out
+        // each; cells whose nearest points are >= rc apart are left out
         roff.clear();
         rxr.clear();
         {
-            const double re2d = P.re * P.re;
             auto gap = [](int d) { d = d < 0 ? -d : d; return d > 0 ? d - 1 : 0; };
             const int ylo = (D == 3) ? -M : 0, yhi = (D == 3) ? M : 0;
             for (int dz = -M; dz <= M; ++dz)
@@ -137,7 +208,7 @@ public:
                     int xr = -1;
                     for (int dx = 0; dx <= M; ++dx) {
                         double k = double(gap(dz) * gap(dz) + gap(dy) * gap(dy) + gap(dx) * gap(dx));
-                        if (k * cw * cw < re2d) xr = dx;
+                        if (k * cw * cw < rc * rc) xr = dx;
                     }
                     if (xr < 0) continue;
                     roff.push_back(dz * ((D == 3) ? stride_pl : stride_row) + dy * stride_row);
@@ -161,6 +232,7 @@ public:
             Ut[a].assign(capn, Real(0));
             Ac[a].assign(capn, Real(0));
             Uc[a].assign(capn, Real(0));
+            Xb[a].assign(capn, Real(0));
         }
         Pr.assign(capn, Real(0));
         ids.assign(capn, 0);
@@ -168,6 +240,8 @@ public:
         cell.assign(capn, 0);
         cellt.assign(capn, 0);
         gh.assign(capn, 0);
+        fidx.assign(nf + 1, 0);
+        ncl.assign(nf + 1, 0);
         cnt.assign(ncells + 1, 0);
         wcs.assign(ncells + 1, 0);
         fcs.assign(ncells + 1, 0);
@@ -201,7 +275,7 @@ public:
             wcells.clear();
             for (int c = 0; c < ncells; ++c)
                 if (wcs[c + 1] > wcs[c]) wcells.push_back(c);
-            wact.assign(wcells.size(), 1);   // first pressure pass writes every wall
+            wact.assign(wcells.size(), 0);
         }
         for (int k = 0; k < nf; ++k) {
             int d = nw + k, i = fl[k];
@@ -239,14 +313,18 @@ public:
             nww[k] = ni;
             pst[k] = (ni > n0) ? rhoA2_w * (ni - n0) : Real(0);
         }
-        nl_cnt.assign(nf, 0);
-        alloc_list();
+        wcnt.assign(nw, 0);
+        alloc_lists();
+        alloc_wall_lists();
         std::fill(cnt.begin(), cnt.end(), 0);
         fcs_init = false;
+        first_build = true;
         pmin = ncells;
         pmax = -1;
-        fresh = false;
+        built = false;
+        have_list = false;
         nrebuild = 0;
+        ncellsort = 0;
         tm.reset();
     }
 
@@ -266,6 +344,7 @@ public:
         std::memcpy(prs, prs0.data(), sizeof(double) * size_t(N));
         std::memcpy(typ, typ0.data(), size_t(N));
         for (int k = 0; k < nw + nf; ++k) {
+            if (k >= nw && gh[k]) continue;   // a ghost not yet dropped: pos0.. hold it
             const int i = ids[k];
             if (k >= nw) {
                 for (int a = 0; a < D; ++a) {
@@ -274,13 +353,6 @@ public:
                 }
             }
             prs[i] = double(Pr[k]);
-            // particles flagged ghost but not yet dropped (only between a move and a
-            // build, never at the end of a step)
-            if (k >= nw && gh[k]) {
-                typ[i] = GHOST;
-                prs[i] = 0;
-                for (int a = 0; a < D; ++a) vel[size_t(i) * D + a] = 0;
-            }
         }
     }
     int size() const override { return N; }
@@ -293,59 +365,96 @@ public:
 #ifdef _OPENMP
         set_schedule();
 #endif
-        if (!fresh) build();
         static const char* known[] = {"neighbour_build", "neighbour_list", "viscosity", "pressure",
-                                      "pressure_list", "gradient", "collision"};
+                                      "pressure_list", "gradient", "collision", "cell_sort"};
         int id = -1;
-        for (int q = 0; q < 7; ++q)
+        for (int q = 0; q < 8; ++q)
             if (name == known[q]) id = q;
         if (id < 0) throw std::invalid_argument("unknown kernel '" + name + "'");
-        if (id >= 4) {
-            maxc_ = 0;
-            EMPS_PARALLEL { build_list(); }
+        tm.start();
+        if (!built || !have_list) {
+            EMPS_PARALLEL {
+                if (!built) rebuild();
+                filter(false);
+            }
+            built = have_list = true;
         }
         auto t0 = PhaseTimer::clock::now();
         for (int r = 0; r < reps; ++r) {
-            if (id == 0) {
-                build();
-                continue;
-            }
-            maxc_ = 0;
             EMPS_PARALLEL {
                 switch (id) {
-                    case 1: build_list(); break;
+                    case 0: rebuild(); break;
+                    case 1: filter(true); break;
                     case 2: viscosity(); break;
-                    case 3: pressure_cells(); break;
-                    case 4: pressure_list(); break;
+                    case 3: filter(false); pressure_walls(); break;
+                    case 4: pressure_walls(); break;
                     case 5: gradient(); break;
-                    default: collision(); break;
+                    case 6: collision(); break;
+                    default: cell_sort(); break;
+                }
+            }
+            if (id == 7) {   // the candidate lists refer to the old order: rebuild them
+                EMPS_PARALLEL {
+                    build_candidates();
+                    filter(false);
                 }
             }
         }
+        have_list = false;   // a rebuild may have renumbered the fluid: filter again
         return std::chrono::duration<double>(PhaseTimer::clock::now() - t0).count();
     }
 
     std::size_t memory_bytes() const override {
         std::size_t b = vbytes(pos0) + vbytes(vel0) + vbytes(prs0) + vbytes(typ0);
         for (int a = 0; a < D; ++a)
-            b += vbytes(X[a]) + vbytes(U[a]) + vbytes(Xt[a]) + vbytes(Ut[a]) + vbytes(Uc[a]) + vbytes(Ac[a]);
-        b += vbytes(Pr) + vbytes(ids) + vbytes(idt) + vbytes(cell) + vbytes(cellt) + vbytes(gh);
-        b += vbytes(cnt) + vbytes(wcs) + vbytes(fcs) + vbytes(wcells) + vbytes(wact);
-        b += vbytes(nww) + vbytes(pst) + vbytes(nl_cnt) + vbytes(nl_j) + vbytes(nl_w);
+            b += vbytes(X[a]) + vbytes(U[a]) + vbytes(Xt[a]) + vbytes(Ut[a]) + vbytes(Uc[a]) +
+                 vbytes(Ac[a]) + vbytes(Xb[a]);
+        b += vbytes(Pr) + vbytes(ids) + vbytes(idt) + vbytes(cell) + vbytes(cellt) +
+             vbytes(gh);
+        b += vbytes(cnt) + vbytes(wcs) + vbytes(fcs) + vbytes(wcells) + vbytes(wact) + vbytes(fidx);
+        b += vbytes(nww) + vbytes(pst) + vbytes(cl_cnt) + vbytes(cl_j) + vbytes(nl_cnt) +
+             vbytes(nl_j) + vbytes(nl_w) + vbytes(ncl) + vbytes(wcnt) + vbytes(wcl) + vbytes(hist);
         return b;
     }
 
     std::map<std::string, std::string> details() const override {
+        // list lengths now: candidates and neighbours per fluid particle, fluid
+        // candidates per wall near the fluid
+        long sc = 0, sn = 0, sw = 0, nwa = 0;
+        for (int q = 0; q < nf; ++q) {
+            sc += cl_cnt[q];
+            sn += nl_cnt[q];
+        }
+        for (int k = 0; k < nw; ++k)
+            if (wcnt[k] > 0) {
+                sw += wcnt[k];
+                ++nwa;
+            }
         std::string g;
         for (int a = 0; a < D; ++a) g += (a ? "x" : "") + std::to_string(nb[a]);
-        return {{"layout", "SoA, walls static first, fluid counting-sorted by cell"},
-                {"search", "cell lists (counting sort, width re/cells_per_re), 2 rebuilds per step, "
-                           "neighbour list at the predicted positions"},
+        return {{"layout", std::string("SoA, walls static first, fluid ") +
+                               (reorder ? "renumbered in cell order at every rebuild"
+                                        : "in load order (index array sorted by cell)")},
+                {"search", skin > 0 ? "Verlet lists within re + skin, rebuilt when the two "
+                                      "largest displacements add up to more than the skin; "
+                                      "exact r < re lists after every position update"
+                                    : "candidate lists rebuilt at every position update "
+                                      "(skin 0); exact r < re lists from them"},
+                {"skin_l0", trim(skin_l0)},
+                {"skin_m", trim(skin)},
                 {"cells", g},
                 {"cell_width_m", std::to_string(cw)},
                 {"cells_per_re", std::to_string(M)},
                 {"stencil_rows", std::to_string(ns)},
-                {"neighbour_list_cap", std::to_string(cap)},
+                {"reorder", reorder ? "1" : "0"},
+                {"cell_sort", (psort && nth > 1) ? "parallel (per-thread histograms)" : "serial"},
+                {"cell_sorts", std::to_string(ncellsort)},
+                {"neighbour_list_cap", std::to_string(ccap)},
+                {"candidates_per_fluid", trim(nf ? double(sc) / nf : 0.0)},
+                {"neighbours_per_fluid", trim(nf ? double(sn) / nf : 0.0)},
+                {"walls_near_fluid", std::to_string(nwa)},
+                {"candidates_per_wall", trim(nwa ? double(sw) / nwa : 0.0)},
+                {"wall_list_cap", std::to_string(wcap)},
                 {"final_pressure", eager ? "every step" : "last step of each advance() call"},
                 {"schedule", sched}};
     }
@@ -353,33 +462,47 @@ public:
 private:
     ParamsC P;
     int nth;
-    Real re, re2, rlim2, n0, A1, rhoA2_f, rhoA2_w, kgrad, rho_f, rho_w, e1, dt, dt2;
+    Real re, re2, rlim2, rc2, n0, A1, rhoA2_f, rhoA2_w, kgrad, rho_f, rho_w, e1, dt, dt2;
     Real g[D], lo[D], hi[D];
+    double skin_l0 = 0, skin = 0, tol = 0, rc = 0;
     double cw, inv_cw, gmin[D];
     int M = 2, ns = 0;
     int nb[D], stride_row = 0, stride_pl = 0, ncells = 0;
     std::vector<int> roff, rxr;
-    bool eager = false;
+    bool eager = false, reorder = true, psort = true;
     std::string sched;
-    int cap;
+    int ccap, wcap;
 
     int N = 0, nw = 0, nf = 0, capn = 0;
     // harness-order state: walls, ghosts (final), initial values
     std::vector<double> pos0, vel0, prs0;
     std::vector<int8_t> typ0;
-    // working SoA arrays: [0, nw) walls, [nw, nw + nf) live fluid sorted by cell
-    std::vector<Real> X[D], U[D], Xt[D], Ut[D], Uc[D], Ac[D], Pr;
-    std::vector<int> ids, idt, cell, cellt, cnt, wcs, fcs, wcells;
+    // working SoA arrays: [0, nw) walls (sorted by cell), [nw, nw + nf) fluid; Xb: the
+    // fluid positions at the last rebuild
+    std::vector<Real> X[D], U[D], Xt[D], Ut[D], Uc[D], Ac[D], Xb[D], Pr;
+    std::vector<int> ids, idt, cell, cellt, cnt, wcs, fcs, wcells, fidx, hist;
     std::vector<int8_t> gh, wact;
     std::vector<Real> nww, pst;
-    // neighbour list of the fluid at the predicted positions, stride cap
-    std::vector<int> nl_cnt, nl_j;
+    // fluid candidate lists (stride ccap) and exact lists (j, w) at the current positions
+    // (same stride: never longer); ncl: pairs closer than rlim
+    std::vector<int> cl_cnt, cl_j, nl_cnt, nl_j, ncl;
     std::vector<Real> nl_w;
-    bool fresh = false, fcs_init = false;
-    int maxc_ = 0;   // largest neighbour count of a list build (shared)
+    // wall candidate lists (fluid within rc), stride wcap, by wall slot
+    std::vector<int> wcnt, wcl;
+    bool built = false, have_list = false, fcs_init = false, first_build = true;
+    int maxc_ = 0;   // largest candidate count of a list build (shared)
     int pmin = 0, pmax = -1;   // fluid cell range of the previous build
-    long nrebuild = 0;
+    long nrebuild = 0, ncellsort = 0;
+    // per-thread two largest squared displacements since the rebuild (padded)
+    struct alignas(64) Top2 { double d1 = 0, d2 = 0; };
+    std::vector<Top2> top;
     PhaseTimer tm;
+
+    static std::string trim(double v) {
+        char buf[32];
+        std::snprintf(buf, sizeof buf, "%g", v);
+        return buf;
+    }
 
 #ifdef _OPENMP
     void set_schedule() {
@@ -399,10 +522,14 @@ private:
     }
 #endif
 
-    void alloc_list() {
-        nl_j.assign(size_t(nf) * cap, 0);
-        nl_w.assign(size_t(nf) * cap, Real(0));
+    void alloc_lists() {
+        cl_cnt.assign(nf + 1, 0);
+        nl_cnt.assign(nf + 1, 0);
+        cl_j.assign(size_t(nf) * ccap + 1, 0);
+        nl_j.assign(size_t(nf) * ccap + 1, 0);
+        nl_w.assign(size_t(nf) * ccap + 1, Real(0));
     }
+    void alloc_wall_lists() { wcl.assign(size_t(nw) * wcap + 1, 0); }
 
     int cidx(int a, Real x) const {
         int c = int((double(x) - gmin[a]) * inv_cw) + M;
@@ -421,307 +548,585 @@ private:
         return r2;
     }
 
-    // every neighbour j of fluid slot k (walls then fluid, row by row); f(j, d[D], r2)
-    template <class F>
-    inline void neighbours(int k, const Real* xi, F&& f) const {
-        const int c = cell[k];
-        for (int s = 0; s < ns; ++s) {
-            const int row = c + roff[s], xr = rxr[s];
-            for (int j = wcs[row - xr], je = wcs[row + xr + 1]; j < je; ++j) {
-                Real d[D], r2 = 0;
-                for (int a = 0; a < D; ++a) {
-                    d[a] = X[a][j] - xi[a];
-                    r2 += d[a] * d[a];
-                }
-                if (r2 < re2) f(j, d, r2);
-            }
-            for (int j = fcs[row - xr], je = fcs[row + xr + 1]; j < je; ++j) {
-                Real d[D], r2 = 0;
-                for (int a = 0; a < D; ++a) {
-                    d[a] = X[a][j] - xi[a];
-                    r2 += d[a] * d[a];
-                }
-                if (r2 < re2 && j != k) f(j, d, r2);
-            }
-        }
-    }
+    // ---- rebuild: cell sort, candidate lists (inside the parallel region) ----
 
-    // 1. serial counting sort of the live fluid into cells; ghosts are dropped
-    // cnt is all zeros between builds; only the cells between the lowest and the highest
-    // fluid cell of this build and the previous one are rewritten (below them fcs = nw,
-    // above them fcs = nw + nf), the whole grid when the fluid count changed
-    void build() {
-        const int fe = nw + nf;
-        int cmin = ncells, cmax = -1, live = 0;
-        for (int k = nw; k < fe; ++k) {
+    // counting sort of the live fluid into cells; ghosts are dropped. cnt is all zeros
+    // between builds; only the cells between the lowest and the highest fluid cell of
+    // this build and the previous one are rewritten (below them fcs = 0, above them
+    // fcs = nf), the whole grid when the fluid count changed.
+    void cell_sort() {
+        const int fb = nw, fe = nw + nf;
+        EMPS_FOR_STATIC
+        for (int k = fb; k < fe; ++k) {
             if (gh[k]) continue;
             Real x[D];
             for (int a = 0; a < D; ++a) x[a] = X[a][k];
-            int c = cell_of(x);
-            cell[k] = c;
+            cell[k] = cell_of(x);
+        }
+        // implicit barrier
+#ifdef _OPENMP
+        if (psort && team_size() > 1) {
+            cell_sort_parallel();
+            return;
+        }
+#endif
+        EMPS_SINGLE
+        cell_sort_serial();
+    }
+
+    void cell_sort_serial() {
+        const int fb = nw, fe = nw + nf;
+        int cmin = ncells, cmax = -1, live = 0;
+        for (int k = fb; k < fe; ++k) {
+            if (gh[k]) continue;
+            const int c = cell[k];
             cnt[c]++;
             cmin = std::min(cmin, c);
             cmax = std::max(cmax, c);
             ++live;
         }
-        int lo = std::min(cmin, pmin), hi = std::max(cmax, pmax);
-        const bool full = !fcs_init || live != fcs[ncells] - nw;
+        int lo_ = std::min(cmin, pmin), hi_ = std::max(cmax, pmax);
+        const bool full = !fcs_init || live != fcs[ncells];
         if (full) {
-            lo = 0;
-            hi = ncells - 1;
+            lo_ = 0;
+            hi_ = ncells - 1;
         }
-        int s = nw;
-        for (int c = lo; c <= hi; ++c) {
-            int m = cnt[c];
+        int s = 0;
+        for (int c = lo_; c <= hi_; ++c) {
+            const int m = cnt[c];
             fcs[c] = s;
             cnt[c] = s;   // becomes the fill pointer
             s += m;
         }
         if (full) fcs[ncells] = s;
         fcs_init = true;
-        for (int k = nw; k < fe; ++k) {
-            if (gh[k]) {   // retire: its final state goes to the harness-order arrays
-                const int i = ids[k];
-                for (int a = 0; a < D; ++a) {
-                    pos0[size_t(i) * D + a] = double(X[a][k]);
-                    vel0[size_t(i) * D + a] = 0;
-                }
-                prs0[i] = 0;
-                typ0[i] = GHOST;
-                gh[k] = 0;
-                continue;
+        if (reorder) {
+            for (int k = fb; k < fe; ++k) {
+                if (gh[k]) continue;
+                const int d = nw + cnt[cell[k]]++;
+                move_to(k, d);
             }
-            const int d = cnt[cell[k]]++;
-            idt[d] = ids[k];
-            cellt[d] = cell[k];
-            for (int a = 0; a < D; ++a) {
-                Xt[a][d] = X[a][k];
-                Ut[a][d] = U[a][k];
+            swap_spare();
+            for (int q = 0; q < live; ++q) fidx[q] = nw + q;
+        } else {
+            int dst = nw;
+            for (int k = fb; k < fe; ++k) {
+                if (gh[k]) continue;
+                if (dst != k) compact_to(k, dst);
+                fidx[cnt[cell[dst]]++] = dst;
+                ++dst;
             }
         }
+        for (int k = nw; k < nw + live; ++k) gh[k] = 0;
         nf = live;
-        for (int c = lo; c <= hi; ++c) cnt[c] = 0;
+        for (int c = lo_; c <= hi_; ++c) cnt[c] = 0;
         pmin = cmin;
         pmax = cmax;
+        maxc_ = 0;
+        ++ncellsort;
+    }
+
+    void move_to(int k, int d) {   // reorder: fluid slot k into the spare arrays at d
+        idt[d] = ids[k];
+        cellt[d] = cell[k];
+        for (int a = 0; a < D; ++a) {
+            Xt[a][d] = X[a][k];
+            Ut[a][d] = U[a][k];
+        }
+    }
+    void compact_to(int k, int d) {   // no reorder: slot k down to d <= k in place
+        ids[d] = ids[k];
+        cell[d] = cell[k];
+        for (int a = 0; a < D; ++a) {
+            X[a][d] = X[a][k];
+            U[a][d] = U[a][k];
+        }
+    }
+    void swap_spare() {
         for (int a = 0; a < D; ++a) {
             X[a].swap(Xt[a]);
             U[a].swap(Ut[a]);
         }
         ids.swap(idt);
         cell.swap(cellt);
-        fresh = true;
-        ++nrebuild;
     }
 
-    // 2. viscosity and gravity (fluid), into Ac
-    void viscosity() {
+#ifdef _OPENMP
+    // parallel stable counting sort: thread t counts the live particles of its static
+    // chunk of slots per cell (hist[t * ncells + c]); the offset of (c, t) is the number
+    // of live particles in cells < c plus those of cell c in chunks < t, so the order
+    // within a cell is the slot order, as in the serial sort. The prefix sum runs over
+    // static blocks of cells (block totals, a serial scan of nth numbers, block offsets).
+    void cell_sort_parallel() {
         const int fb = nw, fe = nw + nf;
-        if (!P.viscosity) {
-            EMPS_FOR
-            for (int k = fb; k < fe; ++k)
-                for (int a = 0; a < D; ++a) Ac[a][k] = g[a];
-            return;
+        const int T = team_size(), t = thread_id();
+        EMPS_SINGLE
+        {
+            if (hist.size() < size_t(T) * ncells + 2 * size_t(T) + 2)
+                hist.assign(size_t(T) * ncells + 2 * size_t(T) + 2, 0);
         }
-        EMPS_FOR
-        for (int k = fb; k < fe; ++k) {
-            Real xi[D], ui[D], acc[D];
-            for (int a = 0; a < D; ++a) {
-                xi[a] = X[a][k];
-                ui[a] = U[a][k];
-                acc[a] = 0;
-            }
-            neighbours(k, xi, [&](int j, const Real*, Real r2) {
-                const Real w = re / std::sqrt(r2) - Real(1);
-                for (int a = 0; a < D; ++a) acc[a] += (U[a][j] - ui[a]) * w;
-            });
-            for (int a = 0; a < D; ++a) Ac[a][k] = acc[a] * A1 + g[a];
+        int* h = hist.data() + size_t(t) * ncells;
+        int* blk = hist.data() + size_t(T) * ncells;           // T block totals
+        int* lv = blk + T;                                        // T live counts
+        // my chunk of slots (the same split as schedule(static))
+        const int n = fe - fb;
+        const int kb = fb + int((long long)n * t / T), ke = fb + int((long long)n * (t + 1) / T);
+        int live = 0;
+        for (int k = kb; k < ke; ++k) {
+            if (gh[k]) continue;
+            h[cell[k]]++;
+            ++live;
         }
-    }
-
-    bool outside(int k) const {
-        bool in = true;
-        for (int a = 0; a < D; ++a) in = in && (lo[a] <= X[a][k] && X[a][k] <= hi[a]);
-        return !in;
-    }
-
-    // 3. / 7. predictor (x += u dt) or corrector (x += a dt^2), then the domain check
-    void move(bool corrector) {
-        const int fb = nw, fe = nw + nf;
-        EMPS_FOR
-        for (int k = fb; k < fe; ++k) {
-            for (int a = 0; a < D; ++a) {
-                U[a][k] += Ac[a][k] * dt;
-                X[a][k] += corrector ? Ac[a][k] * dt2 : U[a][k] * dt;
-            }
-            if (outside(k)) {
-                gh[k] = 1;
-                for (int a = 0; a < D; ++a) U[a][k] = 0;
-                Pr[k] = 0;
+        lv[t] = live;
+        EMPS_BARRIER
+        // block of cells of this thread
+        const int cb = int((long long)ncells * t / T), ce = int((long long)ncells * (t + 1) / T);
+        int sum = 0;
+        for (int c = cb; c < ce; ++c)
+            for (int u = 0; u < T; ++u) sum += hist[size_t(u) * ncells + c];
+        blk[t] = sum;
+        EMPS_BARRIER
+        int s = 0, slive = 0, total = 0;
+        for (int u = 0; u < T; ++u) {
+            if (u < t) s += blk[u];
+            if (u < t) slive += lv[u];
+            total += lv[u];
+        }
+        // offsets: fcs[c] = start of cell c; hist(c, u) becomes the fill pointer
+        for (int c = cb; c < ce; ++c) {
+            fcs[c] = s;
+            for (int u = 0; u < T; ++u) {
+                int& x = hist[size_t(u) * ncells + c];
+                const int m = x;
+                x = s;
+                s += m;
             }
         }
+        EMPS_BARRIER
+        if (reorder) {
+            for (int k = kb; k < ke; ++k) {
+                if (gh[k]) continue;
+                const int d = nw + h[cell[k]]++;
+                move_to(k, d);
+            }
+        } else {
+            // stable compaction: my live slots go to nw + slive .. in order, into the
+            // spare arrays (a thread's destinations may overlap another's sources)
+            int dst = nw + slive;
+            for (int k = kb; k < ke; ++k) {
+                if (gh[k]) continue;
+                move_to(k, dst);
+                fidx[h[cell[k]]++] = dst;
+                ++dst;
+            }
+        }
+        EMPS_BARRIER
+        EMPS_SINGLE
+        {
+            if (reorder) {
+                swap_spare();
+                for (int q = 0; q < total; ++q) fidx[q] = nw + q;
+            } else {
+                swap_spare();
+            }
+            fcs[ncells] = total;
+            nf = total;
+            fcs_init = true;
+            maxc_ = 0;
+            ++ncellsort;
+        }
+        // clear my histogram, my part of gh
+        std::fill(h, h + ncells, 0);
+        EMPS_FOR_STATIC
+        for (int k = nw; k < nw + nf; ++k) gh[k] = 0;
+        // pmin / pmax are those of the serial sort's range trick: force a full pass next time
+        EMPS_SINGLE
+        fcs_init = false;
     }
+#endif
 
-    // neighbour list of every fluid particle at the current positions (inside a parallel
-    // region; maxc_ = 0 on entry)
-    void build_list() {
-        const int fb = nw, fe = nw + nf;
+    // candidate lists of the fluid: every particle within rc (walls then fluid, row by
+    // row of the stencil); Xb = the positions now. Grows the lists and redoes when a
+    // particle has more than ccap candidates.
+    void build_candidates() {
+        const int fb = nw;
+        std::vector<int> buf(256);
         for (;;) {
             int maxc = 0;
+            const int nfl = nf;
             EMPS_FOR_NOWAIT
-            for (int k = fb; k < fe; ++k) {
+            for (int q = 0; q < nfl; ++q) {
+                const int k = fb + q;
                 Real xi[D];
-                for (int a = 0; a < D; ++a) xi[a] = X[a][k];
-                const size_t base = size_t(k - fb) * cap;
+                for (int a = 0; a < D; ++a) {
+                    xi[a] = X[a][k];
+                    Xb[a][k] = xi[a];
+                }
+                const int c = cell[k];
+                int tot = 0;
+                for (int s = 0; s < ns; ++s) {
+                    const int row = c + roff[s], xr = rxr[s];
+                    tot += wcs[row + xr + 1] - wcs[row - xr] + fcs[row + xr + 1] - fcs[row - xr];
+                }
+                if (int(buf.size()) < tot + 1) buf.resize(2 * tot + 1);
+                int* b = buf.data();
                 int m = 0;
-                neighbours(k, xi, [&](int j, const Real* d, Real r2) {
-                    if (m < cap) {
-                        nl_j[base + m] = j;
-                        nl_w[base + m] = re / std::sqrt(r2) - Real(1);
+                for (int s = 0; s < ns; ++s) {
+                    const int row = c + roff[s], xr = rxr[s];
+                    for (int j = wcs[row - xr], je = wcs[row + xr + 1]; j < je; ++j) {
+                        Real r2 = 0;
+                        for (int a = 0; a < D; ++a) {
+                            const Real d = X[a][j] - xi[a];
+                            r2 += d * d;
+                        }
+                        b[m] = j;
+                        m += (r2 < rc2);
                     }
-                    ++m;
-                });
-                nl_cnt[k - fb] = m;
+                    for (int p = fcs[row - xr], pe = fcs[row + xr + 1]; p < pe; ++p) {
+                        const int j = fidx[p];
+                        Real r2 = 0;
+                        for (int a = 0; a < D; ++a) {
+                            const Real d = X[a][j] - xi[a];
+                            r2 += d * d;
+                        }
+                        b[m] = j;
+                        m += (r2 < rc2) & (j != k);
+                    }
+                }
+                const size_t base = size_t(q) * ccap;
+                const int mm = std::min(m, ccap);
+                std::memcpy(&cl_j[base], b, sizeof(int) * size_t(mm));
+                cl_cnt[q] = m;
                 maxc = std::max(maxc, m);
             }
             EMPS_CRITICAL
             maxc_ = std::max(maxc_, maxc);
             EMPS_BARRIER
-            if (maxc_ <= cap) break;   // every thread reads the same value
+            if (maxc_ <= ccap) break;   // every thread reads the same value
             EMPS_BARRIER
             EMPS_SINGLE
             {
-                cap = maxc_ + 16;   // a compressed region: grow and redo
-                alloc_list();
+                ccap = maxc_ + 16;   // a compressed region: grow and redo
+                alloc_lists();
                 maxc_ = 0;
             }
         }
     }
 
-    // 4. collision from the old velocities into Uc (list); step() swaps U and Uc after
-    void collision() {
+    // candidate lists of the walls near the fluid: the fluid within rc of each wall of
+    // a wall cell with fluid in its stencil; the walls of the other cells keep (get back)
+    // their static pressure
+    void build_wall_candidates() {
+        const int nwc = int(wcells.size());
+        std::vector<int> buf(256);
+        for (;;) {
+            int maxc = 0;
+            EMPS_FOR_NOWAIT
+            for (int q = 0; q < nwc; ++q) {
+                const int c = wcells[q];
+                int tot = 0;
+                for (int s = 0; s < ns; ++s) {
+                    const int row = c + roff[s], xr = rxr[s];
+                    tot += fcs[row + xr + 1] - fcs[row - xr];
+                }
+                if (tot == 0) {
+                    if (wact[q]) {
+                        for (int k = wcs[c]; k < wcs[c + 1]; ++k) {
+                            Pr[k] = pst[k];
+                            wcnt[k] = 0;
+                        }
+                        wact[q] = 0;
+                    }
+                    continue;
+                }
+                wact[q] = 1;
+                if (int(buf.size()) < tot + 1) buf.resize(2 * tot + 1);
+                int* b = buf.data();
+                for (int k = wcs[c]; k < wcs[c + 1]; ++k) {
+                    Real xi[D];
+                    for (int a = 0; a < D; ++a) xi[a] = X[a][k];
+                    int m = 0;
+                    for (int s = 0; s < ns; ++s) {
+                        const int row = c + roff[s], xr = rxr[s];
+                        for (int p = fcs[row - xr], pe = fcs[row + xr + 1]; p < pe; ++p) {
+                            const int j = fidx[p];
+                            Real r2 = 0;
+                            for (int a = 0; a < D; ++a) {
+                                const Real d = X[a][j] - xi[a];
+                                r2 += d * d;
+                            }
+                            b[m] = j;
+                            m += (r2 < rc2);
+                        }
+                    }
+                    std::memcpy(&wcl[size_t(k) * wcap], b, sizeof(int) * size_t(std::min(m, wcap)));
+                    wcnt[k] = m;
+                    maxc = std::max(maxc, m);
+                    if (m == 0) Pr[k] = pst[k];
+                }
+            }
+            EMPS_CRITICAL
+            maxc_ = std::max(maxc_, maxc);
+            EMPS_BARRIER
+            if (maxc_ <= wcap) break;
+            EMPS_BARRIER
+            EMPS_SINGLE
+            {
+                wcap = maxc_ + 8;
+                alloc_wall_lists();
+                maxc_ = 0;
+            }
+        }
+    }
+
+    void rebuild() {
+        if (first_build) {   // walls all at their static pressure; lists empty
+            EMPS_FOR_STATIC
+            for (int k = 0; k < nw; ++k) Pr[k] = pst[k];
+            EMPS_SINGLE
+            first_build = false;
+        }
+        cell_sort();
+        EMPS_MASTER tm.lap(PH_NB_BUILD);
+        EMPS_SINGLE
+        maxc_ = 0;
+        build_candidates();
+        EMPS_SINGLE
+        maxc_ = 0;
+        build_wall_candidates();
+        EMPS_SINGLE
+        ++nrebuild;
+        EMPS_MASTER tm.lap(PH_VERLET);
+    }
+
+    // does any pair within re now possibly lie outside the candidate radius? (after a
+    // move, every thread reads every thread's top two: all take the same decision)
+    bool need_rebuild() const {
+        if (skin <= 0) return true;
+        double d1 = 0, d2 = 0;
+        for (const Top2& t : top) {
+            for (double d : {t.d1, t.d2}) {
+                if (!(d <= d1)) {
+                    d2 = d1;
+                    d1 = d;
+                } else if (!(d <= d2)) {
+                    d2 = d;
+                }
+            }
+        }
+        return !(std::sqrt(d1) + std::sqrt(d2) <= skin);
+    }
+
+    // ---- the step's kernels (inside the parallel region) ----
+
+    // exact lists at the current positions: the candidates with r < re, with their
+    // weights; the fluid number density and pressure on the way; with close = true,
+    // ncl = the number of pairs closer than rlim (for the collision)
+    void filter(bool close) {
+        const int fb = nw, nfl = nf;
+        EMPS_FOR
+        for (int q = 0; q < nfl; ++q) {
+            const int k = fb + q;
+            if (gh[k]) {
+                nl_cnt[q] = 0;
+                ncl[q] = 0;
+                continue;
+            }
+            Real xi[D];
+            for (int a = 0; a < D; ++a) xi[a] = X[a][k];
+            const size_t base = size_t(q) * ccap;
+            const int* cj = &cl_j[base];
+            int* nj = &nl_j[base];
+            Real* nw_ = &nl_w[base];
+            const int mc = cl_cnt[q];
+            int m = 0, mclose = 0;
+            for (int p = 0; p < mc; ++p) {
+                const int j = cj[p];
+                Real r2 = 0;
+                for (int a = 0; a < D; ++a) {
+                    const Real d = X[a][j] - xi[a];
+                    r2 += d * d;
+                }
+                nj[m] = j;
+                nw_[m] = r2;
+                m += (r2 < re2);
+                mclose += (r2 < rlim2);
+            }
+            for (int p = 0; p < m; ++p) nw_[p] = re / std::sqrt(nw_[p]) - Real(1);
+            Real ni = 0;
+            for (int p = 0; p < m; ++p) ni += nw_[p];
+            nl_cnt[q] = m;
+            ncl[q] = close ? mclose : 0;
+            Pr[k] = (ni > n0) ? rhoA2_f * (ni - n0) : Real(0);
+        }
+    }
+
+    // 2. viscosity and gravity (fluid), into Ac
+    void viscosity() {
+        const int fb = nw, nfl = nf;
+        if (!P.viscosity) {
+            EMPS_FOR
+            for (int q = 0; q < nfl; ++q)
+                for (int a = 0; a < D; ++a) Ac[a][fb + q] = g[a];
+            return;
+        }
+        EMPS_FOR
+        for (int q = 0; q < nfl; ++q) {
+            const int k = fb + q;
+            Real ui[D], acc[D];
+            for (int a = 0; a < D; ++a) {
+                ui[a] = U[a][k];
+                acc[a] = 0;
+            }
+            const size_t base = size_t(q) * ccap;
+            const int m = nl_cnt[q];
+            for (int p = 0; p < m; ++p) {
+                const int j = nl_j[base + p];
+                const Real w = nl_w[base + p];
+                for (int a = 0; a < D; ++a) acc[a] += (U[a][j] - ui[a]) * w;
+            }
+            for (int a = 0; a < D; ++a) Ac[a][k] = acc[a] * A1 + g[a];
+        }
+    }
+
+    // 3. / 7. predictor (x += u dt) or corrector (x += a dt^2), then the domain check; a
+    // new ghost's final state goes to the harness-order arrays and its slot is parked at
+    // +inf. Each thread keeps its two largest squared displacements since the rebuild.
+    void move(bool corrector) {
         const int fb = nw, fe = nw + nf;
+        double t1 = 0, t2 = 0;
+        const Real inf = std::numeric_limits<Real>::infinity();
+        EMPS_FOR_NOWAIT
+        for (int k = fb; k < fe; ++k) {
+            if (gh[k]) continue;
+            bool in = true;
+            Real d2 = 0;
+            for (int a = 0; a < D; ++a) {
+                U[a][k] += Ac[a][k] * dt;
+                X[a][k] += corrector ? Ac[a][k] * dt2 : U[a][k] * dt;
+                in = in && (lo[a] <= X[a][k] && X[a][k] <= hi[a]);
+                const Real d = X[a][k] - Xb[a][k];
+                d2 += d * d;
+            }
+            if (!in) {
+                const int i = ids[k];
+                for (int a = 0; a < D; ++a) {
+                    pos0[size_t(i) * D + a] = double(X[a][k]);
+                    vel0[size_t(i) * D + a] = 0;
+                    U[a][k] = 0;
+                    X[a][k] = inf;
+                }
+                prs0[i] = 0;
+                typ0[i] = GHOST;
+                Pr[k] = 0;
+                gh[k] = 1;
+                continue;
+            }
+            const double dd = double(d2);
+            if (!(dd <= t1)) {
+                t2 = t1;
+                t1 = dd;
+            } else if (!(dd <= t2)) {
+                t2 = dd;
+            }
+        }
+        // publish my top two; every thread reads them all after the barrier
+        top[thread_id()].d1 = t1;
+        top[thread_id()].d2 = t2;
+        EMPS_BARRIER
+    }
+
+    // 4. collision from the old velocities into Uc (exact list); step() swaps U and Uc
+    void collision() {
+        const int fb = nw, nfl = nf;
         const Real mi = rho_f;
         EMPS_FOR
-        for (int k = fb; k < fe; ++k) {
-            Real xi[D], ui[D], un[D];
-            for (int a = 0; a < D; ++a) {
-                xi[a] = X[a][k];
-                un[a] = ui[a] = U[a][k];
-            }
-            const size_t base = size_t(k - fb) * cap;
-            const int m = nl_cnt[k - fb];
-            for (int q = 0; q < m; ++q) {
-                const int j = nl_j[base + q];
-                Real d[D], r2 = 0;
-                for (int a = 0; a < D; ++a) {
-                    d[a] = X[a][j] - xi[a];
-                    r2 += d[a] * d[a];
-                }
-                if (!(r2 < rlim2)) continue;
-                Real s = 0;
-                for (int a = 0; a < D; ++a) s += (ui[a] - U[a][j]) * d[a];
-                if (s > 0) {
-                    const Real mj = j < nw ? rho_w : rho_f;
-                    const Real f = s * e1 * mj / (mi + mj) / r2;
-                    for (int a = 0; a < D; ++a) un[a] -= d[a] * f;
+        for (int q = 0; q < nfl; ++q) {
+            const int k = fb + q;
+            Real ui[D], un[D];
+            for (int a = 0; a < D; ++a) un[a] = ui[a] = U[a][k];
+            if (ncl[q] > 0) {
+                Real xi[D];
+                for (int a = 0; a < D; ++a) xi[a] = X[a][k];
+                const size_t base = size_t(q) * ccap;
+                const int m = nl_cnt[q];
+                for (int p = 0; p < m; ++p) {
+                    const int j = nl_j[base + p];
+                    Real d[D], r2 = 0;
+                    for (int a = 0; a < D; ++a) {
+                        d[a] = X[a][j] - xi[a];
+                        r2 += d[a] * d[a];
+                    }
+                    if (!(r2 < rlim2)) continue;
+                    Real s = 0;
+                    for (int a = 0; a < D; ++a) s += (ui[a] - U[a][j]) * d[a];
+                    if (s > 0) {
+                        const Real mj = j < nw ? rho_w : rho_f;
+                        const Real f = s * e1 * mj / (mi + mj) / r2;
+                        for (int a = 0; a < D; ++a) un[a] -= d[a] * f;
+                    }
                 }
             }
             for (int a = 0; a < D; ++a) Uc[a][k] = un[a];
         }
     }
 
-    // pressure of the walls: constant when no fluid is within the 27 (9) cells
+    // 5. / 8. pressure of the walls near the fluid (the fluid's comes from filter())
     void pressure_walls() {
         const int nwc = int(wcells.size());
         EMPS_FOR
         for (int q = 0; q < nwc; ++q) {
+            if (!wact[q]) continue;
             const int c = wcells[q];
-            bool any = false;
-            for (int s = 0; s < ns; ++s) {
-                const int row = c + roff[s], xr = rxr[s];
-                any = any || fcs[row + xr + 1] > fcs[row - xr];
-            }
-            if (!any) {
-                if (wact[q]) {
-                    for (int k = wcs[c]; k < wcs[c + 1]; ++k) Pr[k] = pst[k];
-                    wact[q] = 0;
-                }
-                continue;
-            }
-            wact[q] = 1;
             for (int k = wcs[c]; k < wcs[c + 1]; ++k) {
+                const int m = wcnt[k];
+                if (m == 0) continue;   // static pressure, set at the rebuild
                 Real xi[D];
                 for (int a = 0; a < D; ++a) xi[a] = X[a][k];
                 Real ni = nww[k];
-                for (int s = 0; s < ns; ++s) {
-                    const int row = c + roff[s], xr = rxr[s];
-                    for (int j = fcs[row - xr], je = fcs[row + xr + 1]; j < je; ++j) {
-                        Real r2 = 0;
-                        for (int a = 0; a < D; ++a) {
-                            Real d = X[a][j] - xi[a];
-                            r2 += d * d;
-                        }
-                        if (r2 < re2) ni += re / std::sqrt(r2) - Real(1);
+                const int* cj = &wcl[size_t(k) * wcap];
+                for (int p = 0; p < m; ++p) {
+                    const int j = cj[p];
+                    Real r2 = 0;
+                    for (int a = 0; a < D; ++a) {
+                        const Real d = X[a][j] - xi[a];
+                        r2 += d * d;
                     }
+                    if (r2 < re2) ni += re / std::sqrt(r2) - Real(1);
                 }
                 Pr[k] = (ni > n0) ? rhoA2_w * (ni - n0) : Real(0);
             }
         }
     }
 
-    // 5. pressure at the predicted positions: fluid from the list
-    void pressure_list() {
-        const int fb = nw, fe = nw + nf;
-        EMPS_FOR_NOWAIT
-        for (int k = fb; k < fe; ++k) {
-            const size_t base = size_t(k - fb) * cap;
-            const int m = nl_cnt[k - fb];
-            Real ni = 0;
-            for (int q = 0; q < m; ++q) ni += nl_w[base + q];
-            Pr[k] = (ni > n0) ? rhoA2_f * (ni - n0) : Real(0);
-        }
-        pressure_walls();
-    }
-
-    // 8. pressure from the cells (the end-of-step pressure)
-    void pressure_cells() {
-        const int fb = nw, fe = nw + nf;
-        EMPS_FOR_NOWAIT
-        for (int k = fb; k < fe; ++k) {
-            Real xi[D];
-            for (int a = 0; a < D; ++a) xi[a] = X[a][k];
-            Real ni = 0;
-            neighbours(k, xi, [&](int, const Real*, Real r2) { ni += re / std::sqrt(r2) - Real(1); });
-            Pr[k] = (ni > n0) ? rhoA2_f * (ni - n0) : Real(0);
-        }
-        pressure_walls();
-    }
-
-    // 6. pressure gradient (list), into Ac
+    // 6. pressure gradient (exact list), into Ac
     void gradient() {
-        const int fb = nw, fe = nw + nf;
+        const int fb = nw, nfl = nf;
         EMPS_FOR
-        for (int k = fb; k < fe; ++k) {
-            const size_t base = size_t(k - fb) * cap;
-            const int m = nl_cnt[k - fb];
+        for (int q = 0; q < nfl; ++q) {
+            const int k = fb + q;
+            const size_t base = size_t(q) * ccap;
+            const int m = nl_cnt[q];
+            const int* nj = &nl_j[base];
+            const Real* nwt = &nl_w[base];
             Real phat = Pr[k];
-            for (int q = 0; q < m; ++q) {
-                const Real pj = Pr[nl_j[base + q]];
-                if (pj < phat) phat = pj;
+            for (int p = 0; p < m; ++p) {
+                const Real pj = Pr[nj[p]];
+                phat = pj < phat ? pj : phat;
             }
             Real xi[D], acc[D];
             for (int a = 0; a < D; ++a) {
                 xi[a] = X[a][k];
                 acc[a] = 0;
             }
-            for (int q = 0; q < m; ++q) {
-                const int j = nl_j[base + q];
+            for (int p = 0; p < m; ++p) {
+                const int j = nj[p];
                 Real d[D], r2 = 0;
                 for (int a = 0; a < D; ++a) {
                     d[a] = X[a][j] - xi[a];
                     r2 += d[a] * d[a];
                 }
-                const Real f = (Pr[j] - phat) / r2 * nl_w[base + q];
+                const Real f = (Pr[j] - phat) / r2 * nwt[p];
                 for (int a = 0; a < D; ++a) acc[a] += d[a] * f;
             }
             for (int a = 0; a < D; ++a) Ac[a][k] = acc[a] * kgrad;
@@ -730,20 +1135,21 @@ private:
 
     void step(bool final_pressure) {
         // every work-sharing loop ends in a barrier, so the master's laps time the phases
+        if (int(top.size()) != nth) top.assign(nth, Top2());
+        const bool start_list = !have_list, start_build = !built;
         tm.start();
-        if (!fresh) build();                      // 1. (else: the previous post-corrector build)
-        tm.lap(PH_NB_BUILD);
         EMPS_PARALLEL {
+            if (start_list) {                     // 1. (else: the previous step's lists)
+                if (start_build) rebuild();
+                filter(false);
+                EMPS_MASTER tm.lap(PH_NB_LIST);
+            }
             viscosity();                          // 2.
             EMPS_MASTER tm.lap(PH_VISC);
             move(false);                          // 3.
-        }
-        tm.lap(PH_MOVE);
-        build();
-        tm.lap(PH_NB_BUILD);
-        maxc_ = 0;
-        EMPS_PARALLEL {
-            build_list();
+            EMPS_MASTER tm.lap(PH_MOVE);
+            if (need_rebuild()) rebuild();
+            filter(P.collision);
             EMPS_MASTER tm.lap(PH_NB_LIST);
             if (P.collision) {
                 collision();                      // 4.
@@ -751,19 +1157,21 @@ private:
                 for (int a = 0; a < D; ++a) U[a].swap(Uc[a]);   // walls are in both arrays
                 EMPS_MASTER tm.lap(PH_COLL);
             }
-            pressure_list();                      // 5.
+            pressure_walls();                     // 5. (the fluid's: in filter)
             EMPS_MASTER tm.lap(PH_PRES);
             gradient();                           // 6.
             EMPS_MASTER tm.lap(PH_GRAD);
             move(true);                           // 7.
+            EMPS_MASTER tm.lap(PH_MOVE);
+            if (need_rebuild()) rebuild();
+            filter(false);                        // the next step's lists, fluid pressure
+            EMPS_MASTER tm.lap(PH_NB_LIST);
+            if (final_pressure) {
+                pressure_walls();                 // 8.
+                EMPS_MASTER tm.lap(PH_PRES);
+            }
         }
-        tm.lap(PH_MOVE);
-        build();
-        tm.lap(PH_NB_BUILD);
-        if (final_pressure) {
-            EMPS_PARALLEL { pressure_cells(); }   // 8.
-            tm.lap(PH_PRES);
-        }
+        built = have_list = true;
     }
 };
 
