@@ -81,6 +81,7 @@ class Job:
     def label(self) -> str:
         ov = ",".join(f"{k.split('.')[-1]}={v}" for k, v in self.overrides.items())
         ex = " phases" if self.extra.get("phase_timing") else ""
+        ex += "".join(f" {k}={v}" for k, v in sorted(self.extra.items()) if k != "phase_timing")
         return (f"{self.group}: {self.case}{'[' + ov + ']' if ov else ''} {self.impl} "
                 f"{self.threads}T{ex}")
 
@@ -195,12 +196,24 @@ def _fastest(ctx: Ctx) -> Optional[tuple[str, int]]:
     return None
 
 
+# the speed devices of an implementation, each switched off in a run of its own (Table 1's
+# "a line per device"): solver options -> (implementation, threads: 1 or all cores)
+DEVICES_OFF = {"cpp": [({"skin": 0}, 1), ({"reorder": 0}, 1), ({"eager_final_pressure": 1}, 1)],
+               "openmp": [({"parallel_sort": 0}, 0)]}
+
+
 def plan_case_all_impls(ctx: Ctx, group: str, default_impls: list[str], phases: bool) -> list[Job]:
     case = ctx.case or "dam_break_3d"
     jobs = []
     for name in _selected(ctx, default_impls):
         for thr in _thread_list(ctx, name):
             jobs.append(Job(group, case, {}, name, thr, steps=ctx.steps))
+        if group == "default":
+            for extra, thr in DEVICES_OFF.get(name, []):
+                t = thr or max(_thread_list(ctx, name))
+                if t > 1 or thr == 1:
+                    jobs.append(Job(group + "-devices", case, {}, name, t, steps=ctx.steps,
+                                    extra=dict(extra)))
         if phases and impls.get(name).threads:
             jobs.append(Job(group + "-phases", case, {}, name, 1,
                             steps=ctx.steps or ctx.p["phase_steps"], extra={"phase_timing": True}))
@@ -501,6 +514,10 @@ def print_comparison(ctx: Ctx, recs: list[dict], out=None) -> None:
             print(tables.text_table(rows, headers), file=out)
             for k, v in tables.ratios(cmp).items():
                 print(f"  {k}: {v:.2f}" if "efficiency" not in k else f"  {k}: {v:.0%}", file=out)
+            for _, r in tables.devices(d, cmp).iterrows():
+                print(f"  {r['impl']} {r['threads']}T with {r['options']}: "
+                      f"{tables.fnum(r['ms_per_step'], '{:.2f}')} ms/step, "
+                      f"{tables.fnum(r['slowdown'], '{:.2f}')}x the plain run's time", file=out)
     for name, reason in sorted(ctx.notrun.items()):
         print(f"  {name}: not run here: {reason}", file=out)
 

@@ -185,6 +185,33 @@ class Report:
                     f"{lab}: {ps:,.2f} s" if ps else "-",
                     tables.fnum(x["paper_speedup_vs_cpp"], "{:.3g}"),
                     f"`{r['record_id']}`"])
+            # a line per speed device: the same implementation with that device switched off
+            for _, r in tables.devices(sub, cmp).iterrows() if not sub.empty else []:
+                rows.append({"machine": r["machine"], "machine_id": mid,
+                             "implementation": f"{r['impl']} ({r['options']})",
+                             "threads": r["threads"], "precision": r["precision"],
+                             "solver_s": r["run_s"], "solver_s_lo": r["run_s_lo"],
+                             "solver_s_hi": r["run_s_hi"], "ms_per_step": r["ms_per_step"],
+                             "ms_p25": r["ms_p25"], "ms_p75": r["ms_p75"],
+                             "ns_per_particle_step": r["ns_per_particle_step"],
+                             "speedup_vs_cpp": r["speedup_vs_cpp"],
+                             "cpp_horizon_differs": r["cpp_horizon_differs"],
+                             "extrapolated": r["extrapolated"], "steps_measured": r["steps"],
+                             "version_superseded": r["version_superseded"],
+                             "steps_full": r["steps_full"], "repeats": r["repeat"],
+                             "device_off_slowdown": r["slowdown"],
+                             "record_id": r["record_id"], "status": "run", "reason": None})
+                ext = DAGGER if r["extrapolated"] else ""
+                md_rows.append([
+                    _short(r["machine_title"]), f"{r['impl']} ({r['options']}: "
+                    f"{tables.fnum(r['slowdown'], '{:.2f}')}x its time)", int(r["threads"]),
+                    r["precision"], f"{tables.fsec(r['run_s'])}{ext}",
+                    f"{tables.fnum(r['ms_per_step'], '{:.2f}')}{tables.fversion(r)} "
+                    f"({tables.fnum(r['ms_p25'], '{:.2f}')}–"
+                    f"{tables.fnum(r['ms_p75'], '{:.2f}')})",
+                    tables.fnum(r["ns_per_particle_step"], "{:,.0f}"),
+                    tables.fratio(r, "speedup_vs_cpp", "cpp_horizon_differs", "{:.2f}"),
+                    "-", f"{r['steps']}/{r['steps_full']}", "-", "-", f"`{r['record_id']}`"])
             mname = _short(tables.with_cores(self.machines[mid].get("cpu_model", "?"), self.machines[mid]))
             g = self.machines[mid].get("gpus") or []
             if g:
@@ -201,7 +228,8 @@ class Report:
                 "ns_per_particle_step", "speedup_vs_cpp", "speedup_vs_python",
                 "cpp_horizon_differs", "python_horizon_differs", "extrapolated",
                 "version_superseded", "steps_measured", "steps_full", "repeats", "paper_row",
-                "paper_solver_s", "paper_speedup_vs_cpp", "record_id", "status", "reason"]
+                "paper_solver_s", "paper_speedup_vs_cpp", "device_off_slowdown", "record_id",
+                "status", "reason"]
         df = pd.DataFrame(rows, columns=cols)
         self._csv(df, "table1.csv")
         headers = ["machine", "implementation", "threads", "prec", "solver time 1 s [s] (spread)",
@@ -213,7 +241,10 @@ class Report:
                     "full 10,000 steps. Solver time spread: min–max over repeats (measured runs) or "
                     "p25–p75 of the per-step samples × steps (extrapolated). Speed-ups are against "
                     "`cpp` (1 thread) and `python` on the same machine; '-' where that one was "
-                    "not run there. Paper: Zhao, Jiang & Mochizuki 2024, Table 1.", "",
+                    "not run there. Paper: Zhao, Jiang & Mochizuki 2024, Table 1. "
+                    "`cpp (skin=0: 1.9x its time)` and the like: the same implementation with one "
+                    "speed device switched off (solver options; `emps bench default` runs them), "
+                    "and its time over the plain run's, over the same steps.", "",
                     tables.HORIZON_NOTE, "", tables.VERSION_NOTE, ""]
         return df
 

@@ -137,6 +137,9 @@ def row(rec: dict) -> dict:
         sum(v for k, v in phases.items() if isinstance(v, (int, float)) and k != "total")
     nb = phases.get("neighbour_build")
     return {
+        # solver options other than phase_timing (a speed device switched off, e.g.
+        # "skin=0"): such a run is a row of its own, never the implementation's best
+        "options": options_label(imp.get("extra")),
         "record_id": rec.get("id"),
         "source": rec.get("_source"),
         "date": rec.get("date"),
@@ -177,6 +180,11 @@ def row(rec: dict) -> dict:
         "group": tags.get("group"),
         "impl_version": tags.get("impl_version"),
     }
+
+
+def options_label(extra: dict | None) -> str:
+    """'key=value,...' of a run's solver options, phase_timing left out ('' for none)."""
+    return ",".join(f"{k}={v}" for k, v in sorted((extra or {}).items()) if k != "phase_timing")
 
 
 def frame(records: Iterable[dict]):
@@ -233,8 +241,9 @@ def comparison(df):
     import pandas as pd
     if df.empty:
         return df
-    timed = df[~df["phase_timing"]]
-    phased = df[df["phase_timing"]]
+    plain = df["options"].fillna("") == "" if "options" in df.columns else True
+    timed = df[~df["phase_timing"] & plain]
+    phased = df[df["phase_timing"] & plain]
     d = best(timed, ["machine_id", "impl", "threads", "precision"]).copy()
     d["_r"] = d["impl"].map(impl_rank)
     d = d.sort_values(["_r", "threads", "precision"]).drop(columns="_r")
@@ -278,6 +287,40 @@ def comparison(df):
         out.append(x)
     res = pd.DataFrame(out)
     return res
+
+
+def devices(df, cmp):
+    """The runs of one machine with a speed device switched off (solver options, e.g.
+    `cpp` with skin=0), one row per implementation x threads x precision x options, beside
+    the plain run of the same implementation in `cmp` (a comparison() table):
+    `slowdown` = its ms/step over the plain run's, when both cover the same steps."""
+    import pandas as pd
+    if df.empty or "options" not in df.columns:
+        return pd.DataFrame()
+    dev = df[~df["phase_timing"] & (df["options"].fillna("") != "")]
+    if dev.empty:
+        return pd.DataFrame()
+    d = best(dev, ["machine_id", "impl", "threads", "precision", "options"]).copy()
+    d["_r"] = d["impl"].map(impl_rank)
+    d = d.sort_values(["_r", "threads", "precision", "options"]).drop(columns="_r")
+    out = []
+    for _, r in d.iterrows():
+        x = r.to_dict()
+        base = cmp[(cmp["impl"] == x["impl"]) & (cmp["threads"] == x["threads"])
+                   & (cmp["precision"] == x["precision"])] if not cmp.empty else cmp
+        b = base.iloc[0] if len(base) else None
+        same = b is not None and b["steps"] == x["steps"]
+        x["plain_ms_per_step"] = b["ms_per_step"] if b is not None else None
+        x["slowdown"] = (x["ms_per_step"] / b["ms_per_step"]
+                         if same and x["ms_per_step"] and b["ms_per_step"] else None)
+        cpp = cmp[(cmp["impl"] == "cpp") & (cmp["threads"] == 1)
+                  & (cmp["precision"] == x["precision"])] if not cmp.empty else cmp
+        c = cpp.iloc[0] if len(cpp) else None
+        x["speedup_vs_cpp"] = (c["ms_per_step"] / x["ms_per_step"]
+                               if c is not None and x["ms_per_step"] else None)
+        x["cpp_horizon_differs"] = bool(c is not None and c["steps"] != x["steps"])
+        out.append(x)
+    return pd.DataFrame(out)
 
 
 def ratios(cmp) -> dict:

@@ -65,6 +65,8 @@ def test_phase_times(name):
     t = s.phase_times()
     for key in ("neighbour_build", "viscosity", "collision", "pressure", "gradient", "move", "total"):
         assert key in t and t[key] >= 0, key
+    if name in ("cpp", "openmp"):   # the Verlet rebuild and the exact-list passes
+        assert t["verlet_build"] > 0 and t["neighbour_list"] > 0
     assert t["total"] > 0
     assert sum(v for k, v in t.items() if k != "total") <= t["total"] * 1.01 + 1e-4
 
@@ -126,6 +128,95 @@ def test_cell_subdivision_agrees(cells_per_re):
     a, b = ref.state(), s.state()
     assert np.array_equal(a.types, b.types)
     assert np.abs(a.pos - b.pos).max() < 1e-9
+
+
+def _same_within(a, b, tol):
+    assert np.array_equal(a.types, b.types)
+    live = a.types != GHOST
+    assert np.abs(a.pos[live] - b.pos[live]).max() < tol
+
+
+@pytest.mark.parametrize("name,threads", [("cpp", 1), ("openmp", 2)])
+@pytest.mark.parametrize("dim", [2, 3])
+def test_skin_equals_skin0(name, threads, dim):
+    """Verlet lists kept across steps (the default skin, and a wide one) give the state of
+    candidate lists rebuilt at every position update (skin=0) within the spec's
+    tolerances: the neighbour sets are the same, only the summation order differs."""
+    case = load_case(f"dam_break_{dim}d", ["geometry.spacing=0.04"] if dim == 3 else [])
+    ref = _solver("cpp", case, extra={"skin": 0})
+    runs = [_solver(name, case, threads=threads), _solver(name, case, threads=threads,
+                                                          extra={"skin": 1.0})]
+    done = 0
+    for n, tol in ((1, 1e-12), (100, 1e-9)):
+        ref.advance(n - done)
+        for s in runs:
+            s.advance(n - done)
+            _same_within(ref.state(), s.state(), tol)
+        done = n
+    steps = ref.info()["rebuilds"]
+    assert steps == 2 * 100 + 1                       # skin 0: every position update
+    assert runs[0].info()["rebuilds"] < steps // 4    # kept across steps
+    assert runs[1].info()["rebuilds"] <= runs[0].info()["rebuilds"]
+
+
+def test_fast_particle_triggers_rebuild():
+    """A particle that moves more than the skin in one position update forces a rebuild
+    (and only then), so the search stays exact: one step against the python reference,
+    20 against skin=0."""
+    require("python")
+    case = load_case("dam_break_2d")
+    st = initial_state(build_scene(case))
+    p = derive_params(case)
+    s = _solver("cpp", case, state=st.copy())
+    s.advance(5)                                  # at rest: the first build only
+    assert s.info()["rebuilds"] == 1
+    fluid = np.nonzero(st.types == 0)[0]
+    fast = fluid[len(fluid) // 2]
+    st.vel[fast] = [0.5 * case.spacing / p.dt, 0.2 * case.spacing / p.dt]   # 0.54 l0 per step
+    from impls.python.solver import PythonSolver
+    ref = PythonSolver(p, Options())
+    ref.load(st.copy())
+    ref.advance(1)
+    s = _solver("cpp", case, state=st.copy())
+    s.advance(1)
+    assert s.info()["rebuilds"] == 2              # load, after the predictor (a dt^2: small)
+    _same_within(ref.state(), s.state(), 1e-12)
+    z = _solver("cpp", case, state=st.copy(), extra={"skin": 0})
+    s.advance(19)
+    z.advance(20)
+    _same_within(z.state(), s.state(), 1e-9)
+
+
+@pytest.mark.parametrize("key,value,match", [
+    ("skin", -0.1, r"skin: allowed 0 .. 2 \(got -0.1\)"),
+    ("skin", 5, r"skin: allowed 0 .. 2 \(got 5\)"),
+    ("skin", "wide", r"skin: not a number: 'wide'"),
+    ("cells_per_re", 5, r"cells_per_re: allowed 1 .. 4"),
+    ("cells_per_re", 1.5, r"cells_per_re: allowed 1, 2, 3, 4"),
+    ("list_cap", 0, r"list_cap: allowed 1 .. 4096"),
+    ("reorder", 2, r"option reorder: allowed 0, 1, true, false \(got 2\)"),
+    ("parallel_sort", "maybe", r"option parallel_sort: allowed 0, 1"),
+    ("verlet", 1, r"cpp: unknown option\(s\) \['verlet'\]; allowed: skin, reorder"),
+])
+def test_tuned_options_refused(key, value, match):
+    case = load_case("dam_break_2d")
+    with pytest.raises(ValueError, match=match):
+        _solver("cpp", case, extra={key: value})
+
+
+@pytest.mark.parametrize("extra", [{"reorder": 0}, {"parallel_sort": 0}, {"skin": 0},
+                                   {"cells_per_re": 1}])
+def test_openmp_is_cpp_bit_for_bit_devices_off(extra):
+    """With a speed device switched off, openmp at 2 threads is still cpp bit for bit."""
+    require("openmp")
+    case = load_case("dam_break_2d")
+    a = _solver("cpp", case, extra={k: v for k, v in extra.items() if k != "parallel_sort"})
+    b = _solver("openmp", case, threads=2, extra=extra)
+    a.advance(150)
+    b.advance(150)
+    sa, sb = a.state(), b.state()
+    assert np.array_equal(sa.pos, sb.pos) and np.array_equal(sa.vel, sb.vel)
+    assert np.array_equal(sa.prs, sb.prs) and np.array_equal(sa.types, sb.types)
 
 
 def test_classic_padding_check_rebuilds():

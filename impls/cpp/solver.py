@@ -8,7 +8,7 @@ out (harness particle order). Scheme: EMPS-SPEC section 2, in src/emps_classic.h
 (see there). Options: `options.threads` (the two OpenMP variants), `options.precision`
 f64 | f32; the classic variants take no other option but phase_timing; the tuned ones, in
 `options.extra` (each speed device can be switched off, so its gain can be measured):
-skin (Verlet skin in l0, 0 .. 2, default 0.3; 0 = candidate lists rebuilt at every position
+skin (Verlet skin in l0, 0 .. 2, default 0.15; 0 = candidate lists rebuilt at every position
 update), reorder (0/1: renumber the fluid in cell order at every rebuild), parallel_sort
 (0/1: the cell build's counting sort in parallel in `openmp` with more than one thread),
 cells_per_re (cells per search radius re + skin, 1 .. 4), schedule ("static", "dynamic,64",

@@ -149,7 +149,7 @@ public:
                                             trim(hi_) + " (got " + it->second + ")");
             return v;
         };
-        skin_l0 = num("skin", 0.3, 0.0, 2.0);
+        skin_l0 = num("skin", 0.15, 0.0, 2.0);
         skin = skin_l0 * p.l0;
         M = int(num("cells_per_re", 2, 1, 4));
         if (double(M) != num("cells_per_re", 2, 1, 4))
@@ -159,10 +159,9 @@ public:
         eager = opt_flag(opts, "eager_final_pressure", false);
         auto it = opts.find("schedule");
         sched = it != opts.end() ? it->second : std::string("guided");
-        // slots per particle: re + 0.3 l0 holds about 56 lattice points in 3D (2D: 20);
+        // slots per particle: re + 0.3 l0 holds 56 lattice points in 3D (2D: 20);
         // grown when exceeded
         ccap = int(num("list_cap", D == 3 ? 64 : 24, 1, 4096));
-        wcap = D == 3 ? 32 : 12;
         // rounding margin on the candidate radius (coordinates up to L, 16 ulp)
         tol = 16.0 * double(std::numeric_limits<Real>::epsilon()) * (L + p.re + skin);
         rc = p.re + skin + tol;
@@ -322,7 +321,6 @@ public:
         pmin = ncells;
         pmax = -1;
         built = false;
-        have_list = false;
         nrebuild = 0;
         ncellsort = 0;
         tm.reset();
@@ -372,12 +370,12 @@ public:
             if (name == known[q]) id = q;
         if (id < 0) throw std::invalid_argument("unknown kernel '" + name + "'");
         tm.start();
-        if (!built || !have_list) {
+        if (!built) {
             EMPS_PARALLEL {
-                if (!built) rebuild();
+                rebuild();
                 filter(false);
             }
-            built = have_list = true;
+            built = true;
         }
         auto t0 = PhaseTimer::clock::now();
         for (int r = 0; r < reps; ++r) {
@@ -386,21 +384,20 @@ public:
                     case 0: rebuild(); break;
                     case 1: filter(true); break;
                     case 2: viscosity(); break;
-                    case 3: filter(false); pressure_walls(); break;
+                    case 3: pressure_fluid(); pressure_walls(); break;
                     case 4: pressure_walls(); break;
                     case 5: gradient(); break;
                     case 6: collision(); break;
                     default: cell_sort(); break;
                 }
             }
-            if (id == 7) {   // the candidate lists refer to the old order: rebuild them
+            if (id == 7 || id == 0) {   // the lists refer to the old order: redo them
                 EMPS_PARALLEL {
-                    build_candidates();
+                    if (id == 7) build_candidates();
                     filter(false);
                 }
             }
         }
-        have_list = false;   // a rebuild may have renumbered the fluid: filter again
         return std::chrono::duration<double>(PhaseTimer::clock::now() - t0).count();
     }
 
@@ -413,7 +410,7 @@ public:
              vbytes(gh);
         b += vbytes(cnt) + vbytes(wcs) + vbytes(fcs) + vbytes(wcells) + vbytes(wact) + vbytes(fidx);
         b += vbytes(nww) + vbytes(pst) + vbytes(cl_cnt) + vbytes(cl_j) + vbytes(nl_cnt) +
-             vbytes(nl_j) + vbytes(nl_w) + vbytes(ncl) + vbytes(wcnt) + vbytes(wcl) + vbytes(hist);
+             vbytes(nl_j) + vbytes(nl_w) + vbytes(ncl) + vbytes(wcnt) + vbytes(wcl) + vbytes(woff) + vbytes(hist);
         return b;
     }
 
@@ -426,8 +423,8 @@ public:
             sn += nl_cnt[q];
         }
         for (int k = 0; k < nw; ++k)
-            if (wcnt[k] > 0) {
-                sw += wcnt[k];
+            if (woff[k + 1] > woff[k]) {
+                sw += woff[k + 1] - woff[k];
                 ++nwa;
             }
         std::string g;
@@ -454,7 +451,6 @@ public:
                 {"neighbours_per_fluid", trim(nf ? double(sn) / nf : 0.0)},
                 {"walls_near_fluid", std::to_string(nwa)},
                 {"candidates_per_wall", trim(nwa ? double(sw) / nwa : 0.0)},
-                {"wall_list_cap", std::to_string(wcap)},
                 {"final_pressure", eager ? "every step" : "last step of each advance() call"},
                 {"schedule", sched}};
     }
@@ -471,7 +467,7 @@ private:
     std::vector<int> roff, rxr;
     bool eager = false, reorder = true, psort = true;
     std::string sched;
-    int ccap, wcap;
+    int ccap;
 
     int N = 0, nw = 0, nf = 0, capn = 0;
     // harness-order state: walls, ghosts (final), initial values
@@ -487,9 +483,9 @@ private:
     // (same stride: never longer); ncl: pairs closer than rlim
     std::vector<int> cl_cnt, cl_j, nl_cnt, nl_j, ncl;
     std::vector<Real> nl_w;
-    // wall candidate lists (fluid within rc), stride wcap, by wall slot
-    std::vector<int> wcnt, wcl;
-    bool built = false, have_list = false, fcs_init = false, first_build = true;
+    // wall candidate lists (fluid within rc), CSR by wall slot: woff, wcl
+    std::vector<int> wcnt, wcl, woff;
+    bool built = false, fcs_init = false, first_build = true;
     int maxc_ = 0;   // largest candidate count of a list build (shared)
     int pmin = 0, pmax = -1;   // fluid cell range of the previous build
     long nrebuild = 0, ncellsort = 0;
@@ -529,7 +525,10 @@ private:
         nl_j.assign(size_t(nf) * ccap + 1, 0);
         nl_w.assign(size_t(nf) * ccap + 1, Real(0));
     }
-    void alloc_wall_lists() { wcl.assign(size_t(nw) * wcap + 1, 0); }
+    void alloc_wall_lists() {
+        wcl.assign(size_t(nw) * 8 + 1, 0);
+        woff.assign(nw + 1, 0);
+    }
 
     int cidx(int a, Real x) const {
         int c = int((double(x) - gmin[a]) * inv_cw) + M;
@@ -813,69 +812,45 @@ private:
         }
     }
 
-    // candidate lists of the walls near the fluid: the fluid within rc of each wall of
-    // a wall cell with fluid in its stencil; the walls of the other cells keep (get back)
-    // their static pressure
+    // candidate lists of the walls near the fluid: the fluid particles within rc of
+    // each wall, read off the fluid's candidate lists (the test is symmetric: r^2 is
+    // the same number both ways), in fluid slot order, as one CSR array; a wall with
+    // none keeps (gets back) its static pressure; wact flags the wall cells with one
     void build_wall_candidates() {
+        EMPS_SINGLE
+        {
+            const int nfl = nf;
+            std::fill(wcnt.begin(), wcnt.end(), 0);
+            for (int q = 0; q < nfl; ++q) {
+                const int* cj = &cl_j[size_t(q) * ccap];
+                for (int p = 0, m = cl_cnt[q]; p < m; ++p)
+                    if (cj[p] < nw) wcnt[cj[p]]++;
+            }
+            int s = 0;
+            for (int k = 0; k < nw; ++k) {
+                woff[k] = s;
+                s += wcnt[k];
+                wcnt[k] = woff[k];   // fill pointer
+            }
+            woff[nw] = s;
+            if (wcl.size() < size_t(s) + 1) wcl.resize(size_t(s) + s / 4 + 1);
+            for (int q = 0; q < nfl; ++q) {
+                const int* cj = &cl_j[size_t(q) * ccap];
+                for (int p = 0, m = cl_cnt[q]; p < m; ++p)
+                    if (cj[p] < nw) wcl[wcnt[cj[p]]++] = nw + q;
+            }
+        }
         const int nwc = int(wcells.size());
-        std::vector<int> buf(256);
-        for (;;) {
-            int maxc = 0;
-            EMPS_FOR_NOWAIT
-            for (int q = 0; q < nwc; ++q) {
-                const int c = wcells[q];
-                int tot = 0;
-                for (int s = 0; s < ns; ++s) {
-                    const int row = c + roff[s], xr = rxr[s];
-                    tot += fcs[row + xr + 1] - fcs[row - xr];
-                }
-                if (tot == 0) {
-                    if (wact[q]) {
-                        for (int k = wcs[c]; k < wcs[c + 1]; ++k) {
-                            Pr[k] = pst[k];
-                            wcnt[k] = 0;
-                        }
-                        wact[q] = 0;
-                    }
-                    continue;
-                }
-                wact[q] = 1;
-                if (int(buf.size()) < tot + 1) buf.resize(2 * tot + 1);
-                int* b = buf.data();
-                for (int k = wcs[c]; k < wcs[c + 1]; ++k) {
-                    Real xi[D];
-                    for (int a = 0; a < D; ++a) xi[a] = X[a][k];
-                    int m = 0;
-                    for (int s = 0; s < ns; ++s) {
-                        const int row = c + roff[s], xr = rxr[s];
-                        for (int p = fcs[row - xr], pe = fcs[row + xr + 1]; p < pe; ++p) {
-                            const int j = fidx[p];
-                            Real r2 = 0;
-                            for (int a = 0; a < D; ++a) {
-                                const Real d = X[a][j] - xi[a];
-                                r2 += d * d;
-                            }
-                            b[m] = j;
-                            m += (r2 < rc2);
-                        }
-                    }
-                    std::memcpy(&wcl[size_t(k) * wcap], b, sizeof(int) * size_t(std::min(m, wcap)));
-                    wcnt[k] = m;
-                    maxc = std::max(maxc, m);
-                    if (m == 0) Pr[k] = pst[k];
-                }
+        EMPS_FOR_STATIC
+        for (int q = 0; q < nwc; ++q) {
+            const int c = wcells[q];
+            bool any = false;
+            for (int k = wcs[c]; k < wcs[c + 1]; ++k) {
+                wcnt[k] = woff[k + 1] - woff[k];
+                if (wcnt[k] == 0) Pr[k] = pst[k];
+                else any = true;
             }
-            EMPS_CRITICAL
-            maxc_ = std::max(maxc_, maxc);
-            EMPS_BARRIER
-            if (maxc_ <= wcap) break;
-            EMPS_BARRIER
-            EMPS_SINGLE
-            {
-                wcap = maxc_ + 8;
-                alloc_wall_lists();
-                maxc_ = 0;
-            }
+            wact[q] = any;
         }
     }
 
@@ -961,7 +936,9 @@ private:
         }
     }
 
-    // 2. viscosity and gravity (fluid), into Ac
+    // 2. viscosity and gravity (fluid), into Ac, straight from the candidates: a
+    // candidate with r >= re gets w = 0, and adding (u_j - u_i) 0 = +-0 leaves the sum as
+    // it is, so the result is that of the exact list bit for bit, without writing one
     void viscosity() {
         const int fb = nw, nfl = nf;
         if (!P.viscosity) {
@@ -973,19 +950,51 @@ private:
         EMPS_FOR
         for (int q = 0; q < nfl; ++q) {
             const int k = fb + q;
-            Real ui[D], acc[D];
+            if (gh[k]) continue;
+            Real xi[D], ui[D], acc[D];
             for (int a = 0; a < D; ++a) {
+                xi[a] = X[a][k];
                 ui[a] = U[a][k];
                 acc[a] = 0;
             }
-            const size_t base = size_t(q) * ccap;
-            const int m = nl_cnt[q];
-            for (int p = 0; p < m; ++p) {
-                const int j = nl_j[base + p];
-                const Real w = nl_w[base + p];
+            const int* cj = &cl_j[size_t(q) * ccap];
+            const int mc = cl_cnt[q];
+            for (int p = 0; p < mc; ++p) {
+                const int j = cj[p];
+                Real r2 = 0;
+                for (int a = 0; a < D; ++a) {
+                    const Real d = X[a][j] - xi[a];
+                    r2 += d * d;
+                }
+                const Real w = r2 < re2 ? re / std::sqrt(r2) - Real(1) : Real(0);
                 for (int a = 0; a < D; ++a) acc[a] += (U[a][j] - ui[a]) * w;
             }
             for (int a = 0; a < D; ++a) Ac[a][k] = acc[a] * A1 + g[a];
+        }
+    }
+
+    // 8. pressure of the fluid from the candidates (same sum as filter()'s)
+    void pressure_fluid() {
+        const int fb = nw, nfl = nf;
+        EMPS_FOR_NOWAIT
+        for (int q = 0; q < nfl; ++q) {
+            const int k = fb + q;
+            if (gh[k]) continue;
+            Real xi[D];
+            for (int a = 0; a < D; ++a) xi[a] = X[a][k];
+            const int* cj = &cl_j[size_t(q) * ccap];
+            const int mc = cl_cnt[q];
+            Real ni = 0;
+            for (int p = 0; p < mc; ++p) {
+                const int j = cj[p];
+                Real r2 = 0;
+                for (int a = 0; a < D; ++a) {
+                    const Real d = X[a][j] - xi[a];
+                    r2 += d * d;
+                }
+                ni += r2 < re2 ? re / std::sqrt(r2) - Real(1) : Real(0);
+            }
+            Pr[k] = (ni > n0) ? rhoA2_f * (ni - n0) : Real(0);
         }
     }
 
@@ -1079,14 +1088,13 @@ private:
             if (!wact[q]) continue;
             const int c = wcells[q];
             for (int k = wcs[c]; k < wcs[c + 1]; ++k) {
-                const int m = wcnt[k];
-                if (m == 0) continue;   // static pressure, set at the rebuild
+                const int pb = woff[k], pe = woff[k + 1];
+                if (pb == pe) continue;   // static pressure, set at the rebuild
                 Real xi[D];
                 for (int a = 0; a < D; ++a) xi[a] = X[a][k];
                 Real ni = nww[k];
-                const int* cj = &wcl[size_t(k) * wcap];
-                for (int p = 0; p < m; ++p) {
-                    const int j = cj[p];
+                for (int p = pb; p < pe; ++p) {
+                    const int j = wcl[p];
                     Real r2 = 0;
                     for (int a = 0; a < D; ++a) {
                         const Real d = X[a][j] - xi[a];
@@ -1136,20 +1144,16 @@ private:
     void step(bool final_pressure) {
         // every work-sharing loop ends in a barrier, so the master's laps time the phases
         if (int(top.size()) != nth) top.assign(nth, Top2());
-        const bool start_list = !have_list, start_build = !built;
+        const bool start_build = !built;
         tm.start();
         EMPS_PARALLEL {
-            if (start_list) {                     // 1. (else: the previous step's lists)
-                if (start_build) rebuild();
-                filter(false);
-                EMPS_MASTER tm.lap(PH_NB_LIST);
-            }
+            if (start_build) rebuild();           // 1. (else: the lists of a former step)
             viscosity();                          // 2.
             EMPS_MASTER tm.lap(PH_VISC);
             move(false);                          // 3.
             EMPS_MASTER tm.lap(PH_MOVE);
             if (need_rebuild()) rebuild();
-            filter(P.collision);
+            filter(P.collision);                  // exact lists, fluid pressure (5.)
             EMPS_MASTER tm.lap(PH_NB_LIST);
             if (P.collision) {
                 collision();                      // 4.
@@ -1164,14 +1168,13 @@ private:
             move(true);                           // 7.
             EMPS_MASTER tm.lap(PH_MOVE);
             if (need_rebuild()) rebuild();
-            filter(false);                        // the next step's lists, fluid pressure
-            EMPS_MASTER tm.lap(PH_NB_LIST);
             if (final_pressure) {
-                pressure_walls();                 // 8.
+                pressure_fluid();                 // 8.
+                pressure_walls();
                 EMPS_MASTER tm.lap(PH_PRES);
             }
         }
-        built = have_list = true;
+        built = true;
     }
 };
 
