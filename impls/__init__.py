@@ -54,12 +54,12 @@ register(ImplSpec("cpp-classic", "cpp", "serial C++17, straightforward port of t
 register(ImplSpec("openmp-classic", "cpp", "C++17 + OpenMP on the paper's loops (the paper's OpenMP code)",
                   precisions=("f64", "f32"), threads=True, loader_kwargs={"variant": "openmp-classic"},
                   bytes_per_particle=112))
-register(ImplSpec("cpp", "cpp", "serial C++17, tuned cell lists (pybind11)",
+register(ImplSpec("cpp", "cpp", "serial C++17, tuned: Verlet (skin) lists, cell-ordered fluid (pybind11)",
                   precisions=("f64", "f32"), loader_kwargs={"variant": "cpp"},
-                  bytes_per_particle=392))
+                  bytes_per_particle=640))
 register(ImplSpec("openmp", "cpp", "C++17 + OpenMP over particles (same source as cpp)",
                   precisions=("f64", "f32"), threads=True, loader_kwargs={"variant": "openmp"},
-                  bytes_per_particle=392))
+                  bytes_per_particle=640))
 _NUMBA_SHARED = ("__init__.py", "common.py", "compat.py")
 register(ImplSpec("numba", "numba", "Numba @njit(parallel=True), prange over particles",
                   precisions=("f64", "f32"), threads=True,

@@ -7,26 +7,27 @@
 // every use (every non-ghost j != i with r < re, the strict test on the same arithmetic
 // as before); the speed devices below change only the order of the neighbour sums.
 // Each one is an option (Options.extra), so that its gain can be measured:
-// - Verlet (skin) lists, option skin (in l0, default 0.3; 0 = rebuild at every position
-//   update): at a rebuild, every fluid particle gets the list of its candidates, the
-//   particles within re + skin, and every wall near the fluid the list of its fluid
-//   candidates. The lists are kept across steps until the two largest fluid
-//   displacements since the rebuild add up to more than the skin (any pair's separation
-//   changes by at most the sum of both displacements; walls never move), so no pair
-//   within re at any position update can be missing. Rounding is covered by a margin
-//   of 16 ulp of the coordinates on the candidate radius.
-// - exact lists: after every position update (start of step = end of the previous one,
-//   after the predictor) one pass over the candidates keeps those with r < re, as
-//   (j, w) pairs, and sums the fluid number density on the way; viscosity, collision
-//   and both gradient passes read them (r_ij and r^2 are recomputed there by the same
-//   operations, so they are bit for bit those of the filter). Ghosts are parked at +inf,
-//   so they fail r < re at once and drop out of every list without a rebuild.
+// - Verlet (skin) lists, option skin (in l0, 0 .. 2, default 0.15; 0 = rebuild at every
+//   position update): at a rebuild, every fluid particle gets the list of its candidates,
+//   the particles within re + skin, and every wall near the fluid the list of its fluid
+//   candidates (read off the fluid's lists: the test is symmetric). The lists are kept
+//   across steps until the two largest fluid displacements since the rebuild add up to
+//   more than the skin (any pair's separation changes by at most the sum of both
+//   displacements; walls never move), so no pair within re at a later position update
+//   can be missing. Rounding is covered by a margin of 16 ulp of the coordinates on the
+//   candidate radius. Ghosts are parked at +inf, so they fail r < re at once and drop
+//   out of every list without a rebuild (the next rebuild removes them).
+// - every use tests r < re exactly (strict, the same arithmetic as a cell search):
+//   viscosity (start of step) walks the candidates with w = 0 for r >= re (adding
+//   (u_j - u_i) 0 = +-0 changes no sum, so it is the exact list's result bit for bit);
+//   after the predictor one pass keeps the candidates with r < re as (j, w) pairs and
+//   sums the fluid number density on the way; collision and both gradient passes read
+//   that list (r_ij and r^2 recomputed by the same operations, bit for bit the pass's);
 // - cell build at a rebuild only: counting sort of the live fluid into cells of width
 //   (re + skin) / M (option cells_per_re = M, 1 .. 4, default 2), walls stored first and
-//   sorted by cell once (walls never move); the sort is serial or, in `openmp` with
-//   more than one thread, parallel (option parallel_sort: per-thread histograms over
-//   static chunks, a two-level prefix sum; stable, so the order does not depend on the
-//   thread count);
+//   sorted by cell once (walls never move); in `openmp` with more than one thread the
+//   sort is parallel (option parallel_sort: per-thread histograms over static chunks, a
+//   two-level prefix sum; stable, so the order does not depend on the thread count);
 // - renumbering (option reorder, default 1): at every rebuild the fluid arrays are
 //   permuted into cell order, so that a particle's neighbours lie close in memory;
 //   reorder=0 keeps the fluid in load order and sorts an index array only;
@@ -35,13 +36,14 @@
 // - wall pressure: a wall's wall-wall number density is constant (walls never move and
 //   never become ghosts), so it is summed once at load; a wall with no fluid candidate
 //   keeps that constant pressure, the others add their fluid neighbours' weights;
-// - collision: the filter counts each particle's pairs closer than rlim, and the
-//   collision pass visits only the particles that have one;
-// - step 8 (the end-of-step pressure of the walls) is needed only for output, because
-//   the next step recomputes the pressure before anything reads it: it is computed at
-//   the last step of every advance(n) call (option eager_final_pressure=1: every step);
-//   the fluid's is a by-product of the end-of-step filter;
-// - one OpenMP parallel region per step, orphaned work-sharing loops inside it.
+// - collision: the list pass counts each particle's pairs closer than rlim, and the
+//   collision visits only the particles that have one; it writes new velocities into a
+//   second array, which the corrector reads (no copy back);
+// - step 8 (the end-of-step pressure) is needed only for output, because the next step
+//   recomputes the pressure before anything reads it: it is computed at the last step
+//   of every advance(n) call (option eager_final_pressure=1: every step);
+// - one OpenMP parallel region per step, orphaned work-sharing loops inside it, a
+//   barrier only where a loop reads what another thread's iterations wrote (5 a step).
 // Every particle's sums run in the same order whatever the thread count, so openmp at
 // any thread count is cpp bit for bit.
 // Deviations from the spec: none. The domain check keeps MIN <= x <= MAX (NaN becomes a
@@ -899,7 +901,7 @@ private:
     // ncl = the number of pairs closer than rlim (for the collision)
     void filter(bool close) {
         const int fb = nw, nfl = nf;
-        EMPS_FOR
+        EMPS_FOR_NOWAIT
         for (int q = 0; q < nfl; ++q) {
             const int k = fb + q;
             if (gh[k]) {
@@ -1001,8 +1003,10 @@ private:
     // 3. / 7. predictor (x += u dt) or corrector (x += a dt^2), then the domain check; a
     // new ghost's final state goes to the harness-order arrays and its slot is parked at
     // +inf. Each thread keeps its two largest squared displacements since the rebuild.
-    void move(bool corrector) {
+    void move(bool corrector, bool from_uc = false) {
         const int fb = nw, fe = nw + nf;
+        const Real* us[D];
+        for (int a = 0; a < D; ++a) us[a] = from_uc ? Uc[a].data() : U[a].data();
         double t1 = 0, t2 = 0;
         const Real inf = std::numeric_limits<Real>::infinity();
         EMPS_FOR_NOWAIT
@@ -1011,7 +1015,7 @@ private:
             bool in = true;
             Real d2 = 0;
             for (int a = 0; a < D; ++a) {
-                U[a][k] += Ac[a][k] * dt;
+                U[a][k] = us[a][k] + Ac[a][k] * dt;
                 X[a][k] += corrector ? Ac[a][k] * dt2 : U[a][k] * dt;
                 in = in && (lo[a] <= X[a][k] && X[a][k] <= hi[a]);
                 const Real d = X[a][k] - Xb[a][k];
@@ -1049,7 +1053,7 @@ private:
     void collision() {
         const int fb = nw, nfl = nf;
         const Real mi = rho_f;
-        EMPS_FOR
+        EMPS_FOR_NOWAIT
         for (int q = 0; q < nfl; ++q) {
             const int k = fb + q;
             Real ui[D], un[D];
@@ -1142,7 +1146,8 @@ private:
     }
 
     void step(bool final_pressure) {
-        // every work-sharing loop ends in a barrier, so the master's laps time the phases
+        // the master's laps time the phases (exactly at 1 thread; with more, a loop
+        // without a barrier at its end hands its waiting time to the next phase)
         if (int(top.size()) != nth) top.assign(nth, Top2());
         const bool start_build = !built;
         tm.start();
@@ -1153,19 +1158,15 @@ private:
             move(false);                          // 3.
             EMPS_MASTER tm.lap(PH_MOVE);
             if (need_rebuild()) rebuild();
-            filter(P.collision);                  // exact lists, fluid pressure (5.)
+            filter(P.collision);                  // exact lists, fluid pressure (5.); nowait:
             EMPS_MASTER tm.lap(PH_NB_LIST);
-            if (P.collision) {
-                collision();                      // 4.
-                EMPS_SINGLE
-                for (int a = 0; a < D; ++a) U[a].swap(Uc[a]);   // walls are in both arrays
-                EMPS_MASTER tm.lap(PH_COLL);
-            }
-            pressure_walls();                     // 5. (the fluid's: in filter)
+            pressure_walls();                     // 5. the walls' reads positions only
             EMPS_MASTER tm.lap(PH_PRES);
+            if (P.collision) collision();         // 4. into Uc; nowait: gradient() reads
+            EMPS_MASTER tm.lap(PH_COLL);          //    neither U nor Uc
             gradient();                           // 6.
             EMPS_MASTER tm.lap(PH_GRAD);
-            move(true);                           // 7.
+            move(true, P.collision);              // 7. (velocities after the collision)
             EMPS_MASTER tm.lap(PH_MOVE);
             if (need_rebuild()) rebuild();
             if (final_pressure) {
