@@ -53,6 +53,9 @@ class ImplSpec:
     phases: bool = False            # phase_times() reports per-phase seconds
     options: dict = field(default_factory=dict)   # options.extra schema: name -> Opt
     studies: tuple = ()             # studies that run it by default (tradeoff, switch3d, ...)
+    devices_off: tuple = ()         # (options, threads) runs of `emps bench default` with one
+                                    # speed device switched off (threads 0: all cores), so
+                                    # Table 1 shows what each device buys
 
     def paper_label(self, threads: int) -> Optional[str]:
         return self.paper[0] if threads <= 1 else self.paper[1]
@@ -79,10 +82,14 @@ _ORDER_INDEX = {"particle_order": Opt("choice", "particle loop order", choices=(
 _ORDER_TUNED = {"particle_order": Opt("choice", "particle loop order: cell order or index order",
                                       choices=("cell", "index"))}
 _CPP_TUNED_OPTS = {
+    "skin": Opt("float", "Verlet skin in l0 (0: candidate lists rebuilt at every position update)",
+                min=0.0, max=2.0),
+    "reorder": Opt("bool", "renumber the fluid in cell order at every rebuild"),
+    "parallel_sort": Opt("bool", "the cell build's counting sort in parallel (openmp, > 1 thread)"),
     "schedule": Opt("str", "OpenMP loop schedule", pattern=r"(static|dynamic|guided|auto)(,[1-9][0-9]{0,5})?"),
     "eager_final_pressure": Opt("bool", "compute step 8 every step, not only at the end of advance()"),
     "list_cap": Opt("int", "initial neighbour-list slots per particle", min=1, max=4096),
-    "cells_per_re": Opt("int", "cells per influence radius", min=1, max=4),
+    "cells_per_re": Opt("int", "cells per search radius re + skin", min=1, max=4),
     **PHASE_TIMING}
 _CUDA_COMMON = {"pad": Opt("float", "cell padding (fraction of re) before a rebuild", min=0.0, max=1.0),
                 "block": Opt("int", "threads per block", min=32, max=1024),
@@ -100,15 +107,17 @@ register(ImplSpec("openmp-classic", "cpp", "C++17 + OpenMP on the paper's loops 
                   precisions=("f64", "f32"), threads=True, loader_kwargs={"variant": "openmp-classic"},
                   bytes_per_particle=112, paper=(None, "OpenMP 6 cores"), phases=True,
                   options=dict(PHASE_TIMING)))
-register(ImplSpec("cpp", "cpp", "serial C++17, tuned cell lists (pybind11)",
+register(ImplSpec("cpp", "cpp", "serial C++17, tuned: Verlet (skin) lists, cell-ordered fluid (pybind11)",
                   precisions=("f64", "f32"), loader_kwargs={"variant": "cpp"},
-                  bytes_per_particle=392, cells_per_re=2, roles=("baseline", "serial"), speed_rank=5,
+                  bytes_per_particle=640, cells_per_re=2, roles=("baseline", "serial"), speed_rank=5,
                   twin="cpp-classic", paper=("C++", None), phases=True, options=_CPP_TUNED_OPTS,
-                  studies=("switch3d", "compare")))
+                  studies=("switch3d", "compare"),
+                  devices_off=(({"skin": 0}, 1), ({"reorder": 0}, 1), ({"eager_final_pressure": 1}, 1))))
 register(ImplSpec("openmp", "cpp", "C++17 + OpenMP over particles (same source as cpp)",
                   precisions=("f64", "f32"), threads=True, loader_kwargs={"variant": "openmp"},
-                  bytes_per_particle=392, cells_per_re=2, roles=("parallel",), speed_rank=4, twin="openmp-classic",
-                  paper=(None, "OpenMP 6 cores"), phases=True, options=_CPP_TUNED_OPTS))
+                  bytes_per_particle=640, cells_per_re=2, roles=("parallel",), speed_rank=4, twin="openmp-classic",
+                  paper=(None, "OpenMP 6 cores"), phases=True, options=_CPP_TUNED_OPTS,
+                  devices_off=(({"parallel_sort": 0}, 0),)))
 register(ImplSpec("numba", "numba", "Numba @njit(parallel=True), prange over particles",
                   precisions=("f64", "f32"), threads=True, cells_per_re=2,
                   sources=_NUMBA_SHARED + ("solver.py",), roles=("serial", "parallel"),
