@@ -1,7 +1,7 @@
 """cpp-specific tests of emps_cpp (cpp-classic, cpp, openmp). The generic agreement
 tests of every implementation are in test_agreement.py; here: what only the C++
 family has (one source for cpp and openmp, thread-count independence, the classic
-bucket padding check, float32, info / phase times) and the long runs of issue 3
+bucket padding check, float32, info / phase times) and the long runs
 (the classic code's particle-count log on dam_break_3d; cpp vs openmp fronts)."""
 
 from __future__ import annotations

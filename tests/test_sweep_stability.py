@@ -1,5 +1,5 @@
 """`emps sweep` (product, resume, metrics, classification), the stability
-extremes that must not crash, and the physics switches (issue 7).
+extremes that must not crash, and the physics switches.
 
 Fast for CI: the python reference on small or short 2D cases; the switch test
 runs every available implementation for a few steps on a small jittered scene.

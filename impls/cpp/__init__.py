@@ -3,7 +3,7 @@ module `emps_cpp`.
 
 `load(variant)` returns the Solver class of a variant, or raises ImportError (the
 module is not built / installed) or Unavailable (e.g. built without OpenMP).
-Scheme: ../../shared/EMPS-SPEC.md section 2; sources and their deviations in src/.
+Scheme: docs/EMPS-SPEC.md section 2; sources and their deviations in src/.
 The module is found as a top-level module (installed by the project's pip install);
 for a development build, put its folder on PYTHONPATH or in EMPS_CPP_MODULE_DIR.
 """

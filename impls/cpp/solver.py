@@ -3,7 +3,7 @@
 
 The state lives in the C++ object: load() copies the harness's arrays in once,
 advance(n) runs n steps in C++ with the GIL released, state() copies float64 arrays
-out (harness particle order). Scheme: EMPS-SPEC section 2, in src/emps_classic.hpp
+out (harness particle order). Scheme: docs/EMPS-SPEC.md section 2, in src/emps_classic.hpp
 (cpp-classic, openmp-classic) and src/emps_tuned.hpp (cpp, openmp). Deviations: none
 (see there). Options: `options.threads` (the two OpenMP variants), `options.precision`
 f64 | f32; the classic variants take no other option but phase_timing; the tuned ones, in

@@ -1,6 +1,6 @@
 // classic.cpp -- variant `cpp-classic`: emps_classic.hpp compiled without OpenMP (the
 // pragmas are inert): the serial port of the classic explicit-MPS sample code.
-// Scheme: EMPS-SPEC section 2 (see emps_classic.hpp for the deviations from the
+// Scheme: docs/EMPS-SPEC.md section 2 (see emps_classic.hpp for the deviations from the
 // classic code; none from the spec).
 #define EMPS_CLASSIC_NS classic_serial
 #define EMPS_CLASSIC_OMP false

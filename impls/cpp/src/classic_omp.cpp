@@ -1,7 +1,7 @@
 // classic_omp.cpp -- variant `openmp-classic`: emps_classic.hpp compiled with OpenMP,
 // the paper's OpenMP code: every particle loop `omp parallel for` (num_threads per
 // instance, schedule static), the linked-list bucket build serial.
-// Scheme: EMPS-SPEC section 2 (see emps_classic.hpp). Deviations from the spec: none.
+// Scheme: docs/EMPS-SPEC.md section 2 (see emps_classic.hpp). Deviations from the spec: none.
 #ifndef _OPENMP
 #error "classic_omp.cpp must be compiled with OpenMP"
 #endif

@@ -8,7 +8,7 @@
 // DB = re (1 + CRT_NUM), CRT_NUM = 0.1, built serially once per step; every kernel
 // walks the 3x3x3 (2D: 3x3) buckets and computes the distance to every candidate,
 // then tests r < re, j != i and Typ[j] != GST, as the classic code does.
-// Scheme: EMPS-SPEC section 2, step by step. It is the baseline of the benchmark.
+// Scheme: docs/EMPS-SPEC.md section 2, step by step. It is the baseline of the benchmark.
 // Deviations from the classic code (so that it agrees with the python reference):
 // - exact search: the classic code never rebuilds inside a step; here the largest
 //   per-axis displacement since the build is checked against the padding

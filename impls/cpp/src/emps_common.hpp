@@ -1,7 +1,7 @@
 // emps_common.hpp -- shared pieces of the C++ EMPS module `emps_cpp`: the parameter
 // block, the solver interface every variant implements (cpp-classic, cpp, openmp),
 // and the phase timer used for phase_times() / the Amdahl fraction.
-// Scheme: ../../../shared/EMPS-SPEC.md section 2 (nothing numerical lives here).
+// Scheme: docs/EMPS-SPEC.md section 2 (nothing numerical lives here).
 // Deviations: none.
 #pragma once
 

@@ -3,7 +3,7 @@
 // variant `cpp`) and tuned_omp.cpp (-fopenmp: the same loops run in parallel over
 // particles, variant `openmp`). Templated on the real type (double, float) and the
 // dimension (2D: a row stencil in x-z only, 3D: in x-y-z).
-// Scheme: EMPS-SPEC section 2, steps 1-8 in order. The neighbour set is the spec's at
+// Scheme: docs/EMPS-SPEC.md section 2, steps 1-8 in order. The neighbour set is the spec's at
 // every use (every non-ghost j != i with r < re, the strict test on the same arithmetic
 // as before); the speed devices below change only the order of the neighbour sums.
 // Each one is an option (Options.extra), so that its gain can be measured:

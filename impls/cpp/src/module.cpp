@@ -3,7 +3,7 @@
 // openmp: tuned_omp.cpp), state kept
 // in C++ between advance() calls (GIL released), float64 copies out, phase times,
 // single kernels for the micro-benchmarks, build information.
-// Scheme: EMPS-SPEC section 2 (in the variant sources). Deviations: none here.
+// Scheme: docs/EMPS-SPEC.md section 2 (in the variant sources). Deviations: none here.
 #include <pybind11/numpy.h>
 #include <pybind11/pybind11.h>
 #include <pybind11/stl.h>

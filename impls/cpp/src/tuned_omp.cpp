@@ -1,7 +1,7 @@
 // tuned_omp.cpp -- variant `openmp`: emps_tuned.hpp compiled with OpenMP, the particle
 // loops parallel (num_threads per instance, schedule set at run time; the cell build
 // stays serial and is timed as neighbour_build).
-// Scheme: EMPS-SPEC section 2 (see emps_tuned.hpp). Deviations: none.
+// Scheme: docs/EMPS-SPEC.md section 2 (see emps_tuned.hpp). Deviations: none.
 #ifndef _OPENMP
 #error "tuned_omp.cpp must be compiled with OpenMP"
 #endif

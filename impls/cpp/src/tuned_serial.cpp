@@ -1,6 +1,6 @@
 // tuned_serial.cpp -- variant `cpp`: emps_tuned.hpp compiled without OpenMP (its
 // pragmas are inert here), so the serial build runs exactly the openmp source.
-// Scheme: EMPS-SPEC section 2 (see emps_tuned.hpp). Deviations: none.
+// Scheme: docs/EMPS-SPEC.md section 2 (see emps_tuned.hpp). Deviations: none.
 #ifdef _OPENMP
 #error "tuned_serial.cpp must be compiled without OpenMP"
 #endif
