@@ -526,8 +526,506 @@ class _Kernels:
         # next step reads it before step 5 recomputes it
 
 
+# --- tuned: neighbour lists with a skin, slot order ---------------------------
+# integer slots of the tuned variant's ci field (beyond the shared ones) and its
+# scalar state field st
+I_NW, I_NS, I_M, I_ALWAYS, I_CAP = 9, 10, 11, 12, 13
+N_CI_T = 16
+F_RL2, F_HSKIN2 = 22, 23                    # (list radius)^2, (skin / 2)^2
+S_FLAG, S_NLIVE, S_NACT, S_OVF, S_NREB = range(5)
+
+
+@ti.data_oriented
+class _TunedKernels:
+    """Fields and kernels of the tuned variant: slots = walls (sorted by cell once),
+    then the fluid (renumbered along the cells at every rebuild), then the ghosts;
+    Verlet lists of candidates within re + skin, rebuilt inside the step kernel when
+    a particle moved more than half the skin (or became a ghost)."""
+
+    def __init__(self, ns: int, nw: int, nb: int, cap: int, fp):
+        self.fp = fp
+        self.cap = cap
+        nfc = max(ns - nw, 1)
+        nwc = max(nw, 1)
+        fb = ti.FieldsBuilder()
+
+        def vec(size):
+            f = ti.Vector.field(3, fp)
+            fb.dense(ti.i, size).place(f)
+            return f
+
+        def scal(dt, size):
+            f = ti.field(dt)
+            fb.dense(ti.i, size).place(f)
+            return f
+
+        def chunks(nkeys):
+            n1 = (nkeys + CHUNK - 1) // CHUNK
+            return scal(ti.i32, n1), scal(ti.i32, (n1 + CHUNK - 1) // CHUNK)
+
+        self.X, self.U, self.U2, self.A, self.Xb = vec(ns), vec(ns), vec(ns), vec(ns), vec(ns)
+        self.Xt, self.Ut, self.Xs, self.Us = vec(ns), vec(ns), vec(ns), vec(ns)
+        self.P, self.Pt, self.Ps = scal(fp, ns), scal(fp, ns), scal(fp, ns)
+        self.W = scal(fp, nfc * cap)
+        self.nww, self.pst = scal(fp, nwc), scal(fp, nwc)
+        self.cf = scal(fp, N_CF)
+        self.gf = scal(ti.f64, 4)
+        self.ci = scal(ti.i32, N_CI_T)
+        self.st = scal(ti.i32, 8)
+        self.ids, self.idt, self.ids_s = scal(ti.i32, ns), scal(ti.i32, ns), scal(ti.i32, ns)
+        self.gh, self.ght, self.gh_s = scal(ti.i32, ns), scal(ti.i32, ns), scal(ti.i32, ns)
+        self.cell, self.slot, self.perm = scal(ti.i32, ns), scal(ti.i32, ns), scal(ti.i32, ns)
+        self.cnt, self.fstart = scal(ti.i32, nb + 1), scal(ti.i32, nb + 2)
+        self.chunk, self.chunk2 = chunks(nb + 1)
+        self.wstart = scal(ti.i32, nb + 1)
+        self.L, self.lw, self.lm = scal(ti.i32, nfc * cap), scal(ti.i32, nfc), scal(ti.i32, nfc)
+        self.tcnt, self.tstart = scal(ti.i32, nwc), scal(ti.i32, nwc + 1)
+        self.tchunk, self.tchunk2 = chunks(nwc)
+        self.tslot, self.tent = scal(ti.i32, nfc * cap), scal(ti.i32, nfc * cap)
+        self.act = scal(ti.i32, nwc)
+        self.tree = fb.finalize()
+
+    # --- helpers -------------------------------------------------------------
+    @ti.func
+    def cell_of(self, x):
+        """Cell of a position (float64 arithmetic whatever the precision; clamped, which
+        only a NaN needs: the grid covers the domain and every loaded particle)."""
+        m = self.ci[I_M]
+        inv = self.gf[3]
+        ix = ti.cast((ti.cast(x[0], ti.f64) - self.gf[0]) * inv, ti.i32)
+        iy = ti.cast((ti.cast(x[1], ti.f64) - self.gf[1]) * inv, ti.i32)
+        iz = ti.cast((ti.cast(x[2], ti.f64) - self.gf[2]) * inv, ti.i32)
+        ix = ti.min(ti.max(ix + m, m), self.ci[I_NBX] - 1 - m)
+        iy = ti.min(ti.max(iy + m, m), self.ci[I_NBY] - 1 - m) * self.ci[I_YD]
+        iz = ti.min(ti.max(iz + m, m), self.ci[I_NBZ] - 1 - m)
+        return (iz * self.ci[I_NBY] + iy) * self.ci[I_NBX] + ix
+
+    @ti.func
+    def prefix(self, cnt: ti.template(), start: ti.template(), chunk: ti.template(),
+               chunk2: ti.template(), nkeys, base, g):
+        """Exclusive prefix sum of cnt[0:nkeys] into start (start[nkeys] = the end),
+        from base, in three levels of CHUNK (parallel chunk sums, parallel sums of chunk
+        sums, a short serial scan, two parallel down-sweeps); g = 0 skips it."""
+        nch = (nkeys + CHUNK - 1) // CHUNK
+        nsc = (nch + CHUNK - 1) // CHUNK
+        for ch in range(nch * g):
+            s = 0
+            for b in range(ch * CHUNK, ti.min((ch + 1) * CHUNK, nkeys)):
+                s += cnt[b]
+            chunk[ch] = s
+        for sc in range(nsc * g):
+            s = 0
+            for ch in range(sc * CHUNK, ti.min((sc + 1) * CHUNK, nch)):
+                s += chunk[ch]
+            chunk2[sc] = s
+        for _ in range(g):
+            s = base
+            for sc in range(nsc):
+                t = chunk2[sc]
+                chunk2[sc] = s
+                s += t
+            start[nkeys] = s
+        for sc in range(nsc * g):
+            s = chunk2[sc]
+            for ch in range(sc * CHUNK, ti.min((sc + 1) * CHUNK, nch)):
+                t = chunk[ch]
+                chunk[ch] = s
+                s += t
+        for ch in range(nch * g):
+            s = chunk[ch]
+            for b in range(ch * CHUNK, ti.min((ch + 1) * CHUNK, nkeys)):
+                start[b] = s
+                s += cnt[b]
+
+    @ti.func
+    def moved(self, s):
+        """Domain check of slot s (ghost: u = 0, p = 0) and the rebuild test."""
+        x = self.X[s]
+        inside = (self.cf[F_MINX] <= x[0]) and (x[0] <= self.cf[F_MAXX]) and \
+                 (self.cf[F_MINY] <= x[1]) and (x[1] <= self.cf[F_MAXY]) and \
+                 (self.cf[F_MINZ] <= x[2]) and (x[2] <= self.cf[F_MAXZ])
+        if not inside:
+            self.gh[s] = 1
+            self.U[s] = ti.Vector([0.0, 0.0, 0.0])
+            self.P[s] = 0.0
+            self.st[S_FLAG] = 1
+        else:
+            e = x - self.Xb[s]
+            d2 = e[0] * e[0] + e[1] * e[1] + e[2] * e[2]
+            if d2 > self.cf[F_HSKIN2] or self.ci[I_ALWAYS] != 0:
+                self.st[S_FLAG] = 1
+
+    # --- stages (top-level loops) ---------------------------------------------
+    @ti.func
+    def f_rebuild(self):
+        """When the flag is set: counting sort of the fluid slots into cells (atomic
+        counts, prefix sum, scatter, each cell ordered by the previous slot: stable,
+        deterministic), ghosts after the live fluid; the lists; the walls' lists (the
+        wall part of the fluid lists transposed, each wall's entries ascending)."""
+        g = self.st[S_FLAG]
+        nw = self.ci[I_NW]
+        ns = self.ci[I_NS]
+        nb = self.ci[I_NB]
+        cap = self.ci[I_CAP]
+        fe = nw + (ns - nw) * g
+        for b in range((nb + 1) * g):
+            self.cnt[b] = 0
+        for s in range(nw, fe):
+            key = nb                                # ghosts: after every cell
+            if self.gh[s] == 0:
+                key = self.cell_of(self.X[s])
+            self.cell[s] = key
+            self.slot[s] = ti.atomic_add(self.cnt[key], 1)
+            self.Xt[s] = self.X[s]
+            self.Ut[s] = self.U[s]
+            self.Pt[s] = self.P[s]
+            self.idt[s] = self.ids[s]
+            self.ght[s] = self.gh[s]
+        self.prefix(self.cnt, self.fstart, self.chunk, self.chunk2, nb + 1, nw, g)
+        for s in range(nw, fe):
+            self.perm[self.fstart[self.cell[s]] + self.slot[s]] = s
+        for b in range(nb * g):                     # order each cell by the old slot
+            s0 = self.fstart[b]
+            s1 = self.fstart[b + 1]
+            for k in range(s0 + 1, s1):
+                v = self.perm[k]
+                m = k - 1
+                while m >= s0 and self.perm[m] > v:
+                    self.perm[m + 1] = self.perm[m]
+                    m -= 1
+                self.perm[m + 1] = v
+        for d in range(nw, fe):
+            s = self.perm[d]
+            self.X[d] = self.Xt[s]
+            self.Xb[d] = self.Xt[s]
+            self.U[d] = self.Ut[s]
+            self.P[d] = self.Pt[s]
+            self.ids[d] = self.idt[s]
+            self.gh[d] = self.ght[s]
+        for _ in range(g):
+            self.st[S_NLIVE] = self.fstart[nb] - nw
+            self.st[S_NACT] = 0
+            self.st[S_NREB] += 1
+        nl = self.st[S_NLIVE] * g
+        for k in range(nl):                         # the lists: walls, then fluid
+            s = nw + k
+            xi = self.X[s]
+            rl2 = self.cf[F_RL2]
+            c = self.cell_of(xi)
+            M = self.ci[I_M]
+            nbx = self.ci[I_NBX]
+            pl = self.ci[I_NBX] * self.ci[I_NBY]
+            ydm = self.ci[I_YD] * M
+            base = k * cap
+            m = 0
+            for part in ti.static(range(2)):
+                for dz in range(-M, M + 1):
+                    for dy in range(-ydm, ydm + 1):
+                        row = c + dz * pl + dy * nbx
+                        j0 = 0
+                        j1 = 0
+                        if ti.static(part == 0):
+                            j0 = self.wstart[row - M]
+                            j1 = self.wstart[row + M + 1]
+                        else:
+                            j0 = self.fstart[row - M]
+                            j1 = self.fstart[row + M + 1]
+                        for j in range(j0, j1):
+                            d = self.X[j] - xi
+                            r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+                            if r2 < rl2 and j != s:
+                                if m < cap:
+                                    self.L[base + m] = j
+                                m += 1
+                if ti.static(part == 0):
+                    self.lw[k] = m
+            self.lm[k] = m
+            ti.atomic_max(self.st[S_OVF], m)
+        for w in range(nw * g):
+            self.tcnt[w] = 0
+        for k in range(nl):
+            base = k * cap
+            for q in range(ti.min(self.lw[k], cap)):
+                self.tslot[base + q] = ti.atomic_add(self.tcnt[self.L[base + q]], 1)
+        self.prefix(self.tcnt, self.tstart, self.tchunk, self.tchunk2, nw, 0, g)
+        for k in range(nl):
+            base = k * cap
+            for q in range(ti.min(self.lw[k], cap)):
+                e = base + q
+                self.tent[self.tstart[self.L[e]] + self.tslot[e]] = e
+        for w in range(nw * g):
+            a = self.tstart[w]
+            b = self.tstart[w + 1]
+            if b > a:
+                for k in range(a + 1, b):
+                    v = self.tent[k]
+                    m = k - 1
+                    while m >= a and self.tent[m] > v:
+                        self.tent[m + 1] = self.tent[m]
+                        m -= 1
+                    self.tent[m + 1] = v
+                self.act[ti.atomic_add(self.st[S_NACT], 1)] = w
+            else:
+                self.P[w] = self.pst[w]
+        for _ in range(g):
+            self.st[S_FLAG] = 0
+
+    @ti.func
+    def f_visc(self):
+        """2. a = A1 sum (u_j - u_i) w + g over the list (r < re exact)."""
+        nw = self.ci[I_NW]
+        for k in range(self.st[S_NLIVE]):
+            s = nw + k
+            a = ti.Vector([0.0, 0.0, 0.0])
+            if self.ci[I_VISC] != 0:
+                re = self.cf[F_RE]
+                re2 = self.cf[F_RE2]
+                xi = self.X[s]
+                ui = self.U[s]
+                cap = self.ci[I_CAP]
+                base = k * cap
+                for q in range(ti.min(self.lm[k], cap)):
+                    j = self.L[base + q]
+                    d = self.X[j] - xi
+                    r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+                    if r2 < re2:
+                        w = re / ti.sqrt(r2) - 1.0
+                        a += (self.U[j] - ui) * w
+            g = ti.Vector([self.cf[F_GX], self.cf[F_GY], self.cf[F_GZ]])
+            self.A[s] = a * self.cf[F_A1] + g
+
+    @ti.func
+    def f_pred(self):
+        """3. u += a dt; x += u dt; domain check; rebuild test."""
+        nw = self.ci[I_NW]
+        for k in range(self.st[S_NLIVE]):
+            s = nw + k
+            dt = self.cf[F_DT]
+            u = self.U[s] + self.A[s] * dt
+            self.U[s] = u
+            self.X[s] = self.X[s] + u * dt
+            self.moved(s)
+
+    @ti.func
+    def f_collpres(self, coll: ti.template()):
+        """4. collision from the old velocities into U2 (else U2 = u) and 5. fluid
+        pressure, one pass over the list; each entry's weight into W (-1: not a
+        neighbour) for the gradient and the walls."""
+        nw = self.ci[I_NW]
+        for k in range(self.st[S_NLIVE]):
+            s = nw + k
+            re = self.cf[F_RE]
+            re2 = self.cf[F_RE2]
+            rf = self.cf[F_RHOF]
+            xi = self.X[s]
+            ui = self.U[s]
+            un = ui
+            ni = 0.0
+            cap = self.ci[I_CAP]
+            base = k * cap
+            lwk = ti.min(self.lw[k], cap)
+            lmk = ti.min(self.lm[k], cap)
+            for part in ti.static(range(2)):       # walls, then fluid: m_j without a branch
+                q0 = 0
+                q1 = lwk
+                mj = self.cf[F_RHOW]
+                if ti.static(part == 1):
+                    q0 = lwk
+                    q1 = lmk
+                    mj = rf
+                for q in range(q0, q1):
+                    j = self.L[base + q]
+                    d = self.X[j] - xi
+                    r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+                    if r2 < re2:
+                        w = re / ti.sqrt(r2) - 1.0
+                        ni += w
+                        self.W[base + q] = w
+                        if ti.static(coll):
+                            if r2 < self.cf[F_RLIM2]:
+                                vj = self.U[j]
+                                sp = (ui[0] - vj[0]) * d[0] + (ui[1] - vj[1]) * d[1] + \
+                                     (ui[2] - vj[2]) * d[2]
+                                if sp > 0.0:
+                                    f = sp * self.cf[F_E1] * mj / (rf + mj) / r2
+                                    un[0] -= d[0] * f
+                                    un[1] -= d[1] * f
+                                    un[2] -= d[2] * f
+                    else:
+                        self.W[base + q] = -1.0
+            self.U2[s] = un
+            p = 0.0
+            if ni > self.cf[F_N0]:
+                p = rf * self.cf[F_A2] * (ni - self.cf[F_N0])
+            self.P[s] = p
+
+    @ti.func
+    def f_walls(self):
+        """5. / 8. walls near fluid: the constant wall-wall density plus the fluid's
+        weights stored by f_collpres (-1 entries add 0)."""
+        for a in range(self.st[S_NACT]):
+            w = self.act[a]
+            ni = self.nww[w]
+            for e in range(self.tstart[w], self.tstart[w + 1]):
+                ni += ti.max(self.W[self.tent[e]], 0.0)
+            p = 0.0
+            if ni > self.cf[F_N0]:
+                p = self.cf[F_RHOW] * self.cf[F_A2] * (ni - self.cf[F_N0])
+            self.P[w] = p
+
+    @ti.func
+    def f_grad(self):
+        """6. p_hat = min(p_i, p_j); a = (A3 / rho) sum (p_j - p_hat) r / r^2 w; then the
+        corrector's u = u' + a dt."""
+        nw = self.ci[I_NW]
+        for k in range(self.st[S_NLIVE]):
+            s = nw + k
+            cap = self.ci[I_CAP]
+            base = k * cap
+            lmk = ti.min(self.lm[k], cap)
+            ph = self.P[s]
+            for q in range(lmk):
+                if self.W[base + q] >= 0.0:
+                    pj = self.P[self.L[base + q]]
+                    if pj < ph:
+                        ph = pj
+            xi = self.X[s]
+            a = ti.Vector([0.0, 0.0, 0.0])
+            for q in range(lmk):
+                w = self.W[base + q]
+                if w >= 0.0:
+                    j = self.L[base + q]
+                    d = self.X[j] - xi
+                    r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+                    f = (self.P[j] - ph) / r2 * w
+                    a[0] += d[0] * f
+                    a[1] += d[1] * f
+                    a[2] += d[2] * f
+            a = a * (self.cf[F_A3] / self.cf[F_RHOF])
+            self.A[s] = a
+            self.U[s] = self.U2[s] + a * self.cf[F_DT]
+
+    @ti.func
+    def f_corr(self):
+        """7. x += a dt^2 (u was updated by f_grad); domain check; rebuild test."""
+        nw = self.ci[I_NW]
+        for k in range(self.st[S_NLIVE]):
+            s = nw + k
+            self.X[s] = self.X[s] + self.A[s] * self.cf[F_DT2]
+            self.moved(s)
+
+    # --- kernels ----------------------------------------------------------------
+    @ti.kernel
+    def wall_density(self):
+        """Once at load: each wall's wall-wall number density and constant pressure."""
+        for k in range(self.ci[I_NW]):
+            re = self.cf[F_RE]
+            re2 = self.cf[F_RE2]
+            xi = self.X[k]
+            c = self.cell_of(xi)
+            M = self.ci[I_M]
+            nbx = self.ci[I_NBX]
+            pl = self.ci[I_NBX] * self.ci[I_NBY]
+            ydm = self.ci[I_YD] * M
+            ni = 0.0
+            for dz in range(-M, M + 1):
+                for dy in range(-ydm, ydm + 1):
+                    row = c + dz * pl + dy * nbx
+                    for j in range(self.wstart[row - M], self.wstart[row + M + 1]):
+                        d = self.X[j] - xi
+                        r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+                        if r2 < re2 and j != k:
+                            ni += re / ti.sqrt(r2) - 1.0
+            self.nww[k] = ni
+            p = 0.0
+            if ni > self.cf[F_N0]:
+                p = self.cf[F_RHOW] * self.cf[F_A2] * (ni - self.cf[F_N0])
+            self.pst[k] = p
+
+    @ti.kernel
+    def force_rebuild(self):
+        for _ in range(1):
+            self.st[S_FLAG] = 1
+        self.f_rebuild()
+
+    @ti.kernel
+    def step_fused(self, coll: ti.template()):
+        self.f_visc()
+        self.f_pred()
+        self.f_rebuild()
+        self.f_collpres(coll)
+        self.f_walls()
+        self.f_grad()
+        self.f_corr()
+        self.f_rebuild()
+
+    @ti.kernel
+    def final_pressure(self):
+        self.f_collpres(False)
+        self.f_walls()
+
+    # one kernel per phase (options.extra['phase_timing'])
+    @ti.kernel
+    def k_visc_pred(self):
+        self.f_visc()
+        self.f_pred()
+
+    @ti.kernel
+    def k_rebuild(self):
+        self.f_rebuild()
+
+    @ti.kernel
+    def k_collpres(self, coll: ti.template()):
+        self.f_collpres(coll)
+
+    @ti.kernel
+    def k_walls(self):
+        self.f_walls()
+
+    @ti.kernel
+    def k_grad_corr(self):
+        self.f_grad()
+        self.f_corr()
+
+    @ti.kernel
+    def snapshot(self):
+        """Keep the state of the start of an advance() (redone after a list overflow)."""
+        for s in range(self.ci[I_NS]):
+            self.Xs[s] = self.X[s]
+            self.Us[s] = self.U[s]
+            self.Ps[s] = self.P[s]
+            self.ids_s[s] = self.ids[s]
+            self.gh_s[s] = self.gh[s]
+        for _ in range(1):
+            self.st[S_OVF] = 0
+
+    @ti.kernel
+    def restore(self):
+        for s in range(self.ci[I_NS]):
+            self.X[s] = self.Xs[s]
+            self.U[s] = self.Us[s]
+            self.P[s] = self.Ps[s]
+            self.ids[s] = self.ids_s[s]
+            self.gh[s] = self.gh_s[s]
+
+
 PHASES = ("neighbour_build", "viscosity_predictor", "collision", "pressure",
           "gradient_corrector")
+PHASES_TUNED = ("neighbour_build", "viscosity_predictor", "collision_pressure", "wall_pressure",
+                "gradient_corrector", "pressure")
+SKIN_DEFAULT = 0.1                # tuned: list skin in l0
+SKIN_MAX = 2.0
+MARGIN = 1e-5                     # relative margin of the list radius and the cell width
+CAP0 = {2: 20, 3: 64}             # tuned: first list stride (grown after an overflow)
+CAP_GROW = 16
+
+
+def _number_option(extra: dict, key: str, default, lo: float, hi: float):
+    v = extra.get(key, default)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+            or not lo <= v <= hi:
+        raise ValueError(f"options.extra.{key} = {v!r}: allowed numbers {lo:g} to {hi:g}")
+    return float(v)
 
 
 def make_solver_class(arch: str, tuned: bool):
@@ -556,13 +1054,21 @@ class _TaichiSolver(Solver):
         self.np_fp = np.float64 if opt.precision == "f64" else np.float32
         self.fast_math = bool(opt.extra.get("fast_math", False))
         self.phase_timing = bool(opt.extra.get("phase_timing", False))
-        order = opt.extra.get("particle_order",
-                              "cell" if self.TUNED and self.ARCH == "cuda" else "index")
-        allowed = ("cell", "index") if self.TUNED else ("index",)
+        order = opt.extra.get("particle_order", "cell" if self.TUNED else "index")
+        allowed = ("cell",) if self.TUNED else ("index",)
         if order not in allowed:
             raise ValueError(f"options.extra.particle_order: {self.NAME} allows "
                              f"{', '.join(allowed)}, not {order!r}")
         self.particle_order = order
+        if self.TUNED:
+            self.skin = _number_option(opt.extra, "skin", SKIN_DEFAULT, 0.0, SKIN_MAX)
+            M = opt.extra.get("cells_per_re", 2)
+            if not isinstance(M, int) or isinstance(M, bool) or not 1 <= M <= 4:
+                raise ValueError(f"options.extra.cells_per_re = {M!r}: allowed integers 1 to 4")
+            self.cells_per_re = M
+            self._cap = CAP0[3 if params.dim == 3 else 2]
+            self._grown = 0
+            self._nreb = self._nreb_base = 0
         self.threads = max(1, int(opt.threads or 1))
         p = params
         BucketGrid(p).adopt(self)
@@ -571,7 +1077,7 @@ class _TaichiSolver(Solver):
         self._gen = -1
         self._host = None          # numpy copy of the state while evicted
         self._fresh = False
-        self._times = {k: 0.0 for k in PHASES}
+        self._times = {k: 0.0 for k in (PHASES_TUNED if self.TUNED else PHASES)}
         self._prepare_s = None
         self._cache_warm = None
         self._cache_note = None
@@ -602,7 +1108,10 @@ class _TaichiSolver(Solver):
         if self._host is None:
             raise RuntimeError(f"{self.NAME}: load() a state first")
         fp = ti.f64 if self.options.precision == "f64" else ti.f32
-        self._k = _Kernels(self.n, self.nb, fp, self.TUNED, self.particle_order == "cell")
+        if self.TUNED:
+            self._k = _TunedKernels(self.n, self._nw, self._tg["nb"], self._cap, fp)
+        else:
+            self._k = _Kernels(self.n, self.nb, fp, False)
         self._gen = _Runtime.gen
         self._write_params()
         pos, vel, prs, typ = self._host
@@ -627,17 +1136,99 @@ class _TaichiSolver(Solver):
         ci[I_YD] = 1 if p.dim == 3 else 0
         ci[I_VISC], ci[I_COLL] = int(bool(p.viscosity)), int(bool(p.collision))
         ci[I_NCHUNK] = (self.nb + CHUNK - 1) // CHUNK
+        if self.TUNED:
+            tg = self._tg
+            cf[F_RL2] = tg["rl"] ** 2
+            cf[F_HSKIN2] = (0.5 * self.skin * p.l0) ** 2
+            ci = np.concatenate([ci, np.zeros(N_CI_T - N_CI, np.int32)])
+            ci[I_NBX], ci[I_NBY], ci[I_NBZ], ci[I_NB] = tg["nbx"], tg["nby"], tg["nbz"], tg["nb"]
+            ci[I_NW], ci[I_NS], ci[I_M] = self._nw, self.n, self.cells_per_re
+            ci[I_ALWAYS], ci[I_CAP] = int(self.skin == 0), self._cap
+            k.gf.from_numpy(tg["gf"])
         k.cf.from_numpy(cf.astype(self.np_fp))
         k.ci.from_numpy(ci)
 
+    def _tuned_grid(self, pos, typ):
+        """Cells of width (re + skin)(1 + MARGIN)^2 / M over the domain and every loaded
+        non-ghost particle, M spare cells on each side (the tuned variant)."""
+        p, M = self.params, self.cells_per_re
+        rl = (p.re + self.skin * p.l0) * (1.0 + MARGIN)
+        db = rl / M * (1.0 + MARGIN)
+        lo, hi = np.array(self.dmin, float), np.array(self.dmax, float)
+        live = (np.asarray(typ) != GHOST) & np.isfinite(pos).all(axis=1)
+        if live.any():
+            lo = np.minimum(lo, pos[live].min(axis=0))
+            hi = np.maximum(hi, pos[live].max(axis=0))
+        d3 = p.dim == 3
+        nbx = int((hi[0] - lo[0]) / db) + 2 * M + 1
+        nby = int((hi[1] - lo[1]) / db) + 2 * M + 1 if d3 else 1
+        nbz = int((hi[2] - lo[2]) / db) + 2 * M + 1
+        gf = np.array([lo[0], lo[1] if d3 else 0.0, lo[2], 1.0 / db], np.float64)
+        self._tg = dict(rl=rl, db=db, gf=gf, nbx=nbx, nby=nby, nbz=nbz, nb=nbx * nby * nbz)
+        self._nw = int(np.count_nonzero(np.asarray(typ) == WALL))
+
+    def _cells_np(self, x):
+        tg, M = self._tg, self.cells_per_re
+        c = []
+        for a, n in ((0, tg["nbx"]), (1, tg["nby"]), (2, tg["nbz"])):
+            v = np.floor((x[:, a].astype(np.float64) - tg["gf"][a]) * tg["gf"][3]).astype(np.int64)
+            c.append(np.clip(v + M, M, n - 1 - M))
+        if self.params.dim == 2:
+            c[1] = c[1] * 0
+        return (c[2] * tg["nby"] + c[1]) * tg["nbx"] + c[0]
+
     def _write_raw(self, pos, vel, prs, typ):
+        if self.TUNED:
+            return self._write_slots(pos, vel, prs, typ)
         k = self._k
         k.pos.from_numpy(np.ascontiguousarray(pos, dtype=self.np_fp))
         k.vel.from_numpy(np.ascontiguousarray(vel, dtype=self.np_fp))
         k.prs.from_numpy(np.ascontiguousarray(prs, dtype=self.np_fp))
         k.typ.from_numpy(np.ascontiguousarray(typ, dtype=np.int32))
 
+    def _write_slots(self, pos, vel, prs, typ):
+        """Harness order -> slots: walls sorted by cell, the fluid, the ghosts."""
+        k, fp = self._k, self.np_fp
+        typ = np.asarray(typ)
+        pos_fp = np.ascontiguousarray(pos, dtype=fp)
+        walls = np.nonzero(typ == WALL)[0]
+        wc = self._cells_np(pos_fp[walls])
+        o = np.argsort(wc, kind="stable")
+        walls, wc = walls[o], wc[o]
+        fluid = np.nonzero(typ == FLUID)[0]
+        ghosts = np.nonzero((typ != WALL) & (typ != FLUID))[0]
+        order = np.concatenate([walls, fluid, ghosts]).astype(np.int64)
+        self._order_n = (len(walls), len(fluid))
+        gh = np.zeros(self.n, np.int32)
+        gh[len(walls) + len(fluid):] = 1
+        k.X.from_numpy(pos_fp[order])
+        k.U.from_numpy(np.ascontiguousarray(vel, dtype=fp)[order])
+        k.P.from_numpy(np.ascontiguousarray(prs, dtype=fp)[order])
+        k.ids.from_numpy(order.astype(np.int32))
+        k.gh.from_numpy(gh)
+        nb = self._tg["nb"]
+        ws = np.zeros(nb + 1, np.int32)
+        np.cumsum(np.bincount(wc, minlength=nb)[:nb], out=ws[1:])
+        k.wstart.from_numpy(ws)
+        k.wall_density()
+        self._fresh = False
+
+    def _read_slots(self):
+        k = self._k
+        X, U, P = k.X.to_numpy(), k.U.to_numpy(), k.P.to_numpy()
+        ids, gh = k.ids.to_numpy(), k.gh.to_numpy()
+        n, nw = self.n, self._nw
+        pos, vel, prs = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n)
+        typ = np.empty(n, np.int32)
+        pos[ids], vel[ids], prs[ids] = X, U, P
+        t = np.where(gh != 0, GHOST, FLUID).astype(np.int32)
+        t[:nw] = WALL
+        typ[ids] = t
+        return pos, vel, prs, typ
+
     def _read_raw(self):
+        if self.TUNED:
+            return self._read_slots()
         k = self._k
         return (k.pos.to_numpy().astype(np.float64), k.vel.to_numpy().astype(np.float64),
                 k.prs.to_numpy().astype(np.float64), k.typ.to_numpy().astype(np.int32))
@@ -652,8 +1243,15 @@ class _TaichiSolver(Solver):
             vel = np.column_stack([vel[:, 0], np.zeros(n), vel[:, 1]])
         if self._k is not None and n != self.n:
             self.close()
+        if self.TUNED:
+            grid = (self._tg["nb"], self._nw) if self._k is not None else None
+            self._tuned_grid(pos, state.types)
+            if self._k is not None and grid != (self._tg["nb"], self._nw):
+                self.close()                    # other field sizes: new fields
         self.n = n
         if self._k is not None and self._gen == _Runtime.gen:
+            if self.TUNED:
+                self._write_params()            # the grid follows the loaded state
             self._write_raw(pos, vel, np.asarray(state.prs, float), np.asarray(state.types))
         else:
             self._k = None
@@ -661,7 +1259,7 @@ class _TaichiSolver(Solver):
             _Runtime.live.add(self)
             self._ensure()
         self._fresh = False
-        self._times = {k: 0.0 for k in PHASES}
+        self._times = {k: 0.0 for k in (PHASES_TUNED if self.TUNED else PHASES)}
 
     def prepare(self) -> None:
         """Compile every kernel advance() and state() use, by running one step on
@@ -707,25 +1305,22 @@ class _TaichiSolver(Solver):
             self._k.tree.id))
 
     def _step_once(self, timing: bool, last: bool = True):
+        if self.TUNED:
+            return self._step_tuned(timing, last)
         k = self._k
         if not timing:
             if not self._fresh:
                 k.make_buckets()
-            if self.TUNED:
-                k.step_fused()
-                if last:
-                    k.calculate_p()
-            else:
-                k.calculate_a()
-                k.move_predictor()
-                k.make_buckets()
-                if self.params.collision:
-                    k.collision()
-                k.calculate_p()
-                k.pressure_gradient()
-                k.move_corrector()
-                k.make_buckets()
-                k.calculate_p()
+            k.calculate_a()
+            k.move_predictor()
+            k.make_buckets()
+            if self.params.collision:
+                k.collision()
+            k.calculate_p()
+            k.pressure_gradient()
+            k.move_corrector()
+            k.make_buckets()
+            k.calculate_p()
             self._fresh = True
             return
         t = self._times
@@ -749,15 +1344,72 @@ class _TaichiSolver(Solver):
         run("gradient_corrector", k.pressure_gradient)
         run("gradient_corrector", k.move_corrector)
         run("neighbour_build", k.make_buckets)
-        if last or not self.TUNED:
-            run("pressure", k.calculate_p)
+        run("pressure", k.calculate_p)
+        self._fresh = True
+
+    def _step_tuned(self, timing: bool, last: bool):
+        """One step of the tuned variant: one kernel launch (the rebuilds are decided
+        and run inside it), plus the end-of-step pressure after the last step."""
+        k = self._k
+        coll = bool(self.params.collision)
+        if not timing:
+            if not self._fresh:
+                k.force_rebuild()
+            k.step_fused(coll)
+            if last:
+                k.final_pressure()
+            self._fresh = True
+            return
+        t = self._times
+        pc = time.perf_counter
+
+        def run(phase, fn, *a):
+            ti.sync()
+            t0 = pc()
+            fn(*a)
+            ti.sync()
+            t[phase] += pc() - t0
+
+        if not self._fresh:
+            run("neighbour_build", k.force_rebuild)
+        run("viscosity_predictor", k.k_visc_pred)
+        run("neighbour_build", k.k_rebuild)
+        run("collision_pressure", k.k_collpres, coll)
+        run("wall_pressure", k.k_walls)
+        run("gradient_corrector", k.k_grad_corr)
+        run("neighbour_build", k.k_rebuild)
+        if last:
+            run("pressure", k.final_pressure)
         self._fresh = True
 
     def advance(self, nsteps: int) -> None:
         self._ensure()
         n = int(nsteps)
-        for s in range(n):
-            self._step_once(self.phase_timing, last=(s == n - 1))
+        if not self.TUNED:
+            for s in range(n):
+                self._step_once(self.phase_timing, last=(s == n - 1))
+            return
+        # tuned: a list longer than its stride is detected after the steps (no host
+        # round trip per step); the steps are then redone from a snapshot with a longer
+        # stride
+        while True:
+            k = self._k
+            k.snapshot()
+            times = dict(self._times)
+            for s in range(n):
+                self._step_once(self.phase_timing, last=(s == n - 1))
+            st = k.st.to_numpy()
+            if st[S_OVF] <= self._cap:
+                self._nreb = self._nreb_base + int(st[S_NREB])
+                return
+            k.restore()
+            self._times = times
+            self._nreb_base += int(st[S_NREB])
+            self._cap = int(st[S_OVF]) + CAP_GROW
+            self._grown += 1
+            self._evict()                       # new fields with the longer stride
+            self._evictions -= 1
+            self._ensure()
 
     def synchronize(self) -> None:
         if self._k is not None and self._gen == _Runtime.gen:
@@ -799,12 +1451,22 @@ class _TaichiSolver(Solver):
             "reinits_in_process": _Runtime.inits,
             "evictions": self._evictions,
             "buckets": [self.nbx, self.nby, self.nbz],
-            "neighbour_search": ("parallel counting sort, cells sorted by index, 9 flat ranges"
-                                 if self.TUNED else "linked-list buckets, serialised build, 27 buckets"),
+            "neighbour_search": (
+                "neighbour lists with a skin (candidates within re + skin, r < re tested at "
+                "every use), rebuilt in the step kernel: parallel counting sort into cells, "
+                "fluid renumbered along the cells" if self.TUNED
+                else "linked-list buckets, serialised build, 27 buckets"),
             "particle_order": self.particle_order,
-            "kernel_launches_per_step": 1 if self.TUNED and not self.phase_timing else 9,
+            "kernel_launches_per_step": (1 if not self.phase_timing else 6) if self.TUNED else 9,
             "final_pressure": "after the last step of advance(n)" if self.TUNED else "every step",
             "phase_timing": self.phase_timing,
+            **({"skin_l0": self.skin, "cells_per_re": self.cells_per_re,
+                "rebuild_rule": ("after every position update" if self.skin == 0 else
+                                 "2 max displacement > skin, a new ghost, or load"),
+                "rebuilds": self._nreb, "neighbour_list_stride": self._cap,
+                "neighbour_list_grown": self._grown,
+                "cells": [self._tg["nbx"], self._tg["nby"], self._tg["nbz"]] if hasattr(self, "_tg") else None}
+               if self.TUNED else {}),
         }
 
     def close(self) -> None:
