@@ -1,7 +1,9 @@
-"""Taichi-specific tests (issue 4): agreement of both variants with the python
+"""Taichi-specific tests: agreement of both variants with the python
 reference, state untouched by prepare(), re-initialisation of the one Taichi
 runtime for another precision / thread count, float32, phase timing, info(),
-and taichi-gpu unavailable (with the reason) on a machine without CUDA."""
+taichi-gpu unavailable (with the reason) on a machine without CUDA, and the tuned
+variant's neighbour lists with a skin (same flow as rebuilding after every update,
+a fast particle forces rebuilds, list stride growth, bad options refused)."""
 
 import numpy as np
 import pytest
@@ -95,22 +97,87 @@ def test_phase_timing_same_result(name, case2d, ref2d):
     sv.close()
 
 
-def test_particle_order_same_result(case2d, ref2d):
-    """The tuned variant's particle loops in cell order or in index order give the same
-    state bit for bit (each neighbour sum runs in the same order); the CPU default is
-    index order; a value outside the allowed ones is refused naming the field."""
-    p, s = case2d
-    a, sa = _run("taichi-cpu-tuned", p, s, 20, threads=2, extra={"particle_order": "cell"})
-    b, sb = _run("taichi-cpu-tuned", p, s, 20, threads=2)
-    assert a.info()["particle_order"] == "cell" and b.info()["particle_order"] == "index"
-    assert np.array_equal(sa.pos, sb.pos) and np.array_equal(sa.vel, sb.vel)
-    assert np.array_equal(sa.prs, sb.prs)
-    assert np.abs(sb.pos - ref2d[20].pos).max() < 1e-10
-    a.close()
-    b.close()
-    for name, bad in (("taichi-cpu-tuned", "random"), ("taichi-cpu", "cell")):
+def test_particle_order_refused_where_it_does_not_apply(case2d):
+    """The tuned variant keeps its particles in slot order (walls by cell, the fluid
+    renumbered along the cells at every rebuild), the paper variant in the harness's
+    order: a particle_order other than that one is refused naming the field."""
+    p, _ = case2d
+    for name, bad in (("taichi-cpu-tuned", "index"), ("taichi-cpu-tuned", "random"),
+                      ("taichi-cpu", "cell")):
         with pytest.raises(ValueError, match=r"options\.extra\.particle_order: .*allows"):
             impls.solver_class(name)(p, Options(extra={"particle_order": bad}))
+
+
+@pytest.fixture(scope="module")
+def jittered2d():
+    """dam_break_2d jittered, random velocities, a few ghosts: every particle moves."""
+    from harness.oracle import jittered_state
+    c = load_case("dam_break_2d")
+    return derive_params(c), jittered_state(build_scene(c), 3)
+
+
+def test_skin_same_flow_as_rebuild_every_update(jittered2d):
+    """taichi-cpu-tuned's skin only decides when the lists are rebuilt: the default and
+    a large skin give the state of skin = 0 (rebuild after every position update) to
+    rounding, bit for bit between 1 and 2 threads."""
+    p, s = jittered2d
+    a, sa = _run("taichi-cpu-tuned", p, s, 30, threads=2, extra={"skin": 0})
+    b, sb = _run("taichi-cpu-tuned", p, s, 30, threads=2)
+    c, sc = _run("taichi-cpu-tuned", p, s, 30, threads=1, extra={"skin": 1.0})
+    d, sd = _run("taichi-cpu-tuned", p, s, 30, threads=2, extra={"skin": 1.0})
+    assert a.info()["rebuilds"] >= 2 * 30
+    assert b.info()["rebuilds"] < a.info()["rebuilds"] and c.info()["rebuilds"] < b.info()["rebuilds"]
+    for o in (sb, sc):
+        assert np.array_equal(sa.types, o.types)
+        assert np.abs(sa.pos - o.pos).max() < 1e-10
+        assert np.abs(sa.vel - o.vel).max() < 1e-7
+    assert np.array_equal(sc.pos, sd.pos) and np.array_equal(sc.prs, sd.prs)
+    for sv in (a, b, c, d):
+        sv.close()
+
+
+def test_fast_particle_triggers_rebuild(case2d):
+    """Water at rest: one list build serves many steps; one fast particle (20 m/s, 2 mm
+    per predictor, more than half the default skin 0.1 l0 = 2 mm) forces a rebuild at
+    every step, and the flow stays the python reference's."""
+    p, s = case2d
+    slow, _ = _run("taichi-cpu-tuned", p, s, 5, threads=2)
+    assert slow.info()["rebuilds"] <= 2           # prepare's step and the build at load
+    slow.close()
+    f = s.copy()
+    fluid = np.nonzero(f.types == 0)[0]
+    f.vel[fluid[np.argmax(f.pos[fluid, 1])]] = (20.0, 0.0)
+    fast, sf = _run("taichi-cpu-tuned", p, f, 5, threads=2)
+    assert fast.info()["rebuilds"] >= 5
+    r = PythonSolver(p, Options())
+    r.load(f.copy())
+    r.advance(5)
+    ref = r.state()
+    assert np.array_equal(sf.types, ref.types)
+    assert np.abs(sf.pos - ref.pos).max() < 1e-11
+    fast.close()
+
+
+def test_list_stride_grows(case2d, ref2d, monkeypatch):
+    """A list stride too small (2 slots) is detected after advance(), the steps are redone
+    from the snapshot with a longer stride, and the result is unchanged."""
+    import impls.taichi.solver as ts
+    monkeypatch.setitem(ts.CAP0, 2, 2)
+    p, s = case2d
+    sv, st = _run("taichi-cpu-tuned", p, s, 20, threads=2)
+    info = sv.info()
+    assert info["neighbour_list_grown"] >= 1 and info["neighbour_list_stride"] > 2
+    assert np.abs(st.pos - ref2d[20].pos).max() < 1e-10
+    sv.close()
+
+
+@pytest.mark.parametrize("key,bad", [("skin", -0.1), ("skin", 2.5), ("skin", float("nan")),
+                                     ("skin", "0.1"), ("skin", True), ("cells_per_re", 0),
+                                     ("cells_per_re", 1.5)])
+def test_tuned_options_rejected(key, bad, case2d):
+    p, _ = case2d
+    with pytest.raises(ValueError, match=rf"options\.extra\.{key} = .*allowed"):
+        impls.solver_class("taichi-cpu-tuned")(p, Options(extra={key: bad}))
 
 
 def test_info_fields(case2d):
@@ -142,11 +209,9 @@ from harness.scene import build_scene
 from impls.base import Options, State
 c = load_case("dam_break_2d"); sc = build_scene(c); p = derive_params(c)
 s = State(sc.pos.copy(), sc.vel.copy(), np.zeros(sc.n), sc.types.copy())
-# the tuned kernels in both particle orders (cell order is the GPU's default)
+# every kernel of both variants (fused and per-phase)
 for name, extras in (("taichi-cpu", ({}, {"phase_timing": True})),
-                     ("taichi-cpu-tuned", ({}, {"phase_timing": True},
-                                           {"particle_order": "cell"},
-                                           {"particle_order": "cell", "phase_timing": True}))):
+                     ("taichi-cpu-tuned", ({}, {"phase_timing": True}))):
     for extra in extras:
         sv = impls.solver_class(name)(p, Options(threads=1, extra=extra))
         sv.load(s.copy()); sv.prepare(); sv.advance(2); sv.state(); sv.close()
