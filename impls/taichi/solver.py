@@ -5,41 +5,61 @@ ti.cuda; never ti.gpu), fast_math off unless options.extra['fast_math'],
 float64 by default (default_fp) or float32 (options.precision 'f32').
 Scheme: ../shared/EMPS-SPEC.md section 2, in the order and with the arithmetic
 of the python reference (impls/python/solver.py), so float64 results agree
-with it to rounding (in practice bit for bit on the CPU).
+with it to rounding.
 
-Two variants, one kernel body each (`tuned` is a compile-time switch):
-- paper-style (tuned=False), as the paper's section 3: Taichi fields for the
-  state; one kernel per stage (Calculate_a, Move, Collision, Calculate_p,
-  Pressure_gradient, Move again), Check_position a ti.func called from Move;
-  the outermost loop runs over particles in parallel; the bucket build
-  (bfst / blst / nxt linked list) is serialised with
-  ti.loop_config(serialize=True) as the paper's Algorithm 2; neighbours by a
-  3x3x3 bucket walk.
-- tuned (tuned=True): the paper's suggested optimisations. Cell lists by a
-  parallel counting sort (atomic counts, 3-level prefix sum, atomic scatter,
-  then each cell sorted by particle index so the neighbour order, and so the
-  rounding, is deterministic and equals the reference's); the x-neighbour
-  cells of a row are contiguous in the sorted array, so the neighbour loop is
-  9 flat ranges instead of 27 buckets; positions are gathered in cell order;
-  the particle loops of neighbour stages run in cell order on the GPU (warp
-  neighbours share cells) and in index order on the CPU (options.extra
-  'particle_order' = 'cell' | 'index' overrides): in cell order the writes
-  acc[i] / vel2[i] scatter over the arrays, and once the column has collapsed
-  two CPU threads then ran those stages only ~1.1x faster than one (measured
-  on the 2-core VM, step 6000 of dam_break_3d: 2T 14.1-15.1 ms/step in cell
-  order, 10.3-10.5 in index order, 1T ~19 both; results bit for bit equal,
-  since the neighbour order inside a sum is the same either way);
-  one kernel launch per time step (all stages fused as top-level loops); the
-  end-of-step pressure (step 8) is computed only after the last step of an
-  advance(n) call, since the next step recomputes the pressure (step 5) before
-  anything reads it: the output is the same, one pressure pass per step less.
+Two variants:
+- paper-style (`_Kernels`), as the paper's section 3: Taichi fields for the
+  state in the harness's order; one kernel per stage (Calculate_a, Move,
+  Collision, Calculate_p, Pressure_gradient, Move again), Check_position a
+  ti.func called from Move; the outermost loop runs over particles in
+  parallel; the bucket build (bfst / blst / nxt linked list) is serialised
+  with ti.loop_config(serialize=True) as the paper's Algorithm 2; neighbours
+  by a 3x3x3 bucket walk; the cells are rebuilt after every position update.
+- tuned (`_TunedKernels`), the same design as the numba and tuned C++ solvers:
+  * slot order: walls first, sorted by cell once (walls never move), then the
+    live fluid, renumbered along the cells at every rebuild, then the ghosts;
+    state() restores the harness's order;
+  * neighbour (Verlet) lists with a skin: each fluid particle keeps its
+    candidates within re + skin (options.extra['skin'], in l0, default
+    SKIN_DEFAULT; 0 = rebuild after every position update), walls first, then
+    fluid (the collision's mass of j without a type branch). Every use tests
+    r < re exactly (r^2 < re^2, the reference's arithmetic), so the neighbour
+    set is the spec's and only the order of the sums changes. The predictor
+    and the corrector set a flag when a particle moved more than half the skin
+    since the build (2 max|x - x_build| > skin) or became a ghost; the rebuild
+    runs inside the same kernel, its loops' bounds multiplied by the flag (no
+    host round trip, one kernel launch per step on the CPU and the GPU). List
+    radius and cell width carry a relative margin of 1e-5;
+  * the rebuild: cells of width (re + skin) / M (options.extra['cells_per_re']
+    = M, default 2) by a parallel counting sort (atomic counts, 3-level prefix
+    sum, scatter, each cell ordered by the previous slot: stable, so the order
+    is the same for every thread count), the lists (flat loops over
+    (2M+1)^(d-1) rows of 2M+1 cells), then the walls' lists by transposing the
+    wall part of the fluid lists the same way;
+  * wall pressure: the wall-wall number density is constant (summed once at
+    load); a wall near fluid adds the weights w_ij that the fluid pass stored
+    (w_ij = w_ji bit for bit), the other walls keep the constant pressure;
+  * collision and pressure are one pass (storing the weights); the gradient
+    pass applies the corrector's u += a dt; stages are ti.func, inlined into
+    the step kernel as flat top-level loops over the live fluid;
+  * the list stride (slots per particle) starts at CAP0; a longer list is
+    detected after advance(n) (one read of a small field, no per-step host
+    round trip) and the steps are redone from a snapshot with a longer stride;
+  * step 8 (the end-of-step pressure) is computed only after the last step of
+    an advance(n) call: the next step recomputes the pressure (step 5) before
+    anything reads it;
+  * options.extra['phase_timing']: the same ti.funcs, one kernel per phase,
+    each timed between ti.sync() calls (neighbour_build, viscosity_predictor,
+    collision_pressure, wall_pressure, gradient_corrector, pressure).
+  options.extra['particle_order'] names the loop order: 'cell' for the tuned
+  variant (slot order), 'index' for the paper's; any other value is refused.
 
 Deviations from the spec: none in the arithmetic. 2D runs as 3D with y = 0
-and one cell layer in y, exactly as the reference. The cells are rebuilt after
-every position update (start of a step only after load; after the predictor;
-after the corrector), so the search is exact. Scalar parameters live in small
-fields (not compile-time constants) so the compiled kernels, and Taichi's
-offline cache, serve every case.
+and one cell layer in y, exactly as the reference. The paper-style variant's
+sums run in the reference's order (bit for bit equal to it on the CPU in
+practice); the tuned variant's in list order (equal to rounding). Scalar
+parameters live in small fields (not compile-time constants) so the compiled
+kernels, and Taichi's offline cache, serve every case.
 
 GPU note (Taichi 1.7.4): a value computed in a kernel's serial part and read in
 its parallel loops travels through a "global tmp" buffer that Taichi packs at
@@ -164,13 +184,11 @@ def probe_cuda() -> None:
 # --- kernels -----------------------------------------------------------------
 @ti.data_oriented
 class _Kernels:
-    """Fields and kernels of one solver (one SNode tree, destroyed on close)."""
+    """Fields and kernels of the paper-style variant (one SNode tree, destroyed on
+    close)."""
 
-    def __init__(self, n: int, nb: int, fp, tuned: bool, cell_order: bool = False):
-        self.tuned = tuned
-        self.cell_order = tuned and cell_order
+    def __init__(self, n: int, nb: int, fp):
         self.fp = fp
-        nchunk = (nb + CHUNK - 1) // CHUNK
         fb = ti.FieldsBuilder()
 
         def vec():
@@ -186,24 +204,13 @@ class _Kernels:
         # (8-byte fields first, then the 4-byte ones; the GPU's misaligned-address
         # error came from kernel temporaries, not from here: see the module notes)
         self.pos, self.vel, self.acc, self.vel2 = vec(), vec(), vec(), vec()
-        if tuned:
-            self.spos = vec()
         self.prs = scal(fp, n)
         self.cf = scal(fp, N_CF)
         self.typ = scal(ti.i32, n)
         self.ci = scal(ti.i32, N_CI)
-        if tuned:
-            self.cnt = scal(ti.i32, nb)
-            self.start = scal(ti.i32, nb + 1)
-            self.chunk = scal(ti.i32, nchunk)
-            self.chunk2 = scal(ti.i32, (nchunk + CHUNK - 1) // CHUNK)
-            self.cell = scal(ti.i32, n)
-            self.slot = scal(ti.i32, n)
-            self.sidx = scal(ti.i32, n)
-        else:
-            self.bfst = scal(ti.i32, nb)
-            self.blst = scal(ti.i32, nb)
-            self.nxt = scal(ti.i32, n)
+        self.bfst = scal(ti.i32, nb)
+        self.blst = scal(ti.i32, nb)
+        self.nxt = scal(ti.i32, n)
         self.tree = fb.finalize()
 
     # --- helpers ---------------------------------------------------------
@@ -276,31 +283,18 @@ class _Kernels:
         yd = self.ci[I_YD]
         for jz in range(c[2] - 1, c[2] + 2):
             for jy in range(c[1] - yd, c[1] + yd + 1):
-                if ti.static(self.tuned):
-                    row = (jz * nby + jy) * nbx + c[0]
-                    for k in range(self.start[row - 1], self.start[row + 2]):
-                        j = self.sidx[k]
+                for jx in range(c[0] - 1, c[0] + 2):
+                    j = self.bfst[(jz * nby + jy) * nbx + jx]
+                    while j != -1:
                         if j != i:
-                            xj = self.spos[k]
+                            xj = self.pos[j]
                             dx = xj[0] - xi[0]
                             dy = xj[1] - xi[1]
                             dz = xj[2] - xi[2]
                             r2 = dx * dx + dy * dy + dz * dz
                             if r2 < re2:
                                 acc = self.pair(mode, j, dx, dy, dz, r2, re, acc, ui, mi, ph)
-                else:
-                    for jx in range(c[0] - 1, c[0] + 2):
-                        j = self.bfst[(jz * nby + jy) * nbx + jx]
-                        while j != -1:
-                            if j != i:
-                                xj = self.pos[j]
-                                dx = xj[0] - xi[0]
-                                dy = xj[1] - xi[1]
-                                dz = xj[2] - xi[2]
-                                r2 = dx * dx + dy * dy + dz * dz
-                                if r2 < re2:
-                                    acc = self.pair(mode, j, dx, dy, dz, r2, re, acc, ui, mi, ph)
-                            j = self.nxt[j]
+                        j = self.nxt[j]
         return acc
 
     # --- stages as funcs (top-level loops; kernels below wrap them) -----------
@@ -310,113 +304,34 @@ class _Kernels:
         nb = self.ci[I_NB]
         nbx = self.ci[I_NBX]
         nby = self.ci[I_NBY]
-        if ti.static(self.tuned):
-            # parallel counting sort into cell lists
-            for b in range(nb):
-                self.cnt[b] = 0
-            for i in range(n):
-                cid = -1
-                if self.typ[i] != GHOST:
-                    c = self.bucket_of(self.pos[i])
-                    cid = (c[2] * nby + c[1]) * nbx + c[0]
-                    self.slot[i] = ti.atomic_add(self.cnt[cid], 1)
-                self.cell[i] = cid
-            # exclusive prefix sum of cnt into start, three levels of CHUNK
-            # (parallel chunk sums, parallel sums of chunk sums, a short serial
-            # scan, then two parallel down-sweeps): no long serial chain on a GPU
-            nch = self.ci[I_NCHUNK]
-            nsc = (nch + CHUNK - 1) // CHUNK
-            for ch in range(nch):
-                s = 0
-                for b in range(ch * CHUNK, ti.min((ch + 1) * CHUNK, nb)):
-                    s += self.cnt[b]
-                self.chunk[ch] = s
-            for sc in range(nsc):
-                s = 0
-                for ch in range(sc * CHUNK, ti.min((sc + 1) * CHUNK, nch)):
-                    s += self.chunk[ch]
-                self.chunk2[sc] = s
-            for _ in range(1):
-                s = 0
-                for sc in range(nsc):
-                    t = self.chunk2[sc]
-                    self.chunk2[sc] = s
-                    s += t
-                self.start[nb] = s
-            for sc in range(nsc):
-                s = self.chunk2[sc]
-                for ch in range(sc * CHUNK, ti.min((sc + 1) * CHUNK, nch)):
-                    t = self.chunk[ch]
-                    self.chunk[ch] = s
-                    s += t
-            for ch in range(nch):
-                s = self.chunk[ch]
-                for b in range(ch * CHUNK, ti.min((ch + 1) * CHUNK, nb)):
-                    self.start[b] = s
-                    s += self.cnt[b]
-            for i in range(n):                        # scatter
-                cid = self.cell[i]
-                if cid >= 0:
-                    self.sidx[self.start[cid] + self.slot[i]] = i
-            for b in range(nb):                       # order each cell by index
-                s0 = self.start[b]
-                s1 = self.start[b + 1]
-                for k in range(s0 + 1, s1):
-                    v = self.sidx[k]
-                    m = k - 1
-                    while m >= s0 and self.sidx[m] > v:
-                        self.sidx[m + 1] = self.sidx[m]
-                        m -= 1
-                    self.sidx[m + 1] = v
-            for k in range(n):                        # positions in cell order
-                if k < self.start[nb]:
-                    self.spos[k] = self.pos[self.sidx[k]]
-        else:
-            # Algorithm 2: linked-list buckets, serial build
-            for b in range(nb):
-                self.bfst[b] = -1
-                self.blst[b] = -1
-            for i in range(n):
-                self.nxt[i] = -1
-            ti.loop_config(serialize=True)
-            for i in range(n):
-                if self.typ[i] != GHOST:
-                    c = self.bucket_of(self.pos[i])
-                    ib = (c[2] * nby + c[1]) * nbx + c[0]
-                    j = self.blst[ib]
-                    self.blst[ib] = i
-                    if j == -1:
-                        self.bfst[ib] = i
-                    else:
-                        self.nxt[j] = i
-
-    @ti.func
-    def particle(self, k):
-        """The particle of loop index k: k itself (paper), the k-th in cell
-        order (tuned, particle_order 'cell'; -1 past the non-ghosts), or k
-        unless it is a ghost (tuned, particle_order 'index'; -1 for a ghost)."""
-        i = k
-        if ti.static(self.cell_order):
-            i = -1
-            if k < self.start[self.ci[I_NB]]:
-                i = self.sidx[k]
-        elif ti.static(self.tuned):
-            if self.typ[k] == GHOST:
-                i = -1
-        return i
+        # Algorithm 2: linked-list buckets, serial build
+        for b in range(nb):
+            self.bfst[b] = -1
+            self.blst[b] = -1
+        for i in range(n):
+            self.nxt[i] = -1
+        ti.loop_config(serialize=True)
+        for i in range(n):
+            if self.typ[i] != GHOST:
+                c = self.bucket_of(self.pos[i])
+                ib = (c[2] * nby + c[1]) * nbx + c[0]
+                j = self.blst[ib]
+                self.blst[ib] = i
+                if j == -1:
+                    self.bfst[ib] = i
+                else:
+                    self.nxt[j] = i
 
     @ti.func
     def f_visc(self):
         """Calculate_a: a = A1 sum (u_j - u_i) w + g (fluid)."""
-        for k in range(self.ci[I_N]):
-            i = self.particle(k)
-            if i >= 0:
-                if self.typ[i] == FLUID:
-                    g = ti.Vector([self.cf[F_GX], self.cf[F_GY], self.cf[F_GZ]])
-                    a = ti.Vector([0.0, 0.0, 0.0])
-                    if self.ci[I_VISC] != 0:
-                        a = self.neigh(M_VISC, i, a, self.vel[i], 0.0, 0.0)
-                    self.acc[i] = a * self.cf[F_A1] + g
+        for i in range(self.ci[I_N]):
+            if self.typ[i] == FLUID:
+                g = ti.Vector([self.cf[F_GX], self.cf[F_GY], self.cf[F_GZ]])
+                a = ti.Vector([0.0, 0.0, 0.0])
+                if self.ci[I_VISC] != 0:
+                    a = self.neigh(M_VISC, i, a, self.vel[i], 0.0, 0.0)
+                self.acc[i] = a * self.cf[F_A1] + g
 
     @ti.func
     def f_pred(self):
@@ -432,12 +347,10 @@ class _Kernels:
     @ti.func
     def f_coll(self):
         """Collision from the old velocities, written back together."""
-        for k in range(self.ci[I_N]):
-            i = self.particle(k)
-            if i >= 0:
-                if self.typ[i] == FLUID and self.ci[I_COLL] != 0:
-                    ui = self.vel[i]
-                    self.vel2[i] = self.neigh(M_COLL, i, ui, ui, self.rho_of(FLUID), 0.0)
+        for i in range(self.ci[I_N]):
+            if self.typ[i] == FLUID and self.ci[I_COLL] != 0:
+                ui = self.vel[i]
+                self.vel2[i] = self.neigh(M_COLL, i, ui, ui, self.rho_of(FLUID), 0.0)
         for i in range(self.ci[I_N]):
             if self.typ[i] == FLUID and self.ci[I_COLL] != 0:
                 self.vel[i] = self.vel2[i]
@@ -445,30 +358,26 @@ class _Kernels:
     @ti.func
     def f_pres(self):
         """Calculate_p: n_i = sum w; p = rho A2 (n - n0) if n > n0 else 0."""
-        for k in range(self.ci[I_N]):
-            i = self.particle(k)
-            if i >= 0:
-                p = 0.0
-                t = self.typ[i]
-                if t != GHOST:
-                    z = ti.Vector([0.0, 0.0, 0.0])
-                    ni = self.neigh(M_N, i, z, z, 0.0, 0.0)[0]
-                    if ni > self.cf[F_N0]:
-                        p = self.rho_of(t) * self.cf[F_A2] * (ni - self.cf[F_N0])
-                self.prs[i] = p
+        for i in range(self.ci[I_N]):
+            p = 0.0
+            t = self.typ[i]
+            if t != GHOST:
+                z = ti.Vector([0.0, 0.0, 0.0])
+                ni = self.neigh(M_N, i, z, z, 0.0, 0.0)[0]
+                if ni > self.cf[F_N0]:
+                    p = self.rho_of(t) * self.cf[F_A2] * (ni - self.cf[F_N0])
+            self.prs[i] = p
 
     @ti.func
     def f_grad(self):
         """Pressure_gradient: a = (A3 / rho) sum (p_j - p_hat) r / r^2 w."""
-        for k in range(self.ci[I_N]):
-            i = self.particle(k)
-            if i >= 0:
-                if self.typ[i] == FLUID:
-                    z = ti.Vector([0.0, 0.0, 0.0])
-                    pi = self.prs[i]
-                    ph = self.neigh(M_PMIN, i, ti.Vector([pi, 0.0, 0.0]), z, 0.0, 0.0)[0]
-                    a = self.neigh(M_GRAD, i, z, z, 0.0, ph)
-                    self.acc[i] = a * (self.cf[F_A3] / self.rho_of(FLUID))
+        for i in range(self.ci[I_N]):
+            if self.typ[i] == FLUID:
+                z = ti.Vector([0.0, 0.0, 0.0])
+                pi = self.prs[i]
+                ph = self.neigh(M_PMIN, i, ti.Vector([pi, 0.0, 0.0]), z, 0.0, 0.0)[0]
+                a = self.neigh(M_GRAD, i, z, z, 0.0, ph)
+                self.acc[i] = a * (self.cf[F_A3] / self.rho_of(FLUID))
 
     @ti.func
     def f_corr(self):
@@ -510,20 +419,6 @@ class _Kernels:
     @ti.kernel
     def move_corrector(self):
         self.f_corr()
-
-    # --- tuned: the rest of a step in one launch ------------------------------
-    @ti.kernel
-    def step_fused(self):
-        self.f_visc()
-        self.f_pred()
-        self.f_build()
-        self.f_coll()
-        self.f_pres()
-        self.f_grad()
-        self.f_corr()
-        self.f_build()
-        # step 8 (pressure again) is left to the end of advance(n): nothing in the
-        # next step reads it before step 5 recomputes it
 
 
 # --- tuned: neighbour lists with a skin, slot order ---------------------------
@@ -1111,7 +1006,7 @@ class _TaichiSolver(Solver):
         if self.TUNED:
             self._k = _TunedKernels(self.n, self._nw, self._tg["nb"], self._cap, fp)
         else:
-            self._k = _Kernels(self.n, self.nb, fp, False)
+            self._k = _Kernels(self.n, self.nb, fp)
         self._gen = _Runtime.gen
         self._write_params()
         pos, vel, prs, typ = self._host
