@@ -32,6 +32,8 @@ neighbour sums; the neighbour set is exactly the spec's):
   at load; a wall near fluid adds the weights w_ij that the fluid pressure
   pass stored for its pairs (w_ij = w_ji bit for bit); the other walls keep
   the constant pressure;
+- list entries are unsigned 32-bit slot numbers (an unsigned index needs no
+  negative-index wraparound test: about 8 % per step on dam_break_3d);
 - collision and pressure at the predicted positions are one pass (it stores
   the weights for the gradient and the walls); the gradient pass also applies
   the corrector's u += a dt;
@@ -620,10 +622,10 @@ class NumbaSolver(Solver):
             hist=np.zeros((T, nb), np.int32), bsum=np.zeros(max(4 * T, 16), np.int64),
             fstart=np.zeros(nb + 1, np.int64), wstart=wstart, Xb=X.copy(), cf=cf, gf=gf,
             ci=ci, nw=nw, pos=pos, vel=vel, prs=prs, typ=typ,
-            L=np.zeros(nfc * cap, np.int32), W=np.zeros(nfc * cap, fp),
+            L=np.zeros(nfc * cap, np.uint32), W=np.zeros(nfc * cap, fp),
             lw=np.zeros(nfc, np.int64), lm=np.zeros(nfc, np.int64), cap=cap,
             whist=np.zeros((T, max(nw, 1)), np.int32), tstart=np.zeros(max(nw, 1) + 1, np.int64),
-            tent=np.zeros(nfc * cap, np.int64), act=np.zeros(max(nw, 1), np.int64), pst=pst,
+            tent=np.zeros(nfc * cap, np.uint32), act=np.zeros(max(nw, 1), np.int64), pst=pst,
             nww=nww, part=np.zeros((T, 2), fp))
         self._times = {k: 0.0 for k in PHASES}
 
