@@ -1155,6 +1155,9 @@ class _TaichiSolver(Solver):
             self._ensure()
         self._fresh = False
         self._times = {k: 0.0 for k in (PHASES_TUNED if self.TUNED else PHASES)}
+        if self.TUNED:                          # rebuilds counted from this load on
+            self._nreb_base = -int(self._k.st.to_numpy()[S_NREB])
+            self._nreb = 0
 
     def prepare(self) -> None:
         """Compile every kernel advance() and state() use, by running one step on
