@@ -79,8 +79,11 @@ def register(spec: ImplSpec) -> None:
 
 _TAICHI_OPTS = {"fast_math": Opt("bool", "Taichi's fast_math (off by default)"), **PHASE_TIMING}
 _ORDER_INDEX = {"particle_order": Opt("choice", "particle loop order", choices=("index",))}
-_ORDER_TUNED = {"particle_order": Opt("choice", "particle loop order: cell order or index order",
-                                      choices=("cell", "index"))}
+_SKIN = {"skin": Opt("float", "Verlet skin in l0 (0: lists rebuilt at every position update)",
+                     min=0.0, max=2.0),
+         "cells_per_re": Opt("int", "cells per search radius re + skin", min=1, max=4)}
+_ORDER_TUNED = {"particle_order": Opt("choice", "particle loop order (the fluid in cell order)",
+                                      choices=("cell",)), **_SKIN}
 _CPP_TUNED_OPTS = {
     "skin": Opt("float", "Verlet skin in l0 (0: candidate lists rebuilt at every position update)",
                 min=0.0, max=2.0),
@@ -118,11 +121,11 @@ register(ImplSpec("openmp", "cpp", "C++17 + OpenMP over particles (same source a
                   bytes_per_particle=640, cells_per_re=2, roles=("parallel",), speed_rank=4, twin="openmp-classic",
                   paper=(None, "OpenMP 6 cores"), phases=True, options=_CPP_TUNED_OPTS,
                   devices_off=(({"parallel_sort": 0}, 0),)))
-register(ImplSpec("numba", "numba", "Numba @njit(parallel=True), prange over particles",
+register(ImplSpec("numba", "numba", "Numba @njit(parallel=True), Verlet (skin) lists, cell-ordered fluid",
                   precisions=("f64", "f32"), threads=True, cells_per_re=2,
                   sources=_NUMBA_SHARED + ("solver.py",), roles=("serial", "parallel"),
                   speed_rank=6, phases=True, studies=("compare",),
-                  options={"cells_per_re": Opt("int", "cells per influence radius", min=1, max=4),
+                  options={**_SKIN,
                            "threading_layer": Opt("choice", "Numba threading layer",
                                                   choices=("default", "safe", "forksafe", "threadsafe",
                                                            "workqueue", "omp", "tbb")),
@@ -133,7 +136,7 @@ register(ImplSpec("taichi-cpu", "taichi", "Taichi on the CPU, paper-style kernel
                   speed_rank=8, paper=("Taichi 1 core", "Taichi 6 cores"), phases=True,
                   options={**_TAICHI_OPTS, **_ORDER_INDEX},
                   studies=("tradeoff", "fast_math", "stability", "still_tank", "compare")))
-register(ImplSpec("taichi-cpu-tuned", "taichi", "Taichi on the CPU, parallel counting-sort cell lists",
+register(ImplSpec("taichi-cpu-tuned", "taichi", "Taichi on the CPU, Verlet (skin) lists rebuilt inside the step kernel",
                   precisions=("f64", "f32"), threads=True,
                   loader_kwargs={"arch": "cpu", "tuned": True}, roles=("serial", "parallel"),
                   speed_rank=7, twin="taichi-cpu", paper=("Taichi 1 core", "Taichi 6 cores"),
@@ -143,7 +146,7 @@ register(ImplSpec("taichi-gpu", "taichi", "Taichi on CUDA, paper-style kernels, 
                   device="gpu", precisions=("f64", "f32"),
                   loader_kwargs={"arch": "cuda", "tuned": False}, roles=("gpu",),
                   paper=("Taichi GPU", None), phases=True, options={**_TAICHI_OPTS, **_ORDER_INDEX}))
-register(ImplSpec("taichi-gpu-tuned", "taichi", "Taichi on CUDA, parallel counting-sort cell lists",
+register(ImplSpec("taichi-gpu-tuned", "taichi", "Taichi on CUDA, Verlet (skin) lists rebuilt inside the step kernel",
                   device="gpu", precisions=("f64", "f32"),
                   loader_kwargs={"arch": "cuda", "tuned": True}, roles=("gpu",), speed_rank=2,
                   twin="taichi-gpu", paper=("Taichi GPU", None), phases=True,

@@ -1,6 +1,6 @@
 """`numba`: EMPS with Numba @njit(parallel=True, cache=True), prange over particles.
 
-Scheme: ../shared/EMPS-SPEC.md section 2, steps 1-8 in order; fastmath off.
+Scheme: docs/EMPS-SPEC.md section 2, steps 1-8 in order; fastmath off.
 float32: the state, the parameters and every literal are float32 (literals come
 from the parameter vector, so nothing promotes to float64).
 

@@ -3,7 +3,7 @@
 One Taichi source for every architecture (ti.cpu with cpu_max_num_threads, or
 ti.cuda; never ti.gpu), fast_math off unless options.extra['fast_math'],
 float64 by default (default_fp) or float32 (options.precision 'f32').
-Scheme: ../shared/EMPS-SPEC.md section 2, in the order and with the arithmetic
+Scheme: docs/EMPS-SPEC.md section 2, in the order and with the arithmetic
 of the python reference (impls/python/solver.py), so float64 results agree
 with it to rounding.
 
