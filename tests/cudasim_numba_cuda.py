@@ -23,6 +23,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))   # the O(N^2) oracle lives with the tests
 
 import numpy as np  # noqa: E402
 
@@ -31,14 +32,14 @@ if os.environ.get("NUMBA_ENABLE_CUDASIM") != "1":
 
 import impls  # noqa: E402
 from harness.case import load_case  # noqa: E402
-from harness.oracle import jittered_state, step as oracle_step  # noqa: E402
+from oracle import jittered_state, step as oracle_step  # noqa: E402
 from harness.params import derive_params  # noqa: E402
 from harness.scene import build_scene  # noqa: E402
 from impls.base import FLUID, GHOST, Options  # noqa: E402
 
 
 def scene(dim: int, spacing: float, seed: int = 5):
-    """dam_break_{dim}d at a coarse spacing, jittered (harness.oracle.jittered_state: pairs
+    """dam_break_{dim}d at a coarse spacing, jittered (tests/oracle.py jittered_state: pairs
     closer than rlim, random velocities, ghosts), and the highest live fluid particle
     pushed out of the domain's top in the first step."""
     case = load_case(f"dam_break_{dim}d", [f"geometry.spacing={spacing}"])

@@ -119,7 +119,7 @@ def test_cells_per_re_rejected(bad, case2d):
 @pytest.fixture(scope="module")
 def jittered2d():
     """dam_break_2d jittered, random velocities, a few ghosts: every particle moves."""
-    from harness.oracle import jittered_state
+    from oracle import jittered_state
     c = load_case("dam_break_2d")
     return derive_params(c), jittered_state(build_scene(c), 3)
 

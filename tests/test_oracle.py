@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from harness.case import load_case
-from harness.oracle import jittered_state, neighbour_sets, step
+from oracle import jittered_state, neighbour_sets, step
 from harness.params import derive_params
 from harness.scene import build_scene
 from impls.base import GHOST, Options

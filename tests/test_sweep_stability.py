@@ -16,7 +16,7 @@ import impls
 from harness import machine
 from harness.case import CaseError, load_case
 from harness.cli import main
-from harness.oracle import jittered_state
+from oracle import jittered_state
 from harness.params import derive_params
 from harness.results import load_records
 from harness.runner import RunConfig, check_memory, run_case

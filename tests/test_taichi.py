@@ -111,7 +111,7 @@ def test_particle_order_refused_where_it_does_not_apply(case2d):
 @pytest.fixture(scope="module")
 def jittered2d():
     """dam_break_2d jittered, random velocities, a few ghosts: every particle moves."""
-    from harness.oracle import jittered_state
+    from oracle import jittered_state
     c = load_case("dam_break_2d")
     return derive_params(c), jittered_state(build_scene(c), 3)
 
