@@ -255,7 +255,7 @@ class ValidationSection:
             r3 = [x["rms"] for x in self.rows if x["case"] == "dam_break_3d" and x["dataset"] == ref]
             if r3:
                 self.md += [f"dam_break_3d front: RMS {min(r3):.4f}–{max(r3):.4f} over {len(r3)} runs "
-                            f"(target: no worse than {FRONT_3D_TODAY}: "
+                            f"(target: no worse than {FRONT_3D_TODAY:.3f}: "
                             f"{'met' if max(r3) <= FRONT_3D_TODAY + 5e-4 else 'not met'}).", ""]
 
     def _heights(self, cases, scores):
