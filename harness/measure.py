@@ -41,9 +41,12 @@ face (outermost wall particle along the normal + l0/2; the lattice face may
 differ from the nominal one by up to l0/2); its pressure is the Shepard
 (kernel-weighted) average sum_j W_j p_j / sum_j W_j over the fluid particles
 within R of that face point (wall particles too with include_walls = true); 0
-when no fluid is within R (a dry sensor). Sampled every `sample_every` steps;
-the record keeps the value at each output step (raw) and a centred moving
-average over `filter_window` seconds of the samples (filtered).
+when no fluid is within R (a dry sensor). Sampled every `sample_every` steps
+when the run asks for it (`emps validate` does; a benchmark run samples at its
+outputs only, so its timing is not disturbed, and records that in
+`sampled_every_steps`); the record keeps the value at each output step (raw)
+and a centred moving average over `filter_window` seconds of the samples
+(filtered).
 """
 
 from __future__ import annotations
@@ -148,6 +151,7 @@ class Measurer:
         self.sample_every = int(self.cfg["sample_every"]) if self.sensors else 0
         self.window = float(self.cfg["filter_window"])
         self.hash = measurement_hash(case.data)
+        self.dt = float(case.data["run"]["dt"])
         n_inner = scene.counts["lattice"]["inner"]
         # inner faces of the side walls, per horizontal axis
         self.faces = [(-l0 / 2.0, (n - 1) * l0 + l0 / 2.0) for n in n_inner]
@@ -268,6 +272,14 @@ class Measurer:
                 vals[s["name"]] = v
         return vals
 
+    def sampled_every(self):
+        """Steps between the sensor samples actually taken (the runner samples between
+        outputs only when asked, as `emps validate` does; otherwise at the outputs)."""
+        if not self.sensors or len(self.samples_t) < 2:
+            return None
+        d = np.diff(np.asarray(self.samples_t, float))
+        return int(round(float(np.median(d)) / self.dt)) if self.dt else None
+
     def moving_average(self, t_out: list) -> dict:
         """Centred moving average over `filter_window` s of the samples, at the output times."""
         ts = np.asarray(self.samples_t, float)
@@ -279,7 +291,7 @@ class Measurer:
 
     def describe(self) -> dict:
         out = {"hash": self.hash, "kernel": f"Wendland C2, support {self.support} l0",
-               "warnings": list(self.warnings),
+               "warnings": list(self.warnings), "sampled_every_steps": self.sampled_every(),
                 "sample_every": self.sample_every, "filter_window_s": self.window,
                 "sensor_points": {s["name"]: (None if p is None else [float(c) for c in p])
                                   for s, p in zip(self.sensors, self.sensor_pts)}}

@@ -106,9 +106,14 @@ class Report:
             else self.df[self.df["profile"] != "quick"]
         # validation runs (emps validate, or any run that sampled pressure sensors between
         # outputs, stopping every few steps for the harness) are not benchmarks: no timing
+        def _between(r):
+            m = (r.get("observables") or {}).get("measurements") or {}
+            every = m.get("sampled_every_steps", m.get("sample_every"))
+            st = (r.get("series") or {}).get("step") or []
+            out_every = (st[1] - st[0]) if len(st) > 1 else 10 ** 9
+            return bool(every) and every < out_every
         sampled = {r["id"] for r in self.records
-                   if ((r.get("observables") or {}).get("measurements") or {}).get("sample_every")
-                   or (r.get("tags") or {}).get("bench") in ("validation", "convergence")}
+                   if _between(r) or (r.get("tags") or {}).get("bench") in ("validation", "convergence")}
         self.sampled = len(sampled)
         if sampled and not self.timed.empty:
             self.timed = self.timed[~self.timed["record_id"].isin(sampled)]

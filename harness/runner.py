@@ -52,6 +52,7 @@ class RunConfig:
     tags: dict = field(default_factory=dict)   # e.g. {"profile": "table1"}
     snapshot_every: int = 0              # > 0: write a VTK snapshot every N steps (first repeat)
     snapshot_dir: Optional[str] = None   # where (harness.render.write_snapshot)
+    sample_sensors: bool = False         # sample pressure sensors between outputs (emps validate)
 
 
 @dataclass
@@ -206,7 +207,7 @@ def run_case(case: Case, cfg: RunConfig) -> RunResult:
         snap = cfg.snapshot_every if cfg.snapshot_dir and cfg.snapshot_every > 0 else 0
         events = sorted(set(range(0, n_steps + 1, out_every)) | set(range(0, n_steps + 1, check_every))
                         | {n_steps} | (set(range(0, n_steps + 1, snap)) if snap else set())
-                        | observer.sample_steps(n_steps))
+                        | (observer.sample_steps(n_steps) if cfg.sample_sensors else set()))
         if snap:
             from .render import write_snapshot
         for rep in range(cfg.repeat):

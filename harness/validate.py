@@ -398,7 +398,14 @@ def score(rec: dict, case: Case) -> dict:
         if "gauges" in refs:
             out["gauges"] = gauge_errors(s, case)
         if "sensors" in refs:
-            out["sensors"] = sensor_errors(s, case, float(measurement_config(case)["filter_window"]))
+            mc = measurement_config(case)
+            got = (obs.get("measurements") or {}).get("sampled_every_steps", mc["sample_every"])
+            if got is not None and int(got) > int(mc["sample_every"]):
+                out["warnings"].append(f"sensors sampled every {got} steps, not every "
+                                       f"{mc['sample_every']} as the case asks (a run not made by "
+                                       "`emps validate`): not scored")
+            else:
+                out["sensors"] = sensor_errors(s, case, float(mc["filter_window"]))
     if "probes" in refs and "probes" in case.observables:
         out["probes"] = probe_error(s, case.data["observables"]["probes"])
     return out

@@ -47,7 +47,7 @@ def cmd_validate(args) -> int:
     from .runner import RunConfig, run_case
     cfg = RunConfig(impl=args.impl, steps=args.steps, threads=args.threads, precision=args.precision,
                     progress=sys.stderr.isatty(), record=not args.no_record,
-                    tags={"bench": "validation"})
+                    tags={"bench": "validation"}, sample_sensors=True)
     res = run_case(case, cfg)
     rec = res.record
     sc = score(rec, case)
@@ -142,7 +142,7 @@ def _convergence(case, args) -> int:
                   f"{ch.data['geometry']['domain'].get('pad_max')} spacings", flush=True)
             res = run_case(ch, RunConfig(impl=args.impl, threads=args.threads, precision=args.precision,
                                          progress=sys.stderr.isatty(), record=not args.no_record,
-                                         tags={"bench": "convergence"}))
+                                         tags={"bench": "convergence"}, sample_sensors=True))
             rec = res.record
             if rec["status"] != "ok":
                 print(f"  run {rec['id']} {rec['status']}: {rec.get('failure')}")

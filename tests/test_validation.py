@@ -106,7 +106,7 @@ def test_sensor_in_a_still_tank_run_reads_rho_g_h():
     ov = {"observables.sensors": [{"name": "S", "at": [0.3, 0.1], "normal": [-1.0, 0.0]}],
           "observables.gauges": [{"name": "G", "at": [0.14]}]}
     case = load_case("still_tank_2d", ov)
-    res = run_case(case, RunConfig(impl="cpp", record=False))
+    res = run_case(case, RunConfig(impl="cpp", record=False, sample_sensors=True))
     s = res.series
     t = np.asarray(s["t"])
     late = t >= 1.0
@@ -118,6 +118,10 @@ def test_sensor_in_a_still_tank_run_reads_rho_g_h():
     assert abs(h - 0.32) < 0.5 * case.spacing
     meas = res.record["observables"]["measurements"]
     assert meas["filter_window_s"] == 0.01 and meas["sample_every"] == 1
+    assert meas["sampled_every_steps"] == 1
+    # a run that does not ask (a benchmark) samples at its outputs only, and says so
+    res2 = run_case(case, RunConfig(impl="cpp", record=False, steps=200))
+    assert res2.record["observables"]["measurements"]["sampled_every_steps"] == case.output_every
 
 
 def test_centred_moving_average_is_a_box_filter():
