@@ -60,9 +60,10 @@ class RunConfig:
     strict: bool = False
     record: bool = True
     keep_state: bool = False             # return the final State in the result
-    # pressure sensors sampled every `sample_every` steps (a measurement run); False: at the
-    # output steps only, so a benchmark is not cut into one-step chunks by its sensors
-    sample_sensors: bool = True
+    # pressure sensors sampled every `sample_every` steps between outputs (a measurement
+    # run: emps validate); False: at the output steps only, so a benchmark is not cut into
+    # one-step chunks by its sensors
+    sample_sensors: bool = False
     extra: dict = field(default_factory=dict)
     tags: dict = field(default_factory=dict)   # e.g. {"profile": "table1"}
     snapshot_every: int = 0              # > 0: write a VTK snapshot every N steps (first repeat)
@@ -344,12 +345,10 @@ def _execute(job: dict, cls, report=None) -> dict:
             timings["warmup_steps"] = warm
             solver.load(state0)
         # event steps: outputs and checks
-        if not cfg.sample_sensors:
-            observer.meas.sample_every = 0
         snap = cfg.snapshot_every if cfg.snapshot_dir and cfg.snapshot_every > 0 else 0
         events = sorted(set(range(0, n_steps + 1, out_every)) | set(range(0, n_steps + 1, check_every))
                         | {n_steps} | (set(range(0, n_steps + 1, snap)) if snap else set())
-                        | observer.sample_steps(n_steps))
+                        | (observer.sample_steps(n_steps) if cfg.sample_sensors else set()))
         if snap:
             from .render import write_snapshot
         for rep in range(cfg.repeat):
