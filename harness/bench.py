@@ -43,9 +43,8 @@ from .case import check_option, load_case, option_type
 from .results import load_records, results_dir
 
 NAMES = ("default", "classic", "table1", "table2", "scaling", "resolution", "marin", "all")
-# the plans whose runs make Table 1 and the side-by-side table ("issue3": the old name of
-# "classic", kept so that records tagged with it are still read)
-TABLE1_GROUPS = ("default", "classic", "issue3", "table1")
+# the plans whose runs make Table 1 and the side-by-side table
+TABLE1_GROUPS = ("default", "classic", "table1")
 PILOT_STEPS = 20
 
 
