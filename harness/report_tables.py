@@ -10,6 +10,20 @@ from . import tables
 from .report_common import BASE, DAGGER, REF, SERIAL_PREF, _short
 
 
+def _table1_row(r, mid: str, implementation: str, **more) -> dict:
+    """The table1.csv fields every row has, from a comparison()/devices() row."""
+    return {"machine": r["machine"], "machine_id": mid, "implementation": implementation,
+            "threads": r["threads"], "precision": r["precision"],
+            "solver_s": r["run_s"], "solver_s_lo": r["run_s_lo"], "solver_s_hi": r["run_s_hi"],
+            "ms_per_step": r["ms_per_step"], "ms_p25": r["ms_p25"], "ms_p75": r["ms_p75"],
+            "ns_per_particle_step": r["ns_per_particle_step"],
+            "speedup_vs_cpp": r["speedup_vs_cpp"], "cpp_horizon_differs": r["cpp_horizon_differs"],
+            "extrapolated": r["extrapolated"], "steps_measured": r["steps"],
+            "version_superseded": r["version_superseded"],
+            "steps_full": r["steps_full"], "repeats": r["repeat"],
+            "record_id": r["record_id"], "status": "run", "reason": None, **more}
+
+
 class TablesSection:
     def _dam3d(self):
         d = self.timed
@@ -30,22 +44,11 @@ class TablesSection:
             for _, r in (cmp.iterrows() if not cmp.empty else []):
                 lab = tables.paper_label(r["impl"], int(r["threads"]))
                 ps = tables.PAPER_TABLE1.get(lab) if lab else None
-                x = {"machine": r["machine"], "machine_id": mid, "implementation": r["impl"],
-                     "threads": r["threads"], "precision": r["precision"],
-                     "solver_s": r["run_s"], "solver_s_lo": r["run_s_lo"],
-                     "solver_s_hi": r["run_s_hi"], "ms_per_step": r["ms_per_step"],
-                     "ms_p25": r["ms_p25"], "ms_p75": r["ms_p75"],
-                     "ns_per_particle_step": r["ns_per_particle_step"],
-                     "speedup_vs_cpp": r["speedup_vs_cpp"],
-                     "speedup_vs_python": r["speedup_vs_python"],
-                     "cpp_horizon_differs": r["cpp_horizon_differs"],
-                     "python_horizon_differs": r["python_horizon_differs"],
-                     "extrapolated": r["extrapolated"], "steps_measured": r["steps"],
-                     "version_superseded": r["version_superseded"],
-                     "steps_full": r["steps_full"], "repeats": r["repeat"],
-                     "paper_row": lab, "paper_solver_s": ps,
-                     "paper_speedup_vs_cpp": (tables.PAPER_TABLE1["C++"] / ps) if ps else None,
-                     "record_id": r["record_id"], "status": "run", "reason": None}
+                x = _table1_row(r, mid, r["impl"],
+                                speedup_vs_python=r["speedup_vs_python"],
+                                python_horizon_differs=r["python_horizon_differs"],
+                                paper_row=lab, paper_solver_s=ps,
+                                paper_speedup_vs_cpp=(tables.PAPER_TABLE1["C++"] / ps) if ps else None)
                 rows.append(x)
                 ext = DAGGER if r["extrapolated"] else ""
                 md_rows.append([
@@ -64,20 +67,8 @@ class TablesSection:
                     f"`{r['record_id']}`"])
             # a line per speed device: the same implementation with that device switched off
             for _, r in tables.devices(sub, cmp).iterrows() if not sub.empty else []:
-                rows.append({"machine": r["machine"], "machine_id": mid,
-                             "implementation": f"{r['impl']} ({r['options']})",
-                             "threads": r["threads"], "precision": r["precision"],
-                             "solver_s": r["run_s"], "solver_s_lo": r["run_s_lo"],
-                             "solver_s_hi": r["run_s_hi"], "ms_per_step": r["ms_per_step"],
-                             "ms_p25": r["ms_p25"], "ms_p75": r["ms_p75"],
-                             "ns_per_particle_step": r["ns_per_particle_step"],
-                             "speedup_vs_cpp": r["speedup_vs_cpp"],
-                             "cpp_horizon_differs": r["cpp_horizon_differs"],
-                             "extrapolated": r["extrapolated"], "steps_measured": r["steps"],
-                             "version_superseded": r["version_superseded"],
-                             "steps_full": r["steps_full"], "repeats": r["repeat"],
-                             "device_off_slowdown": r["slowdown"],
-                             "record_id": r["record_id"], "status": "run", "reason": None})
+                rows.append(_table1_row(r, mid, f"{r['impl']} ({r['options']})",
+                                        device_off_slowdown=r["slowdown"]))
                 ext = DAGGER if r["extrapolated"] else ""
                 md_rows.append([
                     _short(r["machine_title"]), f"{r['impl']} ({r['options']}: "
