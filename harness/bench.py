@@ -195,14 +195,13 @@ def _weak_points(ctx: Ctx, threads: list[int]) -> list[tuple[float, int]]:
 
 
 def plan_scaling(ctx: Ctx) -> list[Job]:
-    case, ov = ctx.p["strong"]
-    if ctx.case:
-        case, ov = ctx.case, {}
+    strong = ((ctx.case, {}),) if ctx.case else ctx.p["strong"]
     steps = ctx.steps or ctx.p["scaling_steps"]
     names = _selected(ctx, impls.by_speed(impls.with_role("parallel")))
     names = [n for n in names if impls.get(n).threads]
     thr = _scaling_threads(ctx)
-    jobs = [Job("strong", case, dict(ov), n, t, steps=steps) for n in names for t in thr]
+    jobs = [Job("strong", case, dict(ov), n, t, steps=steps)
+            for case, ov in strong for n in names for t in thr]
     for sp, t in _weak_points(ctx, thr):
         for n in names:
             jobs.append(Job("weak", ctx.p["weak_case"], {"geometry.spacing": sp}, n, t, steps=steps))

@@ -233,8 +233,8 @@ class FiguresSection:
         from .case import load_case
         strong, weak = set(), {}
         for prof, p in PROFILES.items():
-            case, ov = p["strong"]
-            strong.add(load_case(case, ov).hash)
+            for case, ov in p["strong"]:
+                strong.add(load_case(case, ov).hash)
             for mid, m in self.machines.items():
                 for sp, t in weak_points(p, scaling_threads(m.get("logical_cores") or 1)):
                     h = load_case(p["weak_case"], {"geometry.spacing": sp}).hash

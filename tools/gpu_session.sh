@@ -21,7 +21,7 @@
 # IMPLS / SCALING_IMPLS override them. table1 runs the whole 1 s (10,000 steps) where all
 # REPEAT (default 2) repeats fit in BUDGET seconds (default 40), else the profile's 500
 # steps, extrapolated (the bench's budget rule); STEPS (default 500) applies to table2, SCALING_STEPS (100) to scaling; T (seconds, default 150) bounds each command,
-# SCALING_T (500) the scaling plan.
+# SCALING_T (500) each implementation's scaling plan.
 # New records land in results/records/<machine>/ and are packed into $OUT/gpu_records.tgz.
 set -u -o pipefail
 OUT=${OUT:-/tmp/emps-gpu-out}; mkdir -p "$OUT"
@@ -75,9 +75,9 @@ PY
              timeout "$T" python3 -m tools.gpu_check --out "$OUT/latency" --stages device,latency \
                2>&1 | filt 20 ;;
     scaling) n=$(nproc); thr=1; t=2; while [ $t -le "$n" ]; do thr="$thr,$t"; t=$((t * 2)); done
-             si=${SCALING_IMPLS:-$(registry 's.device == "cpu" and s.threads')}
-             T=${SCALING_T:-500} cli bench scaling --impls "$(echo $si | tr ' ' ',')" \
-               --threads "$thr" --steps "$SCALING_STEPS" --repeat "$REPEAT" ;;
+             for i in ${SCALING_IMPLS:-$(registry 's.device == "cpu" and s.threads')}; do
+               T=${SCALING_T:-500} cli bench scaling --impls "$i" \
+                 --threads "$thr" --steps "$SCALING_STEPS" --repeat "$REPEAT"; done ;;
     *) echo "unknown stage '$st'; stages: setup agree table1 table2 full3d latency scaling"; exit 2 ;;
   esac
 done
