@@ -15,6 +15,7 @@ from harness.drive import Driver, states_at
 from harness.params import derive_params
 from harness.runner import RunConfig, RunError, run_case
 from harness.scene import build_scene
+from impls.base import Unavailable
 
 from conftest import ALL_IMPLS, require
 
@@ -31,8 +32,8 @@ def scene2d():
 @pytest.fixture(scope="module")
 def ref_f64(scene2d):
     case, scene, params = scene2d
-    states, _, _ = states_at(impls.role_of("reference"), params, scene.initial_state(), [STEPS])
-    return states[STEPS]
+    states, _, _ = states_at(impls.role_of("reference"), params, scene.initial_state(), [1, STEPS])
+    return states
 
 
 def _fluid_front(st, l0):
@@ -42,13 +43,19 @@ def _fluid_front(st, l0):
 
 @pytest.mark.parametrize("name", ALL_IMPLS)
 def test_declared_precisions_run_and_agree(name, scene2d, ref_f64):
+    """f64: the spec's agreement with the reference (1e-12 m after 1 step, 1e-9 m after
+    20); every other declared precision by observables."""
     require(name)
     case, scene, params = scene2d
     spec = impls.get(name)
+    ref1, ref_f64 = ref_f64[1], ref_f64[STEPS]
     for prec in spec.precisions:
-        states, _, info = states_at(name, params, scene.initial_state(), [STEPS], prec,
+        states, _, info = states_at(name, params, scene.initial_state(), [1, STEPS], prec,
                                     2 if spec.threads else 1)
         st = states[STEPS]
+        if prec == "f64":
+            d1 = float(np.abs(states[1].pos - ref1.pos).max())
+            assert d1 < 1e-12, (name, d1)
         assert st.pos.dtype == np.float64 and st.pos.shape == ref_f64.pos.shape
         assert np.array_equal(st.types, ref_f64.types), prec
         assert np.isfinite(st.pos).all() and np.isfinite(st.prs).all()
@@ -110,6 +117,45 @@ def test_phase_times_have_the_declared_shape(name, scene2d):
         assert pt == {}
 
 
+@pytest.mark.parametrize("name", [n for n in ALL_IMPLS if impls.get(n).phases])
+def test_phase_timing_changes_nothing(name, scene2d):
+    """Timing each phase separately computes the same flow (to rounding)."""
+    require(name)
+    case, scene, params = scene2d
+    plain, _, _ = states_at(name, params, scene.initial_state(), [STEPS])
+    timed, _, _ = states_at(name, params, scene.initial_state(), [STEPS],
+                            extra={"phase_timing": True})
+    assert np.array_equal(plain[STEPS].types, timed[STEPS].types)
+    assert float(np.abs(plain[STEPS].pos - timed[STEPS].pos).max()) < 1e-12
+
+
+def _out_of_range(opt):
+    """A value each option kind must refuse."""
+    if opt.kind in ("int", "float"):
+        return opt.max + 1
+    if opt.kind == "choice":
+        return "no-such-choice"
+    if opt.kind == "bool":
+        return "maybe"
+    return "\n" * 100
+
+
+@pytest.mark.parametrize("name", ALL_IMPLS)
+def test_out_of_range_option_refused_with_a_clear_error(name, scene2d):
+    """Every declared option, given a value outside its range, is refused before
+    anything is built, naming the implementation, the option and what is allowed."""
+    case, _, _ = scene2d
+    schema = impls.get(name).options
+    if not schema:
+        pytest.skip(f"{name} declares no options")
+    for key, opt in schema.items():
+        with pytest.raises(RunError) as ei:
+            run_case(case, RunConfig(impl=name, steps=1, record=False,
+                                     extra={key: _out_of_range(opt)}))
+        msg = str(ei.value)
+        assert key in msg and name in msg and "allowed" in msg, msg
+
+
 @pytest.mark.parametrize("name", ALL_IMPLS)
 def test_unknown_option_refused_with_a_clear_error(name, scene2d):
     """Checked before availability: the same message on every machine."""
@@ -128,3 +174,5 @@ def test_available_or_says_why(name):
     else:
         assert isinstance(reason, str) and reason.strip() and "\n" not in reason
         assert cls is None
+        with pytest.raises(Unavailable, match="."):
+            impls.solver_class(name)

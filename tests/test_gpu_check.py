@@ -1,12 +1,15 @@
-"""tools.gpu_check's full3d stage on the CPU: a GPU call compares its implementation
-against a CPU reference run kept in a cache file (made on another machine), so the
-cache must be read, keyed by the case, and able to make the check fail."""
+"""tools.gpu_check on the CPU: full3d compares two records (the checked implementation's
+whole run and a CPU reference run, found in the records or made once) by observables,
+and can fail; an implementation this machine cannot run is reported, not crashed on;
+the latency stage's kernel table from Nsight Compute's CSV."""
 
+import copy
 import json
 
 import pytest
 
 import impls
+from harness.results import read_records
 from tools import gpu_check
 
 
@@ -17,49 +20,53 @@ def _need(*names):
             pytest.skip(f"{n} unavailable: {why}")
 
 
-def _run(tmp_path, impl, cache, tag):
+def _full3d(tmp_path, impl, tag):
     out = tmp_path / tag
-    rc = gpu_check.main(["--out", str(out), "--stages", "full3d", "--quick",
-                         "--full3d-impl", impl, "--ref-cache", str(cache)])
-    return rc, json.loads((out / "gpu_check.json").read_text())["full3d"]
+    rc = gpu_check.main(["--out", str(out), "--stages", "full3d", "--quick", "--full3d-impl", impl])
+    return rc, json.loads((out / "gpu_check.json").read_text())
 
 
-def test_full3d_uses_and_trusts_the_reference_cache(tmp_path):
+def test_full3d_compares_two_records(tmp_path, monkeypatch):
     _need("cpp", "openmp")
-    cache = tmp_path / "ref.json"
-    rc, res = _run(tmp_path, "cpp", cache, "first")
-    assert rc == 0
-    assert res["pass"] is True, res
-    assert res["reference"].startswith("openmp threads=") and " on " in res["reference"]
-    c = json.loads(cache.read_text())
-    assert c["key"]["nsteps"] == 200 and c["ref"]["done"] == 200 and c["ref"]["machine"]
-    # a reference whose front lies 3 l0 ahead must fail the check: the cache is what is compared
-    l0 = 0.02
-    c["ref"]["series"]["front_x"] = [x + 3 * l0 for x in c["ref"]["series"]["front_x"]]
-    c["ref"]["machine"] = "elsewhere"
-    cache.write_text(json.dumps(c))
-    rc, res = _run(tmp_path, "cpp", cache, "second")
-    assert res["reference"].endswith("on elsewhere")
-    assert res["pass"] is False and res["max_front_dev_l0"] == pytest.approx(3.0, abs=1e-6)
+    monkeypatch.setenv("EMPS_RESULTS_DIR", str(tmp_path / "results"))
+    rc, res = _full3d(tmp_path, "cpp", "first")
+    f3 = res["full3d"]
+    assert rc == 0 and f3["pass"] is True, f3
+    assert f3["reference"].startswith(f"{impls.by_speed(impls.with_role('parallel'))[0]} threads=")
+    recs = {r["id"]: r for r in read_records(tmp_path / "results").records}
+    assert set(recs) == {f3["record"], f3["reference_record"]}
+    assert recs[f3["record"]]["steps"] == f3["steps"] == 200
+    assert recs[f3["record"]]["tags"]["study"] == "gpu-full3d"
+    # again: the reference is found in the records, not run a second time
+    rc, res2 = _full3d(tmp_path, "cpp", "second")
+    assert rc == 0 and res2["full3d"]["reference_record"] == f3["reference_record"]
+    assert len(read_records(tmp_path / "results").records) == 3
 
 
-def test_full3d_alone_needs_only_its_implementation(tmp_path):
-    """Without the cuda module (this machine) full3d of a CPU implementation still runs;
-    an unknown-to-this-machine GPU implementation is reported, not crashed on."""
-    _need("cpp", "openmp")
+def test_observable_agreement_can_fail():
+    series = {"step": [0, 100, 200], "front_x": [0.2, 0.25, 0.31], "n_ghost": [0, 3, 9]}
+    rec = {"series": series}
+    ok = gpu_check.observable_agreement(rec, copy.deepcopy(rec), 0.02, 1000)
+    assert ok["pass"] is True and ok["max_front_dev_l0"] == 0 and ok["outputs_compared"] == 3
+    ahead = copy.deepcopy(rec)
+    ahead["series"]["front_x"] = [x + 3 * 0.02 for x in series["front_x"]]
+    bad = gpu_check.observable_agreement(rec, ahead, 0.02, 1000)
+    assert bad["pass"] is False and bad["max_front_dev_l0"] == pytest.approx(3.0)
+    ghosts = copy.deepcopy(rec)
+    ghosts["series"]["n_ghost"] = [0, 3, 30]
+    assert gpu_check.observable_agreement(rec, ghosts, 0.02, 1000)["pass"] is False
+
+
+def test_full3d_of_an_unavailable_implementation_is_reported(tmp_path):
     ok, _, _ = impls.availability("taichi-gpu-tuned")
     if ok:
         pytest.skip("a GPU is present: the unavailable path cannot be exercised")
-    out = tmp_path / "gpu"
-    rc = gpu_check.main(["--out", str(out), "--stages", "full3d", "--quick",
-                         "--full3d-impl", "taichi-gpu-tuned", "--ref-cache", str(tmp_path / "r.json")])
-    assert rc == 2
-    assert "taichi-gpu-tuned unavailable" in " ".join(
-        str(v) for v in json.loads((out / "gpu_check.json").read_text()).values())
+    rc, res = _full3d(tmp_path, "taichi-gpu-tuned", "gpu")
+    assert rc == 2 and "taichi-gpu-tuned unavailable" in res["error"]
 
 
 def test_latency_table_per_step_by_kernel():
-    from tools.gpu_check import latency_table, parse_ncu_csv
+    from tools.gpu_profile import latency_table, parse_ncu_csv
     head = '"ID","Kernel Name","Metric Name","Metric Unit","Metric Value"\n'
     rows = []
     for i, (k, t) in enumerate([("void emps::k_visc_pred<double, 16>(emps::DP<double>)", "10,000"),

@@ -1,9 +1,9 @@
-"""Taichi-specific tests: agreement of both variants with the python
-reference, state untouched by prepare(), re-initialisation of the one Taichi
-runtime for another precision / thread count, float32, phase timing, info(),
-taichi-gpu unavailable (with the reason) on a machine without CUDA, and the tuned
-variant's neighbour lists with a skin (same flow as rebuilding after every update,
-a fast particle forces rebuilds, list stride growth, bad options refused)."""
+"""Taichi-specific tests (the generic contract is tests/test_contract.py): the one Taichi
+runtime re-initialised for another precision / thread count without disturbing other
+solvers, phase names, info(), the particle orders each variant allows, the tuned
+variant's neighbour lists with a skin (same flow as rebuilding after every update, a
+fast particle forces rebuilds, list stride growth, bad options refused by the solver
+itself), and no misaligned f64 global temporaries in the generated kernels."""
 
 import numpy as np
 import pytest
@@ -12,70 +12,41 @@ ti = pytest.importorskip("taichi")
 
 import impls  # noqa: E402
 from harness.case import load_case  # noqa: E402
+from harness.drive import Driver, states_at  # noqa: E402
 from harness.params import derive_params  # noqa: E402
 from harness.scene import build_scene  # noqa: E402
-from impls.base import Options, State, Unavailable  # noqa: E402
-from impls.python.solver import PythonSolver  # noqa: E402
+from impls.base import Options  # noqa: E402
+
+REF = impls.role_of("reference")
 
 
 @pytest.fixture(scope="module")
 def case2d():
     c = load_case("dam_break_2d")
-    sc = build_scene(c)
-    p = derive_params(c)
-    return p, State(sc.pos.copy(), sc.vel.copy(), np.zeros(sc.n), sc.types.copy())
+    return derive_params(c), build_scene(c).initial_state()
 
 
 @pytest.fixture(scope="module")
 def ref2d(case2d):
     p, s = case2d
-    r = PythonSolver(p, Options())
-    r.load(s.copy())
-    out = {}
-    for n in (1, 20):
-        r.advance(n - (1 if n == 20 else 0))
-        out[n] = r.state()
-    return out
+    return states_at(REF, p, s, [1, 20])[0]
 
 
-def _run(name, p, s, steps, **opt):
-    sv = impls.solver_class(name)(p, Options(**opt))
-    sv.load(s.copy())
-    sv.prepare()
-    sv.advance(steps)
-    st = sv.state()
-    return sv, st
-
-
-@pytest.mark.parametrize("name", ["taichi-cpu", "taichi-cpu-tuned"])
-def test_agrees_with_python_f64(name, case2d, ref2d):
-    p, s = case2d
-    sv = impls.solver_class(name)(p, Options(threads=2))
-    sv.load(s.copy())
-    sv.prepare()
-    st = sv.state()                     # prepare() leaves the state unchanged
-    assert np.array_equal(st.pos, s.pos) and np.array_equal(st.vel, s.vel)
-    sv.advance(1)
-    o = sv.state()
-    assert np.abs(o.pos - ref2d[1].pos).max() < 1e-12
-    sv.advance(19)
-    o = sv.state()
-    assert np.abs(o.pos - ref2d[20].pos).max() < 1e-10
-    assert np.array_equal(o.types, ref2d[20].types)
-    assert o.pos.dtype == np.float64 and o.types.dtype == np.int8 and o.pos.shape == s.pos.shape
-    sv.close()
+def _run(name, p, s, steps, threads=1, precision="f64", extra=None):
+    """(driver, state) after `steps` steps; the caller closes the driver."""
+    d = Driver(name, p, precision, threads, extra)
+    d.load(s)
+    d.prepare()
+    d.advance(steps)
+    return d, d.state()
 
 
 def test_reinit_keeps_other_solvers(case2d, ref2d):
     """A solver of another precision / thread count resets Taichi; the first
     solver keeps its state and goes on as if uninterrupted."""
     p, s = case2d
-    a = impls.solver_class("taichi-cpu")(p, Options(threads=1))
-    a.load(s.copy())
-    a.advance(10)
-    b = impls.solver_class("taichi-cpu-tuned")(p, Options(precision="f32", threads=2))
-    b.load(s.copy())
-    b.advance(5)
+    a, _ = _run("taichi-cpu", p, s, 10, threads=1)
+    b, _ = _run("taichi-cpu-tuned", p, s, 5, threads=2, precision="f32")
     a.advance(10)                       # re-initialises f64 / 1 thread, rebuilds a's fields
     assert np.abs(a.state().pos - ref2d[20].pos).max() < 1e-10
     assert a.info()["evictions"] >= 1
@@ -88,10 +59,9 @@ def test_reinit_keeps_other_solvers(case2d, ref2d):
 
 
 @pytest.mark.parametrize("name", ["taichi-cpu", "taichi-cpu-tuned"])
-def test_phase_timing_same_result(name, case2d, ref2d):
+def test_phase_names(name, case2d):
     p, s = case2d
-    sv, st = _run(name, p, s, 20, extra={"phase_timing": True})
-    assert np.abs(st.pos - ref2d[20].pos).max() < 1e-10
+    sv, _ = _run(name, p, s, 5, extra={"phase_timing": True})
     pt = sv.phase_times()
     assert set(pt) >= {"neighbour_build", "pressure"} and all(v > 0 for v in pt.values())
     sv.close()
@@ -149,10 +119,7 @@ def test_fast_particle_triggers_rebuild(case2d):
     f.vel[fluid[np.argmax(f.pos[fluid, 1])]] = (20.0, 0.0)
     fast, sf = _run("taichi-cpu-tuned", p, f, 5, threads=2)
     assert fast.info()["rebuilds"] >= 5
-    r = PythonSolver(p, Options())
-    r.load(f.copy())
-    r.advance(5)
-    ref = r.state()
+    ref = states_at(REF, p, f, [5])[0][5]
     assert np.array_equal(sf.types, ref.types)
     assert np.abs(sf.pos - ref.pos).max() < 1e-11
     fast.close()
@@ -192,23 +159,13 @@ def test_info_fields(case2d):
     sv.close()
 
 
-def test_gpu_unavailable_without_cuda():
-    ok, reason, _ = impls.availability("taichi-gpu")
-    if ok:
-        pytest.skip("a CUDA GPU is present")
-    assert "CUDA" in reason or "cuda" in reason
-    with pytest.raises(Unavailable):
-        impls.solver_class("taichi-gpu-tuned")
-
-
 _IR_SCRIPT = r"""
 import numpy as np, impls
 from harness.case import load_case
 from harness.params import derive_params
 from harness.scene import build_scene
-from impls.base import Options, State
-c = load_case("dam_break_2d"); sc = build_scene(c); p = derive_params(c)
-s = State(sc.pos.copy(), sc.vel.copy(), np.zeros(sc.n), sc.types.copy())
+from impls.base import Options
+c = load_case("dam_break_2d"); p = derive_params(c); s = build_scene(c).initial_state()
 # every kernel of both variants (fused and per-phase)
 for name, extras in (("taichi-cpu", ({}, {"phase_timing": True})),
                      ("taichi-cpu-tuned", ({}, {"phase_timing": True}))):

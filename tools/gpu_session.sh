@@ -11,8 +11,9 @@
 #   agree    emps check dam_break_2d python vs each GPU implementation, 100 steps
 #   table1   emps bench table1 (dam_break_3d) for each GPU implementation
 #   table2   emps bench table2 (MARIN 0.04 / 0.03 / 0.02) for each GPU implementation
-#   full3d   each GPU implementation vs a CPU reference run over the whole dam_break_3d
-#            by observables (REF_CACHE: a reference run kept in results/reference-runs/)
+#   full3d   each GPU implementation's whole dam_break_3d run vs a CPU reference run by
+#            observables (both records; the reference is the newest whole CPU run in
+#            results/records/, made on any machine)
 #   latency  where a dam_break_3d step of `cuda` goes: kernel durations (ncu) against the
 #            step time of the graph replay (tools.gpu_check latency)
 #   scaling  emps bench scaling on the host's cores for the threaded CPU implementations
@@ -27,7 +28,6 @@ set -u -o pipefail
 OUT=${OUT:-/tmp/emps-gpu-out}; mkdir -p "$OUT"
 STAGES=${*:-"setup agree table1 table2 full3d"}
 T=${T:-150}; STEPS=${STEPS:-500}; REPEAT=${REPEAT:-2}; BUDGET=${BUDGET:-40}; SCALING_STEPS=${SCALING_STEPS:-100}
-REF_CACHE=${REF_CACHE:-$(ls results/reference-runs/full3d_dam_break_3d_*.json 2>/dev/null | head -1)}
 export PYTHONPATH=/tmp/site${PYTHONPATH:+:$PYTHONPATH} PYTHONUNBUFFERED=1 ENABLE_TAICHI_HEADER_PRINT=0
 export CMAKE_BUILD_PARALLEL_LEVEL=$(nproc) EMPS_GIT_COMMIT=${EMPS_GIT_COMMIT:-$(git rev-parse HEAD 2>/dev/null)}
 t0=$(date +%s)
@@ -60,7 +60,7 @@ for st in $STAGES; do
     full3d)  for i in ${IMPLS:-$(registry 's.device == "gpu"')}; do
                say "full3d $i"
                timeout "$T" python3 -m tools.gpu_check --out "$OUT/f3_$i" --stages full3d \
-                 --full3d-impl "$i" ${REF_CACHE:+--ref-cache "$REF_CACHE"} 2>&1 | filt 4
+                 --full3d-impl "$i" 2>&1 | filt 4
              done
              python3 - "$OUT" <<'PY'
 import glob, json, os, sys
