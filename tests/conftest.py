@@ -8,7 +8,6 @@ import os
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -16,7 +15,6 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 import impls  # noqa: E402
-from impls.base import State  # noqa: E402
 
 ALL_IMPLS = list(impls.REGISTRY)
 
@@ -63,8 +61,17 @@ def minimal_record(rec_id: str, **fields) -> dict:
     return rec
 
 
-def initial_state(scene) -> State:
-    return State(scene.pos.copy(), scene.vel.copy(), np.zeros(scene.n), scene.types.copy())
+def drive(name: str, params, state, precision: str = "f64", threads: int = 1,
+          extra=None, prepare: bool = True):
+    """A Driver (the one run loop) of `name`, loaded with `state` and prepared; skips the
+    test with the reason when `name` cannot run here. The caller closes it."""
+    from harness.drive import Driver
+    require(name)
+    d = Driver(name, params, precision, threads, extra)
+    d.load(state)
+    if prepare:
+        d.prepare()
+    return d
 
 
 def threads_for(name: str) -> int:

@@ -5,23 +5,17 @@ import pytest
 
 from harness.case import load_case
 from harness.check import check
+from harness.drive import states_at
 from harness.params import derive_params
 from harness.scene import build_scene
-from impls.base import Options
 
-from conftest import initial_state, require, threads_for
+from conftest import require, threads_for
 
 
 def _run(name, case, steps):
-    cls = require(name)
-    s = cls(derive_params(case), Options(threads=threads_for(name)))
-    s.load(initial_state(build_scene(case)))
-    s.prepare()
-    s.advance(steps)
-    s.synchronize()
-    out = s.state()
-    s.close()
-    return out
+    require(name)
+    return states_at(name, derive_params(case), build_scene(case).initial_state(), [steps],
+                     threads=threads_for(name))[0][steps]
 
 
 @pytest.fixture(scope="module")

@@ -172,7 +172,7 @@ def test_interrupted_bench_runs_only_what_is_missing(tmp_path):
 
 def test_snapshots_and_render(tmp_path, monkeypatch):
     pytest.importorskip("meshio")
-    from harness.render import render, snapshot_run_dir, write_snapshot, finish_snapshots
+    from harness.render import render, snapshot_run_dir, finish_snapshots
     case = load_case("dam_break_2d", {"geometry.spacing": 0.05})
     d = snapshot_run_dir(case.name, "python", root=tmp_path)
     res = run_case(case, RunConfig(impl="python", steps=20, warmup_steps=0, snapshot_every=10,

@@ -14,7 +14,11 @@ from harness.params import derive_params
 from harness.scene import build_scene
 from impls.base import GHOST, Options
 
-from conftest import initial_state, require
+import impls
+
+from conftest import drive, require
+
+REF = impls.role_of("reference")
 
 PUBLISHED_LOG = {1400: 19134, 1500: 19132, 1600: 19126, 1700: 19126,
                  1800: 19124, 1900: 19124, 2000: 19122, 2100: 19121}
@@ -28,11 +32,8 @@ LOG_TOLERANCE = 8
 
 
 def _solver(name, case, threads=1, precision="f64", extra=None, state=None):
-    cls = require(name)
-    s = cls(derive_params(case), Options(threads=threads, precision=precision, extra=extra or {}))
-    s.load(state if state is not None else initial_state(build_scene(case)))
-    s.prepare()
-    return s
+    return drive(name, derive_params(case), state if state is not None
+                 else build_scene(case).initial_state(), precision, threads, extra)
 
 
 def _front(st, l0):
@@ -102,7 +103,7 @@ def test_openmp_classic_is_cpp_classic_bit_for_bit():
         assert s.info()["threads"] == threads
         assert np.array_equal(a.pos, b.pos) and np.array_equal(a.vel, b.vel)
         assert np.array_equal(a.prs, b.prs) and np.array_equal(a.types, b.types)
-    with pytest.raises(ValueError, match="openmp-classic: unknown option.*allowed: phase_timing"):
+    with pytest.raises(ValueError, match="openmp-classic does not take it; allowed options: phase_timing"):
         _solver("openmp-classic", case, threads=2, extra={"schedule": "static"})
 
 
@@ -165,7 +166,7 @@ def test_fast_particle_triggers_rebuild():
     20 against skin=0."""
     require("python")
     case = load_case("dam_break_2d")
-    st = initial_state(build_scene(case))
+    st = build_scene(case).initial_state()
     p = derive_params(case)
     s = _solver("cpp", case, state=st.copy())
     s.advance(5)                                  # at rest: the first build only
@@ -173,9 +174,7 @@ def test_fast_particle_triggers_rebuild():
     fluid = np.nonzero(st.types == 0)[0]
     fast = fluid[len(fluid) // 2]
     st.vel[fast] = [0.5 * case.spacing / p.dt, 0.2 * case.spacing / p.dt]   # 0.54 l0 per step
-    from impls.python.solver import PythonSolver
-    ref = PythonSolver(p, Options())
-    ref.load(st.copy())
+    ref = drive(REF, p, st.copy())
     ref.advance(1)
     s = _solver("cpp", case, state=st.copy())
     s.advance(1)
@@ -199,9 +198,10 @@ def test_fast_particle_triggers_rebuild():
     ("verlet", 1, r"cpp: unknown option\(s\) \['verlet'\]; allowed: skin, reorder"),
 ])
 def test_tuned_options_refused(key, value, match):
-    case = load_case("dam_break_2d")
+    """The module's own guard (the runner checks the registry's schema before it)."""
+    cls = require("cpp")
     with pytest.raises(ValueError, match=match):
-        _solver("cpp", case, extra={key: value})
+        cls(derive_params(load_case("dam_break_2d")), Options(extra={key: value}))
 
 
 @pytest.mark.parametrize("extra", [{"reorder": 0}, {"parallel_sort": 0}, {"skin": 0},
@@ -224,18 +224,14 @@ def test_classic_padding_check_rebuilds():
     than the padding (0.1 re) forces a rebuild, so the search stays exact."""
     require("python")
     case = load_case("dam_break_2d")
-    st = initial_state(build_scene(case))
+    st = build_scene(case).initial_state()
     rng = np.random.default_rng(3)
     fluid = st.types == 0
     st.vel[fluid] = rng.uniform(-1, 1, size=(int(fluid.sum()), 2)) * 8.0   # 8 m/s * 1e-4 s < pad
     p = derive_params(case, dt=1e-3)                                         # 8 mm > 4.2 mm pad
-    from impls.python.solver import PythonSolver
-    ref = PythonSolver(p, Options())
-    ref.load(st.copy())
+    ref = drive(REF, p, st.copy())
     ref.advance(1)
-    cls = require("cpp-classic")
-    s = cls(p, Options())
-    s.load(st.copy())
+    s = drive("cpp-classic", p, st.copy(), prepare=False)
     s.advance(1)
     assert s.info()["rebuilds"] > 1
     a, b = ref.state(), s.state()

@@ -19,11 +19,9 @@ import pytest
 
 import impls
 from harness.case import load_case
+from harness.drive import states_at
 from harness.params import derive_params
 from harness.scene import build_scene
-from impls.base import Options
-
-from conftest import initial_state
 
 SRC = Path(__file__).resolve().parent.parent / "impls" / "cuda" / "src"
 NVCC = shutil.which("nvcc")
@@ -130,29 +128,17 @@ def test_cuda_errors_carry_the_cuda_message():
 
 # ------------------------------------------------------------------ GPU
 def _run(name, case, steps, precision="f64", extra=None):
-    cls = _gpu(name)
-    s = cls(derive_params(case), Options(precision=precision, extra=extra or {}))
-    s.load(initial_state(build_scene(case)))
-    s.prepare()
-    s.advance(steps)
-    s.synchronize()
-    st = s.state()
-    info = s.info()
-    s.close()
-    return st, info
+    _gpu(name)
+    states, _, info = states_at(name, derive_params(case), build_scene(case).initial_state(),
+                                [steps], precision, 1, extra)
+    return states[steps], info
 
 
 @pytest.fixture(scope="module")
 def python_ref_2d():
     case = load_case("dam_break_2d")
-    out = {}
-    cls = impls.solver_class("python")
-    s = cls(derive_params(case), Options())
-    s.load(initial_state(build_scene(case)))
-    s.advance(1)
-    out[1] = s.state()
-    s.advance(19)
-    out[20] = s.state()
+    out, _, _ = states_at(impls.role_of("reference"), derive_params(case),
+                          build_scene(case).initial_state(), [1, 20])
     return case, out
 
 

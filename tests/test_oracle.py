@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from harness.case import load_case
+from harness.drive import states_at
 from oracle import jittered_state, neighbour_sets, step
 from harness.params import derive_params
 from harness.scene import build_scene
@@ -39,19 +40,13 @@ def test_bucket_search_equals_brute_force(dim, seed):
 @pytest.mark.parametrize("dim", [2, 3])
 def test_one_step_matches_brute_force_oracle(impl, dim):
     """Every implementation's step on a random scene equals the O(N^2) oracle."""
-    cls = require(impl)
+    require(impl)
     case, st = random_scene(dim, seed=7)
     p = derive_params(case)
-    solver = cls(p, Options(threads=threads_for(impl)))
-    solver.load(st.copy())
-    solver.prepare()
-    solver.advance(1)
-    solver.synchronize()
-    got = solver.state()
+    got = states_at(impl, p, st, [1], threads=threads_for(impl))[0][1]
     want = step(p, st)
     assert np.array_equal(got.types, want.types)
     assert np.abs(got.pos - want.pos).max() < 1e-12
     assert np.abs(got.vel - want.vel).max() < 1e-9
     scale = max(1.0, np.abs(want.prs).max())
     assert np.abs(got.prs - want.prs).max() < 1e-9 * scale
-    solver.close()

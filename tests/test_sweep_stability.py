@@ -16,14 +16,15 @@ import impls
 from harness import machine
 from harness.case import CaseError, load_case
 from harness.cli import main
+from harness.drive import states_at
 from oracle import jittered_state
 from harness.params import derive_params
 from harness.results import load_records
 from harness.runner import RunConfig, check_memory, run_case
 from harness.scene import build_scene, estimate_particles
-from harness.sweep import (INACCURATE_FRONT_RMS, Axis, Sweep, classify, compute_metrics,
+from harness.sweep import (INACCURATE_FRONT_RMS, Sweep, classify, compute_metrics,
                            pareto, parse_vary, run_sweep, series_difference, SweepResult, Entry)
-from impls.base import FLUID, GHOST, Options
+from impls.base import FLUID, GHOST
 
 from conftest import require, threads_for
 
@@ -242,15 +243,8 @@ def _jittered(case, seed=3):
 
 
 def _advance(name, case, st, steps=3):
-    cls = require(name)
-    s = cls(derive_params(case), Options(threads=threads_for(name)))
-    s.load(st.copy())
-    s.prepare()
-    s.advance(steps)
-    s.synchronize()
-    out = s.state()
-    s.close()
-    return out
+    require(name)
+    return states_at(name, derive_params(case), st, [steps], threads=threads_for(name))[0][steps]
 
 
 @pytest.mark.parametrize("term", ["viscosity", "collision", "gravity"])
