@@ -37,6 +37,20 @@ _numq = {"type": ["number", "null"]}
 _stats = {"type": "object", "additionalProperties": _numq}
 _str = {"type": "string", "maxLength": 4096}
 
+# Optional parts of `timings` (records made before them lack them and stay valid): the
+# compact per-step samples of every repeat, and how quiet the machine was (harness.noise).
+_SAMPLES = {"type": "object",
+            "properties": {"per_step_s": {"type": "array", "items": {"type": "number"},
+                                          "maxItems": 4096},
+                           "repeat_median_s": {"type": "array", "items": {"type": "number"},
+                                               "maxItems": 1000},
+                           "n": {"type": "integer", "minimum": 0}}}
+_NOISE = {"type": "object",
+          "properties": {"load_before": _numq, "load_after": _numq, "freq_mhz_before": _numq,
+                         "freq_mhz_after": _numq, "cores": {"type": ["integer", "null"]},
+                         "spread_rel": _numq, "jitter_rel": _numq, "repeat_spread_rel": _numq,
+                         "unstable": {"type": ["string", "null"], "maxLength": 4096}}}
+
 # What a record of version 1 is; the reader checks every line against it (a line that does
 # not match is skipped with a warning naming file:line and the reason).
 RECORD_SCHEMA: dict = {
@@ -73,7 +87,8 @@ RECORD_SCHEMA: dict = {
         "timings": {"type": "object",
                     "properties": {"solver_s": _stats, "per_step_s": _stats,
                                    "phases_s": {"type": ["object", "null"]},
-                                   "full_run_extrapolated": {"type": "boolean"}},
+                                   "full_run_extrapolated": {"type": "boolean"},
+                                   "samples": _SAMPLES, "noise": _NOISE},
                     "additionalProperties": {"type": ["number", "boolean", "object", "null"]}},
         "observables": {"type": ["object", "null"]},
         "series": {"type": ["object", "null"],

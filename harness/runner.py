@@ -4,7 +4,9 @@ Timing rules: setup (construction + copy in), compile/JIT (`prepare`),
 warm-up, solver time, and output time (state copy-out + observables) are
 measured apart; the solver clock is read only after `synchronize()`. Per-step
 times are taken per chunk of steps between outputs; repeats restart from the
-initial state and give the median and spread of the solver time.
+initial state and give the median and spread of the solver time. Every repeat's per-step
+times are kept as a small fixed-size sample (timings.samples) beside the load average, CPU
+frequency and spread around the timed region (timings.noise; harness.noise classifies it).
 
 Before anything is allocated: the options are checked (bounded numbers, threads beyond the
 machine's cores a recorded warning), the whole run's memory estimate against the budget
@@ -33,7 +35,7 @@ import numpy as np
 import impls
 from impls.base import State, Unavailable
 
-from . import energy, machine
+from . import energy, machine, noise
 from .case import Case, CaseError, check_option
 from .drive import Driver
 from .observables import Observer
@@ -321,7 +323,9 @@ def _execute(job: dict, cls, report=None) -> dict:
     solver = None
     final_state = None
     solver_totals: list[float] = []
-    step_samples: list[float] = []
+    step_samples: list[float] = []       # per-step times of the first repeat's chunks
+    rep_samples: list[list[float]] = []  # ... of every repeat's (timings.samples, noise)
+    probes: dict = {}
     output_s = 0.0
     steps_done = 0
     phase: dict = {}
@@ -351,11 +355,13 @@ def _execute(job: dict, cls, report=None) -> dict:
                         | (observer.sample_steps(n_steps) if cfg.sample_sensors else set()))
         if snap:
             from .render import write_snapshot
+        probes["before"] = noise.probe()
         for rep in range(cfg.repeat):
             first = rep == 0
             if rep > 0:
                 solver.load(state0)
             prog = Progress(n_steps, params.dt, cfg.progress and first)
+            rep_samples.append([])
             total = 0.0
             cur = 0
             if first:
@@ -377,6 +383,7 @@ def _execute(job: dict, cls, report=None) -> dict:
                     timed_steps += k
                     if first:
                         step_samples.append(el / k)
+                    rep_samples[-1].append(el / k)
                     cur += k
                     prog.update(cur)
                 if not first:
@@ -408,6 +415,7 @@ def _execute(job: dict, cls, report=None) -> dict:
             solver_totals.append(total)
             if status != "ok":
                 break
+        probes["after"] = noise.probe()
         phase = solver.phase_times()
         info = solver.info()
     except (Unavailable, RunError, CaseError):
@@ -434,6 +442,10 @@ def _execute(job: dict, cls, report=None) -> dict:
         "phases_s": phase,
         "energy": _round(meter.summary(timed_steps * scene.n)),
     })
+    if "after" in probes and step_samples:
+        timings["samples"] = noise.compact_samples(rep_samples)
+        timings["noise"] = noise.summarize(probes["before"], probes["after"], rep_samples,
+                                           solver_totals, cfg.threads)
     return {"status": status, "failure": failure, "timings": timings, "info": info,
             "summary": observer.summary(), "series": observer.series, "steps_done": steps_done,
             "final_state": final_state if cfg.keep_state else None}

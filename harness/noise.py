@@ -1,0 +1,166 @@
+"""How quiet the machine was while a run was timed, and the run's compact per-step samples.
+
+Every record keeps, in `timings.noise`, the load average and the CPU frequency read just
+before and just after the timed repeats, the spread of its per-step samples and of its
+repeats, and `unstable`: None, or a short reason ("load 6.8 on 2 cores (2 threads of its
+own)") when the timing is not to be trusted. `classify` is the one place that decides.
+
+`timings.samples` keeps what a later comparison (`emps compare`) needs: a fixed-size,
+evenly spaced sample of the per-step times of every repeat (each the mean step time of one
+chunk of steps between outputs, rounded to float32-like precision) and each repeat's median.
+"""
+
+from __future__ import annotations
+
+import glob
+import math
+import os
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+# --- thresholds of `classify` -----------------------------------------------------------
+# The machine is busy when the load of other work plus the run's own threads exceeds its
+# logical cores by more than LOAD_SLACK (the 1-minute load average lags and includes the
+# run's own warm-up, hence the slack). Other work: the load before the timed region, or the
+# load after it less the run's own threads, whichever is larger.
+LOAD_SLACK = 0.5
+# Repeats of one run whose solver times differ by more than this fraction of their median.
+REPEAT_SPREAD_MAX = 0.30
+# Median change between successive per-step samples, over their median: a measure of jitter
+# that the flow's slow trend (the cost per step grows as the column collapses) does not raise.
+JITTER_MAX = 0.25
+# CPU frequency falling by more than this fraction during the timed region (throttling).
+FREQ_DROP_MAX = 0.10
+
+# --- compact samples ----------------------------------------------------------------------
+SAMPLE_MAX = 64          # per-step samples kept per record
+SAMPLE_DIGITS = 5        # significant digits kept (about float32's resolution of timings)
+
+
+def load_average() -> Optional[float]:
+    """The 1-minute load average; None where the system has none."""
+    try:
+        return round(float(os.getloadavg()[0]), 2)
+    except (OSError, AttributeError):
+        return None
+
+
+def cpu_freq_mhz() -> Optional[float]:
+    """Mean current CPU frequency in MHz (cpufreq, else /proc/cpuinfo); None where unknown."""
+    vals = []
+    for p in glob.glob("/sys/devices/system/cpu/cpu[0-9]*/cpufreq/scaling_cur_freq"):
+        try:
+            vals.append(float(Path(p).read_text().strip()) / 1000.0)
+        except (OSError, ValueError):
+            continue
+    if not vals:
+        try:
+            for line in Path("/proc/cpuinfo").read_text().splitlines():
+                if line.lower().startswith("cpu mhz"):
+                    try:
+                        vals.append(float(line.split(":", 1)[1]))
+                    except ValueError:
+                        continue
+        except OSError:
+            pass
+    vals = [v for v in vals if math.isfinite(v) and v > 0]
+    return round(sum(vals) / len(vals), 1) if vals else None
+
+
+def probe() -> dict:
+    """Load average and CPU frequency now."""
+    return {"load": load_average(), "freq_mhz": cpu_freq_mhz()}
+
+
+def _rel(num: float, med: float) -> Optional[float]:
+    return float(num / med) if med > 0 and math.isfinite(num) else None
+
+
+def spread_rel(samples: list[float]) -> Optional[float]:
+    """(p90 - p10) / median of the per-step samples."""
+    if len(samples) < 2:
+        return None
+    p10, p50, p90 = np.percentile(samples, [10, 50, 90])
+    return _rel(p90 - p10, p50)
+
+
+def jitter_rel(per_repeat: list[list[float]]) -> Optional[float]:
+    """Median |difference| between successive samples of one repeat, over the median sample."""
+    diffs = [abs(b - a) for rep in per_repeat for a, b in zip(rep, rep[1:])]
+    allv = [x for rep in per_repeat for x in rep]
+    if not diffs or not allv:
+        return None
+    return _rel(float(np.median(diffs)), float(np.median(allv)))
+
+
+def repeat_spread_rel(totals: list[float]) -> Optional[float]:
+    """(max - min) / median of the repeats' solver times (None for one repeat)."""
+    if len(totals) < 2:
+        return None
+    return _rel(max(totals) - min(totals), float(np.median(totals)))
+
+
+def classify(noise: dict, cores: Optional[int], threads: int = 1) -> Optional[str]:
+    """None when the timing looks trustworthy, else a short reason (reasons joined by '; ')."""
+    why = []
+    lb, la = noise.get("load_before"), noise.get("load_after")
+    cores = cores or os.cpu_count() or 1
+    others = max([x for x in (lb, (la - threads) if la is not None else None) if x is not None],
+                 default=None)
+    if others is not None and max(others, 0.0) + threads > cores + LOAD_SLACK:
+        load = max(x for x in (lb, la) if x is not None)
+        why.append(f"load {load:.1f} on {cores} cores ({threads} thread"
+                   f"{'s' if threads != 1 else ''} of its own)")
+    rs = noise.get("repeat_spread_rel")
+    if rs is not None and rs > REPEAT_SPREAD_MAX:
+        why.append(f"repeats differ by {rs:.0%} of their median")
+    jt = noise.get("jitter_rel")
+    if jt is not None and jt > JITTER_MAX:
+        why.append(f"per-step jitter {jt:.0%} of the median")
+    fb, fa = noise.get("freq_mhz_before"), noise.get("freq_mhz_after")
+    if fb and fa and fa < fb * (1.0 - FREQ_DROP_MAX):
+        why.append(f"CPU frequency fell from {fb:.0f} to {fa:.0f} MHz")
+    return "; ".join(why) or None
+
+
+def summarize(before: dict, after: dict, per_repeat: list[list[float]], totals: list[float],
+              threads: int, cores: Optional[int] = None) -> dict:
+    """The record's timings.noise from the probes around the timed region and its samples."""
+    allv = [x for rep in per_repeat for x in rep]
+    noise = {"load_before": before.get("load"), "load_after": after.get("load"),
+             "freq_mhz_before": before.get("freq_mhz"), "freq_mhz_after": after.get("freq_mhz"),
+             "cores": cores or os.cpu_count(),
+             "spread_rel": spread_rel(allv), "jitter_rel": jitter_rel(per_repeat),
+             "repeat_spread_rel": repeat_spread_rel(totals)}
+    noise = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in noise.items()}
+    noise["unstable"] = classify(noise, noise["cores"], threads)
+    return noise
+
+
+def _short(x: float) -> float:
+    return float(f"{float(np.float32(x)):.{SAMPLE_DIGITS}g}")
+
+
+def compact_samples(per_repeat: list[list[float]]) -> dict:
+    """At most SAMPLE_MAX per-step samples, evenly spaced over all repeats (in order), and
+    each repeat's median; `n`: how many samples there were."""
+    allv = [x for rep in per_repeat for x in rep]
+    if not allv:
+        return {}
+    if len(allv) > SAMPLE_MAX:
+        idx = np.unique(np.linspace(0, len(allv) - 1, SAMPLE_MAX).round().astype(int))
+        kept = [allv[i] for i in idx]
+    else:
+        kept = allv
+    return {"per_step_s": [_short(x) for x in kept],
+            "repeat_median_s": [_short(float(np.median(rep))) for rep in per_repeat if rep],
+            "n": len(allv)}
+
+
+def unstable_reason(rec: dict) -> Optional[str]:
+    """A record's `timings.noise.unstable` (None for a quiet run or an older record)."""
+    n = (rec.get("timings") or {}).get("noise") or {}
+    u = n.get("unstable") if isinstance(n, dict) else None
+    return u if isinstance(u, str) and u else None
