@@ -40,6 +40,7 @@ import impls
 from . import machine, plan, tables
 from .profiles import PROFILES, scaling_threads, weak_points
 from .case import check_option, load_case, option_type
+from .noise import unstable_reason
 from .results import load_records, results_dir
 
 NAMES = ("default", "classic", "table1", "table2", "scaling", "resolution", "marin", "all")
@@ -415,10 +416,21 @@ def _plain_comparison(recs: list[dict], out) -> None:
             rows.append([r["impl"]["name"], r["impl"]["threads"], r["impl"]["precision"],
                          f"{r['steps']}/{r['case']['steps_full']}", f"{ps['median'] * 1e3:.2f}",
                          f"{ps['p25'] * 1e3:.2f}-{ps['p75'] * 1e3:.2f}",
-                         f"{r['timings'].get('ns_per_particle_step', float('nan')):.0f}", x, r["id"]])
+                         f"{r['timings'].get('ns_per_particle_step', float('nan')):.0f}", x,
+                         r["id"] + (f" {tables.UNSTABLE_MARK}" if unstable_reason(r) else "")])
         print(f"\n{case} ({rs[0]['particles'].get('total', 0):,} particles):", file=out)
         print(tables.text_table(rows, ["implementation", "threads", "prec", "steps", "ms/step",
                                        "p25-p75", "ns/particle-step", f"x {base}", "record"]), file=out)
+        _unstable_lines(rs, out)
+
+
+def _unstable_lines(recs: list[dict], out) -> None:
+    """One line per row of a printed table whose timing was unstable, with the reason."""
+    for r in recs:
+        why = unstable_reason(r)
+        if why:
+            print(f"  {tables.UNSTABLE_MARK} {r['impl']['name']} {r['impl']['threads']}T "
+                  f"(record {r['id']}): unstable timing: {why}", file=out)
 
 
 def print_comparison(ctx: Ctx, recs: list[dict], out=None) -> None:
@@ -448,6 +460,7 @@ def print_comparison(ctx: Ctx, recs: list[dict], out=None) -> None:
             print(f"\n{case} (spacing {sp} m, {int(d['particles'].iloc[0]):,} particles) on "
                   f"{d['machine'].iloc[0]}:", file=out)
             print(tables.text_table(rows, headers), file=out)
+            _unstable_lines([r for r in recs if r.get("id") in set(cmp["record_id"])], out)
             for k, v in tables.ratios(cmp).items():
                 print(f"  {k}: {v:.2f}" if "efficiency" not in k else f"  {k}: {v:.0%}", file=out)
             for _, r in tables.devices(d, cmp).iterrows():

@@ -136,6 +136,9 @@ def cmd_run(args) -> int:
               f"p75 {ps['p75'] * 1e3:.3f}), {t['ns_per_particle_step']:.1f} ns/particle-step")
     print(f"  setup {t.get('setup_s', 0):.3f} s, compile {t.get('compile_s', 0):.3f} s, "
           f"solver {t['solver_s'].get('median', 0):.3f} s, output {t['output_s']:.3f} s")
+    noisy = (t.get("noise") or {}).get("unstable")
+    if noisy:
+        print(f"  warning: unstable timing: {noisy}")
     if res.path:
         print(f"  record {rec['id']} -> {res.path}")
     return 0 if rec["status"] == "ok" else 1

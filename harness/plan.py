@@ -27,6 +27,7 @@ import impls
 from impls.base import Unavailable
 
 from .case import Case, CaseError
+from .noise import unstable_reason
 
 _SRC_EXT = (".py", ".cpp", ".hpp", ".h", ".cu", ".cuh", ".txt", ".toml")
 
@@ -180,4 +181,7 @@ def execute(tasks: list[Task], index: RecordIndex, *, force: bool = False, dry_r
         log(f"{tag}: {rec['status']}" + (f" ({fail['detector']} at step {fail['step']})" if fail else "")
             + f" in {o.seconds:.1f} s, {ps.get('median', float('nan')) * 1e3:.2f} ms/step, "
             f"record {rec['id']}")
+        noisy = unstable_reason(rec)
+        if noisy:
+            log(f"{tag}: warning: unstable timing: {noisy}")
     return out

@@ -19,7 +19,7 @@ def _table1_row(r, mid: str, implementation: str, **more) -> dict:
             "ns_per_particle_step": r["ns_per_particle_step"],
             "speedup_vs_cpp": r["speedup_vs_cpp"], "cpp_horizon_differs": r["cpp_horizon_differs"],
             "extrapolated": r["extrapolated"], "steps_measured": r["steps"],
-            "version_superseded": r["version_superseded"],
+            "version_superseded": r["version_superseded"], "unstable": r.get("unstable"),
             "steps_full": r["steps_full"], "repeats": r["repeat"],
             "record_id": r["record_id"], "status": "run", "reason": None, **more}
 
@@ -55,7 +55,7 @@ class TablesSection:
                     _short(r["machine_title"]), r["impl"], int(r["threads"]), r["precision"],
                     f"{tables.fsec(r['run_s'])}{ext} ({tables.fsec(r['run_s_lo'])}–"
                     f"{tables.fsec(r['run_s_hi'])})",
-                    f"{tables.fnum(r['ms_per_step'], '{:.2f}')}{tables.fversion(r)} "
+                    f"{tables.fnum(r['ms_per_step'], '{:.2f}')}{tables.fversion(r)}{tables.funstable(r)} "
                     f"({tables.fnum(r['ms_p25'], '{:.2f}')}–"
                     f"{tables.fnum(r['ms_p75'], '{:.2f}')})",
                     tables.fnum(r["ns_per_particle_step"], "{:,.0f}"),
@@ -74,7 +74,7 @@ class TablesSection:
                     _short(r["machine_title"]), f"{r['impl']} ({r['options']}: "
                     f"{tables.fnum(r['slowdown'], '{:.2f}')}x its time)", int(r["threads"]),
                     r["precision"], f"{tables.fsec(r['run_s'])}{ext}",
-                    f"{tables.fnum(r['ms_per_step'], '{:.2f}')}{tables.fversion(r)} "
+                    f"{tables.fnum(r['ms_per_step'], '{:.2f}')}{tables.fversion(r)}{tables.funstable(r)} "
                     f"({tables.fnum(r['ms_p25'], '{:.2f}')}–"
                     f"{tables.fnum(r['ms_p75'], '{:.2f}')})",
                     tables.fnum(r["ns_per_particle_step"], "{:,.0f}"),
@@ -95,7 +95,7 @@ class TablesSection:
                 "solver_s_lo", "solver_s_hi", "ms_per_step", "ms_p25", "ms_p75",
                 "ns_per_particle_step", "speedup_vs_cpp", "speedup_vs_python",
                 "cpp_horizon_differs", "python_horizon_differs", "extrapolated",
-                "version_superseded", "steps_measured", "steps_full", "repeats", "paper_row",
+                "version_superseded", "unstable", "steps_measured", "steps_full", "repeats", "paper_row",
                 "paper_solver_s", "paper_speedup_vs_cpp", "device_off_slowdown", "record_id",
                 "status", "reason"]
         df = pd.DataFrame(rows, columns=cols)
@@ -113,7 +113,7 @@ class TablesSection:
                     f"`{BASE} (skin=0: 1.9x its time)` and the like: the same implementation with one "
                     "speed device switched off (solver options; `emps bench default` runs them), "
                     "and its time over the plain run's, over the same steps.", "",
-                    tables.HORIZON_NOTE, "", tables.VERSION_NOTE, ""]
+                    tables.HORIZON_NOTE, "", tables.VERSION_NOTE, "", tables.UNSTABLE_NOTE, ""]
         return df
 
     def comparison(self):

@@ -17,6 +17,8 @@ import numpy as np
 
 import impls
 
+from .noise import unstable_reason
+
 # The paper's figures (EMPS-SPEC section 7).
 PAPER_TABLE1 = {  # label -> solver time for dam_break_3d, 1 s
     "C++": 200.54, "Python": 47540.92, "Taichi 1 core": 200.51, "Taichi 6 cores": 38.87,
@@ -169,6 +171,7 @@ def row(rec: dict) -> dict:
         "bench": tags.get("bench"),
         "group": tags.get("group"),
         "impl_version": tags.get("impl_version"),
+        "unstable": unstable_reason(rec),
     }
 
 
@@ -442,6 +445,19 @@ def fversion(r) -> str:
     return VERSION_MARK if bool(r.get("version_superseded")) else ""
 
 
+UNSTABLE_MARK = "¶"
+UNSTABLE_NOTE = (f"{UNSTABLE_MARK} unstable timing: the machine was busy while the run was timed "
+                 "(load average of other work plus the run's threads above its cores), or its "
+                 "repeats or per-step samples spread widely; `unstable` in table1.csv and "
+                 "timings.noise in the record say why.")
+
+
+def funstable(r) -> str:
+    """The unstable-timing mark of a row (empty for a quiet run or an older record)."""
+    u = r.get("unstable")
+    return UNSTABLE_MARK if isinstance(u, str) and u else ""
+
+
 def fratio(r, col: str, flag: str, fmt: str) -> str:
     """A speed-up cell, marked when its two runs cover different steps."""
     v = fnum(r.get(col), fmt)
@@ -458,7 +474,7 @@ def comparison_rows(cmp) -> tuple[list[list], list[str]]:
         ext = " (extrapolated)" if r["extrapolated"] else ""
         rows.append([
             r["impl"], r["threads"], r["precision"], f"{r['steps']}/{r['steps_full']}{ext}",
-            fnum(r["ms_per_step"], "{:.2f}") + fversion(r),
+            fnum(r["ms_per_step"], "{:.2f}") + fversion(r) + funstable(r),
             f"{fnum(r['ms_p25'], '{:.2f}')}-{fnum(r['ms_p75'], '{:.2f}')}",
             fnum(r["ns_per_particle_step"], "{:.0f}"),
             fratio(r, "speedup_vs_cpp", "cpp_horizon_differs", "{:.2f}"),
