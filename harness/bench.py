@@ -292,13 +292,25 @@ def _family(job: Job) -> tuple:
             job.precision, _extra_key(job.extra))
 
 
-def _estimate_step_s(job: Job, case, precision: str, records: list[dict], mid: str) -> tuple:
-    """Seconds per step for the budget rule: an earlier record here, else a pilot run."""
+def _same_kind(r: dict, job: Job, case, precision: str, mid: str, profile: Optional[str]) -> bool:
+    """An earlier record that may set this job's run length: same case, implementation,
+    threads, precision and machine, a whole (ok) run of the same profile and the same solver
+    options (a phase-timing or device-off run costs more per step than the plain one)."""
+    imp = r.get("impl", {})
+    return (r.get("case", {}).get("hash") == case.hash and imp.get("name") == job.impl
+            and imp.get("threads") == job.threads and imp.get("precision") == precision
+            and r.get("machine", {}).get("machine_id") == mid and r.get("status") == "ok"
+            and bool(r.get("timings", {}).get("per_step_s"))
+            and (r.get("tags") or {}).get("profile") == profile
+            and _extra_key(imp.get("extra")) == _extra_key(job.extra))
+
+
+def _estimate_step_s(job: Job, case, precision: str, records: list[dict], mid: str,
+                     profile: Optional[str] = None) -> tuple:
+    """Seconds per step for the budget rule: an earlier record of the same kind here
+    (_same_kind), else a pilot run."""
     for r in reversed(records):
-        if (r.get("case", {}).get("hash") == case.hash and r["impl"]["name"] == job.impl
-                and r["impl"]["threads"] == job.threads and r["impl"]["precision"] == precision
-                and r.get("machine", {}).get("machine_id") == mid and r.get("status") == "ok"
-                and r.get("timings", {}).get("per_step_s")):
+        if _same_kind(r, job, case, precision, mid, profile):
             return r["timings"]["per_step_s"]["median"], f"record {r['id']}"
     from .runner import RunConfig, run_case
     res = run_case(case, RunConfig(impl=job.impl, steps=min(PILOT_STEPS, case.n_steps),
@@ -358,7 +370,8 @@ def run_bench(ctx: Ctx, dry_run: bool = False, out=None) -> dict:
                 family_steps[fam] = (lhit["steps"], f" (the horizon of the {ljob.threads}T record "
                                      f"{lhit['id']})" if lhit["steps"] < case.n_steps else "")
             else:
-                est, src = _estimate_step_s(ljob, case, precision, records, mid)
+                est, src = _estimate_step_s(ljob, case, precision, records, mid,
+                                            profile=ctx.profile)
                 total = est * case.n_steps * (ctx.repeat or p["repeat"])
                 if total > p["budget_s"]:
                     family_steps[fam] = (lopts[1], (

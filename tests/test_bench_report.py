@@ -307,7 +307,7 @@ def test_one_horizon_for_every_thread_count(monkeypatch):
     monkeypatch.setitem(bench.PROFILES["full"], "warmup", 2)
     asked = []
 
-    def estimate(job, case, precision, records, mid):
+    def estimate(job, case, precision, records, mid, profile=None):
         asked.append(job.threads)
         return (1.0 if job.threads == 1 else 1e-6), "test estimate"   # 1T: 10,000 s > 600 s
 
@@ -320,7 +320,7 @@ def test_one_horizon_for_every_thread_count(monkeypatch):
         [(r["impl"]["threads"], r["steps"]) for r in recs]
     assert asked == [1]                      # the lead (1T) decides; no estimate for 2T
     # a new thread count follows the horizon of the existing 1T record, with no new estimate
-    monkeypatch.setattr(bench, "_estimate_step_s", lambda *a: pytest.fail("estimated again"))
+    monkeypatch.setattr(bench, "_estimate_step_s", lambda *a, **k: pytest.fail("estimated again"))
     assert main([*args, "--threads", "1,2,3"]) == 0
     recs = [r for r in load_records() if r["impl"]["name"] == name]
     assert sorted((r["impl"]["threads"], r["steps"]) for r in recs) == [(1, 10), (2, 10), (3, 10)]
