@@ -6,7 +6,7 @@
   emps check CASE --impls a,b,... [--steps N]    agreement (exit 1 on disagreement)
   emps validate CASE --impl NAME             score against the case's reference data, plots under reports/
                                              (--convergence h1,h2,h3,...: convergence study)
-Further subcommands (bench, report, sweep, render) come from harness modules
+Further subcommands (bench, report, sweep, render, compare) come from harness modules
 that register themselves through add_parser(subparsers).
 
 Exit status: 0 ok; 1 disagreement / failed run; 2 bad input or unavailable
@@ -31,7 +31,8 @@ from impls.base import Unavailable
 from .case import CaseError, load_case, option_type
 
 PLUGINS = ("harness.bench", "harness.report", "harness.sweep", "harness.study_tradeoff",
-           "harness.study_stability", "harness.study_still_tank", "harness.render", "harness.matrix")
+           "harness.study_stability", "harness.study_still_tank", "harness.render", "harness.matrix",
+           "harness.compare")
 
 
 def _case_args(p: argparse.ArgumentParser) -> None:
