@@ -232,11 +232,15 @@ def _resampled_medians(runs: list, resamples: int, rng) -> np.ndarray:
     if len(runs) == 1:
         v = runs[0]
         return np.median(v[rng.integers(0, len(v), (resamples, len(v)))], axis=1)
-    out = np.empty(resamples)
-    for i in range(resamples):
-        drawn = [runs[j] for j in rng.integers(0, len(runs), len(runs))]
-        out[i] = np.median(np.concatenate([v[rng.integers(0, len(v), len(v))] for v in drawn]))
-    return out
+    n = np.array([len(v) for v in runs])
+    pad = np.full((len(runs), n.max()), np.nan)
+    for i, v in enumerate(runs):
+        pad[i, :len(v)] = v
+    drawn = rng.integers(0, len(runs), (resamples, len(runs)))               # runs
+    pos = np.floor(rng.random((resamples, len(runs), n.max())) * n[drawn][..., None]).astype(int)
+    vals = pad[drawn[..., None], pos]                                       # their samples
+    vals[np.arange(n.max()) >= n[drawn][..., None]] = np.nan                # each run its own n
+    return np.nanmedian(vals.reshape(resamples, -1), axis=1)
 
 
 def bootstrap_ratio(a, b, resamples: int = BOOTSTRAP_RESAMPLES,

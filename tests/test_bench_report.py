@@ -384,3 +384,47 @@ def test_quick_profile_runs_stay_out_of_the_timing_tables(tmp_path):
     Report(tmp_path / "results", tmp_path / "out2", include_quick=True).build()
     t1q = [r for r in _csv(tmp_path / "out2" / "table1.csv") if r["status"] == "run"]
     assert {r["record_id"] for r in t1q} == {full["id"], other["id"]}   # full still preferred
+
+
+def test_a_quick_record_does_not_set_a_full_runs_horizon(monkeypatch):
+    """The budget rule estimates a full-profile run from earlier records of the same profile
+    and solver options only: a slow-looking quick-profile or phase-timing record of the same
+    case and implementation leaves the full run's horizon alone (a pilot decides instead)."""
+    from harness import bench, machine
+    from harness.results import records_file, results_dir
+    from tests.conftest import minimal_record
+    name = "cpp"
+    if not impls.availability(name)[0]:
+        pytest.skip(f"{name} unavailable: {impls.availability(name)[1]}")
+    monkeypatch.setitem(bench.PROFILES["full"], "measure_steps", 10)
+    monkeypatch.setitem(bench.PROFILES["full"], "warmup", 0)
+    case = load_case("dam_break_2d", {})
+    m = machine.machine_info()
+    shard = records_file(m["machine_slug"], results_dir(), "dam_break_2d__earlier")
+
+    def earlier(rec_id, profile, extra=None):
+        # 1 s per step: 10,000 steps x 1 repeat far beyond the 600 s budget
+        append_record(minimal_record(
+            rec_id, impl={"name": name, "precision": case.data["run"]["precision"], "threads": 1,
+                          "extra": extra or {}},
+            case={"name": case.name, "hash": case.hash}, steps=20, steps_requested=20,
+            timings={"per_step_s": {"median": 1.0}}, machine={"machine_id": m["machine_id"]},
+            tags={"profile": profile, "impl_version": "old"}), shard)
+
+    earlier("quick0000001", "quick")
+    earlier("phases000001", "full", {"phase_timing": True})
+    job = bench.Job("table1", "dam_break_2d", {}, name, 1)
+    recs = load_records()
+    _, src = bench._estimate_step_s(job, case, case.data["run"]["precision"], recs,
+                                    m["machine_id"], profile="full")
+    assert src.startswith("pilot")
+    args = ["bench", "table1", "--impls", name, "--case", "dam_break_2d", "--threads", "1",
+            "--repeat", "1"]
+    assert main(args) == 0
+    (full,) = [r for r in load_records() if r["tags"].get("bench") == "table1"]
+    assert full["steps"] == case.n_steps and not full["tags"]["extrapolated"]
+    # the same slow record in the full profile does set it
+    earlier("fullslow0001", "full")
+    recs = [r for r in load_records() if r["id"] != full["id"]]
+    assert bench._estimate_step_s(job, case, case.data["run"]["precision"], recs,
+                                  m["machine_id"], profile="full")[1] == "record fullslow0001"
