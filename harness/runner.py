@@ -190,6 +190,10 @@ def _record_path(case: Case, cfg: RunConfig) -> Path:
                         f"{case.name}__{group}")
 
 
+# The fewest chunks a repeat is timed in (a chunk: the steps between two outputs or checks,
+# or n_steps / MIN_CHUNKS steps when those are fewer): the per-step samples of a short run.
+MIN_CHUNKS = 10
+
 # Whether run_case runs the implementation in a child process when RunConfig.isolate is None.
 # The command line (harness.cli.main) turns it on; EMPS_IN_PROCESS=1 turns it off there.
 ISOLATE = False
@@ -355,6 +359,8 @@ def _execute(job: dict, cls, report=None) -> dict:
                         | (observer.sample_steps(n_steps) if cfg.sample_sensors else set()))
         if snap:
             from .render import write_snapshot
+        # a short run is timed in at least MIN_CHUNKS chunks, so even it has per-step samples
+        chunk_max = max(1, -(-n_steps // MIN_CHUNKS))
         probes["before"] = noise.probe()
         for rep in range(cfg.repeat):
             first = rep == 0
@@ -373,7 +379,7 @@ def _execute(job: dict, cls, report=None) -> dict:
                 output_s += time.perf_counter() - t0
             for ev in events[1:]:
                 while cur < ev:
-                    k = ev - cur
+                    k = min(ev - cur, chunk_max)
                     if prog.enabled and step_samples:
                         k = max(1, min(k, int(1.0 / max(step_samples[-1], 1e-9))))
                     meter.begin()

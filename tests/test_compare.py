@@ -176,7 +176,7 @@ def test_two_real_runs_compared_by_record_id(capsys):
     assert rs.n_skipped == 0 and len(rs.records) == 2
     for r in rs.records:
         s, n = r["timings"]["samples"], r["timings"]["noise"]
-        assert len(s["per_step_s"]) == s["n"] == 6 and len(s["repeat_median_s"]) == 2
+        assert len(s["per_step_s"]) == s["n"] >= 20 and len(s["repeat_median_s"]) == 2
         assert set(n) >= {"load_before", "load_after", "freq_mhz_before", "freq_mhz_after",
                           "spread_rel", "unstable"}
     a, b = (r["id"] for r in rs.records)

@@ -74,4 +74,6 @@ def test_bench_runs_are_not_cut_by_pressure_sensors(capsys):
     assert meas.record["observables"]["measurements"]["sampled_every_steps"] == 1
     assert bench.record["observables"]["measurements"]["sampled_every_steps"] == 10
     assert meas.record["timings"]["per_step_s"]["n"] > bench.record["timings"]["per_step_s"]["n"]
-    assert bench.record["timings"]["per_step_s"]["n"] == 2
+    # a short run is timed in MIN_CHUNKS chunks (2 steps each here), never one per step
+    from harness.runner import MIN_CHUNKS
+    assert bench.record["timings"]["per_step_s"]["n"] == MIN_CHUNKS < 20
