@@ -340,8 +340,10 @@ def _fmt_ci(r: dict) -> str:
 
 def print_text(res: dict, out) -> None:
     a, b = res["a"], res["b"]
-    print(f"A = {a['label']} ({a['records']} timed records), B = {b['label']} "
-          f"({b['records']} timed records)", file=out)
+    def n(k):
+        return f"{k} timed record{'s' if k != 1 else ''}"
+    print(f"A = {a['label']} ({n(a['records'])}), B = {b['label']} ({n(b['records'])}); "
+          "ms/step: the median of the per-step samples of every repeat", file=out)
     rows = []
     notes = []
     for i, r in enumerate(res["rows"], 1):
