@@ -40,6 +40,7 @@ import impls
 from . import machine, plan, tables
 from .profiles import PROFILES, scaling_threads, weak_points
 from .case import check_option, load_case, option_type
+from .noise import unstable_reason
 from .results import load_records, results_dir
 
 NAMES = ("default", "classic", "table1", "table2", "scaling", "resolution", "marin", "all")
@@ -291,13 +292,25 @@ def _family(job: Job) -> tuple:
             job.precision, _extra_key(job.extra))
 
 
-def _estimate_step_s(job: Job, case, precision: str, records: list[dict], mid: str) -> tuple:
-    """Seconds per step for the budget rule: an earlier record here, else a pilot run."""
+def _same_kind(r: dict, job: Job, case, precision: str, mid: str, profile: Optional[str]) -> bool:
+    """An earlier record that may set this job's run length: same case, implementation,
+    threads, precision and machine, a whole (ok) run of the same profile and the same solver
+    options (a phase-timing or device-off run costs more per step than the plain one)."""
+    imp = r.get("impl", {})
+    return (r.get("case", {}).get("hash") == case.hash and imp.get("name") == job.impl
+            and imp.get("threads") == job.threads and imp.get("precision") == precision
+            and r.get("machine", {}).get("machine_id") == mid and r.get("status") == "ok"
+            and bool(r.get("timings", {}).get("per_step_s"))
+            and (r.get("tags") or {}).get("profile") == profile
+            and _extra_key(imp.get("extra")) == _extra_key(job.extra))
+
+
+def _estimate_step_s(job: Job, case, precision: str, records: list[dict], mid: str,
+                     profile: Optional[str] = None) -> tuple:
+    """Seconds per step for the budget rule: an earlier record of the same kind here
+    (_same_kind), else a pilot run."""
     for r in reversed(records):
-        if (r.get("case", {}).get("hash") == case.hash and r["impl"]["name"] == job.impl
-                and r["impl"]["threads"] == job.threads and r["impl"]["precision"] == precision
-                and r.get("machine", {}).get("machine_id") == mid and r.get("status") == "ok"
-                and r.get("timings", {}).get("per_step_s")):
+        if _same_kind(r, job, case, precision, mid, profile):
             return r["timings"]["per_step_s"]["median"], f"record {r['id']}"
     from .runner import RunConfig, run_case
     res = run_case(case, RunConfig(impl=job.impl, steps=min(PILOT_STEPS, case.n_steps),
@@ -357,7 +370,8 @@ def run_bench(ctx: Ctx, dry_run: bool = False, out=None) -> dict:
                 family_steps[fam] = (lhit["steps"], f" (the horizon of the {ljob.threads}T record "
                                      f"{lhit['id']})" if lhit["steps"] < case.n_steps else "")
             else:
-                est, src = _estimate_step_s(ljob, case, precision, records, mid)
+                est, src = _estimate_step_s(ljob, case, precision, records, mid,
+                                            profile=ctx.profile)
                 total = est * case.n_steps * (ctx.repeat or p["repeat"])
                 if total > p["budget_s"]:
                     family_steps[fam] = (lopts[1], (
@@ -415,10 +429,21 @@ def _plain_comparison(recs: list[dict], out) -> None:
             rows.append([r["impl"]["name"], r["impl"]["threads"], r["impl"]["precision"],
                          f"{r['steps']}/{r['case']['steps_full']}", f"{ps['median'] * 1e3:.2f}",
                          f"{ps['p25'] * 1e3:.2f}-{ps['p75'] * 1e3:.2f}",
-                         f"{r['timings'].get('ns_per_particle_step', float('nan')):.0f}", x, r["id"]])
+                         f"{r['timings'].get('ns_per_particle_step', float('nan')):.0f}", x,
+                         r["id"] + (f" {tables.UNSTABLE_MARK}" if unstable_reason(r) else "")])
         print(f"\n{case} ({rs[0]['particles'].get('total', 0):,} particles):", file=out)
         print(tables.text_table(rows, ["implementation", "threads", "prec", "steps", "ms/step",
                                        "p25-p75", "ns/particle-step", f"x {base}", "record"]), file=out)
+        _unstable_lines(rs, out)
+
+
+def _unstable_lines(recs: list[dict], out) -> None:
+    """One line per row of a printed table whose timing was unstable, with the reason."""
+    for r in recs:
+        why = unstable_reason(r)
+        if why:
+            print(f"  {tables.UNSTABLE_MARK} {r['impl']['name']} {r['impl']['threads']}T "
+                  f"(record {r['id']}): unstable timing: {why}", file=out)
 
 
 def print_comparison(ctx: Ctx, recs: list[dict], out=None) -> None:
@@ -448,6 +473,7 @@ def print_comparison(ctx: Ctx, recs: list[dict], out=None) -> None:
             print(f"\n{case} (spacing {sp} m, {int(d['particles'].iloc[0]):,} particles) on "
                   f"{d['machine'].iloc[0]}:", file=out)
             print(tables.text_table(rows, headers), file=out)
+            _unstable_lines([r for r in recs if r.get("id") in set(cmp["record_id"])], out)
             for k, v in tables.ratios(cmp).items():
                 print(f"  {k}: {v:.2f}" if "efficiency" not in k else f"  {k}: {v:.0%}", file=out)
             for _, r in tables.devices(d, cmp).iterrows():

@@ -6,7 +6,7 @@
   emps check CASE --impls a,b,... [--steps N]    agreement (exit 1 on disagreement)
   emps validate CASE --impl NAME             score against the case's reference data, plots under reports/
                                              (--convergence h1,h2,h3,...: convergence study)
-Further subcommands (bench, report, sweep, render) come from harness modules
+Further subcommands (bench, report, sweep, render, compare) come from harness modules
 that register themselves through add_parser(subparsers).
 
 Exit status: 0 ok; 1 disagreement / failed run; 2 bad input or unavailable
@@ -31,7 +31,8 @@ from impls.base import Unavailable
 from .case import CaseError, load_case, option_type
 
 PLUGINS = ("harness.bench", "harness.report", "harness.sweep", "harness.study_tradeoff",
-           "harness.study_stability", "harness.study_still_tank", "harness.render", "harness.matrix")
+           "harness.study_stability", "harness.study_still_tank", "harness.render", "harness.matrix",
+           "harness.compare")
 
 
 def _case_args(p: argparse.ArgumentParser) -> None:
@@ -136,6 +137,9 @@ def cmd_run(args) -> int:
               f"p75 {ps['p75'] * 1e3:.3f}), {t['ns_per_particle_step']:.1f} ns/particle-step")
     print(f"  setup {t.get('setup_s', 0):.3f} s, compile {t.get('compile_s', 0):.3f} s, "
           f"solver {t['solver_s'].get('median', 0):.3f} s, output {t['output_s']:.3f} s")
+    noisy = (t.get("noise") or {}).get("unstable")
+    if noisy:
+        print(f"  warning: unstable timing: {noisy}")
     if res.path:
         print(f"  record {rec['id']} -> {res.path}")
     return 0 if rec["status"] == "ok" else 1
