@@ -12,12 +12,23 @@ so a record made by older solver code never satisfies a plan; a record without i
 before versions were recorded) satisfies none. `profile` is the bench profile (quick /
 full), None for sweeps: a smoke run never stands in for a full one. Bench and sweep only
 build task lists; neither has a resume loop of its own.
+
+Where the runs execute is the executor's business, never the planner's: `InProcess` (the
+default) runs each task here, in order; `harness.distributed.DaskExecutor` (`--cluster`,
+`--scheduler`) runs them on the workers of a Dask cluster and hands the records back, and
+this loop writes them, through the one record store (runner.store_record), as they arrive.
+An executor also says which machines' records satisfy a task (`machines`): in-process, the
+keys as planned (this machine's id); on a cluster, a timed run (a benchmark, a timed
+sweep) is satisfied by a record of any machine id among the cluster's workers (a machine
+id names the hardware: identical nodes share one), an accuracy-only run (Task.timed False:
+the stability map) by a record of any machine at all.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import contextlib
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -70,6 +81,14 @@ def run_key(case_hash: str, impl: str, precision: str, threads: int, steps: int,
             extra_key(extra))
 
 
+MACHINE = 5                     # the machine id's place in a run key
+ANY_MACHINE = "*"               # Executor.machines: a record of any machine satisfies the task
+
+
+def _unplaced(key: tuple) -> tuple:
+    return key[:MACHINE] + key[MACHINE + 1:]
+
+
 def record_key(rec: dict) -> tuple:
     tags = rec.get("tags") or {}
     imp = rec.get("impl", {})
@@ -86,6 +105,7 @@ class RecordIndex:
     def __init__(self, records: list[dict]):
         self.latest: dict = {}
         self.all: dict = {}
+        self.machines: dict = {}        # key less its machine id -> the machine ids with a record
         for r in records:
             self.add(r)
 
@@ -96,12 +116,22 @@ class RecordIndex:
         self.all.setdefault(k, []).append(rec)
         if k not in self.latest or rec.get("date", "") >= self.latest[k].get("date", ""):
             self.latest[k] = rec
+        self.machines.setdefault(_unplaced(k), set()).add(k[MACHINE])
 
-    def get(self, keys) -> Optional[dict]:
-        """The record of the first key (preferred first) that has one."""
+    def get(self, keys, machines=None) -> Optional[dict]:
+        """The record of the first key (preferred first) that has one. `machines`: None,
+        the keys as given; a set of machine ids, the keys with any of them in place of
+        theirs; ANY_MACHINE, the keys on any machine (the latest record of those found)."""
         for k in keys:
-            if k in self.latest:
-                return self.latest[k]
+            if machines is None:
+                if k in self.latest:
+                    return self.latest[k]
+                continue
+            found = self.machines.get(_unplaced(k), set())
+            ids = found if machines == ANY_MACHINE else found & set(machines)
+            recs = [self.latest[k[:MACHINE] + (m,) + k[MACHINE + 1:]] for m in ids]
+            if recs:
+                return max(recs, key=lambda r: r.get("date", ""))
         return None
 
     def samples(self, key: tuple) -> list:
@@ -118,6 +148,7 @@ class Task:
     keys: list
     config: Callable
     data: dict = field(default_factory=dict)      # the planner's own (job, point, ...)
+    timed: bool = True          # its timing is a result (False: an accuracy point only)
 
 
 @dataclass
@@ -127,57 +158,134 @@ class Outcome:
     record: Optional[dict] = None
     message: Optional[str] = None
     seconds: float = 0.0
+    worker: Optional[str] = None    # the cluster worker that ran it (None: this process)
+
+
+class InProcess:
+    """The default executor: each task runs here, when the loop reaches it (through
+    runner.produce_record, in a child process under runner.ISOLATE)."""
+    verb = "running"
+
+    def begin(self, tasks: list) -> None:
+        pass
+
+    def machines(self, task: Task):
+        return None
+
+    def submit(self, task: Task, cfg, done: Callable) -> None:
+        from .runner import produce_record
+        try:
+            res = produce_record(task.case, cfg)
+        except Exception as exc:  # noqa: BLE001 - classified by the loop
+            done(None, exc, None)
+            return
+        done(res, None, None)
+
+    def wait(self) -> None:
+        pass
+
+    def report(self, outcomes: list, log: Callable) -> None:
+        pass
+
+
+_ACTIVE: list = []
+
+
+@contextlib.contextmanager
+def executing(executor):
+    """Every plan executed inside runs through `executor` (the command line's --cluster /
+    --scheduler); outside, in this process."""
+    _ACTIVE.append(executor)
+    try:
+        yield executor
+    finally:
+        _ACTIVE.remove(executor)
+
+
+def active_executor():
+    return _ACTIVE[-1] if _ACTIVE else InProcess()
 
 
 def execute(tasks: list[Task], index: RecordIndex, *, force: bool = False, dry_run: bool = False,
             log: Optional[Callable[[str], None]] = None,
-            forced: Optional[set] = None) -> list[Outcome]:
+            forced: Optional[set] = None, executor=None) -> list[Outcome]:
     """The resume loop. A task with a record under one of its keys is reused (unless
     `force`; `forced` collects keys already run again in this invocation, so a point shared
-    by several plans is forced once); the others run through run_case, in order. A
-    refusal (bad configuration, memory, --strict) or an unavailable implementation is an
-    outcome, not an exception: the plan goes on."""
-    from .runner import RunError, run_case
+    by several plans is forced once); the others go to the executor (default: the active
+    one, else in this process, in order), and each record it hands back is written here, as
+    it arrives, through the one record store. A refusal (bad configuration, memory,
+    --strict) or an unavailable implementation is an outcome, not an exception: the plan
+    goes on."""
+    from .runner import RunError, store_record
     log = log or (lambda s: None)
-    out = []
-    for n, t in enumerate(tasks, 1):
-        tag = f"[{n}/{len(tasks)}] {t.label}"
-        hit = index.get(t.keys)
-        again = force and not dry_run and not (forced is not None and t.keys[0] in forced)
-        if hit is not None and not again:
-            out.append(Outcome(t, "reused", hit))
-            log(f"{tag}: up to date (record {hit['id']}, {hit.get('steps')} steps)")
-            continue
-        if dry_run:
-            out.append(Outcome(t, "dry-run"))
-            log(f"{tag}: would run")
-            continue
-        t0 = time.perf_counter()
+    ex = executor if executor is not None else active_executor()
+    ex.begin(tasks)
+    out: list = [None] * len(tasks)
+    pending: dict = {}              # first key -> slot of the run submitted for it
+    followers: dict = {}            # slot -> later slots of the same key (run once)
+
+    def finish(i: int, t: Task, cfg, t0: float, tag: str, res, exc, where) -> None:
+        pending.pop(t.keys[0], None)
         try:
-            cfg, note = t.config()
-            log(f"{tag}: running {cfg.steps if cfg.steps is not None else t.case.n_steps} steps{note}")
-            res = run_case(t.case, cfg)
-        except Unavailable as exc:
-            out.append(Outcome(t, "unavailable", message=str(exc)))
-            log(f"{tag}: unavailable: {exc}")
-            continue
-        except (CaseError, RunError) as exc:
-            out.append(Outcome(t, "refused", message=str(exc)))
-            log(f"{tag}: refused before a record: {exc}")
-            continue
-        except Exception as exc:  # noqa: BLE001 - a broken configuration must not stop the plan
-            out.append(Outcome(t, "failed", message=f"{type(exc).__name__}: {exc}"))
-            log(f"{tag}: FAILED before a record: {type(exc).__name__}: {exc}")
-            continue
+            if exc is not None:
+                raise exc
+            res = store_record(t.case, cfg, res)
+        except Unavailable as e:
+            out[i] = Outcome(t, "unavailable", message=str(e))
+            log(f"{tag}: unavailable: {e}")
+            return
+        except (CaseError, RunError) as e:
+            out[i] = Outcome(t, "refused", message=str(e))
+            log(f"{tag}: refused before a record: {e}")
+            return
+        except Exception as e:  # noqa: BLE001 - a broken configuration must not stop the plan
+            out[i] = Outcome(t, "failed", message=f"{type(e).__name__}: {e}")
+            log(f"{tag}: FAILED before a record: {type(e).__name__}: {e}")
+            return
         rec = res.record
         index.add(rec)
         if forced is not None:
             forced.add(t.keys[0])
         ps = rec["timings"].get("per_step_s") or {}
         fail = rec.get("failure")
-        o = Outcome(t, "ran", rec, seconds=time.perf_counter() - t0)
-        out.append(o)
+        o = Outcome(t, "ran", rec, seconds=time.perf_counter() - t0, worker=where)
+        out[i] = o
         log(f"{tag}: {rec['status']}" + (f" ({fail['detector']} at step {fail['step']})" if fail else "")
             + f" in {o.seconds:.1f} s, {ps.get('median', float('nan')) * 1e3:.2f} ms/step, "
-            f"record {rec['id']}")
+            f"record {rec['id']}" + (f" (on {where})" if where else ""))
+
+    for n, t in enumerate(tasks, 1):
+        i = n - 1
+        tag = f"[{n}/{len(tasks)}] {t.label}"
+        hit = index.get(t.keys, ex.machines(t))
+        again = force and not dry_run and not (forced is not None and t.keys[0] in forced)
+        if hit is not None and not again:
+            out[i] = Outcome(t, "reused", hit)
+            log(f"{tag}: up to date (record {hit['id']}, {hit.get('steps')} steps)")
+            continue
+        if dry_run:
+            out[i] = Outcome(t, "dry-run")
+            log(f"{tag}: would run")
+            continue
+        if t.keys[0] in pending:        # the same run, already submitted in this plan
+            followers.setdefault(pending[t.keys[0]], []).append(i)
+            continue
+        t0 = time.perf_counter()
+        try:
+            cfg, note = t.config()
+        except Exception as exc:  # noqa: BLE001 - classified as a run's refusal would be
+            finish(i, t, None, t0, tag, None, exc, None)
+            continue
+        log(f"{tag}: {ex.verb} {cfg.steps if cfg.steps is not None else t.case.n_steps} steps{note}")
+        pending[t.keys[0]] = i
+        ex.submit(t, cfg, lambda res, exc, where, i=i, t=t, cfg=cfg, t0=t0, tag=tag:
+                  finish(i, t, cfg, t0, tag, res, exc, where))
+    ex.wait()
+    for lead, later in followers.items():
+        o = out[lead]
+        for i in later:
+            ok = o.record is not None and o.record.get("status") in ("ok", "unstable")
+            out[i] = (Outcome(tasks[i], "reused", o.record) if ok
+                      else Outcome(tasks[i], o.action, o.record, o.message))
+    ex.report(out, log)
     return out

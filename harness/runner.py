@@ -182,9 +182,9 @@ def record_bytes_estimate(case: Case, steps: int) -> int:
     return 64 * 1024 + hydro + n_out * cols * 26
 
 
-def _record_path(case: Case, cfg: RunConfig) -> Path:
+def _record_path(case: Case, cfg: RunConfig, slug: Optional[str] = None) -> Path:
     group = cfg.tags.get("study") or cfg.tags.get("bench") or cfg.tags.get("sweep") or "runs"
-    return records_file(machine.machine_info()["machine_slug"], results_dir(),
+    return records_file(slug or machine.machine_info()["machine_slug"], results_dir(),
                         f"{case.name}__{group}")
 
 
@@ -194,18 +194,26 @@ ISOLATE = False
 
 
 def run_case(case: Case, cfg: RunConfig) -> RunResult:
+    """Run, build the record and (cfg.record) append it to the record store."""
+    return store_record(case, cfg, produce_record(case, cfg))
+
+
+def produce_record(case: Case, cfg: RunConfig, *, check_store: bool = True) -> RunResult:
+    """Validate, run the implementation and build its record, written nowhere: what a run
+    does wherever it executes (this process, or a worker of harness.distributed, which
+    passes check_store=False: the client's record store is checked and written by the
+    client). `store_record` writes it."""
     spec, precision = validate_config(case, cfg)
     isolate = ISOLATE if cfg.isolate is None else bool(cfg.isolate)
+    cls = None
     if not isolate:
         ok, reason, cls = impls.availability(cfg.impl)
         if not ok:
             raise Unavailable(f"{cfg.impl} is not available here: {reason}")
     n_steps = case.n_steps if cfg.steps is None else cfg.steps
     check_memory(case, spec, precision, n_steps, cfg.extra)
-    path = None
-    if cfg.record:
-        path = _record_path(case, cfg)
-        check_output(path, record_bytes_estimate(case, n_steps))
+    if cfg.record and check_store:
+        check_record_store(case, cfg)
     scene = build_scene_cached(case)
     limits = courant(case, scene.blocks)
     if limits.warnings and cfg.strict:
@@ -222,7 +230,20 @@ def run_case(case: Case, cfg: RunConfig) -> RunResult:
         out = _execute_isolated(job)
     else:
         out = _execute(job, cls)
+    record = build_record(case, cfg, out, precision=precision, n_steps=n_steps,
+                          warnings=warnings, oversubscribed_=bool(over))
+    return RunResult(record=record, state=out["final_state"] if cfg.keep_state else None,
+                     series=out["series"], path=None)
 
+
+def build_record(case: Case, cfg: RunConfig, out: dict, *, precision: str, n_steps: int,
+                 warnings: Optional[list] = None, oversubscribed_: bool = False,
+                 minfo: Optional[dict] = None) -> dict:
+    """The record of one run from its result `out` (_execute's dict, or a failure without a
+    run: `failure_result`); the machine fields are this process's unless `minfo` is given."""
+    spec = impls.get(cfg.impl)
+    scene = build_scene_cached(case)
+    limits = courant(case, scene.blocks)
     params = derive_params(case)
     timings = out["timings"]
     per_step = timings.get("per_step_s") or {}
@@ -233,7 +254,6 @@ def run_case(case: Case, cfg: RunConfig) -> RunResult:
         timings["ns_per_particle_step"] = med / scene.n * 1e9
         timings["full_run_s"] = med * full
         timings["full_run_extrapolated"] = steps_done < full
-    minfo = machine.machine_info()
     record = {
         "record_version": RECORD_VERSION,
         "id": uuid.uuid4().hex[:12],
@@ -242,7 +262,7 @@ def run_case(case: Case, cfg: RunConfig) -> RunResult:
         "failure": out["failure"],
         "impl": {"name": cfg.impl, "family": spec.family, "device": spec.device,
                  "precision": precision, "threads": cfg.threads, "extra": cfg.extra,
-                 "info": out["info"], **({"oversubscribed": True} if over else {})},
+                 "info": out["info"], **({"oversubscribed": True} if oversubscribed_ else {})},
         "case": {"name": case.name, "hash": case.hash, "overrides": case.overrides,
                  "dim": case.dim, "spacing": case.spacing, "dt": params.dt,
                  "steps_full": full, "Cc": limits.Cc, "Cu_est": limits.Cu_est,
@@ -254,7 +274,7 @@ def run_case(case: Case, cfg: RunConfig) -> RunResult:
         "timings": timings,
         "observables": out["summary"],
         "series": out["series"],
-        "machine": minfo,
+        "machine": minfo or machine.machine_info(),
         "versions": machine.versions(),
         "source": machine.source_info(),
         # every record names the version of the code that ran (the plan engine's key)
@@ -262,15 +282,27 @@ def run_case(case: Case, cfg: RunConfig) -> RunResult:
     }
     if warnings:
         record["warnings"] = warnings
-    record = _round(record)
-    if path is not None:
-        try:
-            append_record(record, path)
-        except OSError as exc:
-            raise RecordWriteError(_rescue(record, path, exc)) from None
-        path = str(path)
-    return RunResult(record=record, state=out["final_state"] if cfg.keep_state else None,
-                     series=out["series"], path=path)
+    return _round(record)
+
+
+def check_record_store(case: Case, cfg: RunConfig) -> None:
+    """The results folder is writable and has room for this run's record (before it runs)."""
+    n_steps = case.n_steps if cfg.steps is None else cfg.steps
+    check_output(_record_path(case, cfg), record_bytes_estimate(case, n_steps))
+
+
+def store_record(case: Case, cfg: RunConfig, res: RunResult) -> RunResult:
+    """Append the record to the one record store (when cfg.record), in the folder of the
+    machine that made it (its machine_slug: a worker's records under the worker's machine)."""
+    if not cfg.record:
+        return res
+    path = _record_path(case, cfg, res.record.get("machine", {}).get("machine_slug"))
+    try:
+        append_record(res.record, path)
+    except OSError as exc:
+        raise RecordWriteError(_rescue(res.record, path, exc)) from None
+    res.path = str(path)
+    return res
 
 
 def _version(name: str) -> Optional[str]:
@@ -525,10 +557,15 @@ def _execute_isolated(job: dict) -> dict:
         detector, detail = "exit", f"the implementation's process exited with status {code}"
     if not started and crash is None:
         detail += " before the run started"
-    case = job["case"]
+    return failure_result(job["case"], detector, detail, step)
+
+
+def failure_result(case: Case, detector: str, detail: str, step: int = 0, **more) -> dict:
+    """The result of a run that died without reporting one (its process killed, its worker
+    lost): status error, the classified failure, empty observables."""
     empty = Observer(case, build_scene_cached(case), derive_params(case))
     return {"status": "error", "failure": {"detector": detector, "detail": detail, "step": step,
-                                           "t": step * case.dt},
+                                           "t": step * case.dt, **more},
             "timings": {"solver_s": {}, "per_step_s": {}, "output_s": 0.0, "phases_s": {}},
             "info": {}, "summary": empty.summary(), "series": empty.series, "steps_done": step,
             "final_state": None}

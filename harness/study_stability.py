@@ -24,7 +24,7 @@ def stability_sweep(case: str, impl: str, threads: int, dts: list, cs: list, nus
     return Sweep(case, impl, [Axis("physics.kinematic_viscosity", nus), Axis("physics.sound_speed", cs),
                               Axis("run.dt", dts)],
                  {"run.end_time": end_time, "run.stability.check_every": check_every}, threads,
-                 name=f"stability_{case}")
+                 name=f"stability_{case}", timed=False)     # its points are accuracy points
 
 
 def measured_boundary(res: SweepResult) -> list[dict]:

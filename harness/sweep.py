@@ -155,6 +155,7 @@ class Sweep:
     steps: Optional[int] = None
     name: Optional[str] = None
     repeat: int = 1
+    timed: bool = True          # False: accuracy points only (not part of its definition)
 
     def definition(self) -> dict:
         return {"case": self.case, "impl": self.impl,
@@ -278,7 +279,8 @@ def run_sweep(sw: Sweep, *, dry_run: bool = False, repeat: Optional[int] = None,
                              tags={"study": study, "point": p.labels, "sweep": sid,
                                    "sweep_name": study, "sweep_point": p.labels,
                                    "impl_version": versions[p.impl]}), ""
-        tasks.append(plan.Task(_fmt_labels(p.labels), case, [key], config, {"point": p}))
+        tasks.append(plan.Task(_fmt_labels(p.labels), case, [key], config, {"point": p},
+                               timed=sw.timed))
     outcomes = plan.execute(tasks, index, force=force, dry_run=dry_run, log=log, forced=forced)
     actions = {"reused": "resumed", "failed": "refused"}
     entries = [Entry(o.task.data["point"], o.task.case, actions.get(o.action, o.action), o.record,
