@@ -39,6 +39,7 @@ import impls
 
 from . import machine, plan, tables
 from .profiles import PROFILES, scaling_threads, weak_points
+from .distributed import add_cluster_args
 from .case import check_option, load_case, option_type
 from .results import load_records, results_dir
 
@@ -498,4 +499,5 @@ def add_parser(sub) -> None:
                    help="time budget of one run (all repeats) before it is measured over the "
                         "profile's measure_steps and extrapolated (full profile: 600)")
     p.add_argument("--dry-run", action="store_true", help="list what would run")
+    add_cluster_args(p)
     p.set_defaults(func=cmd_bench)

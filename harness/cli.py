@@ -11,7 +11,8 @@ that register themselves through add_parser(subparsers).
 
 Exit status: 0 ok; 1 disagreement / failed run; 2 bad input or unavailable
 implementation (no record written). Runs execute their implementation in a child process
-(EMPS_IN_PROCESS=1: in this one).
+(EMPS_IN_PROCESS=1: in this one); with --cluster / --scheduler (sweep, tradeoff,
+stability-map, bench) on the workers of a Dask cluster (harness.distributed).
 """
 
 from __future__ import annotations
@@ -232,6 +233,10 @@ def main(argv=None) -> int:
     before = runner.ISOLATE
     runner.ISOLATE = os.environ.get("EMPS_IN_PROCESS", "0") in ("", "0")
     try:
+        if getattr(args, "cluster", None) or getattr(args, "scheduler", None):
+            from .distributed import using      # the plan's runs on a Dask cluster
+            with using(args.cluster, args.scheduler):
+                return int(args.func(args) or 0)
         return int(args.func(args) or 0)
     except (CaseError, Unavailable, impls.UnknownImplementation, ValueError) as exc:
         print(f"emps: error: {exc}", file=sys.stderr)

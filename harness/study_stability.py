@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 
+from .distributed import add_cluster_args
 from .case import check_number, option_type, parse_override
 from .paths import confined, safe_name
 from .results import results_dir
@@ -260,4 +261,5 @@ def add_parser(sub) -> None:
     p.add_argument("--threshold", type=option_type("--threshold"), default=INACCURATE_FRONT_RMS)
     p.add_argument("--discussion-file", default=None, help="markdown to insert after the boundary table")
     p.add_argument("--reports", default="reports")
+    add_cluster_args(p)
     p.set_defaults(func=cmd_stability_map)

@@ -13,6 +13,7 @@ import numpy as np
 
 import impls
 
+from .distributed import add_cluster_args
 from .case import option_type
 from .sweep import (INACCURATE_FRONT_RMS, Axis, Sweep, _f, _finest_key, _fmt_labels,
                     _machine_line, _md_table, _plt, _study_default, front_vs_experiment, pareto,
@@ -402,4 +403,5 @@ def add_parser(sub) -> None:
     p.add_argument("--slice-end", type=option_type("--slice-end"), default=1.0)
     p.add_argument("--threshold", type=option_type("--threshold"), default=INACCURATE_FRONT_RMS)
     p.add_argument("--reports", default="reports")
+    add_cluster_args(p)
     p.set_defaults(func=cmd_tradeoff)

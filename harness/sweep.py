@@ -53,6 +53,7 @@ import numpy as np
 import impls
 
 from . import machine, plan
+from .distributed import add_cluster_args
 from .case import Case, CaseError, check_option, load_case, option_type, parse_override
 from .paths import confined, safe_name
 from .results import load_records, results_dir
@@ -576,4 +577,5 @@ def add_parser(sub) -> None:
                    help="run every point even if a record exists (another timing sample)")
     p.add_argument("--json", default=None, help="write the points and metrics to this file")
     p.add_argument("--plot", default=None, help="write a solver time / error plot (png)")
+    add_cluster_args(p)
     p.set_defaults(func=cmd_sweep)
