@@ -235,7 +235,8 @@ class DaskExecutor:
                 self.timeline.append({"submitted": submitted, "start": payload["start"],
                                       "end": payload["end"], "received": time.time(),
                                       "worker": payload["worker"]})
-                done(payload["result"], None, payload["worker"])
+                done(payload["result"], None, payload["worker"],
+                     payload["end"] - payload["start"])        # the run's own time, not its wait
         except BaseException:
             self.client.cancel([f for f, *_ in self.pending.values()])
             self.pending.clear()

@@ -224,7 +224,8 @@ def execute(tasks: list[Task], index: RecordIndex, *, force: bool = False, dry_r
     pending: dict = {}              # first key -> slot of the run submitted for it
     followers: dict = {}            # slot -> later slots of the same key (run once)
 
-    def finish(i: int, t: Task, cfg, t0: float, tag: str, res, exc, where) -> None:
+    def finish(i: int, t: Task, cfg, t0: float, tag: str, res, exc, where,
+               seconds: Optional[float] = None) -> None:
         pending.pop(t.keys[0], None)
         try:
             if exc is not None:
@@ -248,7 +249,8 @@ def execute(tasks: list[Task], index: RecordIndex, *, force: bool = False, dry_r
             forced.add(t.keys[0])
         ps = rec["timings"].get("per_step_s") or {}
         fail = rec.get("failure")
-        o = Outcome(t, "ran", rec, seconds=time.perf_counter() - t0, worker=where)
+        o = Outcome(t, "ran", rec, worker=where,
+                    seconds=time.perf_counter() - t0 if seconds is None else seconds)
         out[i] = o
         log(f"{tag}: {rec['status']}" + (f" ({fail['detector']} at step {fail['step']})" if fail else "")
             + f" in {o.seconds:.1f} s, {ps.get('median', float('nan')) * 1e3:.2f} ms/step, "
@@ -278,8 +280,8 @@ def execute(tasks: list[Task], index: RecordIndex, *, force: bool = False, dry_r
             continue
         log(f"{tag}: {ex.verb} {cfg.steps if cfg.steps is not None else t.case.n_steps} steps{note}")
         pending[t.keys[0]] = i
-        ex.submit(t, cfg, lambda res, exc, where, i=i, t=t, cfg=cfg, t0=t0, tag=tag:
-                  finish(i, t, cfg, t0, tag, res, exc, where))
+        ex.submit(t, cfg, lambda res, exc, where, seconds=None, i=i, t=t, cfg=cfg, t0=t0, tag=tag:
+                  finish(i, t, cfg, t0, tag, res, exc, where, seconds))
     ex.wait()
     for lead, later in followers.items():
         o = out[lead]
