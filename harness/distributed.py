@@ -147,6 +147,7 @@ def _survey(names: list) -> dict:
 class DaskExecutor:
     """harness.plan's executor on a Dask cluster (see the module's docstring)."""
     verb = "submitted,"
+    parallel = True
 
     def __init__(self, client, cluster=None, log: Optional[Callable[[str], None]] = None):
         self.client, self.cluster = client, cluster

@@ -165,6 +165,7 @@ class InProcess:
     """The default executor: each task runs here, when the loop reaches it (through
     runner.produce_record, in a child process under runner.ISOLATE)."""
     verb = "running"
+    parallel = False            # True: runs submitted together execute at the same time
 
     def begin(self, tasks: list) -> None:
         pass

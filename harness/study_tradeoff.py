@@ -13,11 +13,13 @@ import numpy as np
 
 import impls
 
-from .distributed import add_cluster_args
+from . import plan
 from .case import option_type
+from .distributed import add_cluster_args
+from .results import load_records
 from .sweep import (INACCURATE_FRONT_RMS, Axis, Sweep, _f, _finest_key, _fmt_labels,
                     _machine_line, _md_table, _plt, _study_default, front_vs_experiment, pareto,
-                    parse_vary, record_key, run_sweep, series_difference)
+                    parse_vary, record_key, run_sweep, series_difference, sweep_tasks)
 
 
 TRADEOFF_BASE = {"run.end_time": 0.4}
@@ -251,14 +253,25 @@ def cmd_tradeoff(args) -> int:
         groups[f"slice:{i3}"] = slice_sweeps(i3, args.threads3d, args.slice_end)
     results: dict = {}
     forced: set = set()
+
+    def collect_only(part: str, sw: Sweep) -> bool:
+        kind = part.split(":")[0]
+        if args.only and sw.name not in args.only.split(",") and kind in run_parts:
+            return True
+        return kind not in run_parts
+
+    if plan.active_executor().parallel:
+        # on a cluster: every sweep's missing runs in one plan, so that all of them are
+        # queued at once; the sweeps below then find their records
+        todo = [t for part, sws in groups.items() for sw in sws if not collect_only(part, sw)
+                for t in sweep_tasks(sw)]
+        log(f"== every sweep to run, at once on the cluster: {len(todo)} points")
+        plan.execute(todo, plan.RecordIndex(load_records()), force=args.force, log=log,
+                     forced=forced)
     for part, sws in groups.items():
         results[part] = {}
         for sw in sws:
-            kind = part.split(":")[0]
-            if args.only and sw.name not in args.only.split(",") and kind in run_parts:
-                dry = True
-            else:
-                dry = kind not in run_parts
+            dry = collect_only(part, sw)
             log(f"== {part}/{sw.name} ({sw.id}) on {sw.impl}" + (" [collect only]" if dry else ""))
             results[part][sw.name] = run_sweep(sw, log=log, threshold=args.threshold, dry_run=dry,
                                                force=args.force and not dry, forced=forced)

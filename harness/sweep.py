@@ -251,8 +251,24 @@ def run_sweep(sw: Sweep, *, dry_run: bool = False, repeat: Optional[int] = None,
               log: Optional[Callable[[str], None]] = None, threshold: float = INACCURATE_FRONT_RMS,
               write_summary: bool = True, force: bool = False,
               forced: Optional[set] = None) -> SweepResult:
-    from .runner import RunConfig
     log = log or (lambda s: None)
+    index = plan.RecordIndex(load_records())
+    tasks = sweep_tasks(sw, repeat)
+    outcomes = plan.execute(tasks, index, force=force, dry_run=dry_run, log=log, forced=forced)
+    actions = {"reused": "resumed", "failed": "refused"}
+    entries = [Entry(o.task.data["point"], o.task.case, actions.get(o.action, o.action), o.record,
+                     message=o.message, samples=index.samples(o.task.keys[0]))
+               for o in outcomes]
+    result = SweepResult(sw, entries)
+    compute_metrics(result, threshold=threshold)
+    if write_summary and not dry_run:
+        result.summary_path = str(write_sweep_summary(result))
+    return result
+
+
+def sweep_tasks(sw: Sweep, repeat: Optional[int] = None) -> list:
+    """The plan of a sweep: one task per point (harness.plan)."""
+    from .runner import RunConfig
     repeat = sw.repeat if repeat is None else repeat
     if sw.name is not None:
         safe_name("--name", sw.name)      # the summary's file name: checked before any run
@@ -263,7 +279,6 @@ def run_sweep(sw: Sweep, *, dry_run: bool = False, repeat: Optional[int] = None,
         c = load_case(sw.case, p.overrides)
         cases.append(c)
     minfo = machine.machine_info()
-    index = plan.RecordIndex(load_records())
     sid = sw.id
     versions = {n: plan.impl_version(n) for n in sorted({p.impl for p in pts})}
     study = sw.name or sw.case
@@ -282,16 +297,7 @@ def run_sweep(sw: Sweep, *, dry_run: bool = False, repeat: Optional[int] = None,
                                    "impl_version": versions[p.impl]}), ""
         tasks.append(plan.Task(_fmt_labels(p.labels), case, [key], config, {"point": p},
                                timed=sw.timed))
-    outcomes = plan.execute(tasks, index, force=force, dry_run=dry_run, log=log, forced=forced)
-    actions = {"reused": "resumed", "failed": "refused"}
-    entries = [Entry(o.task.data["point"], o.task.case, actions.get(o.action, o.action), o.record,
-                     message=o.message, samples=index.samples(o.task.keys[0]))
-               for o in outcomes]
-    result = SweepResult(sw, entries)
-    compute_metrics(result, threshold=threshold)
-    if write_summary and not dry_run:
-        result.summary_path = str(write_sweep_summary(result))
-    return result
+    return tasks
 
 
 def _fmt_labels(labels: dict) -> str:

@@ -273,3 +273,55 @@ def test_without_dask_the_options_name_the_extra(capsys, monkeypatch):
     rc = main(["stability-map", "--cluster", "local:2"])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "[distributed]" in err[0], err
+
+
+class _Queued(plan.InProcess):
+    """A parallel executor that runs here: what a plan hands a cluster, observed."""
+    verb, parallel = "queued,", True
+
+    def __init__(self):
+        self.plans, self.ran = [], []
+
+    def begin(self, tasks):
+        self.plans.append(len(tasks))
+
+    def submit(self, task, cfg, done):
+        self.ran.append(task.label)
+        super().submit(task, cfg, done)
+
+
+def test_tradeoff_on_a_cluster_queues_every_sweep_at_once(tmp_path, capsys):
+    ex = _Queued()
+    with plan.executing(ex):
+        rc = main(["tradeoff", "--run", "tradeoff", "--only", "dt,precision", "--impl", "cpp",
+                   "--compare-impls", "", "--fast-math-impl", "", "--impl3d", "",
+                   "--reports", str(tmp_path)])
+    assert rc == 0
+    # one plan of both sweeps' 5 + 2 points (one of them the same run), then one per sweep
+    assert ex.plans[0] == 7 and len(ex.ran) == 6, (ex.plans, ex.ran)
+    assert sorted(set(ex.ran)) == sorted(ex.ran)
+    assert len(read_records(warn=False).records) == 6
+
+
+class _Deferred(_Queued):
+    """Runs nothing until wait(), as a cluster does."""
+
+    def submit(self, task, cfg, done):
+        self.ran.append(task.label)
+        self.later = getattr(self, "later", []) + [(task, cfg, done)]
+
+    def wait(self):
+        for task, cfg, done in getattr(self, "later", []):
+            plan.InProcess.submit(self, task, cfg, done)
+        self.later = []
+
+
+def test_the_same_run_twice_in_one_distributed_plan_runs_once():
+    from harness.sweep import sweep_tasks
+    tasks = sweep_tasks(_sweep("dask_dup"))
+    ex = _Deferred()
+    out = plan.execute(tasks + tasks[:2], plan.RecordIndex([]), executor=ex)
+    assert len(ex.ran) == 4
+    assert [o.action for o in out] == ["ran"] * 4 + ["reused"] * 2
+    assert out[4].record["id"] == out[0].record["id"]
+    assert len(read_records(warn=False).records) == 4
