@@ -26,6 +26,8 @@ what is missing and writes every record; Dask only executes:
   again resumes from the records: each was written when it came back.
 - which records satisfy a plan on a cluster: harness.plan (`machines`): a timed run, a
   record of any machine id among the workers'; an accuracy-only run, of any machine.
+- what stays on the client: planning, the record store, and a bench plan's budget pilot
+  (the short unrecorded run that chooses a long run's horizon, harness.bench).
 
 Errors (Dask missing, a bad or unreachable address, mismatched versions between client
 and workers, no worker able to run) are DistributedError: one line, exit status 2.
@@ -159,8 +161,7 @@ class DaskExecutor:
     # the survey of the workers, at the start of every plan
     def begin(self, tasks: list) -> None:
         names = sorted({_impl_of(t) for t in tasks} - {None})
-        info = self.client.scheduler_info(n_workers=-1)["workers"] if _takes_n(self.client) \
-            else self.client.scheduler_info()["workers"]
+        info = _workers(self.client)
         if not info:
             raise DistributedError(f"scheduler {self.client.scheduler.address}: no worker "
                                    "connected (start some with `dask worker ADDRESS`)")
@@ -221,7 +222,7 @@ class DaskExecutor:
         if not self.futures:
             return
         distributed = _dask()
-        bar = _progress_bar(self.futures)
+        bar = _progress_bar(self.futures, self.client.scheduler.address)
         try:
             for fut in distributed.as_completed(self.futures, loop=self.client.loop):
                 _, task, cfg, done, submitted = self.pending.pop(fut.key)
@@ -310,9 +311,12 @@ def _impl_of(task) -> Optional[str]:
     return task.keys[0][1] if task.keys and len(task.keys[0]) > 1 else None
 
 
-def _takes_n(client) -> bool:
+def _workers(client) -> dict:
+    """Every worker the scheduler knows (newer clients list 5 unless asked for all)."""
     import inspect
-    return "n_workers" in inspect.signature(client.scheduler_info).parameters
+    if "n_workers" in inspect.signature(client.scheduler_info).parameters:
+        return client.scheduler_info(n_workers=-1)["workers"]
+    return client.scheduler_info()["workers"]
 
 
 def _addr(exc) -> Optional[str]:
@@ -325,7 +329,7 @@ def _line(exc) -> str:
 
 
 class _StderrBar:
-    def __init__(self, futures):
+    def __init__(self, futures, address: str):
         import threading
         from distributed.diagnostics.progressbar import TextProgressBar
 
@@ -335,7 +339,7 @@ class _StderrBar:
                 sys.stderr.write(f"\r[{'#' * int(40 * frac):<40}] {int(100 * frac)}% of the "
                                  "plan's runs done")
                 sys.stderr.flush()
-        self.thread = threading.Thread(target=lambda: Bar(futures), daemon=True)
+        self.thread = threading.Thread(target=lambda: Bar(futures, scheduler=address), daemon=True)
         self.thread.start()
 
     def join(self, timeout: float) -> None:
@@ -343,11 +347,11 @@ class _StderrBar:
         sys.stderr.write("\n")
 
 
-def _progress_bar(futures):
+def _progress_bar(futures, address: str):
     if not sys.stderr.isatty():
         return None
     try:
-        return _StderrBar(futures)
+        return _StderrBar(futures, address)
     except Exception:  # noqa: BLE001 - progress is a convenience
         return None
 
@@ -388,7 +392,7 @@ def connect(cluster: Optional[str] = None, scheduler: Optional[str] = None,
             made.close()
         raise DistributedError(f"version mismatch between this client and the cluster: "
                                f"{_line(exc)}") from None
-    n_workers = len(client.scheduler_info()["workers"])
+    n_workers = len(_workers(client))
     link = getattr(client, "dashboard_link", None)
     log(f"dask: scheduler {client.scheduler.address}, {n_workers} workers"
         + (f", dashboard {link}" if link and (made is None or _has_bokeh()) else ""))
