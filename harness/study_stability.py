@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 
+from .distributed import add_cluster_args
 from .case import check_number, option_type, parse_override
 from .paths import confined, safe_name
 from .results import results_dir
@@ -24,7 +25,7 @@ def stability_sweep(case: str, impl: str, threads: int, dts: list, cs: list, nus
     return Sweep(case, impl, [Axis("physics.kinematic_viscosity", nus), Axis("physics.sound_speed", cs),
                               Axis("run.dt", dts)],
                  {"run.end_time": end_time, "run.stability.check_every": check_every}, threads,
-                 name=f"stability_{case}")
+                 name=f"stability_{case}", timed=False)     # its points are accuracy points
 
 
 def measured_boundary(res: SweepResult) -> list[dict]:
@@ -260,4 +261,5 @@ def add_parser(sub) -> None:
     p.add_argument("--threshold", type=option_type("--threshold"), default=INACCURATE_FRONT_RMS)
     p.add_argument("--discussion-file", default=None, help="markdown to insert after the boundary table")
     p.add_argument("--reports", default="reports")
+    add_cluster_args(p)
     p.set_defaults(func=cmd_stability_map)

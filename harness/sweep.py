@@ -53,6 +53,7 @@ import numpy as np
 import impls
 
 from . import machine, plan
+from .distributed import add_cluster_args
 from .case import Case, CaseError, check_option, load_case, option_type, parse_override
 from .paths import confined, safe_name
 from .results import load_records, results_dir
@@ -155,6 +156,7 @@ class Sweep:
     steps: Optional[int] = None
     name: Optional[str] = None
     repeat: int = 1
+    timed: bool = True          # False: accuracy points only (not part of its definition)
 
     def definition(self) -> dict:
         return {"case": self.case, "impl": self.impl,
@@ -249,8 +251,24 @@ def run_sweep(sw: Sweep, *, dry_run: bool = False, repeat: Optional[int] = None,
               log: Optional[Callable[[str], None]] = None, threshold: float = INACCURATE_FRONT_RMS,
               write_summary: bool = True, force: bool = False,
               forced: Optional[set] = None) -> SweepResult:
-    from .runner import RunConfig
     log = log or (lambda s: None)
+    index = plan.RecordIndex(load_records())
+    tasks = sweep_tasks(sw, repeat)
+    outcomes = plan.execute(tasks, index, force=force, dry_run=dry_run, log=log, forced=forced)
+    actions = {"reused": "resumed", "failed": "refused"}
+    entries = [Entry(o.task.data["point"], o.task.case, actions.get(o.action, o.action), o.record,
+                     message=o.message, samples=index.samples(o.task.keys[0]))
+               for o in outcomes]
+    result = SweepResult(sw, entries)
+    compute_metrics(result, threshold=threshold)
+    if write_summary and not dry_run:
+        result.summary_path = str(write_sweep_summary(result))
+    return result
+
+
+def sweep_tasks(sw: Sweep, repeat: Optional[int] = None) -> list:
+    """The plan of a sweep: one task per point (harness.plan)."""
+    from .runner import RunConfig
     repeat = sw.repeat if repeat is None else repeat
     if sw.name is not None:
         safe_name("--name", sw.name)      # the summary's file name: checked before any run
@@ -261,7 +279,6 @@ def run_sweep(sw: Sweep, *, dry_run: bool = False, repeat: Optional[int] = None,
         c = load_case(sw.case, p.overrides)
         cases.append(c)
     minfo = machine.machine_info()
-    index = plan.RecordIndex(load_records())
     sid = sw.id
     versions = {n: plan.impl_version(n) for n in sorted({p.impl for p in pts})}
     study = sw.name or sw.case
@@ -278,17 +295,9 @@ def run_sweep(sw: Sweep, *, dry_run: bool = False, repeat: Optional[int] = None,
                              tags={"study": study, "point": p.labels, "sweep": sid,
                                    "sweep_name": study, "sweep_point": p.labels,
                                    "impl_version": versions[p.impl]}), ""
-        tasks.append(plan.Task(_fmt_labels(p.labels), case, [key], config, {"point": p}))
-    outcomes = plan.execute(tasks, index, force=force, dry_run=dry_run, log=log, forced=forced)
-    actions = {"reused": "resumed", "failed": "refused"}
-    entries = [Entry(o.task.data["point"], o.task.case, actions.get(o.action, o.action), o.record,
-                     message=o.message, samples=index.samples(o.task.keys[0]))
-               for o in outcomes]
-    result = SweepResult(sw, entries)
-    compute_metrics(result, threshold=threshold)
-    if write_summary and not dry_run:
-        result.summary_path = str(write_sweep_summary(result))
-    return result
+        tasks.append(plan.Task(_fmt_labels(p.labels), case, [key], config, {"point": p},
+                               timed=sw.timed))
+    return tasks
 
 
 def _fmt_labels(labels: dict) -> str:
@@ -574,4 +583,5 @@ def add_parser(sub) -> None:
                    help="run every point even if a record exists (another timing sample)")
     p.add_argument("--json", default=None, help="write the points and metrics to this file")
     p.add_argument("--plot", default=None, help="write a solver time / error plot (png)")
+    add_cluster_args(p)
     p.set_defaults(func=cmd_sweep)
