@@ -5,7 +5,9 @@ VENV    ?= .venv
 VPY     := $(VENV)/bin/python
 EMPS    := $(VENV)/bin/emps
 STAMP   := $(VENV)/.installed
-PROFILE ?= full
+# the profile of `make bench` is `default` (a first result in minutes), of the other plans
+# `full` (the paper's lengths); PROFILE=... sets it for all of them
+PROFILE ?=
 NATIVE_SRC := $(wildcard CMakeLists.txt impls/*/src/CMakeLists.txt impls/*/src/*.cpp impls/*/src/*.hpp impls/*/src/*.h impls/*/src/*.cu impls/*/src/*.cuh)
 
 .PHONY: setup bench test test-fast kernel-bench check gpu-check table1 table2 scaling report matrix clean
@@ -19,9 +21,10 @@ $(STAMP): pyproject.toml $(NATIVE_SRC)
 	$(VPY) -m pip install -q --no-build-isolation -e ".[all,test]"
 	touch $(STAMP)
 
-## the main job: a real benchmark of the default case on every implementation this machine can run
+## the main job: every implementation this machine can run on dam_break_3d over one short,
+## equal horizon, and the side-by-side table (PROFILE=full: the whole-run plan of Table 1)
 bench: setup
-	$(EMPS) bench default
+	$(EMPS) bench default --profile $(or $(PROFILE),default)
 
 ## the test suite (what CI runs)
 test: setup
@@ -41,11 +44,11 @@ gpu-check: setup
 	$(VPY) -m tools.gpu_check --out results/gpu-check
 
 table1: setup
-	$(EMPS) bench table1 --profile $(PROFILE)
+	$(EMPS) bench table1 --profile $(or $(PROFILE),full)
 table2: setup
-	$(EMPS) bench table2 --profile $(PROFILE)
+	$(EMPS) bench table2 --profile $(or $(PROFILE),full)
 scaling: setup
-	$(EMPS) bench scaling --profile $(PROFILE)
+	$(EMPS) bench scaling --profile $(or $(PROFILE),full)
 report: setup
 	$(EMPS) report
 

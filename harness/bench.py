@@ -1,7 +1,7 @@
 """`emps bench NAME`: make-style benchmark plans.
 
     emps bench default|classic|table1|table2|scaling|resolution|marin|all
-               [--profile quick|full] [--impls a,b] [--threads 1,2] [--force]
+               [--profile default|quick|full] [--impls a,b] [--threads 1,2] [--force]
                [--case CASE] [--steps N] [--repeat N] [--dry-run]
 
 A plan is a list of runs (case + overrides, implementation, threads, precision,
@@ -13,8 +13,11 @@ solver options (e.g. phase_timing). Only missing runs are run, one record per
 run, written atomically: an interrupted bench resumes where it stopped.
 Records whose case hash is not the current one never match (stale).
 
-Profiles: `quick` (few steps, smaller cases; CI) and `full` (the paper's
-lengths). In `full`, a run whose estimated time (from an earlier record on this
+Profiles: `default` (the profile of `emps bench default` and `make bench`: every
+implementation over one short horizon, equal steps for all, the slow reference over a few,
+one repeat, no speed-device or phase runs: a first result in minutes), `quick` (few steps,
+smaller cases; CI) and `full` (the paper's lengths; the profile of every other plan, and
+`emps bench default --profile full`). In `full`, a run whose estimated time (from an earlier record on this
 machine, or a short unrecorded pilot) exceeds the time budget measures a fixed
 number of steps instead and is extrapolated to the full length; the record says
 so (timings.full_run_extrapolated, tags.extrapolated) and so do the reports.
@@ -37,8 +40,8 @@ from typing import Optional
 
 import impls
 
-from . import machine, plan, tables
-from .profiles import PROFILES, scaling_threads, weak_points
+from . import machine, plan, reasons, tables
+from .profiles import PROFILES, default_profile, scaling_threads, weak_points
 from .case import check_option, load_case, option_type
 from .results import load_records, results_dir
 
@@ -154,14 +157,14 @@ def plan_case_all_impls(ctx: Ctx, group: str, default_impls: list[str], phases: 
     for name in _selected(ctx, default_impls):
         for thr in _thread_list(ctx, name):
             jobs.append(Job(group, case, {}, name, thr, steps=ctx.steps))
-        if group == "default":
+        if group == "default" and ctx.p.get("devices", True):
             # the speed devices, each switched off in a run of its own (registry devices_off)
             for extra, thr in impls.get(name).devices_off:
                 t = thr or max(_thread_list(ctx, name))
                 if t > 1 or thr == 1:
                     jobs.append(Job(group + "-devices", case, {}, name, t, steps=ctx.steps,
                                     extra=dict(extra)))
-        if phases and impls.get(name).threads:
+        if phases and ctx.p.get("phases", True) and impls.get(name).threads:
             jobs.append(Job(group + "-phases", case, {}, name, 1,
                             steps=ctx.steps or ctx.p["phase_steps"], extra={"phase_timing": True}))
     return jobs
@@ -307,6 +310,32 @@ def _estimate_step_s(job: Job, case, precision: str, records: list[dict], mid: s
     return ps.get("median", 0.0), f"pilot of {PILOT_STEPS} steps"
 
 
+def _estimate_run_s(job: Job, case, precision: str, opts: list, records: list[dict], mid: str,
+                    p: dict, repeat: int) -> Optional[float]:
+    """Seconds one planned run will take, for the plan's ETA: the latest record of this machine
+    of the same implementation, threads, precision, options and case (its cost per step and
+    its overhead beyond the timed steps), over the steps the run will measure; None without
+    such a record."""
+    for r in reversed(records):
+        t = r.get("timings") or {}
+        ps = (t.get("per_step_s") or {}).get("median")
+        if not (ps and r.get("case", {}).get("hash") == case.hash
+                and r["impl"]["name"] == job.impl and r["impl"]["threads"] == job.threads
+                and r["impl"]["precision"] == precision
+                and plan.extra_key(r["impl"].get("extra")) == plan.extra_key(job.extra)
+                and r.get("machine", {}).get("machine_id") == mid):
+            continue
+        steps = opts[0]
+        if len(opts) > 1 and p.get("budget_s") and ps * case.n_steps * repeat > p["budget_s"]:
+            steps = opts[1]
+        solver = (t.get("solver_s") or {}).get("median") or ps * (r.get("steps") or 0)
+        overhead = max(0.0, (t.get("wall_s") or 0.0) - solver * (r.get("repeat") or 1)
+                       - (t.get("warmup_s") or 0.0))
+        warm = 1 if impls.get(job.impl).slow else p["warmup"]
+        return ps * (steps * repeat + warm) + overhead
+    return None
+
+
 def run_bench(ctx: Ctx, dry_run: bool = False, out=None) -> dict:
     out = out or sys.stdout    # looked up per call: a default bound at import outlives its stream
     from .runner import RunConfig
@@ -331,8 +360,8 @@ def run_bench(ctx: Ctx, dry_run: bool = False, out=None) -> dict:
           f"{machine.machine_info()['cpu_model']} ({ctx.ncores} cores"
           + (f", {', '.join(g['name'] for g in machine.gpus())}" if machine.gpus() else "") + ")",
           file=out, flush=True)
-    for name, reason in sorted(ctx.notrun.items()):
-        print(f"  not run here: {name}: {reason}", file=out)
+    for line in reasons.lines(ctx.notrun):
+        print(f"  {line}", file=out)
     # every job's step options and existing record first: the horizon of a family (one
     # implementation's runs of one case at its thread counts) is chosen once, by the run with
     # the fewest threads (the slowest), so 1T and NT cover the same steps and their speedup
@@ -379,18 +408,41 @@ def run_bench(ctx: Ctx, dry_run: bool = False, out=None) -> dict:
                              extra=dict(job.extra), tags=tags, sample_sensors=False), why
         return config
 
+    rep = ctx.repeat or p["repeat"]
     tasks = [plan.Task(job.label(), case, keys, make_config(job, spec, case, precision, opts),
-                       {"job": job}) for job, spec, case, precision, opts, _, keys in prep]
+                       {"job": job, "estimate_s": _estimate_run_s(job, case, precision, opts,
+                                                                  records, mid, p, rep)})
+             for job, spec, case, precision, opts, _, keys in prep]
+    todo = [t for t in tasks if ctx.force or index.get(t.keys) is None]
+    known = [t.data["estimate_s"] for t in todo if t.data["estimate_s"] is not None]
+    if todo and known:
+        from .progress import fmt_s
+        print(f"  estimated {fmt_s(sum(known))} for {len(known)} of the {len(todo)} runs to do "
+              f"(from earlier records of this machine)", file=out, flush=True)
     outcomes = plan.execute(tasks, index, force=ctx.force, dry_run=dry_run,
-                            log=lambda m: print(m, file=out, flush=True))
+                            log=lambda m: print(m, file=out, flush=True),
+                            estimate=lambda t: t.data["estimate_s"])
     done = [o.record for o in outcomes if o.action == "reused"]
     ran = [o.record for o in outcomes if o.action == "ran"]
     failed = [(o.task.data["job"], o.message) for o in outcomes
               if o.action in ("failed", "refused", "unavailable")]
     planned = [o.task.data["job"] for o in outcomes if o.action != "reused"]
-    print(f"emps bench {ctx.name}: {len(ran)} run, {len(done)} up to date, {len(failed)} failed"
+    secs = sum(o.seconds for o in outcomes if o.action == "ran")
+    print(f"emps bench {ctx.name}: {len(ran)} run"
+          + (f" in {secs / 60:.1f} min" if ran else "")
+          + f", {len(done)} up to date, {len(failed)} failed"
           + (f", {len(planned)} would run" if dry_run else ""), file=out, flush=True)
-    return {"jobs": jobs, "ran": ran, "done": done, "failed": failed, "planned": planned}
+    paths = list(dict.fromkeys(o.path for o in outcomes if o.action == "ran" and o.path))
+    return {"jobs": jobs, "ran": ran, "done": done, "failed": failed, "planned": planned,
+            "paths": paths}
+
+
+def _shown(path: str) -> str:
+    """A path relative to the working folder when under it."""
+    try:
+        return str(Path(path).resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
 
 
 def _plain_comparison(recs: list[dict], out) -> None:
@@ -430,8 +482,7 @@ def print_comparison(ctx: Ctx, recs: list[dict], out=None) -> None:
     import importlib.util
     if importlib.util.find_spec("pandas") is None:
         _plain_comparison(recs, out)
-        for name, reason in sorted(ctx.notrun.items()):
-            print(f"  {name}: not run here: {reason}", file=out)
+        _notes(ctx, recs, out)
         return
     df = tables.frame(recs)
     mid = machine.machine_info()["machine_id"]
@@ -454,8 +505,24 @@ def print_comparison(ctx: Ctx, recs: list[dict], out=None) -> None:
                 print(f"  {r['impl']} {r['threads']}T with {r['options']}: "
                       f"{tables.fnum(r['ms_per_step'], '{:.2f}')} ms/step, "
                       f"{tables.fnum(r['slowdown'], '{:.2f}')}x the plain run's time", file=out)
-    for name, reason in sorted(ctx.notrun.items()):
-        print(f"  {name}: not run here: {reason}", file=out)
+    _notes(ctx, recs, out)
+
+
+def _notes(ctx: Ctx, recs: list[dict], out) -> None:
+    """Under the table: the slow implementations' shorter horizon, then why the others did
+    not run (short, once per reason)."""
+    slow = sorted({(r["impl"]["name"], r["steps"]) for r in recs
+                   if impls.get(r["impl"]["name"]).slow} if recs else set())
+    common = sorted({r["steps"] for r in recs if r["impl"]["name"] in impls.REGISTRY
+                     and not impls.get(r["impl"]["name"]).slow})
+    for name, steps in slow:
+        if common == [steps]:
+            continue
+        print(f"  {tables.HORIZON_MARK} {name}: {steps} steps only (too slow for the common "
+              f"horizon{' of ' + str(common[0]) + ' steps' if len(common) == 1 else ''}); its "
+              f"ratios compare different steps", file=out)
+    for line in reasons.lines(ctx.notrun):
+        print(f"  {line}", file=out)
 
 
 def cmd_bench(args) -> int:
@@ -465,6 +532,7 @@ def cmd_bench(args) -> int:
     names = [n.strip() for n in args.impls.split(",") if n.strip()] if args.impls else None
     for n in names or []:
         impls.get(n)
+    args.profile = args.profile or default_profile(args.name)
     prof = dict(PROFILES[args.profile])
     if args.budget is not None:
         if not (math.isfinite(args.budget) and 0 < args.budget <= 86400):
@@ -480,6 +548,9 @@ def cmd_bench(args) -> int:
                                    TABLE1_GROUPS)])
     elif not args.dry_run:
         print_comparison(ctx, res["ran"] + res["done"])
+    if res["paths"]:
+        print("\nrecords written to:\n" + "\n".join(f"  {_shown(p)}" for p in res["paths"])
+              + "\n`emps report` turns them into reports/README.md and its figures.")
     return 1 if res["failed"] else 0
 
 
@@ -487,8 +558,12 @@ def add_parser(sub) -> None:
     p = sub.add_parser("bench", help="make-style benchmark plans (only missing runs are run)",
                        description=__doc__, formatter_class=__import__("argparse").RawDescriptionHelpFormatter)
     p.add_argument("name", choices=NAMES)
-    p.add_argument("--profile", choices=sorted(PROFILES), default="full")
-    p.add_argument("--impls", default=None, help="comma-separated implementations (default: the plan's)")
+    p.add_argument("--profile", choices=sorted(PROFILES), default=None,
+                   help="run lengths and repeats (default: 'default' for `emps bench default`, "
+                        "'full' for every other plan)")
+    p.add_argument("--impls", default=None,
+                   help="comma-separated implementations (default: the plan's); one of: "
+                        + ", ".join(impls.names()))
     p.add_argument("--threads", default=None, help="comma-separated thread counts (default: 1 and all cores)")
     p.add_argument("--force", action="store_true", help="run even when an up-to-date record exists")
     p.add_argument("--case", default=None, help="replace the plan's case (default, classic, table1, scaling, resolution)")

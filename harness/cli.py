@@ -9,6 +9,9 @@
 Further subcommands (bench, report, sweep, render) come from harness modules
 that register themselves through add_parser(subparsers).
 
+Global flags: --version; --verbose (third-party start-up output, e.g. Taichi's banner and
+warnings, which is otherwise silenced).
+
 Exit status: 0 ok; 1 disagreement / failed run; 2 bad input or unavailable
 implementation (no record written). Runs execute their implementation in a child process
 (EMPS_IN_PROCESS=1: in this one).
@@ -21,9 +24,6 @@ import importlib
 import json
 import os
 import sys
-
-# Taichi prints a banner on stdout at import; keep stdout clean for --json output.
-os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "0")
 
 import impls
 from impls.base import Unavailable
@@ -159,8 +159,28 @@ def cmd_validate(args) -> int:
     return run_validate(args)
 
 
+def version() -> str:
+    """The installed package's version, else the source tree's pyproject.toml."""
+    from importlib import metadata
+    try:
+        return metadata.version("emps-bench")
+    except metadata.PackageNotFoundError:
+        import tomllib
+        from pathlib import Path
+        with open(Path(__file__).resolve().parent.parent / "pyproject.toml", "rb") as f:
+            return tomllib.load(f)["project"]["version"]
+
+
+def impl_help(what: str = "implementation") -> str:
+    """An --impl help text naming every registered implementation."""
+    return f"{what}; one of: {', '.join(impls.names())} (`emps list`: which run here)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="emps", description="EMPS cross-implementation benchmark harness")
+    ap.add_argument("--version", action="version", version=f"emps-bench {version()}")
+    ap.add_argument("--verbose", action="store_true",
+                    help="show third-party start-up output (Taichi's banner and warnings)")
     sub = ap.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("list", help="implementations, available or why not")
@@ -173,7 +193,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("run", help="run a case on one implementation and write a record")
     _case_args(p)
-    p.add_argument("--impl", required=True)
+    p.add_argument("--impl", required=True, help=impl_help())
     _run_args(p)
     p.add_argument("--repeat", type=option_type("--repeat"), default=1,
                    help="repeat the timed run (median and spread)")
@@ -189,7 +209,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("check", help="agreement between implementations (spec section 5)")
     _case_args(p)
-    p.add_argument("--impls", required=True, help="comma-separated; the first is the reference")
+    p.add_argument("--impls", required=True,
+                   help=impl_help("comma-separated implementations, the first the reference"))
     p.add_argument("--steps", type=option_type("--steps"), default=1)
     p.add_argument("--threads", type=option_type("--threads"), default=2)
     p.add_argument("--skip-unavailable", action="store_true",
@@ -200,7 +221,7 @@ def build_parser() -> argparse.ArgumentParser:
                                         "column height, MARIN gauges and sensors); --convergence study")
     _case_args(p)
     p.add_argument("--impl", required=False, default=None,
-                   help="implementation to run (required unless --record)")
+                   help=impl_help("implementation to run (required unless --record)"))
     _run_args(p)
     p.add_argument("--reports", default="reports", help="folder for the plot")
     p.add_argument("--no-record", action="store_true")
@@ -220,13 +241,28 @@ def build_parser() -> argparse.ArgumentParser:
                 continue
             raise
         m.add_parser(sub)
+    for p in sub.choices.values():      # `emps CMD --verbose` as well as `emps --verbose CMD`
+        if not any("--verbose" in a.option_strings for a in p._actions):
+            p.add_argument("--verbose", action="store_true", default=argparse.SUPPRESS,
+                           help="show third-party start-up output")
     return ap
+
+
+def set_verbose(on: bool) -> None:
+    """Third-party start-up output (Taichi's banner, its log below errors) shown or silenced;
+    the environment carries it to the child processes that run implementations."""
+    if on:
+        os.environ["EMPS_VERBOSE"] = "1"
+    else:
+        os.environ.pop("EMPS_VERBOSE", None)
+        os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "0")
 
 
 def main(argv=None) -> int:
     from . import runner
     ap = build_parser()
     args = ap.parse_args(argv)
+    set_verbose(bool(getattr(args, "verbose", False)) or os.environ.get("EMPS_VERBOSE") == "1")
     # every run of the command line executes its implementation in a child process (a native
     # crash becomes an `error` record); EMPS_IN_PROCESS=1 runs it in this process instead
     before = runner.ISOLATE

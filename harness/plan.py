@@ -127,57 +127,81 @@ class Outcome:
     record: Optional[dict] = None
     message: Optional[str] = None
     seconds: float = 0.0
+    path: Optional[str] = None      # the records file a run went to
 
 
 def execute(tasks: list[Task], index: RecordIndex, *, force: bool = False, dry_run: bool = False,
             log: Optional[Callable[[str], None]] = None,
-            forced: Optional[set] = None) -> list[Outcome]:
+            forced: Optional[set] = None,
+            estimate: Optional[Callable[[Task], Optional[float]]] = None,
+            progress: Optional[bool] = None) -> list[Outcome]:
     """The resume loop. A task with a record under one of its keys is reused (unless
     `force`; `forced` collects keys already run again in this invocation, so a point shared
     by several plans is forced once); the others run through run_case, in order. A
     refusal (bad configuration, memory, --strict) or an unavailable implementation is an
-    outcome, not an exception: the plan goes on."""
+    outcome, not an exception: the plan goes on.
+
+    Progress (harness.progress): the whole plan's position and ETA from `estimate(task)`
+    (seconds, None when unknown) and the current run's steps, drawn on stderr when it is a
+    terminal (`progress` None) or as asked; the log lines are printed above it."""
+    from .progress import PlanProgress
     from .runner import RunError, run_case
     log = log or (lambda s: None)
-    out = []
-    for n, t in enumerate(tasks, 1):
-        tag = f"[{n}/{len(tasks)}] {t.label}"
+
+    def reused(t: Task) -> Optional[dict]:
         hit = index.get(t.keys)
         again = force and not dry_run and not (forced is not None and t.keys[0] in forced)
-        if hit is not None and not again:
-            out.append(Outcome(t, "reused", hit))
-            log(f"{tag}: up to date (record {hit['id']}, {hit.get('steps')} steps)")
-            continue
-        if dry_run:
-            out.append(Outcome(t, "dry-run"))
-            log(f"{tag}: would run")
-            continue
-        t0 = time.perf_counter()
-        try:
-            cfg, note = t.config()
-            log(f"{tag}: running {cfg.steps if cfg.steps is not None else t.case.n_steps} steps{note}")
-            res = run_case(t.case, cfg)
-        except Unavailable as exc:
-            out.append(Outcome(t, "unavailable", message=str(exc)))
-            log(f"{tag}: unavailable: {exc}")
-            continue
-        except (CaseError, RunError) as exc:
-            out.append(Outcome(t, "refused", message=str(exc)))
-            log(f"{tag}: refused before a record: {exc}")
-            continue
-        except Exception as exc:  # noqa: BLE001 - a broken configuration must not stop the plan
-            out.append(Outcome(t, "failed", message=f"{type(exc).__name__}: {exc}"))
-            log(f"{tag}: FAILED before a record: {type(exc).__name__}: {exc}")
-            continue
-        rec = res.record
-        index.add(rec)
-        if forced is not None:
-            forced.add(t.keys[0])
-        ps = rec["timings"].get("per_step_s") or {}
-        fail = rec.get("failure")
-        o = Outcome(t, "ran", rec, seconds=time.perf_counter() - t0)
-        out.append(o)
-        log(f"{tag}: {rec['status']}" + (f" ({fail['detector']} at step {fail['step']})" if fail else "")
-            + f" in {o.seconds:.1f} s, {ps.get('median', float('nan')) * 1e3:.2f} ms/step, "
-            f"record {rec['id']}")
+        return hit if hit is not None and not again else None
+
+    todo = [] if dry_run else [t for t in tasks if reused(t) is None]
+    pp = PlanProgress([estimate(t) if estimate else None for t in todo],
+                      enabled=False if dry_run else progress)
+    def say(line: str) -> None:
+        pp.log(line, fallback=log)
+
+    out = []
+    with pp:
+        for n, t in enumerate(tasks, 1):
+            tag = f"[{n}/{len(tasks)}] {t.label}"
+            hit = reused(t)
+            if hit is not None:
+                out.append(Outcome(t, "reused", hit))
+                say(f"{tag}: up to date (record {hit['id']}, {hit.get('steps')} steps)")
+                continue
+            if dry_run:
+                out.append(Outcome(t, "dry-run"))
+                say(f"{tag}: would run")
+                continue
+            t0 = time.perf_counter()
+            pp.begin(t.label)
+            try:
+                cfg, note = t.config()
+                say(f"{tag}: running {cfg.steps if cfg.steps is not None else t.case.n_steps} steps{note}")
+                cfg.on_progress = pp.tick if pp.enabled else None
+                res = run_case(t.case, cfg)
+            except Unavailable as exc:
+                out.append(Outcome(t, "unavailable", message=str(exc)))
+                say(f"{tag}: unavailable: {exc}")
+                continue
+            except (CaseError, RunError) as exc:
+                out.append(Outcome(t, "refused", message=str(exc)))
+                say(f"{tag}: refused before a record: {exc}")
+                continue
+            except Exception as exc:  # noqa: BLE001 - a broken configuration must not stop the plan
+                out.append(Outcome(t, "failed", message=f"{type(exc).__name__}: {exc}"))
+                say(f"{tag}: FAILED before a record: {type(exc).__name__}: {exc}")
+                continue
+            finally:
+                pp.end()
+            rec = res.record
+            index.add(rec)
+            if forced is not None:
+                forced.add(t.keys[0])
+            ps = rec["timings"].get("per_step_s") or {}
+            fail = rec.get("failure")
+            o = Outcome(t, "ran", rec, seconds=time.perf_counter() - t0, path=res.path)
+            out.append(o)
+            say(f"{tag}: {rec['status']}" + (f" ({fail['detector']} at step {fail['step']})" if fail else "")
+                + f" in {o.seconds:.1f} s, {ps.get('median', float('nan')) * 1e3:.2f} ms/step, "
+                f"record {rec['id']}")
     return out

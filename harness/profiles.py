@@ -1,5 +1,12 @@
 """Benchmark profiles as data: run lengths, repeats, budgets, the cases and spacings of each
-plan, and the scaling points derived from them. Read by the planner (harness.bench) and
+plan, and the scaling points derived from them.
+
+`default` is the first result of `emps bench default` (`make bench`): every implementation
+over one short horizon (`steps`, equal for all, so every ratio compares like with like; the
+slow reference over `slow_steps`, marked as such in the table), one timed repeat, and no
+speed-device or phase runs, so the whole plan fits about ten minutes on a 2-core machine.
+`full` is the paper's whole-run plan (`emps bench default --profile full`, `emps bench
+table1`); `quick` is the smoke profile of CI. Read by the planner (harness.bench) and
 by the report (which finds scaling records by these points); it imports neither."""
 
 from __future__ import annotations
@@ -10,13 +17,22 @@ from typing import Optional
 from .case import load_case
 
 PROFILES = {
+    "default": {"steps": 500, "slow_steps": 3, "repeat": 1, "warmup": 10, "budget_s": None,
+                "devices": False, "phases": False,
+                "measure_steps": 500, "phase_steps": 500, "scaling_steps": 500,
+                "table2_spacings": (0.04, 0.03, 0.02),
+                "strong": (("dam_break_3d", {}),),
+                "weak_case": "marin_obstacle_3d", "weak_spacings": (0.08, 0.07, 0.06, 0.05, 0.04),
+                "resolution": {"dam_break_2d": (0.1, 0.08, 0.06, 0.05),
+                               "dam_break_3d": (0.1, 0.08)},
+                "resolution_steps": 1000, "marin_steps": 200},
     "quick": {"steps": 20, "slow_steps": 2, "repeat": 1, "warmup": 2, "budget_s": None,
               "measure_steps": 20, "phase_steps": 10, "scaling_steps": 20,
               "table2_spacings": (0.06, 0.05, 0.04), "strong": (("dam_break_3d", {}),),
               "weak_case": "marin_obstacle_3d", "weak_spacings": (0.08, 0.07, 0.06, 0.05, 0.04),
               "resolution": {"dam_break_2d": (0.1, 0.08, 0.06, 0.05),
                              "dam_break_3d": (0.1, 0.08)},
-              "resolution_steps": 1000, "marin_steps": 200},
+              "resolution_steps": 1000, "marin_steps": 200, "devices": True, "phases": True},
     "full": {"steps": None, "slow_steps": 5, "repeat": 3, "warmup": 10, "budget_s": 600.0,
              "measure_steps": 500, "phase_steps": 200, "scaling_steps": 500,
              "table2_spacings": (0.04, 0.03, 0.02),
@@ -25,8 +41,14 @@ PROFILES = {
              "weak_spacings": (0.04, 0.035, 0.03, 0.025, 0.02, 0.0175, 0.015, 0.0125),
              "resolution": {"dam_break_2d": (0.1, 0.08, 0.06, 0.05, 0.04, 0.03, 0.02, 0.015, 0.01),
                             "dam_break_3d": (0.1, 0.08, 0.06, 0.05, 0.04, 0.03)},
-             "resolution_steps": None, "marin_steps": None},
+             "resolution_steps": None, "marin_steps": None, "devices": True, "phases": True},
 }
+
+
+def default_profile(bench: str) -> str:
+    """The profile of `emps bench NAME` without --profile: the short first result for the
+    default plan, the paper's lengths for every other plan."""
+    return "default" if bench == "default" else "full"
 
 
 def scaling_threads(ncores: int, threads: Optional[list] = None) -> list[int]:

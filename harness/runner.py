@@ -26,7 +26,7 @@ import time
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Optional
+from typing import Callable, Optional
 
 import numpy as np
 
@@ -56,7 +56,7 @@ class RunConfig:
     precision: Optional[str] = None      # default: the case's run.precision
     repeat: int = 1
     warmup_steps: Optional[int] = None   # default: 1 for slow implementations, else 10
-    progress: bool = False
+    progress: bool = False               # draw this run's progress (harness.progress) on stderr
     strict: bool = False
     record: bool = True
     keep_state: bool = False             # return the final State in the result
@@ -70,6 +70,9 @@ class RunConfig:
     snapshot_dir: Optional[str] = None   # where (harness.render.write_snapshot)
     isolate: Optional[bool] = None       # run the implementation in a child process
                                          # (None: runner.ISOLATE, which the command line sets)
+    # on_progress(done, total): steps of all repeats done so far, called in this process at
+    # every chunk of steps (a plan's progress; never sent to the child)
+    on_progress: Optional[Callable] = field(default=None, repr=False, compare=False)
 
 
 @dataclass
@@ -99,34 +102,6 @@ def _spread(samples: list[float]) -> dict:
     q = np.percentile(s, [25, 75]).tolist()
     return {"median": statistics.median(s), "min": s[0], "max": s[-1], "p25": q[0], "p75": q[1],
             "n": len(s)}
-
-
-class Progress:
-    def __init__(self, total: int, dt: float, enabled: bool):
-        self.total, self.dt, self.enabled = total, dt, enabled
-        self.t0 = time.perf_counter()
-        self.last = 0.0
-
-    def update(self, done: int, force: bool = False) -> None:
-        if not self.enabled:
-            return
-        now = time.perf_counter()
-        if not force and now - self.last < 0.5:
-            return
-        self.last = now
-        el = now - self.t0
-        rate = done / el if el > 0 else 0.0
-        eta = (self.total - done) / rate if rate > 0 else float("inf")
-        frac = done / self.total if self.total else 1.0
-        bar = "#" * int(30 * frac) + "-" * (30 - int(30 * frac))
-        eta_s = f"{eta:6.0f}s" if math.isfinite(eta) else "     ?"
-        sys.stderr.write(f"\r[{bar}] {done}/{self.total} steps  t={done * self.dt:.4g}s  "
-                         f"{rate:8.1f} steps/s  ETA {eta_s}")
-        sys.stderr.flush()
-
-    def close(self) -> None:
-        if self.enabled:
-            sys.stderr.write("\n")
 
 
 def validate_config(case: Case, cfg: RunConfig) -> tuple:
@@ -217,11 +192,25 @@ def run_case(case: Case, cfg: RunConfig) -> RunResult:
     for w in warnings:
         print(f"warning: {w}", file=sys.stderr)
 
-    job = {"case": case, "cfg": cfg, "precision": precision, "n_steps": n_steps}
-    if isolate:
-        out = _execute_isolated(job)
-    else:
-        out = _execute(job, cls)
+    hook, bar = cfg.on_progress, None
+    if hook is None and cfg.progress:       # one run's own bar (emps run --progress)
+        from .progress import PlanProgress
+        bar = PlanProgress([None], enabled=True, plan=False, force_terminal=True)
+        bar.__enter__()
+        bar.begin(f"{cfg.impl} {cfg.threads}T")
+        hook = bar.tick
+    import dataclasses
+    job = {"case": case, "cfg": dataclasses.replace(cfg, on_progress=None),
+           "precision": precision, "n_steps": n_steps}
+    try:
+        if isolate:
+            out = _execute_isolated(job, hook)
+        else:
+            out = _execute(job, cls, tick=hook)
+    finally:
+        if bar is not None:
+            bar.end()
+            bar.__exit__(None, None, None)
 
     params = derive_params(case)
     timings = out["timings"]
@@ -300,10 +289,10 @@ def _rescue(record: dict, path: Path, exc: OSError) -> str:
     return msg + "; it could not be saved anywhere"
 
 
-def _execute(job: dict, cls, report=None) -> dict:
+def _execute(job: dict, cls, report=None, tick=None) -> dict:
     """Build the scene, run the implementation, time it: everything of one run that touches
     the implementation. In-process, or in the child of _execute_isolated (report(step) tells
-    the parent how far the run got)."""
+    the parent how far the run got; tick(done, total) the steps of all repeats, for progress)."""
     case, cfg, precision, n_steps = job["case"], job["cfg"], job["precision"], job["n_steps"]
     spec = impls.get(cfg.impl)
     t_wall0 = time.perf_counter()
@@ -355,7 +344,6 @@ def _execute(job: dict, cls, report=None) -> dict:
             first = rep == 0
             if rep > 0:
                 solver.load(state0)
-            prog = Progress(n_steps, params.dt, cfg.progress and first)
             total = 0.0
             cur = 0
             if first:
@@ -368,7 +356,7 @@ def _execute(job: dict, cls, report=None) -> dict:
             for ev in events[1:]:
                 while cur < ev:
                     k = ev - cur
-                    if prog.enabled and step_samples:
+                    if cfg.progress and first and step_samples:    # a live bar: ~1 s chunks
                         k = max(1, min(k, int(1.0 / max(step_samples[-1], 1e-9))))
                     meter.begin()
                     el = solver.advance(k)
@@ -378,7 +366,8 @@ def _execute(job: dict, cls, report=None) -> dict:
                     if first:
                         step_samples.append(el / k)
                     cur += k
-                    prog.update(cur)
+                    if tick is not None:
+                        tick(rep * n_steps + cur, cfg.repeat * n_steps)
                 if not first:
                     continue
                 is_out = ev % out_every == 0 or ev == n_steps
@@ -403,8 +392,6 @@ def _execute(job: dict, cls, report=None) -> dict:
                     final_state = st
                     break
                 final_state = st
-            prog.update(cur, force=True)
-            prog.close()
             solver_totals.append(total)
             if status != "ok":
                 break
@@ -448,7 +435,8 @@ def _child(conn, job: dict) -> None:
             conn.send(("unavailable", reason))
             return
         conn.send(("started", os.getpid()))
-        out = _execute(job, cls, report=lambda step: conn.send(("step", step)))
+        out = _execute(job, cls, report=lambda step: conn.send(("step", step)),
+                       tick=lambda done, total: conn.send(("tick", (done, total))))
         conn.send(("done", out))
     except (Unavailable, RunError, CaseError) as exc:
         conn.send(("refused", (type(exc).__name__, str(exc))))
@@ -467,9 +455,10 @@ def _signal_name(code: int) -> str:
         return f"signal {code}"
 
 
-def _execute_isolated(job: dict) -> dict:
+def _execute_isolated(job: dict, tick=None) -> dict:
     """_execute in a spawned child process: a segfault, an abort or the OOM killer inside the
-    implementation becomes an `error` result naming the signal, never a lost run."""
+    implementation becomes an `error` result naming the signal, never a lost run. The child's
+    progress comes back as messages, passed to tick(done, total)."""
     import multiprocessing as mp
     ctx = mp.get_context("spawn")
     parent, child = ctx.Pipe(duplex=False)
@@ -484,6 +473,9 @@ def _execute_isolated(job: dict) -> dict:
                     kind, payload = parent.recv()
                     if kind == "step":
                         step = payload
+                    elif kind == "tick":
+                        if tick is not None:
+                            tick(*payload)
                     elif kind == "started":
                         started = True
                     elif kind == "done":

@@ -247,9 +247,10 @@ def cmd_stability_map(args) -> int:
 
 
 def add_parser(sub) -> None:
+    from .cli import impl_help as _impl_help
     p = sub.add_parser("stability-map", help="dt x c x nu stability map (resumable) and its report")
     p.add_argument("case", nargs="?", default="dam_break_2d")
-    p.add_argument("--impl", default=_study_default("stability"))
+    p.add_argument("--impl", default=_study_default("stability"), help=_impl_help())
     p.add_argument("--threads", type=option_type("--threads"), default=1)
     p.add_argument("--dt", default="1e-4,2e-4,4e-4,6e-4,7.5e-4,9e-4,1.05e-3,1.2e-3,1.5e-3,1.8e-3")
     p.add_argument("--c", default="11,22,33,44,66")

@@ -222,9 +222,10 @@ def cmd_still_tank(args) -> int:
 
 
 def add_parser(sub) -> None:
+    from .cli import impl_help as _impl_help
     p = sub.add_parser("still-tank", help="long run of a closed tank at rest: hydrostatic drift, leaks")
     p.add_argument("case", nargs="?", default="still_tank_3d")
-    p.add_argument("--impl", default=_study_default("still_tank"))
+    p.add_argument("--impl", default=_study_default("still_tank"), help=_impl_help())
     p.add_argument("--threads", type=option_type("--threads"), default=1)
     p.add_argument("--precision", choices=["f64", "f32"], default=None)
     p.add_argument("--end-time", type=option_type("--end-time"), default=10.0)

@@ -379,9 +379,10 @@ def write_tradeoff_report(results: dict, out: Path, args, fm: Optional[str], fm_
 
 
 def add_parser(sub) -> None:
+    from .cli import impl_help as _impl_help
     p = sub.add_parser("tradeoff", help="tradeoff sweeps and reports/tradeoff.md (resumable)")
     p.add_argument("--case", default="dam_break_2d")
-    p.add_argument("--impl", default=_study_default("tradeoff"))
+    p.add_argument("--impl", default=_study_default("tradeoff"), help=_impl_help())
     p.add_argument("--fast-math-impl", default=_study_default("fast_math"))
     p.add_argument("--threads", type=option_type("--threads"), default=1)
     p.add_argument("--run", default="tradeoff,switches,slice",

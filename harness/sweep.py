@@ -553,9 +553,10 @@ def _study_default(study: str) -> str:
     return found[0] if found else impls.role_of("baseline")
 
 def add_parser(sub) -> None:
+    from .cli import impl_help as _impl_help
     p = sub.add_parser("sweep", help="run the product of parameter values (resumable), with metrics")
     p.add_argument("case", help="case name in cases/ or a path to a .toml file")
-    p.add_argument("--impl", required=True)
+    p.add_argument("--impl", required=True, help=_impl_help())
     p.add_argument("--vary", action="append", default=[], metavar="FIELD=V1,V2,...",
                    help="an axis: any case field, or run.precision, threads, impl, impl.KEY "
                         "(RunConfig.extra, e.g. impl.fast_math=true,false); repeatable, product")

@@ -31,6 +31,21 @@ from .validate import (check_references, measurement_current, named_references, 
 
 
 def cmd_validate(args) -> int:
+    """With --json, stdout carries the JSON document only: every line of text goes to stderr."""
+    import contextlib
+    args.json_out = sys.stdout
+    if not getattr(args, "json", False):
+        return _validate(args)
+    with contextlib.redirect_stdout(sys.stderr):
+        return _validate(args)
+
+
+def _emit_json(args, data: dict) -> None:
+    print(json.dumps(data, indent=2, default=float), file=getattr(args, "json_out", None) or sys.stdout,
+          flush=True)
+
+
+def _validate(args) -> int:
     case = load_case(args.case, args.overrides)
     refs = named_references(case)
     if not refs:
@@ -51,6 +66,8 @@ def cmd_validate(args) -> int:
                     tags={"bench": "validation"}, sample_sensors=True)
     res = run_case(case, cfg)
     rec = res.record
+    if res.path is None:                 # --no-record: no record, so no record id either
+        rec = {**rec, "id": None}
     sc = score(rec, case)
     print_score(sc)
     reports = confined(args.reports, "validation")
@@ -64,7 +81,7 @@ def cmd_validate(args) -> int:
     for p in pngs:
         print(f"  plot -> {p}")
     if args.json:
-        print(json.dumps(out, indent=2, default=float))
+        _emit_json(args, out)
     return 0 if rec["status"] == "ok" else 1
 
 
@@ -86,7 +103,7 @@ def _score_record(case, args) -> int:
     for p in plot_record(rec, case, confined(args.reports, "validation")):
         print(f"  plot -> {p}")
     if args.json:
-        print(json.dumps({k: v for k, v in sc.items()}, indent=2, default=float))
+        _emit_json(args, {k: v for k, v in sc.items()})
     return 0 if rec["status"] == "ok" else 1
 
 
@@ -144,9 +161,9 @@ def _convergence(case, args) -> int:
             res = run_case(ch, RunConfig(impl=args.impl, threads=args.threads, precision=args.precision,
                                          progress=sys.stderr.isatty(), record=not args.no_record,
                                          tags={"bench": "convergence"}, sample_sensors=True))
-            rec = res.record
+            rec = res.record if res.path else {**res.record, "id": None}
             if rec["status"] != "ok":
-                print(f"  run {rec['id']} {rec['status']}: {rec.get('failure')}")
+                print(f"  run {rec['id'] or '(not recorded)'} {rec['status']}: {rec.get('failure')}")
                 return 1
         recs.append((ch, rec))
     res = convergence_from_records(recs)
@@ -154,9 +171,9 @@ def _convergence(case, args) -> int:
     png = plot_convergence(res, confined(args.reports, "validation", f"{case.name}__convergence.png"))
     print(f"  plot -> {png}")
     if args.json:
-        print(json.dumps({k: v for k, v in res.items() if k != "studies"} |
-                         {"studies": {k: {kk: vv for kk, vv in v.items() if kk not in ("x", "curves")}
-                                      for k, v in res["studies"].items()}}, indent=2, default=float))
+        _emit_json(args, {k: v for k, v in res.items() if k != "studies"} |
+                   {"studies": {k: {kk: vv for kk, vv in v.items() if kk not in ("x", "curves")}
+                                for k, v in res["studies"].items()}})
     return 0
 
 
@@ -227,7 +244,8 @@ def print_convergence(res: dict) -> None:
     print(f"convergence study: {res['case']}, domain fixed in metres")
     for r in res["runs"]:
         print(f"  l0 {r['h']:g} m: {r['particles']:,} particles ({r['fluid']:,} fluid), "
-              f"{r['ghosts_end']} ghosts at the end, record {r['record']}")
+              f"{r['ghosts_end']} ghosts at the end"
+              + (f", record {r['record']}" if r['record'] else ""))
     for name, st in res["studies"].items():
         o = st["order"]
         print(f"{name} vs {st['dataset']} on {st['xlabel']} in [{st['grid'][0]:.2f}, {st['grid'][1]:.2f}] "

@@ -8,9 +8,27 @@ machine without a GPU: that is detected and reported). ti.gpu is never used.
 
 from __future__ import annotations
 
+import os
+
+
+def verbose() -> bool:
+    """EMPS_VERBOSE=1 (`emps --verbose`): Taichi's banner and warnings are shown."""
+    return os.environ.get("EMPS_VERBOSE") == "1"
+
+
+def quiet_environment() -> None:
+    """Before Taichi is imported: no banner, its log at errors only, and no wrapped print
+    buffer (which it announces when sys.stdout is not the console's); unless verbose."""
+    if verbose():
+        return
+    os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "0")
+    os.environ.setdefault("TI_LOG_LEVEL", "error")
+    os.environ.setdefault("TI_ENABLE_PYBUF", "0")
+
 
 def load(arch: str = "cpu", tuned: bool = False):
     from impls.base import Unavailable
+    quiet_environment()
     try:
         import taichi  # noqa: F401
     except ImportError as exc:

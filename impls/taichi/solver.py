@@ -152,13 +152,19 @@ def _ti_init(arch: str, precision: str, threads: int, fast_math: bool) -> None:
         for s in list(_Runtime.live):      # keep other solvers' state across the reset
             s._evict()
         ti.reset()
+    from . import verbose
+    loud = verbose()
     kw = dict(default_fp=ti.f64 if precision == "f64" else ti.f32, default_ip=ti.i32,
               fast_math=bool(fast_math), offline_cache=True,
-              offline_cache_file_path=cache_dir(), log_level=ti.WARN)
-    if arch == "cpu":
-        ti.init(arch=ti.cpu, cpu_max_num_threads=int(threads), **kw)
-    else:
-        ti.init(arch=ti.cuda, **kw)
+              offline_cache_file_path=cache_dir(), log_level=ti.WARN if loud else ti.ERROR)
+    # ti.init prints "[Taichi] Starting on arch=..." on stdout: kept for --verbose only
+    import contextlib
+    import io
+    with contextlib.nullcontext() if loud else contextlib.redirect_stdout(io.StringIO()):
+        if arch == "cpu":
+            ti.init(arch=ti.cpu, cpu_max_num_threads=int(threads), **kw)
+        else:
+            ti.init(arch=ti.cuda, **kw)
     _Runtime.key = key
     _Runtime.gen += 1
     _Runtime.inits += 1
