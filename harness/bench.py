@@ -428,10 +428,9 @@ def run_bench(ctx: Ctx, dry_run: bool = False, out=None) -> dict:
               if o.action in ("failed", "refused", "unavailable")]
     planned = [o.task.data["job"] for o in outcomes if o.action != "reused"]
     secs = sum(o.seconds for o in outcomes if o.action == "ran")
-    print(f"emps bench {ctx.name}: {len(ran)} run"
-          + (f" in {secs / 60:.1f} min" if ran else "")
-          + f", {len(done)} up to date, {len(failed)} failed"
-          + (f", {len(planned)} would run" if dry_run else ""), file=out, flush=True)
+    print(f"emps bench {ctx.name}: {len(ran)} run, {len(done)} up to date, {len(failed)} failed"
+          + (f", {len(planned)} would run" if dry_run else "")
+          + (f" ({secs / 60:.1f} min of runs)" if ran else ""), file=out, flush=True)
     paths = list(dict.fromkeys(o.path for o in outcomes if o.action == "ran" and o.path))
     return {"jobs": jobs, "ran": ran, "done": done, "failed": failed, "planned": planned,
             "paths": paths}

@@ -18,7 +18,12 @@ figures:
   front_rms.csv     front error against Martin & Moyce per run
   records.csv       every current record used (id, machine, file:line)
   figure4_front.png, figure6_probes.png, figure7_speedup.png,
-  figure8_scaling.png, figureA1_resolution.png
+  figure8_scaling.png, figureA1_resolution.png, and the validation section's
+  validation*.png / validation.csv / convergence.csv
+
+README.md opens with a headline per machine (fastest CPU and GPU implementation, its 1 s
+time and speed-up over the paper's, agreement, front error). reports/tradeoff.md and
+reports/stability_*.md are written by `emps tradeoff` and `emps stability-map`, not here.
 
 Every row names its machine (CPU model, or GPU name for GPU runs) and its
 record id; extrapolated figures are marked with a dagger.
@@ -33,11 +38,12 @@ import impls
 from . import tables
 from .report_common import _rel, _short, load_availability
 from .report_figures import FiguresSection
+from .report_headline import HeadlineSection
 from .report_tables import TablesSection
 from .results import read_records, results_dir
 
 
-class Report(TablesSection, FiguresSection):
+class Report(HeadlineSection, TablesSection, FiguresSection):
     """The report: the records read once, then each section (harness/report_tables.py,
     harness/report_figures.py, harness/report_validation.py) appends its Markdown and files."""
 
@@ -125,6 +131,7 @@ class Report(TablesSection, FiguresSection):
         if not self.machines:
             self.md.append("- (none: no current records)")
         self.md.append("")
+        head_at = len(self.md)
         self.table1()
         self.comparison()
         t2 = self.table2()
@@ -168,6 +175,13 @@ class Report(TablesSection, FiguresSection):
                                           r.get("impl", {}).get("name"), r.get("case", {}).get("hash"),
                                           r.get("_source")] for r in self.stale[:50]],
                                         ["record", "case", "impl", "case hash", "file:line"]), ""]
+        self.md[head_at:head_at] = self.headline()
+        self.md += ["## Not rebuilt by `emps report`", "",
+                    "Also under `reports/`, each written by its own study from the records: "
+                    "`tradeoff.md` and its figures (`emps tradeoff --run ''` rebuilds them from the "
+                    "records without running), `stability_<case>.md` and its figure (`emps "
+                    "stability-map CASE` with the implementation and axes its header names: up-to-date "
+                    "points are read from the records, not run again).", ""]
         p = self.out / "README.md"
         p.write_text("\n".join(self.md) + "\n")
         self.files.insert(0, p)

@@ -5,9 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 
+import impls
 
 from . import tables
-from .report_common import _no_data, _plt, _save, _short
+from .report_common import DPI, _no_data, _plt, _save, _short
 
 
 class FiguresSection:
@@ -22,18 +23,34 @@ class FiguresSection:
         drawn = 0
         if not d.empty:
             d = d[~d["phase_timing"]]
-            d = d.sort_values(["steps", "date"], ascending=False).drop_duplicates(
+            d = d.sort_values(["steps", "date", "record_id"], ascending=False).drop_duplicates(
                 ["machine_id", "impl", "precision"])
-            for _, r in d.sort_values("impl", key=lambda s: s.map(tables.impl_rank)).iterrows():
+            d = d.assign(_r=d["impl"].map(tables.impl_rank)).sort_values(
+                ["_r", "machine_id", "record_id"], kind="stable")
+            # one line per implementation family (their fronts agree; front_rms.csv and the
+            # table below have every run): the family's longest run, its members named
+            families: dict = {}
+            for _, r in d.iterrows():
                 rec = self.by_id[r["record_id"]]
                 s = rec.get("series", {})
                 if not s.get("front_T") or r["steps"] < 100:
                     continue
-                ax.plot(s["front_T"], s["front_Z"], "-", lw=1.2,
-                        label=f"{r['impl']} {int(r['threads'])}T, {r['steps'] * rec['case']['dt']:.2g} s "
-                              f"({_short(r['machine'])})")
-                drawn += 1
                 rms_rows.append(self._front_rms(rec, r))
+                fam = impls.get(r["impl"]).family if r["impl"] in impls.REGISTRY else r["impl"]
+                f = families.setdefault(fam, {"best": None, "impls": [], "machines": set()})
+                f["impls"].append(r["impl"])
+                f["machines"].add(r["machine_id"])
+                if f["best"] is None or r["steps"] > f["best"][0]["steps"]:
+                    f["best"] = (r, rec)
+            for fam, f in families.items():
+                r, rec = f["best"]
+                s = rec["series"]
+                names = ", ".join(dict.fromkeys(f["impls"]))
+                nm = len(f["machines"])
+                ax.plot(s["front_T"], s["front_Z"], "-", lw=1.2,
+                        label=f"{fam}: {names} (longest {r['steps'] * rec['case']['dt']:.2g} s, "
+                              f"{nm} machine{'s' if nm > 1 else ''})")
+                drawn += 1
         if not drawn:
             _no_data(ax, "no dam_break_3d record with >= 100 steps")
         ax.set_xlabel(r"T = t $\sqrt{2g/L}$")
@@ -62,8 +79,11 @@ class FiguresSection:
         ds = expdata.load("marin_kleefsman_2005")
         fig, axes = plt.subplots(2, 1, figsize=(6.4, 5.2), sharex=True)
         drawn = 0
-        sel = d.sort_values(["steps", "date"], ascending=False).drop_duplicates(
-            ["machine_id", "spacing"]) if not d.empty else d
+        # one line per spacing (the longest, newest run at it, over all machines): the runs of
+        # one spacing agree, and a line per machine would bury the data under its legend
+        sel = d.sort_values(["steps", "date", "record_id"], ascending=False).drop_duplicates(
+            ["spacing"]).sort_values("spacing", ascending=False, kind="stable") \
+            if not d.empty else d
         for k, (probe, col) in enumerate((("H2", "H2_m"), ("H4", "H4_m"))):
             ax = axes[k]
             ax.plot(ds.columns["t_s"], ds.columns[col], "k-", lw=0.6, alpha=0.6,
@@ -79,12 +99,18 @@ class FiguresSection:
                 drawn += k == 0
             ax.set_ylabel(f"{probe} water height [m]")
             ax.grid(alpha=0.3)
-            ax.legend(fontsize=7, loc="upper right")
         if not drawn:
             _no_data(axes[0], "no marin_obstacle_3d record with probe series")
         axes[1].set_xlabel("t [s]")
         axes[0].set_title("Figure 6: marin_obstacle_3d, water height at H2 and H4")
-        self.files.append(_save(fig, self.out / "figure6_probes.png"))
+        # one legend for both panels (the same runs), below them, off the data
+        h, lab = axes[0].get_legend_handles_labels()
+        fig.tight_layout()
+        fig.legend(h, lab, loc="upper center", bbox_to_anchor=(0.5, 0.0), fontsize=7,
+                   ncol=2 if len(lab) > 6 else 1, frameon=False)
+        fig.savefig(self.out / "figure6_probes.png", dpi=DPI, bbox_inches="tight")
+        _plt().close(fig)
+        self.files.append(self.out / "figure6_probes.png")
 
     def figure7(self, t2):
         plt = _plt()
@@ -252,9 +278,9 @@ class FiguresSection:
             ax.plot(mm.columns["T"], mm.columns["Z"], "ko", mfc="none", label="Martin & Moyce")
             sub = d[(d["case"] == case) & (~d["phase_timing"])] if not d.empty else d
             if not sub.empty:
-                sub = sub.sort_values(["steps", "date"], ascending=False).drop_duplicates(
+                sub = sub.sort_values(["steps", "date", "record_id"], ascending=False).drop_duplicates(
                     ["machine_id", "spacing"])
-                sub = sub.sort_values("spacing", ascending=False)
+                sub = sub.sort_values(["spacing", "machine_id"], ascending=[False, True], kind="stable")
             drawn = 0
             for _, r in (sub.iterrows() if not sub.empty else []):
                 rec = self.by_id[r["record_id"]]

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import impls
 
-from . import tables
+from . import reasons, tables
 from .report_common import BASE, DAGGER, REF, SERIAL_PREF, _short
 
 
@@ -35,9 +35,14 @@ class TablesSection:
     # --- Table 1 --------------------------------------------------------------
     def table1(self):
         import pandas as pd
+        headers = ["machine", "implementation", "threads", "prec", "solver time 1 s [s] (spread)",
+                   "ms/step median (p25–p75)", "ns/particle-step", f"x {BASE}", f"x {REF}",
+                   "steps measured", "paper (i5-9400F / RTX 3060 Ti)", "paper x C++", "record"]
         d = self._dam3d()
-        rows, md_rows = [], []
+        rows, md = [], []
+        self.t1 = {}           # machine -> (comparison, its records, not run): the headline's
         for mid in sorted(self.machines):
+            md_rows = []
             sub = d[d["machine_id"] == mid] if not d.empty else d
             cmp = tables.comparison(sub) if not sub.empty else pd.DataFrame()
             present = set(cmp["impl"]) if not cmp.empty else set()
@@ -84,13 +89,18 @@ class TablesSection:
             g = self.machines[mid].get("gpus") or []
             if g:
                 mname = f"{_short(g[0].get('name', 'GPU'))} (host {mname})"
-            by_reason: dict[str, list[str]] = {}
-            for name, reason in self._not_run(mid, present):
+            notrun = self._not_run(mid, present)
+            for name, reason in notrun:
                 rows.append({"machine": self.machines[mid].get("cpu_model"), "machine_id": mid,
                              "implementation": name, "status": "not run", "reason": reason})
-                by_reason.setdefault(reason, []).append(name)
-            for reason, names in by_reason.items():   # one markdown row per reason
-                md_rows.append([mname, ", ".join(names), "", "", reason, "", "", "", "", "", "", "", ""])
+            self.t1[mid] = (cmp, sub, notrun)
+            if not md_rows and not notrun:
+                continue
+            md += [f"### {mname} (machine `{mid}`)", ""]
+            if md_rows:
+                md += [tables.md_table(md_rows, headers), ""]
+            # why the others did not run: once per reason, short (table1.csv has the full text)
+            md += [f"- {line}" for line in reasons.lines(dict(notrun))] + ([""] if notrun else [])
         cols = ["machine", "machine_id", "implementation", "threads", "precision", "solver_s",
                 "solver_s_lo", "solver_s_hi", "ms_per_step", "ms_p25", "ms_p75",
                 "ns_per_particle_step", "speedup_vs_cpp", "speedup_vs_python",
@@ -100,18 +110,19 @@ class TablesSection:
                 "status", "reason"]
         df = pd.DataFrame(rows, columns=cols)
         self._csv(df, "table1.csv")
-        headers = ["machine", "implementation", "threads", "prec", "solver time 1 s [s] (spread)",
-                   "ms/step median (p25–p75)", "ns/particle-step", f"x {BASE}", f"x {REF}",
-                   "steps measured", "paper (i5-9400F / RTX 3060 Ti)", "paper x C++", "record"]
         self.md += ["## Table 1: dam_break_3d, 1 s (10,000 steps of 1e-4 s), 19,136 particles", "",
-                    tables.md_table(md_rows, headers) if md_rows else "_no current records_", "",
+                    "One table per machine; why an implementation did not run is said once per "
+                    "reason under its machine's table (`table1.csv` and "
+                    "`results/availability/` have the full text).", ""]
+        self.md += md or ["_no current records_", ""]
+        self.md += [
                     f"{DAGGER} extrapolated: the per-step median of the measured steps times the "
                     "full 10,000 steps. Solver time spread: min–max over repeats (measured runs) or "
                     "p25–p75 of the per-step samples × steps (extrapolated). Speed-ups are against "
                     f"`{BASE}` (1 thread) and `{REF}` on the same machine; '-' where that one was "
                     "not run there. Paper: Zhao, Jiang & Mochizuki 2024, Table 1. "
                     f"`{BASE} (skin=0: 1.9x its time)` and the like: the same implementation with one "
-                    "speed device switched off (solver options; `emps bench default` runs them), "
+                    "speed device switched off (solver options; `emps bench default --profile full` runs them), "
                     "and its time over the plain run's, over the same steps.", "",
                     tables.HORIZON_NOTE, "", tables.VERSION_NOTE, ""]
         return df
@@ -170,9 +181,10 @@ class TablesSection:
                 ser = s[(s["device"] == "cpu") & (s["threads"] == 1)]
                 ser = ser.assign(_r=ser["impl"].map(
                     lambda n: SERIAL_PREF.index(n) if n in SERIAL_PREF else len(SERIAL_PREF)))
-                ser = ser.sort_values("_r")
-                par = s[(s["device"] == "cpu") & (s["threads"] > 1)].sort_values("run_s")
-                gpu = s[s["device"] == "gpu"].sort_values("run_s")
+                ser = ser.sort_values(["_r", "record_id"], kind="stable")
+                par = s[(s["device"] == "cpu") & (s["threads"] > 1)].sort_values(
+                    ["run_s", "record_id"], kind="stable")
+                gpu = s[s["device"] == "gpu"].sort_values(["run_s", "record_id"], kind="stable")
                 S = ser.iloc[0] if len(ser) else None
                 P = par.iloc[0] if len(par) else None
                 G = gpu.iloc[0] if len(gpu) else None
@@ -255,7 +267,7 @@ class TablesSection:
             b = tables.best(sub, ["impl", "precision", "spacing"], timing_group="table2")
             b = b[b["precision"] == "f64"]
             for sp in sorted(set(b["spacing"]), reverse=True):
-                s = b[b["spacing"] == sp].sort_values("ms_per_step")
+                s = b[b["spacing"] == sp].sort_values(["ms_per_step", "record_id"], kind="stable")
                 by = {r["impl"]: r for _, r in s.iterrows()}
                 for _, r in s.iterrows():
                     x = {c: r[c] for c in cols if c in r.index}

@@ -232,7 +232,7 @@ def comparison(df):
     phased = df[df["phase_timing"] & plain]
     d = best(timed, ["machine_id", "impl", "threads", "precision"]).copy()
     d["_r"] = d["impl"].map(impl_rank)
-    d = d.sort_values(["_r", "threads", "precision"]).drop(columns="_r")
+    d = d.sort_values(["_r", "threads", "precision", "record_id"], kind="stable").drop(columns="_r")
 
     def ref(name, thr=1, prec="f64"):
         s = d[(d["impl"] == name) & (d["threads"] == thr) & (d["precision"] == prec)]
@@ -265,7 +265,8 @@ def comparison(df):
         ph = phased[(phased["impl"] == x["impl"]) & (phased["threads"] == 1)
                     & (phased["precision"] == x["precision"])]
         if "date" in ph.columns:        # the newest phase record (the current code's)
-            ph = ph.sort_values("date", ascending=False, na_position="last")
+            ph = ph.sort_values(["date", "record_id"], ascending=False, na_position="last",
+                                kind="stable")
         share = ph["neighbour_share"].dropna()
         if share.empty and x["threads"] == 1 and x["neighbour_share"] is not None:
             share = pd.Series([x["neighbour_share"]])
@@ -288,7 +289,8 @@ def devices(df, cmp):
         return pd.DataFrame()
     d = best(dev, ["machine_id", "impl", "threads", "precision", "options"]).copy()
     d["_r"] = d["impl"].map(impl_rank)
-    d = d.sort_values(["_r", "threads", "precision", "options"]).drop(columns="_r")
+    d = d.sort_values(["_r", "threads", "precision", "options", "record_id"],
+                      kind="stable").drop(columns="_r")
     out = []
     for _, r in d.iterrows():
         x = r.to_dict()
