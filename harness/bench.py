@@ -547,8 +547,11 @@ def cmd_bench(args) -> int:
                                    TABLE1_GROUPS)])
     elif not args.dry_run:
         print_comparison(ctx, res["ran"] + res["done"])
-    if res["paths"]:
-        print("\nrecords written to:\n" + "\n".join(f"  {_shown(p)}" for p in res["paths"])
+    reused = list(dict.fromkeys(str(results_dir() / "records" / str(r["_source"]).rsplit(":", 1)[0])
+                                for r in res["done"] if r.get("_source")))
+    if res["paths"] or (reused and not args.dry_run):
+        print("\n" + ("records written to:\n" if res["paths"] else "records (all up to date) in:\n")
+              + "\n".join(f"  {_shown(p)}" for p in (res["paths"] or reused))
               + "\n`emps report` turns them into reports/README.md and its figures.")
     return 1 if res["failed"] else 0
 
