@@ -387,6 +387,7 @@ def run_bench(ctx: Ctx, dry_run: bool = False, out=None) -> dict:
                                      f"{lhit['id']})" if lhit["steps"] < case.n_steps else "")
             else:
                 est, src = _estimate_step_s(ljob, case, precision, records, mid)
+                pilot_step_s[fam] = est
                 total = est * case.n_steps * (ctx.repeat or p["repeat"])
                 if total > p["budget_s"]:
                     family_steps[fam] = (lopts[1], (
@@ -397,9 +398,15 @@ def run_bench(ctx: Ctx, dry_run: bool = False, out=None) -> dict:
                     family_steps[fam] = (lopts[0], "")
         return family_steps[fam]
 
-    def make_config(job, spec, case, precision, opts):
+    pilot_step_s: dict = {}      # family -> seconds per step of its pilot (or earlier record)
+
+    def make_config(job, spec, case, precision, opts, data):
         def config():
             steps, why = (horizon(job, case, precision) if len(opts) > 1 else (opts[0], ""))
+            est = pilot_step_s.get(_family(job))
+            if est and data.get("estimate_s") is None:      # the plan's ETA learns from the pilot
+                warm = 1 if spec.slow else p["warmup"]
+                data["estimate_s"] = est * (steps * (ctx.repeat or p["repeat"]) + warm)
             tags = {"profile": ctx.profile, "bench": ctx.name, "study": ctx.name,
                     "group": job.group, "point": job.point(), "impl_version": versions[job.impl],
                     "extrapolated": steps < case.n_steps}
@@ -409,10 +416,12 @@ def run_bench(ctx: Ctx, dry_run: bool = False, out=None) -> dict:
         return config
 
     rep = ctx.repeat or p["repeat"]
-    tasks = [plan.Task(job.label(), case, keys, make_config(job, spec, case, precision, opts),
-                       {"job": job, "estimate_s": _estimate_run_s(job, case, precision, opts,
-                                                                  records, mid, p, rep)})
-             for job, spec, case, precision, opts, _, keys in prep]
+    tasks = []
+    for job, spec, case, precision, opts, _, keys in prep:
+        data = {"job": job, "estimate_s": _estimate_run_s(job, case, precision, opts, records,
+                                                          mid, p, rep)}
+        tasks.append(plan.Task(job.label(), case, keys,
+                               make_config(job, spec, case, precision, opts, data), data))
     todo = [t for t in tasks if ctx.force or index.get(t.keys) is None]
     known = [t.data["estimate_s"] for t in todo if t.data["estimate_s"] is not None]
     if todo and known:

@@ -176,6 +176,8 @@ def execute(tasks: list[Task], index: RecordIndex, *, force: bool = False, dry_r
             pp.begin(t.label)
             try:
                 cfg, note = t.config()
+                if estimate:                    # a pilot run by config() may know it now
+                    pp.revise(estimate(t))
                 say(f"{tag}: running {cfg.steps if cfg.steps is not None else t.case.n_steps} steps{note}")
                 cfg.on_progress = pp.tick if pp.enabled else None
                 res = run_case(t.case, cfg)

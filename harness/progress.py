@@ -105,6 +105,16 @@ class PlanProgress:
                          eta=fmt_s(self.est[self.i] * self._factor()), visible=True)
         self._refresh_plan(0.0)
 
+    def revise(self, estimate_s: Optional[float]) -> None:
+        """A better estimate of the current run (e.g. from the pilot its plan just ran)."""
+        if self.i is None or not estimate_s or estimate_s <= 0:
+            return
+        self.total_est += estimate_s - self.est[self.i]
+        self.est[self.i] = estimate_s
+        if self._plan_task is not None:
+            self._bar.update(self._plan_task, total=self.total_est)
+        self._refresh_plan(0.0)
+
     def tick(self, done: int, total: int) -> None:
         """`done` of `total` steps of the current run (all its repeats)."""
         if self._bar is None or self.i is None or total <= 0:

@@ -100,6 +100,10 @@ def test_plan_eta_comes_from_the_estimates_and_corrects_itself():
     pp.end()
     pp.done_real = 20.0                           # the first run took twice its estimate
     assert pp.eta_s() == pytest.approx(70.0)
+    pp.begin("b")
+    pp.revise(40.0)                               # a pilot knows better
+    assert pp.est[1] == 40.0 and pp.total_est == pytest.approx(65.0)
+    assert pp.eta_s() == pytest.approx(110.0)
 
 
 def test_version_flag(capsys):
