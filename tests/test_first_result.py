@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 import impls
-from harness import bench, tables
+from harness import bench, bench_table, tables
 from harness.cli import main
 from harness.profiles import PROFILES, default_profile
 from harness.progress import PlanProgress
@@ -59,7 +59,7 @@ def test_the_slow_reference_is_marked_under_the_table():
     recs = [{"impl": {"name": impls.role_of("reference")}, "steps": 3},
             {"impl": {"name": impls.role_of("baseline")}, "steps": 500}]
     out = io.StringIO()
-    bench._notes(ctx, recs, out)
+    bench_table._notes(ctx, recs, out)
     text = out.getvalue()
     assert f"{tables.HORIZON_MARK} {impls.role_of('reference')}: 3 steps only" in text
     assert "of 500 steps" in text
