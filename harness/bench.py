@@ -1,7 +1,7 @@
 """`emps bench NAME`: make-style benchmark plans.
 
     emps bench default|classic|table1|table2|scaling|resolution|marin|all
-               [--profile quick|full] [--impls a,b] [--threads 1,2] [--force]
+               [--profile default|quick|full] [--impls a,b] [--threads 1,2] [--force]
                [--case CASE] [--steps N] [--repeat N] [--dry-run]
 
 A plan is a list of runs (case + overrides, implementation, threads, precision,
@@ -13,8 +13,11 @@ solver options (e.g. phase_timing). Only missing runs are run, one record per
 run, written atomically: an interrupted bench resumes where it stopped.
 Records whose case hash is not the current one never match (stale).
 
-Profiles: `quick` (few steps, smaller cases; CI) and `full` (the paper's
-lengths). In `full`, a run whose estimated time (from an earlier record on this
+Profiles: `default` (the profile of `emps bench default` and `make bench`: every
+implementation over one short horizon, equal steps for all, the slow reference over a few,
+one repeat, no speed-device or phase runs: a first result in minutes), `quick` (few steps,
+smaller cases; CI) and `full` (the paper's lengths; the profile of every other plan, and
+`emps bench default --profile full`). In `full`, a run whose estimated time (from an earlier record on this
 machine, or a short unrecorded pilot) exceeds the time budget measures a fixed
 number of steps instead and is extrapolated to the full length; the record says
 so (timings.full_run_extrapolated, tags.extrapolated) and so do the reports.
@@ -37,11 +40,11 @@ from typing import Optional
 
 import impls
 
-from . import machine, plan, tables
-from .profiles import PROFILES, scaling_threads, weak_points
+from . import machine, plan, reasons
+from .profiles import PROFILES, default_profile, scaling_threads, weak_points
 from .distributed import add_cluster_args
 from .case import check_option, load_case, option_type
-from .noise import unstable_reason
+from .bench_table import print_comparison
 from .results import load_records, results_dir
 
 NAMES = ("default", "classic", "table1", "table2", "scaling", "resolution", "marin", "all")
@@ -156,14 +159,14 @@ def plan_case_all_impls(ctx: Ctx, group: str, default_impls: list[str], phases: 
     for name in _selected(ctx, default_impls):
         for thr in _thread_list(ctx, name):
             jobs.append(Job(group, case, {}, name, thr, steps=ctx.steps))
-        if group == "default":
+        if group == "default" and ctx.p.get("devices", True):
             # the speed devices, each switched off in a run of its own (registry devices_off)
             for extra, thr in impls.get(name).devices_off:
                 t = thr or max(_thread_list(ctx, name))
                 if t > 1 or thr == 1:
                     jobs.append(Job(group + "-devices", case, {}, name, t, steps=ctx.steps,
                                     extra=dict(extra)))
-        if phases and impls.get(name).threads:
+        if phases and ctx.p.get("phases", True) and impls.get(name).threads:
             jobs.append(Job(group + "-phases", case, {}, name, 1,
                             steps=ctx.steps or ctx.p["phase_steps"], extra={"phase_timing": True}))
     return jobs
@@ -321,6 +324,32 @@ def _estimate_step_s(job: Job, case, precision: str, records: list[dict], mid: s
     return ps.get("median", 0.0), f"pilot of {PILOT_STEPS} steps"
 
 
+def _estimate_run_s(job: Job, case, precision: str, opts: list, records: list[dict], mid: str,
+                    p: dict, repeat: int) -> Optional[float]:
+    """Seconds one planned run will take, for the plan's ETA: the latest record of this machine
+    of the same implementation, threads, precision, options and case (its cost per step and
+    its overhead beyond the timed steps), over the steps the run will measure; None without
+    such a record."""
+    for r in reversed(records):
+        t = r.get("timings") or {}
+        ps = (t.get("per_step_s") or {}).get("median")
+        if not (ps and r.get("case", {}).get("hash") == case.hash
+                and r["impl"]["name"] == job.impl and r["impl"]["threads"] == job.threads
+                and r["impl"]["precision"] == precision
+                and plan.extra_key(r["impl"].get("extra")) == plan.extra_key(job.extra)
+                and r.get("machine", {}).get("machine_id") == mid):
+            continue
+        steps = opts[0]
+        if len(opts) > 1 and p.get("budget_s") and ps * case.n_steps * repeat > p["budget_s"]:
+            steps = opts[1]
+        solver = (t.get("solver_s") or {}).get("median") or ps * (r.get("steps") or 0)
+        overhead = max(0.0, (t.get("wall_s") or 0.0) - solver * (r.get("repeat") or 1)
+                       - (t.get("warmup_s") or 0.0))
+        warm = 1 if impls.get(job.impl).slow else p["warmup"]
+        return ps * (steps * repeat + warm) + overhead
+    return None
+
+
 def run_bench(ctx: Ctx, dry_run: bool = False, out=None) -> dict:
     out = out or sys.stdout    # looked up per call: a default bound at import outlives its stream
     from .runner import RunConfig
@@ -345,8 +374,8 @@ def run_bench(ctx: Ctx, dry_run: bool = False, out=None) -> dict:
           f"{machine.machine_info()['cpu_model']} ({ctx.ncores} cores"
           + (f", {', '.join(g['name'] for g in machine.gpus())}" if machine.gpus() else "") + ")",
           file=out, flush=True)
-    for name, reason in sorted(ctx.notrun.items()):
-        print(f"  not run here: {name}: {reason}", file=out)
+    for line in reasons.lines(ctx.notrun):
+        print(f"  {line}", file=out)
     # every job's step options and existing record first: the horizon of a family (one
     # implementation's runs of one case at its thread counts) is chosen once, by the run with
     # the fewest threads (the slowest), so 1T and NT cover the same steps and their speedup
@@ -373,6 +402,7 @@ def run_bench(ctx: Ctx, dry_run: bool = False, out=None) -> dict:
             else:
                 est, src = _estimate_step_s(ljob, case, precision, records, mid,
                                             profile=ctx.profile)
+                pilot_step_s[fam] = est
                 total = est * case.n_steps * (ctx.repeat or p["repeat"])
                 if total > p["budget_s"]:
                     family_steps[fam] = (lopts[1], (
@@ -383,9 +413,15 @@ def run_bench(ctx: Ctx, dry_run: bool = False, out=None) -> dict:
                     family_steps[fam] = (lopts[0], "")
         return family_steps[fam]
 
-    def make_config(job, spec, case, precision, opts):
+    pilot_step_s: dict = {}      # family -> seconds per step of its pilot (or earlier record)
+
+    def make_config(job, spec, case, precision, opts, data):
         def config():
             steps, why = (horizon(job, case, precision) if len(opts) > 1 else (opts[0], ""))
+            est = pilot_step_s.get(_family(job))
+            if est and data.get("estimate_s") is None:      # the plan's ETA learns from the pilot
+                warm = 1 if spec.slow else p["warmup"]
+                data["estimate_s"] = est * (steps * (ctx.repeat or p["repeat"]) + warm)
             tags = {"profile": ctx.profile, "bench": ctx.name, "study": ctx.name,
                     "group": job.group, "point": job.point(), "impl_version": versions[job.impl],
                     "extrapolated": steps < case.n_steps}
@@ -394,95 +430,42 @@ def run_bench(ctx: Ctx, dry_run: bool = False, out=None) -> dict:
                              extra=dict(job.extra), tags=tags, sample_sensors=False), why
         return config
 
-    tasks = [plan.Task(job.label(), case, keys, make_config(job, spec, case, precision, opts),
-                       {"job": job}) for job, spec, case, precision, opts, _, keys in prep]
+    rep = ctx.repeat or p["repeat"]
+    tasks = []
+    for job, spec, case, precision, opts, _, keys in prep:
+        data = {"job": job, "estimate_s": _estimate_run_s(job, case, precision, opts, records,
+                                                          mid, p, rep)}
+        tasks.append(plan.Task(job.label(), case, keys,
+                               make_config(job, spec, case, precision, opts, data), data))
+    todo = [t for t in tasks if ctx.force or index.get(t.keys) is None]
+    known = [t.data["estimate_s"] for t in todo if t.data["estimate_s"] is not None]
+    if todo and known:
+        from .progress import fmt_s
+        print(f"  estimated {fmt_s(sum(known))} for {len(known)} of the {len(todo)} runs to do "
+              f"(from earlier records of this machine)", file=out, flush=True)
     outcomes = plan.execute(tasks, index, force=ctx.force, dry_run=dry_run,
-                            log=lambda m: print(m, file=out, flush=True))
+                            log=lambda m: print(m, file=out, flush=True),
+                            estimate=lambda t: t.data["estimate_s"])
     done = [o.record for o in outcomes if o.action == "reused"]
     ran = [o.record for o in outcomes if o.action == "ran"]
     failed = [(o.task.data["job"], o.message) for o in outcomes
               if o.action in ("failed", "refused", "unavailable")]
     planned = [o.task.data["job"] for o in outcomes if o.action != "reused"]
+    secs = sum(o.seconds for o in outcomes if o.action == "ran")
     print(f"emps bench {ctx.name}: {len(ran)} run, {len(done)} up to date, {len(failed)} failed"
-          + (f", {len(planned)} would run" if dry_run else ""), file=out, flush=True)
-    return {"jobs": jobs, "ran": ran, "done": done, "failed": failed, "planned": planned}
+          + (f", {len(planned)} would run" if dry_run else "")
+          + (f" ({secs / 60:.1f} min of runs)" if ran else ""), file=out, flush=True)
+    paths = list(dict.fromkeys(o.path for o in outcomes if o.action == "ran" and o.path))
+    return {"jobs": jobs, "ran": ran, "done": done, "failed": failed, "planned": planned,
+            "paths": paths}
 
 
-def _plain_comparison(recs: list[dict], out) -> None:
-    """The side-by-side table without pandas: per case, the runs of this machine in report
-    order, ms/step median (p25-p75), ns/particle-step and the speed-up over the baseline
-    where both ran the same steps."""
-    mid = machine.machine_info()["machine_id"]
-    base = impls.role_of("baseline")
-    by_case: dict = {}
-    for r in recs:
-        if r.get("machine", {}).get("machine_id") == mid and r.get("timings", {}).get("per_step_s"):
-            by_case.setdefault((r["case"]["name"], r["case"]["hash"]), []).append(r)
-    for (case, _), rs in sorted(by_case.items()):
-        rs.sort(key=lambda r: (impls.rank(r["impl"]["name"]), r["impl"]["threads"], r["impl"]["precision"]))
-        ref = next((r for r in rs if r["impl"]["name"] == base and r["impl"]["threads"] == 1
-                    and r["impl"]["precision"] == "f64"), None)
-        rows = []
-        for r in rs:
-            ps = r["timings"]["per_step_s"]
-            x = (f"{ref['timings']['per_step_s']['median'] / ps['median']:.2f}"
-                 if ref is not None and ref["steps"] == r["steps"] else "-")
-            rows.append([r["impl"]["name"], r["impl"]["threads"], r["impl"]["precision"],
-                         f"{r['steps']}/{r['case']['steps_full']}", f"{ps['median'] * 1e3:.2f}",
-                         f"{ps['p25'] * 1e3:.2f}-{ps['p75'] * 1e3:.2f}",
-                         f"{r['timings'].get('ns_per_particle_step', float('nan')):.0f}", x,
-                         r["id"] + (f" {tables.UNSTABLE_MARK}" if unstable_reason(r) else "")])
-        print(f"\n{case} ({rs[0]['particles'].get('total', 0):,} particles):", file=out)
-        print(tables.text_table(rows, ["implementation", "threads", "prec", "steps", "ms/step",
-                                       "p25-p75", "ns/particle-step", f"x {base}", "record"]), file=out)
-        _unstable_lines(rs, out)
-
-
-def _unstable_lines(recs: list[dict], out) -> None:
-    """One line per row of a printed table whose timing was unstable, with the reason."""
-    for r in recs:
-        why = unstable_reason(r)
-        if why:
-            print(f"  {tables.UNSTABLE_MARK} {r['impl']['name']} {r['impl']['threads']}T "
-                  f"(record {r['id']}): unstable timing: {why}", file=out)
-
-
-def print_comparison(ctx: Ctx, recs: list[dict], out=None) -> None:
-    """The side-by-side table of the bench's case on this machine (the full table needs
-    pandas, the report extra; without it a plain one)."""
-    out = out or sys.stdout
-    if not recs:
-        return
-    import importlib.util
-    if importlib.util.find_spec("pandas") is None:
-        _plain_comparison(recs, out)
-        for name, reason in sorted(ctx.notrun.items()):
-            print(f"  {name}: not run here: {reason}", file=out)
-        return
-    df = tables.frame(recs)
-    mid = machine.machine_info()["machine_id"]
-    df = df[df["machine_id"] == mid]
-    for case in sorted(set(df["case"])):
-        sub = df[(df["case"] == case) & (df["spacing"].notna())]
-        for h in sorted(set(sub["case_hash"])):
-            d = sub[sub["case_hash"] == h]
-            cmp = tables.comparison(d)
-            if cmp.empty:
-                continue
-            rows, headers = tables.comparison_rows(cmp)
-            sp = d["spacing"].iloc[0]
-            print(f"\n{case} (spacing {sp} m, {int(d['particles'].iloc[0]):,} particles) on "
-                  f"{d['machine'].iloc[0]}:", file=out)
-            print(tables.text_table(rows, headers), file=out)
-            _unstable_lines([r for r in recs if r.get("id") in set(cmp["record_id"])], out)
-            for k, v in tables.ratios(cmp).items():
-                print(f"  {k}: {v:.2f}" if "efficiency" not in k else f"  {k}: {v:.0%}", file=out)
-            for _, r in tables.devices(d, cmp).iterrows():
-                print(f"  {r['impl']} {r['threads']}T with {r['options']}: "
-                      f"{tables.fnum(r['ms_per_step'], '{:.2f}')} ms/step, "
-                      f"{tables.fnum(r['slowdown'], '{:.2f}')}x the plain run's time", file=out)
-    for name, reason in sorted(ctx.notrun.items()):
-        print(f"  {name}: not run here: {reason}", file=out)
+def _shown(path: str) -> str:
+    """A path relative to the working folder when under it."""
+    try:
+        return str(Path(path).resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
 
 
 def cmd_bench(args) -> int:
@@ -492,6 +475,7 @@ def cmd_bench(args) -> int:
     names = [n.strip() for n in args.impls.split(",") if n.strip()] if args.impls else None
     for n in names or []:
         impls.get(n)
+    args.profile = args.profile or default_profile(args.name)
     prof = dict(PROFILES[args.profile])
     if args.budget is not None:
         if not (math.isfinite(args.budget) and 0 < args.budget <= 86400):
@@ -507,6 +491,12 @@ def cmd_bench(args) -> int:
                                    TABLE1_GROUPS)])
     elif not args.dry_run:
         print_comparison(ctx, res["ran"] + res["done"])
+    reused = list(dict.fromkeys(str(results_dir() / "records" / str(r["_source"]).rsplit(":", 1)[0])
+                                for r in res["done"] if r.get("_source")))
+    if res["paths"] or (reused and not args.dry_run):
+        print("\n" + ("records written to:\n" if res["paths"] else "records (all up to date) in:\n")
+              + "\n".join(f"  {_shown(p)}" for p in (res["paths"] or reused))
+              + "\n`emps report` turns them into reports/README.md and its figures.")
     return 1 if res["failed"] else 0
 
 
@@ -514,8 +504,12 @@ def add_parser(sub) -> None:
     p = sub.add_parser("bench", help="make-style benchmark plans (only missing runs are run)",
                        description=__doc__, formatter_class=__import__("argparse").RawDescriptionHelpFormatter)
     p.add_argument("name", choices=NAMES)
-    p.add_argument("--profile", choices=sorted(PROFILES), default="full")
-    p.add_argument("--impls", default=None, help="comma-separated implementations (default: the plan's)")
+    p.add_argument("--profile", choices=sorted(PROFILES), default=None,
+                   help="run lengths and repeats (default: 'default' for `emps bench default`, "
+                        "'full' for every other plan)")
+    p.add_argument("--impls", default=None,
+                   help="comma-separated implementations (default: the plan's); one of: "
+                        + ", ".join(impls.names()))
     p.add_argument("--threads", default=None, help="comma-separated thread counts (default: 1 and all cores)")
     p.add_argument("--force", action="store_true", help="run even when an up-to-date record exists")
     p.add_argument("--case", default=None, help="replace the plan's case (default, classic, table1, scaling, resolution)")

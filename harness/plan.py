@@ -160,6 +160,7 @@ class Outcome:
     message: Optional[str] = None
     seconds: float = 0.0
     worker: Optional[str] = None    # the cluster worker that ran it (None: this process)
+    path: Optional[str] = None      # the records file a run went to
 
 
 class InProcess:
@@ -210,18 +211,38 @@ def active_executor():
 
 def execute(tasks: list[Task], index: RecordIndex, *, force: bool = False, dry_run: bool = False,
             log: Optional[Callable[[str], None]] = None,
-            forced: Optional[set] = None, executor=None) -> list[Outcome]:
+            forced: Optional[set] = None, executor=None,
+            estimate: Optional[Callable[[Task], Optional[float]]] = None,
+            progress: Optional[bool] = None) -> list[Outcome]:
     """The resume loop. A task with a record under one of its keys is reused (unless
     `force`; `forced` collects keys already run again in this invocation, so a point shared
     by several plans is forced once); the others go to the executor (default: the active
     one, else in this process, in order), and each record it hands back is written here, as
     it arrives, through the one record store. A refusal (bad configuration, memory,
     --strict) or an unavailable implementation is an outcome, not an exception: the plan
-    goes on."""
+    goes on.
+
+    Progress (harness.progress), in this process: the whole plan's position and ETA from
+    `estimate(task)` (seconds, None when unknown) and the current run's steps, drawn on
+    stderr when it is a terminal (`progress` None) or as asked; the log lines are printed
+    above it. A parallel executor (Dask) shows its own progress instead."""
+    from .progress import PlanProgress
     from .runner import RunError, store_record
     log = log or (lambda s: None)
     ex = executor if executor is not None else active_executor()
     ex.begin(tasks)
+
+    def reused(t: Task) -> Optional[dict]:
+        hit = index.get(t.keys, ex.machines(t))
+        again = force and not dry_run and not (forced is not None and t.keys[0] in forced)
+        return hit if hit is not None and not again else None
+
+    todo = [] if dry_run else [t for t in tasks if reused(t) is None]
+    pp = PlanProgress([estimate(t) if estimate else None for t in todo],
+                      enabled=False if (dry_run or ex.parallel) else progress)
+
+    def say(line: str) -> None:
+        pp.log(line, fallback=log)
     out: list = [None] * len(tasks)
     pending: dict = {}              # first key -> slot of the run submitted for it
     followers: dict = {}            # slot -> later slots of the same key (run once)
@@ -229,21 +250,23 @@ def execute(tasks: list[Task], index: RecordIndex, *, force: bool = False, dry_r
     def finish(i: int, t: Task, cfg, t0: float, tag: str, res, exc, where,
                seconds: Optional[float] = None) -> None:
         pending.pop(t.keys[0], None)
+        if not ex.parallel:
+            pp.end()
         try:
             if exc is not None:
                 raise exc
             res = store_record(t.case, cfg, res)
         except Unavailable as e:
             out[i] = Outcome(t, "unavailable", message=str(e))
-            log(f"{tag}: unavailable: {e}")
+            say(f"{tag}: unavailable: {e}")
             return
         except (CaseError, RunError) as e:
             out[i] = Outcome(t, "refused", message=str(e))
-            log(f"{tag}: refused before a record: {e}")
+            say(f"{tag}: refused before a record: {e}")
             return
         except Exception as e:  # noqa: BLE001 - a broken configuration must not stop the plan
             out[i] = Outcome(t, "failed", message=f"{type(e).__name__}: {e}")
-            log(f"{tag}: FAILED before a record: {type(e).__name__}: {e}")
+            say(f"{tag}: FAILED before a record: {type(e).__name__}: {e}")
             return
         rec = res.record
         index.add(rec)
@@ -251,43 +274,50 @@ def execute(tasks: list[Task], index: RecordIndex, *, force: bool = False, dry_r
             forced.add(t.keys[0])
         ps = rec["timings"].get("per_step_s") or {}
         fail = rec.get("failure")
-        o = Outcome(t, "ran", rec, worker=where,
+        o = Outcome(t, "ran", rec, worker=where, path=res.path,
                     seconds=time.perf_counter() - t0 if seconds is None else seconds)
         out[i] = o
-        log(f"{tag}: {rec['status']}" + (f" ({fail['detector']} at step {fail['step']})" if fail else "")
+        say(f"{tag}: {rec['status']}" + (f" ({fail['detector']} at step {fail['step']})" if fail else "")
             + f" in {o.seconds:.1f} s, {ps.get('median', float('nan')) * 1e3:.2f} ms/step, "
             f"record {rec['id']}" + (f" (on {where})" if where else ""))
         noisy = unstable_reason(rec)
         if noisy:
-            log(f"{tag}: warning: unstable timing: {noisy}")
+            say(f"{tag}: warning: unstable timing: {noisy}")
 
-    for n, t in enumerate(tasks, 1):
-        i = n - 1
-        tag = f"[{n}/{len(tasks)}] {t.label}"
-        hit = index.get(t.keys, ex.machines(t))
-        again = force and not dry_run and not (forced is not None and t.keys[0] in forced)
-        if hit is not None and not again:
-            out[i] = Outcome(t, "reused", hit)
-            log(f"{tag}: up to date (record {hit['id']}, {hit.get('steps')} steps)")
-            continue
-        if dry_run:
-            out[i] = Outcome(t, "dry-run")
-            log(f"{tag}: would run")
-            continue
-        if t.keys[0] in pending:        # the same run, already submitted in this plan
-            followers.setdefault(pending[t.keys[0]], []).append(i)
-            continue
-        t0 = time.perf_counter()
-        try:
-            cfg, note = t.config()
-        except Exception as exc:  # noqa: BLE001 - classified as a run's refusal would be
-            finish(i, t, None, t0, tag, None, exc, None)
-            continue
-        log(f"{tag}: {ex.verb} {cfg.steps if cfg.steps is not None else t.case.n_steps} steps{note}")
-        pending[t.keys[0]] = i
-        ex.submit(t, cfg, lambda res, exc, where, seconds=None, i=i, t=t, cfg=cfg, t0=t0, tag=tag:
-                  finish(i, t, cfg, t0, tag, res, exc, where, seconds))
-    ex.wait()
+    with pp:
+        for n, t in enumerate(tasks, 1):
+            i = n - 1
+            tag = f"[{n}/{len(tasks)}] {t.label}"
+            hit = reused(t)
+            if hit is not None:
+                out[i] = Outcome(t, "reused", hit)
+                say(f"{tag}: up to date (record {hit['id']}, {hit.get('steps')} steps)")
+                continue
+            if dry_run:
+                out[i] = Outcome(t, "dry-run")
+                say(f"{tag}: would run")
+                continue
+            if t.keys[0] in pending:        # the same run, already submitted in this plan
+                followers.setdefault(pending[t.keys[0]], []).append(i)
+                continue
+            t0 = time.perf_counter()
+            if not ex.parallel:
+                pp.begin(t.label)
+            try:
+                cfg, note = t.config()
+            except Exception as exc:  # noqa: BLE001 - classified as a run's refusal would be
+                finish(i, t, None, t0, tag, None, exc, None)
+                continue
+            if estimate and not ex.parallel:        # a pilot run by config() may know it now
+                pp.revise(estimate(t))
+            say(f"{tag}: {ex.verb} {cfg.steps if cfg.steps is not None else t.case.n_steps} "
+                f"steps{note}")
+            if not ex.parallel:
+                cfg.on_progress = pp.tick if pp.enabled else None
+            pending[t.keys[0]] = i
+            ex.submit(t, cfg, lambda res, exc, where, seconds=None, i=i, t=t, cfg=cfg, t0=t0,
+                      tag=tag: finish(i, t, cfg, t0, tag, res, exc, where, seconds))
+        ex.wait()
     for lead, later in followers.items():
         o = out[lead]
         for i in later:

@@ -18,6 +18,7 @@ distributed = pytest.importorskip(
 
 import dask  # noqa: E402
 
+import impls  # noqa: E402
 from harness import distributed as hd  # noqa: E402
 from harness import plan  # noqa: E402
 from harness.cli import main  # noqa: E402
@@ -157,6 +158,10 @@ def test_a_run_that_kills_every_worker_is_recorded_as_worker_lost(monkeypatch):
     monkeypatch.setenv("EMPS_IMPL_PLUGINS", "crash_impls")
     monkeypatch.syspath_prepend(str(TESTS))
     import crash_impls  # noqa: F401 - registers crash-exit here too
+    doubles = {n: s for n, s in impls.REGISTRY.items() if s.module == "crash_impls"}
+    for n, spec in doubles.items():     # registered for this test only
+        del impls.REGISTRY[n]
+        monkeypatch.setitem(impls.REGISTRY, n, spec)
     c = _local(failures=1)
     try:
         sw = Sweep("dam_break_2d", "crash-exit", [parse_vary("run.dt=1e-4")], dict(TINY),
