@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from conftest import initial_state, require
+from conftest import require
 from harness import expdata
 from harness.case import load_case
 from harness.cli import main
@@ -37,7 +37,7 @@ def test_gauge_reads_still_water_depth_from_the_floor_face(name, at):
     case = _gauge_case(name, at)
     scene = build_scene(case)
     l0 = case.spacing
-    st = initial_state(scene)
+    st = scene.initial_state()
     m = Measurer(case, scene, l0, case.dim)
     fluid = st.types == FLUID
     depth = st.pos[fluid, -1].max() + l0 / 2 - (-l0 / 2)     # top face - floor face
@@ -57,7 +57,7 @@ def test_gauge_reads_still_water_depth_from_the_floor_face(name, at):
 def test_gauge_dry_floor_reads_zero_and_flags_a_line_at_a_wall():
     case = _gauge_case("dam_break_2d", [0.8])
     scene = build_scene(case)
-    st = initial_state(scene)
+    st = scene.initial_state()
     m = Measurer(case, scene, case.spacing, 2)
     assert m.gauge(st, m.gauges[0]) < 0.05 * case.spacing and not m.warnings
     bad = _gauge_case("dam_break_2d", [0.99])
@@ -68,7 +68,7 @@ def test_gauge_dry_floor_reads_zero_and_flags_a_line_at_a_wall():
 def test_column_height_at_the_back_wall_reads_the_column():
     case = load_case("dam_break_2d_long")
     scene = build_scene(case)
-    st = initial_state(scene)
+    st = scene.initial_state()
     m = Measurer(case, scene, case.spacing, 2)
     h = m.column_height(st)
     assert abs(h - scene.blocks["column"]["height"]) < 0.1 * case.spacing
@@ -84,7 +84,7 @@ def test_sensor_kernel_average_of_a_hydrostatic_field():
     case = load_case("still_tank_2d", ov)
     scene = build_scene(case)
     l0 = case.spacing
-    st = initial_state(scene)
+    st = scene.initial_state()
     fluid = st.types == FLUID
     top = st.pos[fluid, -1].max() + l0 / 2
     st.prs[fluid] = RHO * G * (top - st.pos[fluid, -1])
