@@ -136,7 +136,7 @@ register(ImplSpec("taichi-cpu", "taichi", "Taichi on the CPU, paper-style kernel
                   speed_rank=8, paper=("Taichi 1 core", "Taichi 6 cores"), phases=True,
                   options={**_TAICHI_OPTS, **_ORDER_INDEX},
                   studies=("tradeoff", "fast_math", "stability", "still_tank", "compare")))
-register(ImplSpec("taichi-cpu-tuned", "taichi", "Taichi on the CPU, Verlet (skin) lists rebuilt inside the step kernel",
+register(ImplSpec("taichi-cpu-tuned", "taichi", "Taichi on the CPU, Verlet (skin) lists, the rebuild launched only when flagged",
                   precisions=("f64", "f32"), threads=True,
                   loader_kwargs={"arch": "cpu", "tuned": True}, roles=("serial", "parallel"),
                   speed_rank=7, twin="taichi-cpu", paper=("Taichi 1 core", "Taichi 6 cores"),

@@ -166,12 +166,15 @@ from harness.params import derive_params
 from harness.scene import build_scene
 from impls.base import Options
 c = load_case("dam_break_2d"); p = derive_params(c); s = build_scene(c).initial_state()
-# every kernel of both variants (fused and per-phase)
+# every kernel of both variants (the CPU's, the per-phase ones and the GPU's fused step)
 for name, extras in (("taichi-cpu", ({}, {"phase_timing": True})),
                      ("taichi-cpu-tuned", ({}, {"phase_timing": True}))):
     for extra in extras:
         sv = impls.solver_class(name)(p, Options(threads=1, extra=extra))
-        sv.load(s.copy()); sv.prepare(); sv.advance(2); sv.state(); sv.close()
+        sv.load(s.copy()); sv.prepare(); sv.advance(2); sv.state()
+        if sv.TUNED:
+            sv._k.step_fused(True); sv._k.step_fused(False)
+        sv.close()
 """
 
 

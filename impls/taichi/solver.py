@@ -26,10 +26,14 @@ Two variants:
     r < re exactly (r^2 < re^2, the reference's arithmetic), so the neighbour
     set is the spec's and only the order of the sums changes. The predictor
     and the corrector set a flag when a particle moved more than half the skin
-    since the build (2 max|x - x_build| > skin) or became a ghost; the rebuild
-    runs inside the same kernel, its loops' bounds multiplied by the flag (no
-    host round trip, one kernel launch per step on the CPU and the GPU). List
-    radius and cell width carry a relative margin of 1e-5;
+    since the build (2 max|x - x_build| > skin) or became a ghost. On CUDA the
+    rebuild runs inside the step kernel, its loops' bounds multiplied by the
+    flag (one launch per step, no host round trip). On the CPU every top-level
+    loop is a thread-pool dispatch even with no iterations, so the rebuild's
+    two dozen loops would cost more per step than the work of the step's six:
+    the step is two kernels (steps 2-3, steps 4-7), the host reads the flag
+    after each and launches the rebuild only when it is set. List radius and
+    cell width carry a relative margin of 1e-5;
   * the rebuild: cells of width (re + skin) / M (options.extra['cells_per_re']
     = M, default 2) by a parallel counting sort (atomic counts, 3-level prefix
     sum, scatter, each cell ordered by the previous slot: stable, so the order
@@ -434,8 +438,8 @@ S_FLAG, S_NLIVE, S_NACT, S_OVF, S_NREB = range(5)
 class _TunedKernels:
     """Fields and kernels of the tuned variant: slots = walls (sorted by cell once),
     then the fluid (renumbered along the cells at every rebuild), then the ghosts;
-    Verlet lists of candidates within re + skin, rebuilt inside the step kernel when
-    a particle moved more than half the skin (or became a ghost)."""
+    Verlet lists of candidates within re + skin, rebuilt when a particle moved more
+    than half the skin (or became a ghost)."""
 
     def __init__(self, ns: int, nw: int, nb: int, cap: int, fp):
         self.fp = fp
@@ -859,12 +863,21 @@ class _TunedKernels:
         self.f_collpres(False)
         self.f_walls()
 
-    # one kernel per phase (options.extra['phase_timing'])
+    # the CPU's step: two kernels, the host launches k_rebuild after one when the flag
+    # is set (see the module notes)
     @ti.kernel
     def k_visc_pred(self):
         self.f_visc()
         self.f_pred()
 
+    @ti.kernel
+    def k_rest(self, coll: ti.template()):
+        self.f_collpres(coll)
+        self.f_walls()
+        self.f_grad()
+        self.f_corr()
+
+    # one kernel per phase (options.extra['phase_timing'])
     @ti.kernel
     def k_rebuild(self):
         self.f_rebuild()
@@ -1168,6 +1181,8 @@ class _TaichiSolver(Solver):
         saved = self._read_raw()
         times = dict(self._times)
         self._step_once(timing=self.phase_timing)
+        if self.TUNED:
+            self._k.k_rebuild()             # the step launches it only when flagged
         ti.sync()
         self._write_raw(*saved)
         self._read_raw()
@@ -1246,14 +1261,24 @@ class _TaichiSolver(Solver):
         self._fresh = True
 
     def _step_tuned(self, timing: bool, last: bool):
-        """One step of the tuned variant: one kernel launch (the rebuilds are decided
-        and run inside it), plus the end-of-step pressure after the last step."""
+        """One step of the tuned variant, plus the end-of-step pressure after the last
+        step: on CUDA one kernel launch (the rebuilds are decided and run inside it), on
+        the CPU two, each followed by the rebuild when the flag is set."""
         k = self._k
         coll = bool(self.params.collision)
         if not timing:
             if not self._fresh:
                 k.force_rebuild()
-            k.step_fused(coll)
+            if self.ARCH == "cpu":
+                st = k.st
+                k.k_visc_pred()
+                if st[S_FLAG]:
+                    k.k_rebuild()
+                k.k_rest(coll)
+                if st[S_FLAG]:
+                    k.k_rebuild()
+            else:
+                k.step_fused(coll)
             if last:
                 k.final_pressure()
             self._fresh = True
@@ -1271,11 +1296,13 @@ class _TaichiSolver(Solver):
         if not self._fresh:
             run("neighbour_build", k.force_rebuild)
         run("viscosity_predictor", k.k_visc_pred)
-        run("neighbour_build", k.k_rebuild)
+        if k.st[S_FLAG]:
+            run("neighbour_build", k.k_rebuild)
         run("collision_pressure", k.k_collpres, coll)
         run("wall_pressure", k.k_walls)
         run("gradient_corrector", k.k_grad_corr)
-        run("neighbour_build", k.k_rebuild)
+        if k.st[S_FLAG]:
+            run("neighbour_build", k.k_rebuild)
         if last:
             run("pressure", k.final_pressure)
         self._fresh = True
@@ -1355,7 +1382,8 @@ class _TaichiSolver(Solver):
                 "fluid renumbered along the cells" if self.TUNED
                 else "linked-list buckets, serialised build, 27 buckets"),
             "particle_order": self.particle_order,
-            "kernel_launches_per_step": (1 if not self.phase_timing else 6) if self.TUNED else 9,
+            "kernel_launches_per_step": (6 if self.phase_timing else 2 if self.ARCH == "cpu" else 1)
+                                        if self.TUNED else 9,
             "final_pressure": "after the last step of advance(n)" if self.TUNED else "every step",
             "phase_timing": self.phase_timing,
             **({"skin_l0": self.skin, "cells_per_re": self.cells_per_re,
