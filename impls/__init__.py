@@ -123,7 +123,7 @@ register(ImplSpec("openmp", "cpp", "C++17 + OpenMP over particles (same source a
                   devices_off=(({"parallel_sort": 0}, 0),)))
 register(ImplSpec("numba", "numba", "Numba @njit(parallel=True), Verlet (skin) lists, cell-ordered fluid",
                   precisions=("f64", "f32"), threads=True, cells_per_re=2,
-                  sources=_NUMBA_SHARED + ("solver.py",), roles=("serial", "parallel"),
+                  sources=_NUMBA_SHARED + ("kernels.py", "solver.py"), roles=("serial", "parallel"),
                   speed_rank=6, phases=True, studies=("compare",),
                   options={**_SKIN,
                            "threading_layer": Opt("choice", "Numba threading layer",

@@ -15,9 +15,9 @@ def load(arch: str = "cpu", tuned: bool = False):
         import taichi  # noqa: F401
     except ImportError as exc:
         raise ImportError(f"taichi not installed ({exc})") from None
-    from . import solver
+    from . import runtime, solver
     if arch not in ("cpu", "cuda"):
         raise Unavailable(f"unknown taichi arch '{arch}' (allowed: cpu, cuda)")
     if arch == "cuda":
-        solver.probe_cuda()            # raises Unavailable with the reason
+        runtime.probe_cuda()           # raises Unavailable with the reason
     return solver.make_solver_class(arch, tuned)

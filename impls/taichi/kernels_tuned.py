@@ -1,0 +1,486 @@
+"""Fields and kernels of the tuned Taichi variant (`taichi-cpu-tuned`,
+`taichi-gpu-tuned`), the same design as the numba and tuned C++ solvers: slots = walls
+(sorted by cell once), the live fluid (renumbered along the cells at every rebuild), the
+ghosts; Verlet lists of the candidates within re + skin, rebuilt when a particle moved
+more than half the skin or became a ghost (by a parallel counting sort: atomic counts, a
+3-level prefix sum, scatter, each cell ordered by the previous slot, so the order is the
+same for every thread count); wall pressure from the constant wall-wall density plus the
+weights the fluid pass stored. The stages are ti.funcs with flat top-level loops over
+the live fluid; solver.py says which kernels each architecture launches.
+
+Scheme: docs/EMPS-SPEC.md section 2. Deviations: none in the arithmetic (every use of
+a list tests r < re exactly, so the neighbour set is the spec's); the sums run in list
+order (equal to the reference to rounding); 2D runs as 3D with y = 0.
+"""
+
+# (no `from __future__ import annotations`: Taichi reads the annotations)
+
+import taichi as ti
+
+from .slots import (CHUNK, F_A1, F_A2, F_A3, F_DT, F_DT2, F_E1, F_GX, F_GY, F_GZ, F_HSKIN2,
+                    F_N0, F_RE, F_RE2, F_RHOF, F_RHOW, F_RL2, F_RLIM2, I_ALWAYS, I_CAP,
+                    I_M, I_NB, I_NBX, I_NBY, I_NBZ, I_NS, I_NW, I_VISC, I_YD, N_CF, N_CI_T,
+                    S_FLAG, S_NACT, S_NLIVE, S_NREB, S_OVF, field_makers, inside_domain)
+
+
+@ti.data_oriented
+class _TunedKernels:
+    """Fields and kernels of the tuned variant: slots = walls (sorted by cell once),
+    then the fluid (renumbered along the cells at every rebuild), then the ghosts;
+    Verlet lists of candidates within re + skin, rebuilt when a particle moved more
+    than half the skin (or became a ghost)."""
+
+    def __init__(self, ns: int, nw: int, nb: int, cap: int, fp):
+        self.fp = fp
+        self.cap = cap
+        nfc = max(ns - nw, 1)
+        nwc = max(nw, 1)
+        fb = ti.FieldsBuilder()
+        vec, scal = field_makers(fb, fp)
+
+        def chunks(nkeys):
+            n1 = (nkeys + CHUNK - 1) // CHUNK
+            return scal(ti.i32, n1), scal(ti.i32, (n1 + CHUNK - 1) // CHUNK)
+
+        self.X, self.U, self.U2, self.A, self.Xb = vec(ns), vec(ns), vec(ns), vec(ns), vec(ns)
+        self.Xt, self.Ut, self.Xs, self.Us = vec(ns), vec(ns), vec(ns), vec(ns)
+        self.P, self.Pt, self.Ps = scal(fp, ns), scal(fp, ns), scal(fp, ns)
+        self.W = scal(fp, nfc * cap)
+        self.nww, self.pst = scal(fp, nwc), scal(fp, nwc)
+        self.cf = scal(fp, N_CF)
+        self.gf = scal(ti.f64, 4)
+        self.ci = scal(ti.i32, N_CI_T)
+        self.st = scal(ti.i32, 8)
+        self.ids, self.idt, self.ids_s = scal(ti.i32, ns), scal(ti.i32, ns), scal(ti.i32, ns)
+        self.gh, self.ght, self.gh_s = scal(ti.i32, ns), scal(ti.i32, ns), scal(ti.i32, ns)
+        self.cell, self.slot, self.perm = scal(ti.i32, ns), scal(ti.i32, ns), scal(ti.i32, ns)
+        self.cnt, self.fstart = scal(ti.i32, nb + 1), scal(ti.i32, nb + 2)
+        self.chunk, self.chunk2 = chunks(nb + 1)
+        self.wstart = scal(ti.i32, nb + 1)
+        self.L, self.lw, self.lm = scal(ti.i32, nfc * cap), scal(ti.i32, nfc), scal(ti.i32, nfc)
+        self.tcnt, self.tstart = scal(ti.i32, nwc), scal(ti.i32, nwc + 1)
+        self.tchunk, self.tchunk2 = chunks(nwc)
+        self.tslot, self.tent = scal(ti.i32, nfc * cap), scal(ti.i32, nfc * cap)
+        self.act = scal(ti.i32, nwc)
+        self.tree = fb.finalize()
+
+    # --- helpers -------------------------------------------------------------
+    @ti.func
+    def cell_of(self, x):
+        """Cell of a position (float64 arithmetic whatever the precision; clamped, which
+        only a NaN needs: the grid covers the domain and every loaded particle)."""
+        m = self.ci[I_M]
+        inv = self.gf[3]
+        ix = ti.cast((ti.cast(x[0], ti.f64) - self.gf[0]) * inv, ti.i32)
+        iy = ti.cast((ti.cast(x[1], ti.f64) - self.gf[1]) * inv, ti.i32)
+        iz = ti.cast((ti.cast(x[2], ti.f64) - self.gf[2]) * inv, ti.i32)
+        ix = ti.min(ti.max(ix + m, m), self.ci[I_NBX] - 1 - m)
+        iy = ti.min(ti.max(iy + m, m), self.ci[I_NBY] - 1 - m) * self.ci[I_YD]
+        iz = ti.min(ti.max(iz + m, m), self.ci[I_NBZ] - 1 - m)
+        return (iz * self.ci[I_NBY] + iy) * self.ci[I_NBX] + ix
+
+    @ti.func
+    def prefix(self, cnt: ti.template(), start: ti.template(), chunk: ti.template(),
+               chunk2: ti.template(), nkeys, base, g):
+        """Exclusive prefix sum of cnt[0:nkeys] into start (start[nkeys] = the end),
+        from base, in three levels of CHUNK (parallel chunk sums, parallel sums of chunk
+        sums, a short serial scan, two parallel down-sweeps); g = 0 skips it."""
+        nch = (nkeys + CHUNK - 1) // CHUNK
+        nsc = (nch + CHUNK - 1) // CHUNK
+        for ch in range(nch * g):
+            s = 0
+            for b in range(ch * CHUNK, ti.min((ch + 1) * CHUNK, nkeys)):
+                s += cnt[b]
+            chunk[ch] = s
+        for sc in range(nsc * g):
+            s = 0
+            for ch in range(sc * CHUNK, ti.min((sc + 1) * CHUNK, nch)):
+                s += chunk[ch]
+            chunk2[sc] = s
+        for _ in range(g):
+            s = base
+            for sc in range(nsc):
+                t = chunk2[sc]
+                chunk2[sc] = s
+                s += t
+            start[nkeys] = s
+        for sc in range(nsc * g):
+            s = chunk2[sc]
+            for ch in range(sc * CHUNK, ti.min((sc + 1) * CHUNK, nch)):
+                t = chunk[ch]
+                chunk[ch] = s
+                s += t
+        for ch in range(nch * g):
+            s = chunk[ch]
+            for b in range(ch * CHUNK, ti.min((ch + 1) * CHUNK, nkeys)):
+                start[b] = s
+                s += cnt[b]
+
+    @ti.func
+    def sort_run(self, a: ti.template(), lo, hi):
+        """Insertion sort of a[lo:hi] (short runs: a cell's slots, a wall's entries)."""
+        for k in range(lo + 1, hi):
+            v = a[k]
+            m = k - 1
+            while m >= lo and a[m] > v:
+                a[m + 1] = a[m]
+                m -= 1
+            a[m + 1] = v
+
+    @ti.func
+    def moved(self, s):
+        """Domain check of slot s (ghost: u = 0, p = 0) and the rebuild test."""
+        x = self.X[s]
+        if not inside_domain(self.cf, x):
+            self.gh[s] = 1
+            self.U[s] = ti.Vector([0.0, 0.0, 0.0])
+            self.P[s] = 0.0
+            self.st[S_FLAG] = 1
+        else:
+            e = x - self.Xb[s]
+            d2 = e[0] * e[0] + e[1] * e[1] + e[2] * e[2]
+            if d2 > self.cf[F_HSKIN2] or self.ci[I_ALWAYS] != 0:
+                self.st[S_FLAG] = 1
+
+    # --- stages (top-level loops) ---------------------------------------------
+    @ti.func
+    def f_rebuild(self):
+        """When the flag is set: counting sort of the fluid slots into cells (atomic
+        counts, prefix sum, scatter, each cell ordered by the previous slot: stable,
+        deterministic), ghosts after the live fluid; the lists; the walls' lists (the
+        wall part of the fluid lists transposed, each wall's entries ascending)."""
+        g = self.st[S_FLAG]
+        nw = self.ci[I_NW]
+        ns = self.ci[I_NS]
+        nb = self.ci[I_NB]
+        cap = self.ci[I_CAP]
+        fe = nw + (ns - nw) * g
+        for b in range((nb + 1) * g):
+            self.cnt[b] = 0
+        for s in range(nw, fe):
+            key = nb                                # ghosts: after every cell
+            if self.gh[s] == 0:
+                key = self.cell_of(self.X[s])
+            self.cell[s] = key
+            self.slot[s] = ti.atomic_add(self.cnt[key], 1)
+            self.Xt[s] = self.X[s]
+            self.Ut[s] = self.U[s]
+            self.Pt[s] = self.P[s]
+            self.idt[s] = self.ids[s]
+            self.ght[s] = self.gh[s]
+        self.prefix(self.cnt, self.fstart, self.chunk, self.chunk2, nb + 1, nw, g)
+        for s in range(nw, fe):
+            self.perm[self.fstart[self.cell[s]] + self.slot[s]] = s
+        for b in range(nb * g):                     # order each cell by the old slot
+            self.sort_run(self.perm, self.fstart[b], self.fstart[b + 1])
+        for d in range(nw, fe):
+            s = self.perm[d]
+            self.X[d] = self.Xt[s]
+            self.Xb[d] = self.Xt[s]
+            self.U[d] = self.Ut[s]
+            self.P[d] = self.Pt[s]
+            self.ids[d] = self.idt[s]
+            self.gh[d] = self.ght[s]
+        for _ in range(g):
+            self.st[S_NLIVE] = self.fstart[nb] - nw
+            self.st[S_NACT] = 0
+            self.st[S_NREB] += 1
+        nl = self.st[S_NLIVE] * g
+        for k in range(nl):                         # the lists: walls, then fluid
+            s = nw + k
+            xi = self.X[s]
+            rl2 = self.cf[F_RL2]
+            c = self.cell_of(xi)
+            M = self.ci[I_M]
+            nbx = self.ci[I_NBX]
+            pl = self.ci[I_NBX] * self.ci[I_NBY]
+            ydm = self.ci[I_YD] * M
+            base = k * cap
+            m = 0
+            for part in ti.static(range(2)):
+                for dz in range(-M, M + 1):
+                    for dy in range(-ydm, ydm + 1):
+                        row = c + dz * pl + dy * nbx
+                        j0 = 0
+                        j1 = 0
+                        if ti.static(part == 0):
+                            j0 = self.wstart[row - M]
+                            j1 = self.wstart[row + M + 1]
+                        else:
+                            j0 = self.fstart[row - M]
+                            j1 = self.fstart[row + M + 1]
+                        for j in range(j0, j1):
+                            d = self.X[j] - xi
+                            r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+                            if r2 < rl2 and j != s:
+                                if m < cap:
+                                    self.L[base + m] = j
+                                m += 1
+                if ti.static(part == 0):
+                    self.lw[k] = m
+            self.lm[k] = m
+            ti.atomic_max(self.st[S_OVF], m)
+        for w in range(nw * g):
+            self.tcnt[w] = 0
+        for k in range(nl):
+            base = k * cap
+            for q in range(ti.min(self.lw[k], cap)):
+                self.tslot[base + q] = ti.atomic_add(self.tcnt[self.L[base + q]], 1)
+        self.prefix(self.tcnt, self.tstart, self.tchunk, self.tchunk2, nw, 0, g)
+        for k in range(nl):
+            base = k * cap
+            for q in range(ti.min(self.lw[k], cap)):
+                e = base + q
+                self.tent[self.tstart[self.L[e]] + self.tslot[e]] = e
+        for w in range(nw * g):
+            a = self.tstart[w]
+            b = self.tstart[w + 1]
+            if b > a:
+                self.sort_run(self.tent, a, b)
+                self.act[ti.atomic_add(self.st[S_NACT], 1)] = w
+            else:
+                self.P[w] = self.pst[w]
+        for _ in range(g):
+            self.st[S_FLAG] = 0
+
+    @ti.func
+    def f_visc(self):
+        """2. a = A1 sum (u_j - u_i) w + g over the list (r < re exact)."""
+        nw = self.ci[I_NW]
+        for k in range(self.st[S_NLIVE]):
+            s = nw + k
+            a = ti.Vector([0.0, 0.0, 0.0])
+            if self.ci[I_VISC] != 0:
+                re = self.cf[F_RE]
+                re2 = self.cf[F_RE2]
+                xi = self.X[s]
+                ui = self.U[s]
+                cap = self.ci[I_CAP]
+                base = k * cap
+                for q in range(ti.min(self.lm[k], cap)):
+                    j = self.L[base + q]
+                    d = self.X[j] - xi
+                    r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+                    if r2 < re2:
+                        w = re / ti.sqrt(r2) - 1.0
+                        a += (self.U[j] - ui) * w
+            g = ti.Vector([self.cf[F_GX], self.cf[F_GY], self.cf[F_GZ]])
+            self.A[s] = a * self.cf[F_A1] + g
+
+    @ti.func
+    def f_pred(self):
+        """3. u += a dt; x += u dt; domain check; rebuild test."""
+        nw = self.ci[I_NW]
+        for k in range(self.st[S_NLIVE]):
+            s = nw + k
+            dt = self.cf[F_DT]
+            u = self.U[s] + self.A[s] * dt
+            self.U[s] = u
+            self.X[s] = self.X[s] + u * dt
+            self.moved(s)
+
+    @ti.func
+    def f_collpres(self, coll: ti.template()):
+        """4. collision from the old velocities into U2 (else U2 = u) and 5. fluid
+        pressure, one pass over the list; each entry's weight into W (-1: not a
+        neighbour) for the gradient and the walls."""
+        nw = self.ci[I_NW]
+        for k in range(self.st[S_NLIVE]):
+            s = nw + k
+            re = self.cf[F_RE]
+            re2 = self.cf[F_RE2]
+            rf = self.cf[F_RHOF]
+            xi = self.X[s]
+            ui = self.U[s]
+            un = ui
+            ni = 0.0
+            cap = self.ci[I_CAP]
+            base = k * cap
+            lwk = ti.min(self.lw[k], cap)
+            lmk = ti.min(self.lm[k], cap)
+            for part in ti.static(range(2)):       # walls, then fluid: m_j without a branch
+                q0 = 0
+                q1 = lwk
+                mj = self.cf[F_RHOW]
+                if ti.static(part == 1):
+                    q0 = lwk
+                    q1 = lmk
+                    mj = rf
+                for q in range(q0, q1):
+                    j = self.L[base + q]
+                    d = self.X[j] - xi
+                    r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+                    if r2 < re2:
+                        w = re / ti.sqrt(r2) - 1.0
+                        ni += w
+                        self.W[base + q] = w
+                        if ti.static(coll):
+                            if r2 < self.cf[F_RLIM2]:
+                                vj = self.U[j]
+                                sp = (ui[0] - vj[0]) * d[0] + (ui[1] - vj[1]) * d[1] + \
+                                     (ui[2] - vj[2]) * d[2]
+                                if sp > 0.0:
+                                    f = sp * self.cf[F_E1] * mj / (rf + mj) / r2
+                                    un[0] -= d[0] * f
+                                    un[1] -= d[1] * f
+                                    un[2] -= d[2] * f
+                    else:
+                        self.W[base + q] = -1.0
+            self.U2[s] = un
+            p = 0.0
+            if ni > self.cf[F_N0]:
+                p = rf * self.cf[F_A2] * (ni - self.cf[F_N0])
+            self.P[s] = p
+
+    @ti.func
+    def f_walls(self):
+        """5. / 8. walls near fluid: the constant wall-wall density plus the fluid's
+        weights stored by f_collpres (-1 entries add 0)."""
+        for a in range(self.st[S_NACT]):
+            w = self.act[a]
+            ni = self.nww[w]
+            for e in range(self.tstart[w], self.tstart[w + 1]):
+                ni += ti.max(self.W[self.tent[e]], 0.0)
+            p = 0.0
+            if ni > self.cf[F_N0]:
+                p = self.cf[F_RHOW] * self.cf[F_A2] * (ni - self.cf[F_N0])
+            self.P[w] = p
+
+    @ti.func
+    def f_grad(self):
+        """6. p_hat = min(p_i, p_j); a = (A3 / rho) sum (p_j - p_hat) r / r^2 w; then the
+        corrector's u = u' + a dt."""
+        nw = self.ci[I_NW]
+        for k in range(self.st[S_NLIVE]):
+            s = nw + k
+            cap = self.ci[I_CAP]
+            base = k * cap
+            lmk = ti.min(self.lm[k], cap)
+            ph = self.P[s]
+            for q in range(lmk):
+                if self.W[base + q] >= 0.0:
+                    pj = self.P[self.L[base + q]]
+                    if pj < ph:
+                        ph = pj
+            xi = self.X[s]
+            a = ti.Vector([0.0, 0.0, 0.0])
+            for q in range(lmk):
+                w = self.W[base + q]
+                if w >= 0.0:
+                    j = self.L[base + q]
+                    d = self.X[j] - xi
+                    r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+                    f = (self.P[j] - ph) / r2 * w
+                    a[0] += d[0] * f
+                    a[1] += d[1] * f
+                    a[2] += d[2] * f
+            a = a * (self.cf[F_A3] / self.cf[F_RHOF])
+            self.A[s] = a
+            self.U[s] = self.U2[s] + a * self.cf[F_DT]
+
+    @ti.func
+    def f_corr(self):
+        """7. x += a dt^2 (u was updated by f_grad); domain check; rebuild test."""
+        nw = self.ci[I_NW]
+        for k in range(self.st[S_NLIVE]):
+            s = nw + k
+            self.X[s] = self.X[s] + self.A[s] * self.cf[F_DT2]
+            self.moved(s)
+
+    # --- kernels ----------------------------------------------------------------
+    @ti.kernel
+    def wall_density(self):
+        """Once at load: each wall's wall-wall number density and constant pressure."""
+        for k in range(self.ci[I_NW]):
+            re = self.cf[F_RE]
+            re2 = self.cf[F_RE2]
+            xi = self.X[k]
+            c = self.cell_of(xi)
+            M = self.ci[I_M]
+            nbx = self.ci[I_NBX]
+            pl = self.ci[I_NBX] * self.ci[I_NBY]
+            ydm = self.ci[I_YD] * M
+            ni = 0.0
+            for dz in range(-M, M + 1):
+                for dy in range(-ydm, ydm + 1):
+                    row = c + dz * pl + dy * nbx
+                    for j in range(self.wstart[row - M], self.wstart[row + M + 1]):
+                        d = self.X[j] - xi
+                        r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+                        if r2 < re2 and j != k:
+                            ni += re / ti.sqrt(r2) - 1.0
+            self.nww[k] = ni
+            p = 0.0
+            if ni > self.cf[F_N0]:
+                p = self.cf[F_RHOW] * self.cf[F_A2] * (ni - self.cf[F_N0])
+            self.pst[k] = p
+
+    @ti.kernel
+    def force_rebuild(self):
+        for _ in range(1):
+            self.st[S_FLAG] = 1
+        self.f_rebuild()
+
+    @ti.kernel
+    def step_fused(self, coll: ti.template()):
+        self.f_visc()
+        self.f_pred()
+        self.f_rebuild()
+        self.f_collpres(coll)
+        self.f_walls()
+        self.f_grad()
+        self.f_corr()
+        self.f_rebuild()
+
+    @ti.kernel
+    def final_pressure(self):
+        self.f_collpres(False)
+        self.f_walls()
+
+    # the CPU's step: two kernels, the host launches k_rebuild after one when the flag
+    # is set (see solver.py)
+    @ti.kernel
+    def k_visc_pred(self):
+        self.f_visc()
+        self.f_pred()
+
+    @ti.kernel
+    def k_rest(self, coll: ti.template()):
+        self.f_collpres(coll)
+        self.f_walls()
+        self.f_grad()
+        self.f_corr()
+
+    # one kernel per phase (options.extra['phase_timing'])
+    @ti.kernel
+    def k_rebuild(self):
+        self.f_rebuild()
+
+    @ti.kernel
+    def k_collpres(self, coll: ti.template()):
+        self.f_collpres(coll)
+
+    @ti.kernel
+    def k_walls(self):
+        self.f_walls()
+
+    @ti.kernel
+    def k_grad_corr(self):
+        self.f_grad()
+        self.f_corr()
+
+    @ti.kernel
+    def keep(self, save: ti.template()):
+        """save: the state of the start of an advance() into the snapshot (the steps are
+        redone from it after a list overflow) and the overflow count reset; else the
+        snapshot back into the state."""
+        for s in range(self.ci[I_NS]):
+            for a, b in ti.static(((self.X, self.Xs), (self.U, self.Us), (self.P, self.Ps),
+                                   (self.ids, self.ids_s), (self.gh, self.gh_s))):
+                if ti.static(save):
+                    b[s] = a[s]
+                else:
+                    a[s] = b[s]
+        if ti.static(save):
+            for _ in range(1):
+                self.st[S_OVF] = 0
