@@ -20,7 +20,8 @@ import taichi as ti
 from .slots import (CHUNK, F_A1, F_A2, F_A3, F_DT, F_DT2, F_E1, F_GX, F_GY, F_GZ, F_HSKIN2,
                     F_N0, F_RE, F_RE2, F_RHOF, F_RHOW, F_RL2, F_RLIM2, I_ALWAYS, I_CAP,
                     I_M, I_NB, I_NBX, I_NBY, I_NBZ, I_NS, I_NW, I_VISC, I_YD, N_CF, N_CI_T,
-                    S_FLAG, S_NACT, S_NLIVE, S_NREB, S_OVF, field_makers, inside_domain)
+                    S_FLAG, S_HELD, S_NACT, S_NLIVE, S_NREB, S_OVF, field_makers,
+                    inside_domain)
 
 
 @ti.data_oriented
@@ -244,10 +245,18 @@ class _TunedKernels:
             self.st[S_FLAG] = 0
 
     @ti.func
-    def f_visc(self):
+    def live(self, gated: ti.template()):
+        """The live fluid count; gated: 0 when S_HELD says a rebuild comes first."""
+        n = self.st[S_NLIVE]
+        if ti.static(gated):
+            n *= 1 - self.st[S_HELD]
+        return n
+
+    @ti.func
+    def f_visc(self, gated: ti.template()):
         """2. a = A1 sum (u_j - u_i) w + g over the list (r < re exact)."""
         nw = self.ci[I_NW]
-        for k in range(self.st[S_NLIVE]):
+        for k in range(self.live(gated)):
             s = nw + k
             a = ti.Vector([0.0, 0.0, 0.0])
             if self.ci[I_VISC] != 0:
@@ -268,10 +277,10 @@ class _TunedKernels:
             self.A[s] = a * self.cf[F_A1] + g
 
     @ti.func
-    def f_pred(self):
+    def f_pred(self, gated: ti.template()):
         """3. u += a dt; x += u dt; domain check; rebuild test."""
         nw = self.ci[I_NW]
-        for k in range(self.st[S_NLIVE]):
+        for k in range(self.live(gated)):
             s = nw + k
             dt = self.cf[F_DT]
             u = self.U[s] + self.A[s] * dt
@@ -423,8 +432,8 @@ class _TunedKernels:
 
     @ti.kernel
     def step_fused(self, coll: ti.template()):
-        self.f_visc()
-        self.f_pred()
+        self.f_visc(False)
+        self.f_pred(False)
         self.f_rebuild()
         self.f_collpres(coll)
         self.f_walls()
@@ -437,12 +446,12 @@ class _TunedKernels:
         self.f_collpres(False)
         self.f_walls()
 
-    # the CPU's step: two kernels, the host launches k_rebuild after one when the flag
-    # is set (see solver.py)
+    # the CPU's steps: the host launches k_rebuild after one of these when the flag is
+    # set (see solver.py)
     @ti.kernel
     def k_visc_pred(self):
-        self.f_visc()
-        self.f_pred()
+        self.f_visc(False)
+        self.f_pred(False)
 
     @ti.kernel
     def k_rest(self, coll: ti.template()):
@@ -450,6 +459,19 @@ class _TunedKernels:
         self.f_walls()
         self.f_grad()
         self.f_corr()
+
+    @ti.kernel
+    def k_rest_next(self, coll: ti.template()):
+        """Steps 4-7, then the next step's 2-3 unless the corrector set the flag; S_HELD
+        = 2 (held: 2-3 did not run, the flag is set) + the flag."""
+        self.f_collpres(coll)
+        self.f_walls()
+        self.f_grad()
+        self.f_corr()
+        self.st[S_HELD] = self.st[S_FLAG]           # (serial statements: no dispatch)
+        self.f_visc(True)
+        self.f_pred(True)
+        self.st[S_HELD] = 2 * self.st[S_HELD] + self.st[S_FLAG]
 
     # one kernel per phase (options.extra['phase_timing'])
     @ti.kernel

@@ -30,7 +30,7 @@ M_VISC, M_COLL, M_N, M_PMIN, M_GRAD = range(5)
 I_NW, I_NS, I_M, I_ALWAYS, I_CAP = 9, 10, 11, 12, 13
 N_CI_T = 16
 F_RL2, F_HSKIN2 = 22, 23                    # (list radius)^2, (skin / 2)^2
-S_FLAG, S_NLIVE, S_NACT, S_OVF, S_NREB = range(5)
+S_FLAG, S_NLIVE, S_NACT, S_OVF, S_NREB, S_HELD = range(6)
 
 
 def field_makers(fb, fp):

@@ -29,9 +29,11 @@ Two variants:
     flag (one launch per step, no host round trip). On the CPU every top-level
     loop is a thread-pool dispatch even with no iterations, so the rebuild's
     two dozen loops would cost more per step than the work of the step's six:
-    the step is two kernels (steps 2-3, steps 4-7), the host reads the flag
-    after each and launches the rebuild only when it is set. List radius and
-    cell width carry a relative margin of 1e-5;
+    the host reads the flag after each launch and launches the rebuild only
+    when it is set; steps 4-7 of one step and 2-3 of the next are one launch,
+    the latter's loops bounded by zero when the corrector set the flag (they
+    then run after the rebuild), so a step is one launch unless a rebuild
+    falls in it. List radius and cell width carry a relative margin of 1e-5;
   * the rebuild: cells of width (re + skin) / M (options.extra['cells_per_re']
     = M, default 2) by a parallel counting sort (atomic counts, 3-level prefix
     sum, scatter, each cell ordered by the previous slot: stable, so the order
@@ -82,7 +84,7 @@ from .slots import (CHUNK, F_A1, F_A2, F_A3, F_DB, F_DT, F_DT2, F_E1, F_GX, F_GZ
                     F_MAXX, F_MAXZ, F_MINX, F_MINZ, F_N0, F_RE, F_RE2, F_RHOF, F_RHOW,
                     F_RL2, F_RLIM2, I_ALWAYS, I_CAP, I_COLL, I_M, I_N, I_NB, I_NBX, I_NBY,
                     I_NBZ, I_NCHUNK, I_NS, I_NW, I_VISC, I_YD, N_CF, N_CI, N_CI_T, S_FLAG,
-                    S_NREB, S_OVF)
+                    S_HELD, S_NREB, S_OVF)
 
 PHASES = ("neighbour_build", "viscosity_predictor", "collision", "pressure",
           "gradient_corrector")
@@ -348,9 +350,9 @@ class _TaichiSolver(Solver):
         t0 = time.perf_counter()
         saved = self._read_raw()
         times = dict(self._times)
-        self._step_once(timing=self.phase_timing)
+        self._steps(2 if self.TUNED else 1)     # (two: the CPU's pipelined launches)
         if self.TUNED:
-            self._k.k_rebuild()             # the step launches it only when flagged
+            self._k.k_rebuild()             # launched only when flagged: compiled here
         ti.sync()
         self._write_raw(*saved)
         self._read_raw()
@@ -433,23 +435,14 @@ class _TaichiSolver(Solver):
 
     def _step_tuned(self, timing: bool, last: bool):
         """One step of the tuned variant, plus the end-of-step pressure after the last
-        step: on CUDA one kernel launch (the rebuilds are decided and run inside it), on
-        the CPU two, each followed by the rebuild when the flag is set."""
+        step: one kernel launch (the rebuilds are decided and run inside it), or, with
+        phase timing, one a phase and the rebuild when the flag is set."""
         k = self._k
         coll = bool(self.params.collision)
         if not timing:
             if not self._fresh:
                 k.force_rebuild()
-            if self.ARCH == "cpu":
-                st = k.st
-                k.k_visc_pred()
-                if st[S_FLAG]:
-                    k.k_rebuild()
-                k.k_rest(coll)
-                if st[S_FLAG]:
-                    k.k_rebuild()
-            else:
-                k.step_fused(coll)
+            k.step_fused(coll)
             if last:
                 k.final_pressure()
             self._fresh = True
@@ -478,12 +471,44 @@ class _TaichiSolver(Solver):
             run("pressure", k.final_pressure)
         self._fresh = True
 
+    def _steps(self, n: int) -> None:
+        if self.TUNED and self.ARCH == "cpu" and not self.phase_timing:
+            return self._steps_cpu(n)
+        for s in range(n):
+            self._step_once(self.phase_timing, last=(s == n - 1))
+
+    def _steps_cpu(self, n: int) -> None:
+        """n steps of the tuned variant on the CPU: steps 4-7 of one step and 2-3 of the
+        next are one launch unless a rebuild falls between them; after each launch the
+        host reads the flag and launches the rebuild when it is set."""
+        if n <= 0:
+            return
+        k, st, coll = self._k, self._k.st, bool(self.params.collision)
+        if not self._fresh:
+            k.force_rebuild()
+        k.k_visc_pred()
+        if st[S_FLAG]:
+            k.k_rebuild()
+        for _ in range(n - 1):
+            k.k_rest_next(coll)
+            code = st[S_HELD]
+            if code:
+                k.k_rebuild()
+                if code > 1:                    # held: steps 2-3 after the rebuild
+                    k.k_visc_pred()
+                    if st[S_FLAG]:
+                        k.k_rebuild()
+        k.k_rest(coll)
+        if st[S_FLAG]:
+            k.k_rebuild()
+        k.final_pressure()
+        self._fresh = True
+
     def advance(self, nsteps: int) -> None:
         self._ensure()
         n = int(nsteps)
         if not self.TUNED:
-            for s in range(n):
-                self._step_once(self.phase_timing, last=(s == n - 1))
+            self._steps(n)
             return
         # tuned: a list longer than its stride is detected after the steps (no host
         # round trip per step); the steps are then redone from a snapshot with a longer
@@ -492,8 +517,7 @@ class _TaichiSolver(Solver):
             k = self._k
             k.keep(True)
             times = dict(self._times)
-            for s in range(n):
-                self._step_once(self.phase_timing, last=(s == n - 1))
+            self._steps(n)
             st = k.st.to_numpy()
             if st[S_OVF] <= self._cap:
                 self._nreb = self._nreb_base + int(st[S_NREB])
@@ -553,7 +577,7 @@ class _TaichiSolver(Solver):
                 "fluid renumbered along the cells" if self.TUNED
                 else "linked-list buckets, serialised build, 27 buckets"),
             "particle_order": self.particle_order,
-            "kernel_launches_per_step": (6 if self.phase_timing else 2 if self.ARCH == "cpu" else 1)
+            "kernel_launches_per_step": (6 if self.phase_timing else 1)
                                         if self.TUNED else 9,
             "final_pressure": "after the last step of advance(n)" if self.TUNED else "every step",
             "phase_timing": self.phase_timing,
