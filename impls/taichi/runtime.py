@@ -9,6 +9,7 @@ Scheme: none of its own (the solvers follow docs/EMPS-SPEC.md); no deviations.
 """
 
 import os
+import time
 import weakref
 
 import taichi as ti
@@ -56,6 +57,27 @@ def _write_manifest(man: dict) -> None:
         os.replace(path + ".tmp", path)
     except OSError:
         pass
+
+
+def cache_verdict(sig: str, before: dict, prepare_s: float):
+    """(warm, note) for a solver prepared with kernel signature sig; before: the cache
+    folder's listing before the prepare. Taichi writes its offline-cache files (*.tic)
+    at ti.reset()/exit, not at compile time, and its keys depend on the field shapes
+    and the SNode-tree id (the order solvers are created in a process). So: warm when
+    an earlier process prepared the same signature (manifest beside the cache) and its
+    .tic files are still there; the prepare time is recorded too (a cold CPU compile
+    takes seconds, a warm load a fraction)."""
+    after = _dir_listing(cache_dir())
+    man = _read_manifest()
+    tics = sum(1 for f in before if f.endswith(".tic"))
+    warm = bool(sig in man.get("seen", {}) and tics > 0)
+    man.setdefault("seen", {})[sig] = time.strftime("%Y-%m-%dT%H:%M:%S")
+    _write_manifest(man)
+    note = (f"warm = same kernel signature prepared by an earlier process and "
+            f"its cache present (manifest {MANIFEST}); prepare {prepare_s:.3f} s; "
+            f"{tics} .tic files before, {sum(1 for f in after if f.endswith('.tic'))} now "
+            f"(Taichi adds new ones at exit)")
+    return warm, note
 
 
 # --- the one Taichi runtime of this process ----------------------------------

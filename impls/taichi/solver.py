@@ -78,8 +78,7 @@ from impls.base import FLUID, GHOST, WALL, BucketGrid, Options, Params, Solver, 
 
 from .kernels_paper import _Kernels
 from .kernels_tuned import _TunedKernels
-from .runtime import (MANIFEST, _dir_listing, _read_manifest, _Runtime, _ti_init, _write_manifest,
-                      cache_dir)
+from .runtime import _dir_listing, _Runtime, _ti_init, cache_dir, cache_verdict
 from .slots import (CHUNK, F_A1, F_A2, F_A3, F_DB, F_DT, F_DT2, F_E1, F_GX, F_GZ, F_HSKIN2,
                     F_MAXX, F_MAXZ, F_MINX, F_MINZ, F_N0, F_RE, F_RE2, F_RHOF, F_RHOW,
                     F_RL2, F_RLIM2, I_ALWAYS, I_CAP, I_COLL, I_M, I_N, I_NB, I_NBX, I_NBY,
@@ -343,14 +342,15 @@ class _TaichiSolver(Solver):
             self._nreb = 0
 
     def prepare(self) -> None:
-        """Compile every kernel advance() and state() use, by running one step on
-        the state and restoring it afterwards."""
+        """Compile every kernel advance() and state() use, by running steps on the
+        state (two for the tuned variant: the CPU's first and later steps launch other
+        kernels) and restoring it afterwards."""
         self._ensure()
         before = _dir_listing(cache_dir())
         t0 = time.perf_counter()
         saved = self._read_raw()
         times = dict(self._times)
-        self._steps(2 if self.TUNED else 1)     # (two: the CPU's pipelined launches)
+        self._steps(2 if self.TUNED else 1)
         if self.TUNED:
             self._k.k_rebuild()             # launched only when flagged: compiled here
         ti.sync()
@@ -360,23 +360,8 @@ class _TaichiSolver(Solver):
         self._prepare_s = time.perf_counter() - t0
         self._times = times
         self._fresh = False
-        after = _dir_listing(cache_dir())
-        # Taichi writes its offline-cache files (*.tic) at ti.reset()/exit, not at
-        # compile time, and its keys depend on the field shapes and the SNode-tree
-        # id (the order solvers are created in a process). So: warm when an
-        # earlier process prepared the same signature (manifest beside the
-        # cache) and its .tic files are still there; the prepare time is recorded
-        # too (a cold CPU compile takes seconds, a warm load a fraction).
-        sig = self._signature()
-        man = _read_manifest()
-        tics = sum(1 for f in before if f.endswith(".tic"))
-        self._cache_warm = bool(sig in man.get("seen", {}) and tics > 0)
-        man.setdefault("seen", {})[sig] = time.strftime("%Y-%m-%dT%H:%M:%S")
-        _write_manifest(man)
-        self._cache_note = (f"warm = same kernel signature prepared by an earlier process and "
-                            f"its cache present (manifest {MANIFEST}); prepare {self._prepare_s:.3f} s; "
-                            f"{tics} .tic files before, {sum(1 for f in after if f.endswith('.tic'))} now "
-                            f"(Taichi adds new ones at exit)")
+        self._cache_warm, self._cache_note = cache_verdict(self._signature(), before,
+                                                           self._prepare_s)
 
     def _signature(self) -> str:
         import hashlib
