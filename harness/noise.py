@@ -1,9 +1,12 @@
 """How quiet the machine was while a run was timed, and the run's compact per-step samples.
 
 Every record keeps, in `timings.noise`, the load average and the CPU frequency read just
-before and just after the timed repeats, the spread of its per-step samples and of its
-repeats, and `unstable`: None, or a short reason ("load 6.8 on 2 cores (2 threads of its
-own)") when the timing is not to be trusted. `classify` is the one place that decides.
+before and just after the timed repeats, the cores that other work kept busy meanwhile
+(`other_cores`: the machine's busy CPU time over the timed region, from /proc/stat, less the
+run's own process CPU time, per second of wall time), the spread of its per-step samples and
+of its repeats, and `unstable`: None, or a short reason ("other work used 1.3 of 2 cores (2
+threads of its own)") when the timing is not to be trusted. `classify` is the one place
+that decides.
 
 `timings.samples` keeps what a later comparison (`emps compare`) needs: a fixed-size,
 evenly spaced sample of the per-step times of every repeat (each the mean step time of one
@@ -21,6 +24,10 @@ from typing import Optional
 import numpy as np
 
 # --- thresholds of `classify` -----------------------------------------------------------
+# Busy while timed: the cores other work kept busy during the timed region plus the run's own
+# threads exceed the logical cores by more than OTHER_SLACK (measured, no lag). Where that
+# measure is missing (no /proc/stat, older records) the load average decides, below.
+OTHER_SLACK = 0.25
 # The machine is busy when the load of other work plus the run's own threads exceeds its
 # logical cores by more than LOAD_SLACK (the 1-minute load average lags and includes the
 # run's own warm-up, hence the slack). Other work: the load before the timed region, or the
@@ -69,9 +76,35 @@ def cpu_freq_mhz() -> Optional[float]:
     return round(sum(vals) / len(vals), 1) if vals else None
 
 
+def cpu_times() -> Optional[tuple]:
+    """(seconds of busy CPU time of the whole machine since boot, this process's CPU time,
+    wall clock) now; None without /proc/stat."""
+    import time
+    try:
+        with open("/proc/stat") as f:
+            head = f.readline().split()
+        ticks = [int(x) for x in head[1:]]
+        idle = ticks[3] + (ticks[4] if len(ticks) > 4 else 0)        # idle + iowait
+        busy = sum(ticks[:8]) - idle                                   # no guest time twice
+        return (busy / os.sysconf("SC_CLK_TCK"), time.process_time(), time.perf_counter())
+    except (OSError, ValueError, IndexError, AttributeError):
+        return None
+
+
 def probe() -> dict:
-    """Load average and CPU frequency now."""
-    return {"load": load_average(), "freq_mhz": cpu_freq_mhz()}
+    """Load average, CPU frequency and CPU times now."""
+    return {"load": load_average(), "freq_mhz": cpu_freq_mhz(), "cpu": cpu_times()}
+
+
+def other_cores(before: Optional[tuple], after: Optional[tuple]) -> Optional[float]:
+    """Cores kept busy by other work between two cpu_times() (None when unknown or the
+    interval is too short for the kernel's tick)."""
+    if not before or not after:
+        return None
+    wall = after[2] - before[2]
+    if wall < 0.2:
+        return None
+    return max(0.0, ((after[0] - before[0]) - (after[1] - before[1])) / wall)
 
 
 def _rel(num: float, med: float) -> Optional[float]:
@@ -107,9 +140,14 @@ def classify(noise: dict, cores: Optional[int], threads: int = 1) -> Optional[st
     why = []
     lb, la = noise.get("load_before"), noise.get("load_after")
     cores = cores or os.cpu_count() or 1
+    oc = noise.get("other_cores")
     others = max([x for x in (lb, (la - threads) if la is not None else None) if x is not None],
                  default=None)
-    if others is not None and max(others, 0.0) + threads > cores + LOAD_SLACK:
+    if oc is not None:
+        if oc + threads > cores + OTHER_SLACK:
+            why.append(f"other work used {oc:.1f} of {cores} cores ({threads} thread"
+                       f"{'s' if threads != 1 else ''} of its own)")
+    elif others is not None and max(others, 0.0) + threads > cores + LOAD_SLACK:
         load = max(x for x in (lb, la) if x is not None)
         why.append(f"load {load:.1f} on {cores} cores ({threads} thread"
                    f"{'s' if threads != 1 else ''} of its own)")
@@ -132,6 +170,7 @@ def summarize(before: dict, after: dict, per_repeat: list[list[float]], totals: 
     noise = {"load_before": before.get("load"), "load_after": after.get("load"),
              "freq_mhz_before": before.get("freq_mhz"), "freq_mhz_after": after.get("freq_mhz"),
              "cores": cores or os.cpu_count(),
+             "other_cores": other_cores(before.get("cpu"), after.get("cpu")),
              "spread_rel": spread_rel(allv), "jitter_rel": jitter_rel(per_repeat),
              "repeat_spread_rel": repeat_spread_rel(totals)}
     noise = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in noise.items()}

@@ -43,7 +43,8 @@ def test_missing_load_and_frequency_are_none(monkeypatch):
     monkeypatch.setattr(noise.os, "getloadavg", no_load)
     monkeypatch.setattr(noise.glob, "glob", lambda pattern: [])
     monkeypatch.setattr(noise.Path, "read_text", lambda self, *a, **k: (_ for _ in ()).throw(OSError()))
-    assert noise.probe() == {"load": None, "freq_mhz": None}
+    monkeypatch.setattr(noise, "cpu_times", lambda: None)
+    assert noise.probe() == {"load": None, "freq_mhz": None, "cpu": None}
     n = noise.summarize(noise.probe(), noise.probe(), [[1e-3, 1.1e-3]], [0.1], threads=1)
     assert n["load_before"] is None and n["freq_mhz_after"] is None and n["unstable"] is None
 
@@ -67,11 +68,47 @@ def test_the_reader_checks_the_new_fields():
     assert "noise.unstable" in check_record(bad)
 
 
+def test_other_work_is_measured_without_the_load_average_lag():
+    """other_cores: the machine's busy CPU time less this process's, per wall second; it
+    decides over the load average (which lags, and counts the run's own previous work)."""
+    assert noise.other_cores((10.0, 1.0, 100.0), (12.5, 1.5, 101.0)) == pytest.approx(2.0)
+    assert noise.other_cores((10.0, 1.0, 100.0), (10.5, 1.5, 101.0)) == 0.0
+    assert noise.other_cores((10.0, 1.0, 100.0), (11.0, 1.0, 100.1)) is None   # too short
+    assert noise.other_cores(None, (1.0, 1.0, 1.0)) is None
+    # quiet while timed, though the lagging load average says 3.1: not flagged
+    assert noise.classify({"load_before": 3.1, "load_after": 3.1, "other_cores": 0.05},
+                          cores=2, threads=2) is None
+    why = noise.classify({"load_before": 0.4, "other_cores": 1.3}, cores=2, threads=2)
+    assert why == "other work used 1.3 of 2 cores (2 threads of its own)"
+    assert noise.classify({"other_cores": 0.9}, cores=2, threads=1) is None
+
+
+def test_a_busy_process_beside_is_seen_as_other_work():
+    """A real spinning process beside this (sleeping) one shows up as about one core."""
+    import subprocess
+    import sys
+    import time
+    if noise.cpu_times() is None:
+        pytest.skip("no /proc/stat here")
+    spin = subprocess.Popen([sys.executable, "-c", "import time\nt=time.time()\n"
+                             "while time.time() - t < 3: pass"])
+    try:
+        time.sleep(0.3)
+        a = noise.cpu_times()
+        time.sleep(1.5)
+        b = noise.cpu_times()
+    finally:
+        spin.wait()
+    assert noise.other_cores(a, b) > 0.5
+
+
 @pytest.fixture
 def busy(monkeypatch):
-    """The load average reads as ten times the cores (a very busy machine)."""
+    """The load average reads as ten times the cores (a very busy machine); the measured
+    other work is unknown, so the load average decides."""
     cores = os.cpu_count() or 1
     monkeypatch.setattr(noise, "load_average", lambda: 10.0 * cores)
+    monkeypatch.setattr(noise, "cpu_times", lambda: None)
     return cores
 
 
