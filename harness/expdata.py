@@ -1,4 +1,4 @@
-"""The one loader of experimental reference data (cases/data/*.csv).
+"""The one loader of experimental reference data (cases/data/*.csv, the long series gzipped).
 
 Each file keeps its '#' citation header (the original publication and the
 public source of the numbers); `load(name)` returns the header, the columns
@@ -18,6 +18,7 @@ back wall). For n^2 = 2, T = t sqrt(2 g / a); for n^2 = 1, T = t sqrt(g / a).
 from __future__ import annotations
 
 import csv
+import gzip
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -55,12 +56,12 @@ SPECS: dict = {
         "label": "Martin & Moyce 1952, n²=1 (square), residual height",
     },
     "marin_kleefsman_2005": {
-        "file": "marin_kleefsman_2005_water_height_H2_H4.csv", "kind": "timeseries",
+        "file": "marin_kleefsman_2005_water_height_H2_H4.csv.gz", "kind": "timeseries",
         "t": "t_s", "scaling": "SI: t [s], heights [m]", "geometry": "marin",
         "label": "MARIN (Kleefsman et al. 2005), H2/H4",
     },
     "marin_spheric2": {
-        "file": "marin_spheric2_experiment_timeseries.csv", "kind": "timeseries",
+        "file": "marin_spheric2_experiment_timeseries.csv.gz", "kind": "timeseries",
         "t": "t_s", "geometry": "marin", "positions": "marin_spheric2_positions",
         "scaling": "SI: t [s], heights H1-H4 [m] above the floor, pressures P1-P8 [Pa] "
                    "(zeroed before release)",
@@ -124,7 +125,8 @@ class Dataset:
 
 def _read(path: Path) -> tuple[list, dict]:
     header, body = [], []
-    with open(path) as f:
+    opener = gzip.open if path.suffix == ".gz" else open     # the large series, compressed
+    with opener(path, "rt") as f:
         for ln in f:
             if ln.startswith("#"):
                 header.append(ln[1:].strip())
