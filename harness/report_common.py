@@ -8,6 +8,8 @@ from pathlib import Path
 
 import impls
 
+from .figsave import save_png
+
 BASE, REF = impls.role_of("baseline"), impls.role_of("reference")
 # Table 2's serial row on a machine: the baseline, its paper-style twin, then the other
 # serial / parallel CPU implementations (at 1 thread), fastest first
@@ -60,6 +62,6 @@ def _no_data(ax, text):
 
 def _save(fig, path: Path) -> Path:
     fig.tight_layout()
-    fig.savefig(path, dpi=DPI)
+    save_png(fig, path, dpi=DPI)
     _plt().close(fig)
     return path

@@ -7,6 +7,7 @@ import numpy as np
 
 import impls
 
+from .figsave import save_png
 from . import tables
 from .report_common import DPI, _no_data, _plt, _save, _short
 
@@ -108,7 +109,7 @@ class FiguresSection:
         fig.tight_layout()
         fig.legend(h, lab, loc="upper center", bbox_to_anchor=(0.5, 0.0), fontsize=7,
                    ncol=2 if len(lab) > 6 else 1, frameon=False)
-        fig.savefig(self.out / "figure6_probes.png", dpi=DPI, bbox_inches="tight")
+        save_png(fig, self.out / "figure6_probes.png", dpi=DPI, bbox_inches="tight")
         _plt().close(fig)
         self.files.append(self.out / "figure6_probes.png")
 

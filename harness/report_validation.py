@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .figsave import save_png
 from . import expdata, tables
 from .case import CaseError, list_cases, load_case
 from .validate import MARKERS, STYLES, _plt, experiment_filtered, measurement_current, named_references, score
@@ -198,7 +199,7 @@ class ValidationSection:
     def _save(self, fig, name: str) -> Path:
         p = self.out / name
         fig.tight_layout()
-        fig.savefig(p, dpi=90, bbox_inches="tight")
+        save_png(fig, p, dpi=90, bbox_inches="tight")
         _plt().close(fig)
         self.files.append(p)
         return p

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 
+from .figsave import save_png
 from .distributed import add_cluster_args
 from .case import check_number, option_type, parse_override
 from .paths import confined, safe_name
@@ -115,7 +116,7 @@ def plot_stability(res: SweepResult, path: Path, title: str) -> Path:
     fig.suptitle(title, fontsize=9)
     fig.tight_layout(rect=(0, 0.1, 1, 1))
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    save_png(fig, path, dpi=110)
     plt.close(fig)
     return path
 

@@ -15,6 +15,7 @@ import numpy as np
 import impls
 from impls.base import FLUID, GHOST, State, Unavailable
 
+from .figsave import save_png
 from . import machine
 from .case import load_case, option_type
 from .drive import Driver
@@ -160,7 +161,7 @@ def write_still_tank_report(r: dict, out: Path) -> Path:
     fig.suptitle(f"{r['case']} on {r['impl']} ({r['precision']}), {r['end_time']} s", fontsize=9)
     fig.tight_layout()
     png = confined(out, f"stability_{safe_name('case.name', r['case'])}.png")
-    fig.savefig(png, dpi=110)
+    save_png(fig, png, dpi=110)
     plt.close(fig)
     ws = [w for w in r["windows"] if "layers" in w]
     first, last = (ws[0], ws[-1]) if ws else ({}, {})

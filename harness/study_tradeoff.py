@@ -13,6 +13,7 @@ import numpy as np
 
 import impls
 
+from .figsave import save_png
 from . import plan
 from .case import option_type
 from .distributed import add_cluster_args
@@ -160,7 +161,7 @@ def scene_needs_section(sw_res: dict, sl_res: dict, out: Path, tag: str = "",
             ax.legend(fontsize=8)
             ax.set_title(f"2D slice against 3D, {recs[3].point.impl}", fontsize=9)
             fig.tight_layout()
-            fig.savefig(out / f"tradeoff_slice_2d_3d{tag}.png", dpi=110)
+            save_png(fig, out / f"tradeoff_slice_2d_3d{tag}.png", dpi=110)
             plt.close(fig)
             lines += [f"### A 2D slice of a 3D case: dam_break_2d against dam_break_3d ({recs[3].point.impl})", "",
                       f"Both to t = {r3['case']['steps_full'] * r3['case']['dt']:g} s, dt = {r3['case']['dt']} s, "
@@ -226,7 +227,7 @@ def plot_tradeoff(results: dict, path: Path, title: str = "", key: str = "front_
     ax.legend(fontsize=7)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_png(fig, path, dpi=110)
     plt.close(fig)
     return path
 

@@ -37,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .figsave import save_png
 from . import expdata
 from .case import Case, CaseError
 
@@ -555,7 +556,7 @@ def plot_marin(runs: dict, case: Case, path: Path, what: str) -> Path:
                  " against MARIN / SPHERIC Test 2", fontsize=10)
     fig.tight_layout(rect=(0, 0.06, 1, 0.96))
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
+    save_png(fig, path, dpi=90)
     plt.close(fig)
     return path
 
@@ -564,7 +565,7 @@ def _save(fig, path: Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
-    fig.savefig(path, dpi=100, bbox_inches="tight")
+    save_png(fig, path, dpi=100, bbox_inches="tight")
     _plt().close(fig)
     return path
 
