@@ -15,7 +15,7 @@ warnings, which is otherwise silenced).
 Exit status: 0 ok; 1 disagreement / failed run; 2 bad input or unavailable
 implementation (no record written). Runs execute their implementation in a child process
 (EMPS_IN_PROCESS=1: in this one); with --cluster / --scheduler (sweep, tradeoff,
-stability-map, bench) on the workers of a Dask cluster (harness.distributed).
+stability-map, bench) on the workers of a Dask cluster (harness.plan.distributed).
 """
 
 from __future__ import annotations
@@ -27,13 +27,12 @@ import os
 import sys
 
 import impls
+from harness.case.case import CaseError, load_case, option_type
 from impls.base import Unavailable
 
-from .case import CaseError, load_case, option_type
-
-PLUGINS = ("harness.bench", "harness.report", "harness.sweep", "harness.study_tradeoff",
-           "harness.study_stability", "harness.study_still_tank", "harness.render", "harness.matrix",
-           "harness.compare")
+PLUGINS = ("harness.plan.bench", "harness.report.report", "harness.studies.sweep", "harness.studies.tradeoff",
+           "harness.studies.stability_map", "harness.studies.still_tank", "harness.run.render", "harness.report.matrix",
+           "harness.store.compare")
 
 
 def _case_args(p: argparse.ArgumentParser) -> None:
@@ -71,10 +70,10 @@ def cmd_list(args) -> int:
 
 
 def case_info(case) -> dict:
-    from . import memory
-    from .params import derive_params, lattice_constants
-    from .runner import build_scene_cached
-    from .stability import courant
+    from harness.case.params import derive_params, lattice_constants
+    from harness.run import memory
+    from harness.run.runner import build_scene_cached
+    from harness.run.stability import courant
     est = memory.check(case)
     scene = build_scene_cached(case)
     p = derive_params(case)
@@ -109,7 +108,7 @@ def cmd_info(args) -> int:
 
 
 def cmd_run(args) -> int:
-    from .runner import RunConfig, run_case, validate_config
+    from harness.run.runner import RunConfig, run_case, validate_config
     case = load_case(args.case, args.overrides)
     cfg = RunConfig(impl=args.impl, steps=args.steps, threads=args.threads, precision=args.precision,
                     repeat=args.repeat, warmup_steps=args.warmup, strict=args.strict,
@@ -117,14 +116,14 @@ def cmd_run(args) -> int:
                     record=not args.no_record)
     validate_config(case, cfg)          # before any folder is made from these names
     if args.snapshots:
-        from .render import parse_snapshots, snapshot_run_dir
+        from harness.run.render import parse_snapshots, snapshot_run_dir
         cfg.snapshot_every = parse_snapshots(args.snapshots)
         cfg.snapshot_dir = str(snapshot_run_dir(case.name, args.impl))
         cfg.tags = {**cfg.tags, "snapshots": cfg.snapshot_dir}
     res = run_case(case, cfg)
     rec = res.record
     if cfg.snapshot_dir:
-        from .render import finish_snapshots
+        from harness.run.render import finish_snapshots
         print(f"  snapshots -> {finish_snapshots(cfg.snapshot_dir, rec)}")
     t = rec["timings"]
     ps = t.get("per_step_s", {})
@@ -147,7 +146,7 @@ def cmd_run(args) -> int:
 
 
 def cmd_check(args) -> int:
-    from .check import check
+    from harness.run.check import check
     case = load_case(args.case, args.overrides)
     names = [n.strip() for n in args.impls.split(",") if n.strip()]
     for n in names:
@@ -159,8 +158,8 @@ def cmd_check(args) -> int:
 
 
 def cmd_validate(args) -> int:
-    """Scores against the reference data sets the case names (harness/validate_run.py)."""
-    from .validate_run import cmd_validate as run_validate
+    """Scores against the reference data sets the case names (harness/studies/validate_run.py)."""
+    from harness.studies.validate_run import cmd_validate as run_validate
     return run_validate(args)
 
 
@@ -174,11 +173,6 @@ def version() -> str:
         from pathlib import Path
         with open(Path(__file__).resolve().parent.parent / "pyproject.toml", "rb") as f:
             return tomllib.load(f)["project"]["version"]
-
-
-def impl_help(what: str = "implementation") -> str:
-    """An --impl help text naming every registered implementation."""
-    return f"{what}; one of: {', '.join(impls.names())} (`emps list`: which run here)"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -198,7 +192,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("run", help="run a case on one implementation and write a record")
     _case_args(p)
-    p.add_argument("--impl", required=True, help=impl_help())
+    p.add_argument("--impl", required=True, help=impls.help_text())
     _run_args(p)
     p.add_argument("--repeat", type=option_type("--repeat"), default=1,
                    help="repeat the timed run (median and spread)")
@@ -215,7 +209,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("check", help="agreement between implementations (spec section 5)")
     _case_args(p)
     p.add_argument("--impls", required=True,
-                   help=impl_help("comma-separated implementations, the first the reference"))
+                   help=impls.help_text("comma-separated implementations, the first the reference"))
     p.add_argument("--steps", type=option_type("--steps"), default=1)
     p.add_argument("--threads", type=option_type("--threads"), default=2)
     p.add_argument("--skip-unavailable", action="store_true",
@@ -226,7 +220,7 @@ def build_parser() -> argparse.ArgumentParser:
                                         "column height, MARIN gauges and sensors); --convergence study")
     _case_args(p)
     p.add_argument("--impl", required=False, default=None,
-                   help=impl_help("implementation to run (required unless --record)"))
+                   help=impls.help_text("implementation to run (required unless --record)"))
     _run_args(p)
     p.add_argument("--reports", default="reports", help="folder for the plot")
     p.add_argument("--no-record", action="store_true")
@@ -264,7 +258,7 @@ def set_verbose(on: bool) -> None:
 
 
 def main(argv=None) -> int:
-    from . import runner
+    from harness.run import runner
     ap = build_parser()
     args = ap.parse_args(argv)
     set_verbose(bool(getattr(args, "verbose", False)) or os.environ.get("EMPS_VERBOSE") == "1")
@@ -274,7 +268,7 @@ def main(argv=None) -> int:
     runner.ISOLATE = os.environ.get("EMPS_IN_PROCESS", "0") in ("", "0")
     try:
         if getattr(args, "cluster", None) or getattr(args, "scheduler", None):
-            from .distributed import using      # the plan's runs on a Dask cluster
+            from harness.plan.distributed import using  # the plan's runs on a Dask cluster
             with using(args.cluster, args.scheduler):
                 return int(args.func(args) or 0)
         return int(args.func(args) or 0)

@@ -228,6 +228,11 @@ class UnknownImplementation(KeyError):
         return self.args[0]
 
 
+def help_text(what: str = "implementation") -> str:
+    """An --impl help text naming every registered implementation."""
+    return f"{what}; one of: {', '.join(names())} (`emps list`: which run here)"
+
+
 def get(name: str) -> ImplSpec:
     if name not in REGISTRY:
         raise UnknownImplementation(

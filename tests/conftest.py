@@ -52,7 +52,7 @@ def _isolated_results(tmp_path, monkeypatch):
 
 
 def minimal_record(rec_id: str, **fields) -> dict:
-    """The smallest valid record (harness.results.RECORD_SCHEMA), for tests of the store."""
+    """The smallest valid record (harness.store.results.RECORD_SCHEMA), for tests of the store."""
     rec = {"record_version": 1, "id": rec_id, "date": "2026-01-01T00:00:00+00:00", "status": "ok",
            "failure": None, "impl": {"name": "python", "precision": "f64", "threads": 1},
            "case": {"name": "dam_break_2d", "hash": "0" * 16}, "particles": {"total": 1},
@@ -65,7 +65,7 @@ def drive(name: str, params, state, precision: str = "f64", threads: int = 1,
           extra=None, prepare: bool = True):
     """A Driver (the one run loop) of `name`, loaded with `state` and prepared; skips the
     test with the reason when `name` cannot run here. The caller closes it."""
-    from harness.drive import Driver
+    from harness.run.drive import Driver
     require(name)
     d = Driver(name, params, precision, threads, extra)
     d.load(state)

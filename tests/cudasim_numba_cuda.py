@@ -30,11 +30,13 @@ import numpy as np  # noqa: E402
 if os.environ.get("NUMBA_ENABLE_CUDASIM") != "1":
     sys.exit("set NUMBA_ENABLE_CUDASIM=1 (this script checks numba-cuda in the CUDA simulator)")
 
+from oracle import jittered_state  # noqa: E402
+from oracle import step as oracle_step
+
 import impls  # noqa: E402
-from harness.case import load_case  # noqa: E402
-from oracle import jittered_state, step as oracle_step  # noqa: E402
-from harness.params import derive_params  # noqa: E402
-from harness.scene import build_scene  # noqa: E402
+from harness.case.case import load_case  # noqa: E402
+from harness.case.params import derive_params  # noqa: E402
+from harness.case.scene import build_scene  # noqa: E402
 from impls.base import FLUID, GHOST, Options  # noqa: E402
 
 

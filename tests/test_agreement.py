@@ -2,14 +2,13 @@
 
 import numpy as np
 import pytest
-
-from harness.case import load_case
-from harness.check import check
-from harness.drive import states_at
-from harness.params import derive_params
-from harness.scene import build_scene
-
 from conftest import require, threads_for
+
+from harness.case.case import load_case
+from harness.case.params import derive_params
+from harness.case.scene import build_scene
+from harness.run.check import check
+from harness.run.drive import states_at
 
 
 def _run(name, case, steps):

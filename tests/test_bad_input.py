@@ -8,7 +8,6 @@ import pytest
 
 from harness.cli import main
 
-
 BAD = [
     (["--set", "physics.colour=1"], "colour"),
     (["--set", "geometry.spacing=-0.01"], "geometry.spacing"),

@@ -1,14 +1,13 @@
 """emps compare: synthetic records with known per-step samples, then two real small runs."""
 
 import json
-import os
 
 import numpy as np
 import pytest
 
-from harness import compare as cmp
 from harness.cli import main
-from harness.results import append_record, check_record, read_records, records_file, results_dir
+from harness.store import compare as cmp
+from harness.store.results import append_record, check_record, read_records, records_file, results_dir
 from tests.conftest import minimal_record
 
 A_COMMIT = "a" * 40

@@ -8,16 +8,15 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import ALL_IMPLS, require
 
 import impls
-from harness.case import load_case
-from harness.drive import Driver, states_at
-from harness.params import derive_params
-from harness.runner import RunConfig, RunError, run_case
-from harness.scene import build_scene
+from harness.case.case import load_case
+from harness.case.params import derive_params
+from harness.case.scene import build_scene
+from harness.run.drive import Driver, states_at
+from harness.run.runner import RunConfig, RunError, run_case
 from impls.base import Unavailable
-
-from conftest import ALL_IMPLS, require
 
 STEPS = 20          # short enough for python, long enough for the front to move
 

@@ -8,15 +8,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from harness.case import load_case
-from harness.params import derive_params
-from harness.scene import build_scene
-from impls.base import GHOST, Options
+from conftest import drive, require
 
 import impls
-
-from conftest import drive, require
+from harness.case.case import load_case
+from harness.case.params import derive_params
+from harness.case.scene import build_scene
+from impls.base import GHOST, Options
 
 REF = impls.role_of("reference")
 

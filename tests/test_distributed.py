@@ -1,4 +1,4 @@
-"""Plans on a Dask cluster (harness.distributed): the same records as in-process, lost
+"""Plans on a Dask cluster (harness.plan.distributed): the same records as in-process, lost
 workers retried then recorded, no duplicate or torn record, resume, resources for timed
 and GPU runs, one-line errors. Loopback only; skipped only where Dask is not installed."""
 
@@ -19,11 +19,12 @@ distributed = pytest.importorskip(
 import dask  # noqa: E402
 
 import impls  # noqa: E402
-from harness import distributed as hd  # noqa: E402
-from harness import plan  # noqa: E402
 from harness.cli import main  # noqa: E402
-from harness.results import read_records, results_dir  # noqa: E402
-from harness.sweep import Sweep, parse_vary, run_sweep  # noqa: E402
+from harness.plan import distributed as hd  # noqa: E402
+from harness.plan import plan  # noqa: E402
+from harness.store import keys  # noqa: E402
+from harness.store.results import read_records, results_dir  # noqa: E402
+from harness.studies.sweep import Sweep, parse_vary, run_sweep  # noqa: E402
 
 TESTS = Path(__file__).resolve().parent
 TINY = {"run.end_time": 0.01, "geometry.spacing": 0.02}
@@ -55,7 +56,7 @@ def _records():
 
 
 def _by_key(recs):
-    return {plan.record_key(r): r for r in recs}
+    return {keys.record_key(r): r for r in recs}
 
 
 def test_local_cluster_sweep_equals_in_process(cluster, monkeypatch, tmp_path):
@@ -96,8 +97,8 @@ def test_interrupted_client_resumes_from_the_records(cluster, monkeypatch):
 
 
 def test_version_mismatch_is_one_error(cluster, monkeypatch, capsys):
-    real = plan.impl_version
-    monkeypatch.setattr(plan, "impl_version", lambda n: "0123456789ab" if n == "cpp" else real(n))
+    real = keys.impl_version
+    monkeypatch.setattr(keys, "impl_version", lambda n: "0123456789ab" if n == "cpp" else real(n))
     rc = main(["sweep", "dam_break_2d", "--impl", "cpp", "--vary", "run.dt=1e-4",
                "--set", "run.end_time=0.001", "--scheduler", cluster.scheduler_address])
     err = capsys.readouterr().err.strip().splitlines()
@@ -247,17 +248,17 @@ def test_machine_policy_of_a_distributed_plan():
     rec = {"case": {"hash": "h"}, "impl": {"name": "cpp", "precision": "f64", "threads": 1},
            "steps_requested": 10, "machine": {"machine_id": "other"}, "status": "ok",
            "tags": {"impl_version": "v"}, "date": "1", "id": "r1"}
-    idx = plan.RecordIndex([rec])
-    key = plan.run_key("h", "cpp", "f64", 1, 10, "client", "v", None, None)
+    idx = keys.RecordIndex([rec])
+    key = keys.run_key("h", "cpp", "f64", 1, 10, "client", "v", None, None)
     assert idx.get([key]) is None                                  # in-process: this machine
     assert idx.get([key], {"client", "w1"}) is None                # timed: the cluster's machines
     assert idx.get([key], {"other"})["id"] == "r1"
-    assert idx.get([key], plan.ANY_MACHINE)["id"] == "r1"          # accuracy: any machine
+    assert idx.get([key], keys.ANY_MACHINE)["id"] == "r1"          # accuracy: any machine
     ex = hd.DaskExecutor(client=None)
     ex.workers = {"tcp://a:1": {"resources": {}, "machine": {"machine_id": "other"}}}
     timed = plan.Task("t", None, [key], lambda: None)
     acc = plan.Task("a", None, [key], lambda: None, timed=False)
-    assert ex.machines(timed) == {"other"} and ex.machines(acc) == plan.ANY_MACHINE
+    assert ex.machines(timed) == {"other"} and ex.machines(acc) == keys.ANY_MACHINE
 
 
 @pytest.mark.parametrize("opts,says", [
@@ -322,10 +323,10 @@ class _Deferred(_Queued):
 
 
 def test_the_same_run_twice_in_one_distributed_plan_runs_once():
-    from harness.sweep import sweep_tasks
+    from harness.studies.sweep import sweep_tasks
     tasks = sweep_tasks(_sweep("dask_dup"))
     ex = _Deferred()
-    out = plan.execute(tasks + tasks[:2], plan.RecordIndex([]), executor=ex)
+    out = plan.execute(tasks + tasks[:2], keys.RecordIndex([]), executor=ex)
     assert len(ex.ran) == 4
     assert [o.action for o in out] == ["ran"] * 4 + ["reused"] * 2
     assert out[4].record["id"] == out[0].record["id"]

@@ -8,7 +8,7 @@ import types
 
 import pytest
 
-from harness import energy
+from harness.run import energy
 
 
 def _zone(root, name, uj, rng):

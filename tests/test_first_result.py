@@ -15,11 +15,12 @@ from pathlib import Path
 import pytest
 
 import impls
-from harness import bench, bench_table, tables
 from harness.cli import main
-from harness.profiles import PROFILES, default_profile
-from harness.progress import PlanProgress
-from harness.results import load_records, results_dir
+from harness.core.progress import PlanProgress
+from harness.plan import bench, bench_table
+from harness.plan.profiles import PROFILES, default_profile
+from harness.store import rows as tables
+from harness.store.results import load_records, results_dir
 
 ROOT = Path(__file__).resolve().parent.parent
 SHORT_2D = ["--set", "run.end_time=0.002", "--set", "run.output_every=1"]
@@ -41,7 +42,7 @@ def test_default_profile_plans_equal_steps_for_every_implementation():
     # the quick first result: no speed-device or phase runs
     assert {j.group for j in jobs} == {"default"}
     assert all(not j.extra for j in jobs)
-    from harness.case import load_case
+    from harness.case.case import load_case
     full = load_case("dam_break_3d").n_steps
     for j in jobs:
         spec = impls.get(j.impl)
@@ -190,7 +191,7 @@ def _synthetic_results(tmp: Path) -> Path:
 
 def test_report_headline_names_the_fastest_cpu_implementation(tmp_path):
     pytest.importorskip("pandas")
-    from harness.report import Report
+    from harness.report.report import Report
     res = _synthetic_results(tmp_path)
     Report(res, tmp_path / "out").build()
     md = (tmp_path / "out" / "README.md").read_text()
@@ -208,7 +209,7 @@ def test_report_headline_names_the_fastest_cpu_implementation(tmp_path):
 
 def test_report_is_identical_across_regenerations(tmp_path):
     pytest.importorskip("pandas")
-    from harness.report import Report
+    from harness.report.report import Report
     res = _synthetic_results(tmp_path)
     Report(res, tmp_path / "a").build()
     Report(res, tmp_path / "b").build()

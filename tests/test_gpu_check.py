@@ -9,7 +9,7 @@ import json
 import pytest
 
 import impls
-from harness.results import read_records
+from harness.store.results import read_records
 from tools import gpu_check
 
 

@@ -338,13 +338,13 @@ def test_refused_impl_options_write_no_record(tmp_path):
 
 # --- full disk: found before the run, not after --------------------------------------------
 def test_full_disk_is_found_before_the_run(monkeypatch, capsys):
-    from harness import paths
     from harness.cli import main
+    from harness.core import paths
     real = shutil.disk_usage
     monkeypatch.setattr(paths.shutil, "disk_usage",
                         lambda p: real(p)._replace(free=1024))
     called = []
-    import harness.runner as runner
+    import harness.run.runner as runner
     monkeypatch.setattr(runner, "_execute", lambda *a, **k: called.append(1))
     rc = main(["run", "dam_break_2d", "--impl", "python", "--steps", "1"])
     err = capsys.readouterr().err
@@ -353,7 +353,7 @@ def test_full_disk_is_found_before_the_run(monkeypatch, capsys):
 
 
 def test_write_failure_after_the_run_saves_the_record(monkeypatch, capsys, tmp_path):
-    import harness.runner as runner
+    import harness.run.runner as runner
     from harness.cli import main
 
     def boom(record, path):
@@ -403,7 +403,7 @@ def test_fuzz_clean_error_or_clean_run(monkeypatch, capsys, tmp_path):
     never an exception, never a record for a refused case, never a bad record."""
     import impls
     from harness.cli import main
-    from harness.results import read_records
+    from harness.store.results import read_records
     ok, reason, _ = impls.availability("cpp")
     if not ok:
         pytest.skip(f"cpp unavailable: {reason}")

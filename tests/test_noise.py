@@ -1,4 +1,4 @@
-"""Noise of a timed run (harness.noise): load, CPU frequency, spread, the compact samples,
+"""Noise of a timed run (harness.store.noise): load, CPU frequency, spread, the compact samples,
 and the flag that records, `emps run` and `emps bench` show."""
 
 import os
@@ -6,9 +6,9 @@ import os
 import pytest
 
 import impls
-from harness import noise
 from harness.cli import main
-from harness.results import check_record, load_records
+from harness.store import noise
+from harness.store.results import check_record, load_records
 from tests.conftest import minimal_record
 
 

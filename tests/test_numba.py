@@ -10,10 +10,10 @@ import pytest
 pytest.importorskip("numba")
 
 import impls  # noqa: E402
-from harness.case import load_case  # noqa: E402
-from harness.drive import Driver, states_at  # noqa: E402
-from harness.params import derive_params  # noqa: E402
-from harness.scene import build_scene  # noqa: E402
+from harness.case.case import load_case  # noqa: E402
+from harness.case.params import derive_params  # noqa: E402
+from harness.case.scene import build_scene  # noqa: E402
+from harness.run.drive import Driver, states_at  # noqa: E402
 from impls.base import Options  # noqa: E402
 
 REF = impls.role_of("reference")

@@ -2,15 +2,14 @@
 
 import numpy as np
 import pytest
-
-from harness.case import load_case
-from harness.drive import states_at
-from oracle import jittered_state, neighbour_sets, step
-from harness.params import derive_params
-from harness.scene import build_scene
-from impls.base import GHOST, Options
-
 from conftest import require, threads_for
+from oracle import jittered_state, neighbour_sets, step
+
+from harness.case.case import load_case
+from harness.case.params import derive_params
+from harness.case.scene import build_scene
+from harness.run.drive import states_at
+from impls.base import GHOST, Options
 
 
 def random_scene(dim: int, seed: int):

@@ -1,4 +1,4 @@
-"""The one plan engine (harness.plan): one run key with the implementation version for bench
+"""The one plan engine (harness.plan.plan): one run key with the implementation version for bench
 and sweep alike, one index, one resume loop; records tagged with their study and point and
 sharded by study name."""
 
@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import json
 
-from harness import plan
 from harness.cli import main
-from harness.results import load_records, results_dir
+from harness.store import keys
+from harness.store.results import load_records, results_dir
 
 SHORT = ["run.end_time=0.002", "run.output_every=1"]
 
@@ -27,7 +27,7 @@ def test_records_carry_study_point_and_version_and_shard_by_study(capsys):
     for r in recs:
         assert r["tags"]["study"] == "plan_probe"
         assert set(r["tags"]["point"]) == {"run.dt"}
-        assert r["tags"]["impl_version"] == plan.impl_version("cpp")
+        assert r["tags"]["impl_version"] == keys.impl_version("cpp")
     shards = sorted(p.name for p in (results_dir() / "records").rglob("*.jsonl"))
     assert shards == ["dam_break_2d__plan_probe.jsonl"]
 
@@ -52,21 +52,21 @@ def test_bench_and_sweep_share_one_key():
                                             "extra": {"b": 1, "a": 2}},
            "steps_requested": 10, "machine": {"machine_id": "m"},
            "tags": {"impl_version": "v", "profile": "full"}, "status": "ok", "date": "1"}
-    k = plan.record_key(rec)
-    assert k == plan.run_key("h", "cpp", "f64", 1, 10, "m", "v", "full", {"a": 2, "b": 1})
-    idx = plan.RecordIndex([rec, {**rec, "status": "error"}, {**rec, "date": "2", "id": "new"}])
+    k = keys.record_key(rec)
+    assert k == keys.run_key("h", "cpp", "f64", 1, 10, "m", "v", "full", {"a": 2, "b": 1})
+    idx = keys.RecordIndex([rec, {**rec, "status": "error"}, {**rec, "date": "2", "id": "new"}])
     assert idx.get([("other",), k])["id"] == "new"          # latest ok record, first matching key
     assert len(idx.samples(k)) == 2                          # the error run is not a sample
     # no version recorded: satisfies no plan
     old = {**rec, "tags": {"profile": "full"}}
-    assert plan.record_key(old) != k
+    assert keys.record_key(old) != k
 
 
 def test_bench_runs_are_not_cut_by_pressure_sensors(capsys):
     """MARIN has sensors sampled every step in a measurement run; a benchmark run samples
     them at its outputs only, so its timed chunks span whole output intervals."""
-    from harness.case import load_case
-    from harness.runner import RunConfig, run_case
+    from harness.case.case import load_case
+    from harness.run.runner import RunConfig, run_case
     case = load_case("marin_obstacle_3d", {"geometry.spacing": 0.1, "run.output_every": 10})
     meas = run_case(case, RunConfig(impl="cpp", steps=20, warmup_steps=0, record=False,
                                     sample_sensors=True))
@@ -75,5 +75,5 @@ def test_bench_runs_are_not_cut_by_pressure_sensors(capsys):
     assert bench.record["observables"]["measurements"]["sampled_every_steps"] == 10
     assert meas.record["timings"]["per_step_s"]["n"] > bench.record["timings"]["per_step_s"]["n"]
     # a short run is timed in MIN_CHUNKS chunks (2 steps each here), never one per step
-    from harness.runner import MIN_CHUNKS
+    from harness.run.runner import MIN_CHUNKS
     assert bench.record["timings"]["per_step_s"]["n"] == MIN_CHUNKS < 20

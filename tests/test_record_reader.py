@@ -13,12 +13,11 @@ import sys
 from pathlib import Path
 
 import pytest
-
-from harness.case import load_case
-from harness.results import append_record, read_records
-from harness.runner import RunConfig, run_case
-
 from conftest import minimal_record
+
+from harness.case.case import load_case
+from harness.run.runner import RunConfig, run_case
+from harness.store.results import append_record, read_records
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -120,7 +119,7 @@ def test_stale_tmp_of_a_live_writer_is_kept(tmp_path):
 
 
 def test_every_written_record_passes_the_schema():
-    from harness.results import check_record
+    from harness.store.results import check_record
     assert check_record(_real_record()) is None
     rs = read_records(ROOT / "results", warn=False)
     assert rs.records and rs.n_skipped == 0, rs.skipped[:5]

@@ -97,8 +97,8 @@ def test_new_entry_is_planned_reported_and_listed(toy, capsys, tmp_path):
     ({"phase_timing": "maybe"}, "allowed: true or false"),
 ])
 def test_bad_option_refused_before_the_run(extra, msg):
-    from harness.case import load_case
-    from harness.runner import RunConfig, RunError, run_case
+    from harness.case.case import load_case
+    from harness.run.runner import RunConfig, RunError, run_case
     with pytest.raises(RunError, match="option '") as ei:
         run_case(load_case("dam_break_2d"), RunConfig(impl=impls.role_of("baseline"), steps=1,
                                                       extra=extra, record=False))

@@ -8,13 +8,12 @@ import sys
 import time
 from pathlib import Path
 
-
-from harness.case import load_case
-from harness.cli import main
-from harness.results import append_record, load_records, select
-from harness.runner import RunConfig, run_case
-
 from conftest import minimal_record
+
+from harness.case.case import load_case
+from harness.cli import main
+from harness.run.runner import RunConfig, run_case
+from harness.store.results import append_record, load_records, select
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -74,7 +73,7 @@ def test_sigkill_leaves_earlier_records_intact(tmp_path):
     writer = (
         "import sys; sys.path.insert(0, %r)\n"
         "from pathlib import Path\n"
-        "from harness.results import append_record\n"
+        "from harness.store.results import append_record\n"
         "i = 0\n"
         "while True:\n"
         "    append_record({**%r, 'id': f'late{i}', 'payload': 'y' * 200000}, Path(%r)); i += 1\n"
@@ -131,7 +130,7 @@ def test_validate_prints_front_error(capsys, tmp_path):
 def test_dirty_flag_ignores_harness_output_but_not_source(tmp_path):
     """A record written by the harness (results/, reports/) must not flag the next run of
     the same checkout dirty; a changed source file must."""
-    from harness.machine import git_source
+    from harness.store.machine import git_source
 
     def git(*a):
         subprocess.run(["git", "-C", str(tmp_path), *a], check=True, capture_output=True)

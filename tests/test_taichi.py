@@ -11,10 +11,10 @@ import pytest
 ti = pytest.importorskip("taichi")
 
 import impls  # noqa: E402
-from harness.case import load_case  # noqa: E402
-from harness.drive import Driver, states_at  # noqa: E402
-from harness.params import derive_params  # noqa: E402
-from harness.scene import build_scene  # noqa: E402
+from harness.case.case import load_case  # noqa: E402
+from harness.case.params import derive_params  # noqa: E402
+from harness.case.scene import build_scene  # noqa: E402
+from harness.run.drive import Driver, states_at  # noqa: E402
 from impls.base import Options  # noqa: E402
 
 REF = impls.role_of("reference")
@@ -161,9 +161,9 @@ def test_info_fields(case2d):
 
 _IR_SCRIPT = r"""
 import numpy as np, impls
-from harness.case import load_case
-from harness.params import derive_params
-from harness.scene import build_scene
+from harness.case.case import load_case
+from harness.case.params import derive_params
+from harness.case.scene import build_scene
 from impls.base import Options
 c = load_case("dam_break_2d"); p = derive_params(c); s = build_scene(c).initial_state()
 # every kernel of both variants (the CPU's, the per-phase ones and the GPU's fused step)

@@ -22,10 +22,10 @@ import os
 import statistics
 import time
 
-from harness.case import load_case
-from harness.drive import Driver
-from harness.params import derive_params
-from harness.scene import build_scene
+from harness.case.case import load_case
+from harness.case.params import derive_params
+from harness.case.scene import build_scene
+from harness.run.drive import Driver
 
 DEFAULT_CONFIGS = ["cpp-classic", "cpp", "openmp:1", "openmp:2"]
 

@@ -42,13 +42,12 @@ import traceback
 import numpy as np
 
 import impls
-
-from harness.case import Case, load_case
-from harness.drive import states_at
-from harness.params import derive_params
-from harness.plan import impl_version
-from harness.results import read_records
-from harness.runner import RunConfig, run_case
+from harness.case.case import Case, load_case
+from harness.case.params import derive_params
+from harness.run.drive import states_at
+from harness.run.runner import RunConfig, run_case
+from harness.store.keys import impl_version
+from harness.store.results import read_records
 
 from . import gpu_profile
 from .gpu_common import Session, avail, diff, initial, sh

@@ -2,7 +2,7 @@
 scene set-up through the harness, state differences and shell calls.
 
 The measurements themselves go through the harness: every timed run and every whole run
-is made by harness.runner.run_case (the timing rules, one record each, written to
+is made by harness.run.runner.run_case (the timing rules, one record each, written to
 results/records/); the session's JSON (DIR/gpu_check.json) only summarises them with the
 record ids, and holds what is not a run (device properties, sanitizer and profiler output).
 """
@@ -18,11 +18,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 import impls
+from harness.case.case import load_case
+from harness.case.params import derive_params
+from harness.case.scene import build_scene
 from impls.base import State
-
-from harness.case import load_case
-from harness.params import derive_params
-from harness.scene import build_scene
 
 
 @dataclass

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 import impls
-from harness.case import load_case
-from harness.params import derive_params
-from harness.scene import build_scene
+from harness.case.case import load_case
+from harness.case.params import derive_params
+from harness.case.scene import build_scene
 from impls.base import Options, State
 
 pytestmark = pytest.mark.kernel_bench

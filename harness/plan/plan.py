@@ -1,0 +1,226 @@
+"""The one plan engine: what `emps bench`, `emps sweep` and the studies built on them share.
+
+A plan is a list of tasks, one run each. The engine decides what is missing from the
+records with one run key, executes the rest through `harness.run.runner.run_case` (one
+record per run, written atomically), and resumes an interrupted plan where it stopped:
+
+    key = (case hash, implementation, precision, threads, steps requested, machine id,
+           implementation version, profile, solver options)
+
+The implementation version is a fingerprint of the code that ran (see `impl_version`),
+so a record made by older solver code never satisfies a plan; a record without it (made
+before versions were recorded) satisfies none. `profile` is the bench profile (quick /
+full), None for sweeps: a smoke run never stands in for a full one. Bench and sweep only
+build task lists; neither has a resume loop of its own.
+
+Where the runs execute is the executor's business, never the planner's: `InProcess` (the
+default) runs each task here, in order; `harness.plan.distributed.DaskExecutor` (`--cluster`,
+`--scheduler`) runs them on the workers of a Dask cluster and hands the records back, and
+this loop writes them, through the one record store (runner.store_record), as they arrive.
+An executor also says which machines' records satisfy a task (`machines`): in-process, the
+keys as planned (this machine's id); on a cluster, a timed run (a benchmark, a timed
+sweep) is satisfied by a record of any machine id among the cluster's workers (a machine
+id names the hardware: identical nodes share one), an accuracy-only run (Task.timed False:
+the stability map) by a record of any machine at all.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Optional
+
+from harness.case.case import Case, CaseError
+from harness.store.keys import RecordIndex
+from harness.store.noise import unstable_reason
+from impls.base import Unavailable
+
+
+@dataclass
+class Task:
+    """One planned run. `keys`: the run keys that satisfy it, preferred first (a bench run
+    may be satisfied by a whole run or by its measured horizon). `config()` returns the
+    RunConfig and a note; it is called only when the task must run (e.g. after a pilot)."""
+    label: str
+    case: Case
+    keys: list
+    config: Callable
+    data: dict = field(default_factory=dict)      # the planner's own (job, point, ...)
+    timed: bool = True          # its timing is a result (False: an accuracy point only)
+
+
+@dataclass
+class Outcome:
+    task: Task
+    action: str                     # reused | ran | dry-run | unavailable | refused | failed
+    record: Optional[dict] = None
+    message: Optional[str] = None
+    seconds: float = 0.0
+    worker: Optional[str] = None    # the cluster worker that ran it (None: this process)
+    path: Optional[str] = None      # the records file a run went to
+
+
+class InProcess:
+    """The default executor: each task runs here, when the loop reaches it (through
+    runner.produce_record, in a child process under runner.ISOLATE)."""
+    verb = "running"
+    parallel = False            # True: runs submitted together execute at the same time
+
+    def begin(self, tasks: list) -> None:
+        pass
+
+    def machines(self, task: Task):
+        return None
+
+    def submit(self, task: Task, cfg, done: Callable) -> None:
+        from harness.run.runner import produce_record
+        try:
+            res = produce_record(task.case, cfg)
+        except Exception as exc:  # noqa: BLE001 - classified by the loop
+            done(None, exc, None)
+            return
+        done(res, None, None)
+
+    def wait(self) -> None:
+        pass
+
+    def report(self, outcomes: list, log: Callable) -> None:
+        pass
+
+
+_ACTIVE: list = []
+
+
+@contextlib.contextmanager
+def executing(executor):
+    """Every plan executed inside runs through `executor` (the command line's --cluster /
+    --scheduler); outside, in this process."""
+    _ACTIVE.append(executor)
+    try:
+        yield executor
+    finally:
+        _ACTIVE.remove(executor)
+
+
+def active_executor():
+    return _ACTIVE[-1] if _ACTIVE else InProcess()
+
+
+def execute(tasks: list[Task], index: RecordIndex, *, force: bool = False, dry_run: bool = False,
+            log: Optional[Callable[[str], None]] = None,
+            forced: Optional[set] = None, executor=None,
+            estimate: Optional[Callable[[Task], Optional[float]]] = None,
+            progress: Optional[bool] = None) -> list[Outcome]:
+    """The resume loop. A task with a record under one of its keys is reused (unless
+    `force`; `forced` collects keys already run again in this invocation, so a point shared
+    by several plans is forced once); the others go to the executor (default: the active
+    one, else in this process, in order), and each record it hands back is written here, as
+    it arrives, through the one record store. A refusal (bad configuration, memory,
+    --strict) or an unavailable implementation is an outcome, not an exception: the plan
+    goes on.
+
+    Progress (harness.core.progress), in this process: the whole plan's position and ETA from
+    `estimate(task)` (seconds, None when unknown) and the current run's steps, drawn on
+    stderr when it is a terminal (`progress` None) or as asked; the log lines are printed
+    above it. A parallel executor (Dask) shows its own progress instead."""
+    from harness.core.progress import PlanProgress
+    from harness.run.runner import RunError, store_record
+    log = log or (lambda s: None)
+    ex = executor if executor is not None else active_executor()
+    ex.begin(tasks)
+
+    def reused(t: Task) -> Optional[dict]:
+        hit = index.get(t.keys, ex.machines(t))
+        again = force and not dry_run and not (forced is not None and t.keys[0] in forced)
+        return hit if hit is not None and not again else None
+
+    todo = [] if dry_run else [t for t in tasks if reused(t) is None]
+    pp = PlanProgress([estimate(t) if estimate else None for t in todo],
+                      enabled=False if (dry_run or ex.parallel) else progress)
+
+    def say(line: str) -> None:
+        pp.log(line, fallback=log)
+    out: list = [None] * len(tasks)
+    pending: dict = {}              # first key -> slot of the run submitted for it
+    followers: dict = {}            # slot -> later slots of the same key (run once)
+
+    def finish(i: int, t: Task, cfg, t0: float, tag: str, res, exc, where,
+               seconds: Optional[float] = None) -> None:
+        pending.pop(t.keys[0], None)
+        if not ex.parallel:
+            pp.end()
+        try:
+            if exc is not None:
+                raise exc
+            res = store_record(t.case, cfg, res)
+        except Unavailable as e:
+            out[i] = Outcome(t, "unavailable", message=str(e))
+            say(f"{tag}: unavailable: {e}")
+            return
+        except (CaseError, RunError) as e:
+            out[i] = Outcome(t, "refused", message=str(e))
+            say(f"{tag}: refused before a record: {e}")
+            return
+        except Exception as e:  # noqa: BLE001 - a broken configuration must not stop the plan
+            out[i] = Outcome(t, "failed", message=f"{type(e).__name__}: {e}")
+            say(f"{tag}: FAILED before a record: {type(e).__name__}: {e}")
+            return
+        rec = res.record
+        index.add(rec)
+        if forced is not None:
+            forced.add(t.keys[0])
+        ps = rec["timings"].get("per_step_s") or {}
+        fail = rec.get("failure")
+        o = Outcome(t, "ran", rec, worker=where, path=res.path,
+                    seconds=time.perf_counter() - t0 if seconds is None else seconds)
+        out[i] = o
+        say(f"{tag}: {rec['status']}" + (f" ({fail['detector']} at step {fail['step']})" if fail else "")
+            + f" in {o.seconds:.1f} s, {ps.get('median', float('nan')) * 1e3:.2f} ms/step, "
+            f"record {rec['id']}" + (f" (on {where})" if where else ""))
+        noisy = unstable_reason(rec)
+        if noisy:
+            say(f"{tag}: warning: unstable timing: {noisy}")
+
+    with pp:
+        for n, t in enumerate(tasks, 1):
+            i = n - 1
+            tag = f"[{n}/{len(tasks)}] {t.label}"
+            hit = reused(t)
+            if hit is not None:
+                out[i] = Outcome(t, "reused", hit)
+                say(f"{tag}: up to date (record {hit['id']}, {hit.get('steps')} steps)")
+                continue
+            if dry_run:
+                out[i] = Outcome(t, "dry-run")
+                say(f"{tag}: would run")
+                continue
+            if t.keys[0] in pending:        # the same run, already submitted in this plan
+                followers.setdefault(pending[t.keys[0]], []).append(i)
+                continue
+            t0 = time.perf_counter()
+            if not ex.parallel:
+                pp.begin(t.label)
+            try:
+                cfg, note = t.config()
+            except Exception as exc:  # noqa: BLE001 - classified as a run's refusal would be
+                finish(i, t, None, t0, tag, None, exc, None)
+                continue
+            if estimate and not ex.parallel:        # a pilot run by config() may know it now
+                pp.revise(estimate(t))
+            say(f"{tag}: {ex.verb} {cfg.steps if cfg.steps is not None else t.case.n_steps} "
+                f"steps{note}")
+            if not ex.parallel:
+                cfg.on_progress = pp.tick if pp.enabled else None
+            pending[t.keys[0]] = i
+            ex.submit(t, cfg, lambda res, exc, where, seconds=None, i=i, t=t, cfg=cfg, t0=t0,
+                      tag=tag: finish(i, t, cfg, t0, tag, res, exc, where, seconds))
+        ex.wait()
+    for lead, later in followers.items():
+        o = out[lead]
+        for i in later:
+            ok = o.record is not None and o.record.get("status") in ("ok", "unstable")
+            out[i] = (Outcome(tasks[i], "reused", o.record) if ok
+                      else Outcome(tasks[i], o.action, o.record, o.message))
+    ex.report(out, log)
+    return out

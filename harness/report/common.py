@@ -1,0 +1,33 @@
+"""Shared pieces of the report sections: the implementations the tables are relative to,
+figure helpers, the availability files."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import impls
+
+BASE, REF = impls.role_of("baseline"), impls.role_of("reference")
+# Table 2's serial row on a machine: the baseline, its paper-style twin, then the other
+# serial / parallel CPU implementations (at 1 thread), fastest first
+SERIAL_PREF = list(dict.fromkeys(
+    [BASE, impls.get(BASE).twin] + impls.by_speed(impls.with_role("parallel") + impls.with_role("serial"))))
+
+DPI = 90
+DAGGER = "†"
+
+
+def load_availability(root: Path) -> dict:
+    """machine_id -> {impl: {'ok', 'reason'}} from results/availability/*.json."""
+    out = {}
+    for p in sorted((root / "availability").glob("*.json")):
+        try:
+            d = json.loads(p.read_text())
+        except (OSError, json.JSONDecodeError):
+            continue
+        mid = d.get("machine", {}).get("machine_id")
+        if mid:
+            out.setdefault(mid, {}).update(d.get("impls", {}))
+    return out
+

@@ -1,0 +1,62 @@
+"""The support matrix (case x implementation), generated from the registry and
+the case files, kept in README.md between markers by `emps matrix --update-readme`."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import impls
+from harness.case.case import list_cases, load_case
+
+BEGIN, END = "<!-- support-matrix:begin -->", "<!-- support-matrix:end -->"
+
+
+def matrix_markdown() -> str:
+    names = list(impls.REGISTRY)
+    lines = ["| case | dim | " + " | ".join(f"`{n}`" for n in names) + " |",
+             "|---|---|" + "---|" * len(names)]
+    for cname in list_cases():
+        case = load_case(cname)
+        cells = []
+        for n in names:
+            spec = impls.REGISTRY[n]
+            cells.append("/".join(spec.precisions) if case.dim in spec.dims else "-")
+        lines.append(f"| `{cname}` | {case.dim}D | " + " | ".join(cells) + " |")
+    lines.append("")
+    lines.append("| implementation | device | threads | folder | what it is |")
+    lines.append("|---|---|---|---|---|")
+    for n in names:
+        s = impls.REGISTRY[n]
+        lines.append(f"| `{n}` | {s.device} | {'yes' if s.threads else '1'} | `impls/{s.family}/` | {s.description} |")
+    return "\n".join(lines)
+
+
+def update_readme(path: Path) -> bool:
+    text = path.read_text()
+    block = f"{BEGIN}\n{matrix_markdown()}\n{END}"
+    new = re.sub(re.escape(BEGIN) + r".*?" + re.escape(END), lambda m: block, text, flags=re.S)
+    if new != text:
+        path.write_text(new)
+        return True
+    return False
+
+
+def readme_block(path: Path) -> str | None:
+    m = re.search(re.escape(BEGIN) + r"\n(.*?)\n" + re.escape(END), path.read_text(), flags=re.S)
+    return m.group(1) if m else None
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("matrix", help="print the support matrix (case x implementation)")
+    p.add_argument("--update-readme", metavar="README", default=None)
+
+    def run(args) -> int:
+        if args.update_readme:
+            changed = update_readme(Path(args.update_readme))
+            print(f"{args.update_readme}: {'updated' if changed else 'already up to date'}")
+        else:
+            print(matrix_markdown())
+        return 0
+
+    p.set_defaults(func=run)

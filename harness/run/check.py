@@ -1,0 +1,142 @@
+"""Agreement between implementations (spec section 5), float64, same initial state.
+
+Up to 100 steps: every particle's position within the tolerance of the first
+implementation named (the reference): 1e-12 m after one step, 1e-9 m up to
+100 steps; types identical. Beyond 100 steps the state is chaotic, so the runs
+are compared by observables: water-front curve within 1 l0 at every output and
+the ghost count within 1% of the particles.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+import impls
+from harness.case.case import Case
+from harness.case.params import derive_params
+from harness.run.drive import states_at
+from harness.run.runner import RunConfig, build_scene_cached, check_memory, run_case, validate_config
+from impls.base import State
+
+STATE_STEPS_MAX = 100
+
+
+def position_tolerance(steps: int) -> float:
+    return 1e-12 if steps <= 1 else 1e-9
+
+
+@dataclass
+class CheckResult:
+    ok: bool
+    mode: str                     # "state" | "observables"
+    steps: int
+    reference: str
+    rows: list = field(default_factory=list)      # per implementation summary
+    worst: list = field(default_factory=list)     # largest differences
+    skipped: dict = field(default_factory=dict)   # impl -> reason
+
+    def table(self) -> str:
+        lines = [f"agreement check ({self.mode}), {self.steps} steps, reference {self.reference}"]
+        if self.mode == "state":
+            lines.append(f"{'impl':18s} {'max |dx| [m]':>14s} {'tol [m]':>9s} {'types':>8s} {'result':>7s}")
+            for r in self.rows:
+                lines.append(f"{r['impl']:18s} {r['max_dx']:14.3e} {r['tol']:9.0e} "
+                             f"{'same' if r['types_equal'] else 'DIFFER':>8s} {'ok' if r['ok'] else 'FAIL':>7s}")
+            if self.worst:
+                lines.append("largest differences:")
+                lines.append(f"  {'impl':16s} {'particle':>8s} {'type':>5s} {'|dx| [m]':>11s}  position (ref)")
+                for w in self.worst:
+                    lines.append(f"  {w['impl']:16s} {w['particle']:8d} {w['type']:5d} {w['dx']:11.3e}  {w['ref_pos']}")
+        else:
+            lines.append(f"{'impl':18s} {'max |dfront| [l0]':>18s} {'max dghost [%]':>15s} {'result':>7s}")
+            for r in self.rows:
+                lines.append(f"{r['impl']:18s} {r['front_dev_l0']:18.3f} {r['ghost_dev_pct']:15.3f} "
+                             f"{'ok' if r['ok'] else 'FAIL':>7s}")
+        for name, why in self.skipped.items():
+            lines.append(f"{name:18s} skipped: {why}")
+        return "\n".join(lines)
+
+
+def _run_state(case: Case, name: str, steps: int, threads: int, state0: State) -> State:
+    validate_config(case, RunConfig(impl=name, threads=threads, precision="f64"))
+    states, _, _ = states_at(name, derive_params(case), state0, [steps], "f64", threads)
+    return states[steps]
+
+
+def check(case: Case, names: list[str], steps: int, threads: int = 1,
+          worst_n: int = 8, skip_unavailable: bool = False) -> CheckResult:
+    for n in names:
+        impls.get(n)  # unknown names fail before anything runs
+    skipped = {}
+    run_names = []
+    for n in names:
+        ok, reason, _ = impls.availability(n)
+        if ok:
+            run_names.append(n)
+        elif skip_unavailable:
+            skipped[n] = reason
+        else:
+            raise impls.Unavailable(f"{n} is not available here: {reason}")
+    if len(run_names) < 2:
+        raise ValueError(f"--impls: need at least two available implementations, got {run_names}")
+    for n in run_names:       # bounded options and the whole run's memory, before any allocation
+        spec, _ = validate_config(case, RunConfig(impl=n, steps=steps,
+                                                  threads=threads if impls.get(n).threads else 1,
+                                                  precision="f64"))
+        check_memory(case, spec, "f64", steps)
+    if steps <= STATE_STEPS_MAX:
+        return _check_state(case, run_names, steps, threads, worst_n, skipped)
+    return _check_observables(case, run_names, steps, threads, skipped)
+
+
+def _check_state(case, names, steps, threads, worst_n, skipped) -> CheckResult:
+    scene = build_scene_cached(case)
+    state0 = scene.initial_state()
+    states = {n: _run_state(case, n, steps, threads if impls.get(n).threads else 1, state0)
+              for n in names}
+    ref = names[0]
+    tol = position_tolerance(steps)
+    rs = states[ref]
+    res = CheckResult(ok=True, mode="state", steps=steps, reference=ref, skipped=skipped)
+    worst = []
+    for n in names[1:]:
+        s = states[n]
+        dx = np.abs(s.pos - rs.pos).max(axis=1)
+        dx = np.where(np.isnan(dx), np.inf, dx)
+        types_equal = bool(np.array_equal(s.types, rs.types))
+        mx = float(dx.max()) if dx.size else 0.0
+        ok = mx <= tol and types_equal
+        res.ok &= ok
+        res.rows.append({"impl": n, "max_dx": mx, "tol": tol, "types_equal": types_equal, "ok": ok})
+        for i in np.argsort(dx)[::-1][:worst_n]:
+            worst.append({"impl": n, "particle": int(i), "type": int(rs.types[i]), "dx": float(dx[i]),
+                          "ref_pos": np.array2string(rs.pos[i], precision=6)})
+    res.worst = sorted(worst, key=lambda w: -w["dx"])[:worst_n]
+    return res
+
+
+def _check_observables(case, names, steps, threads, skipped) -> CheckResult:
+    series = {}
+    for n in names:
+        cfg = RunConfig(impl=n, steps=steps, threads=threads if impls.get(n).threads else 1,
+                        precision="f64", record=False, warmup_steps=0)
+        series[n] = run_case(case, cfg).series
+    ref = names[0]
+    l0 = case.spacing
+    n_part = build_scene_cached(case).n
+    res = CheckResult(ok=True, mode="observables", steps=steps, reference=ref, skipped=skipped)
+    for n in names[1:]:
+        a, b = series[ref], series[n]
+        m = min(len(a["step"]), len(b["step"]))
+        if "front_x" in a:
+            fa, fb = np.array(a["front_x"][:m]), np.array(b["front_x"][:m])
+            fdev = float(np.nanmax(np.abs(fa - fb)) / l0) if m else 0.0
+        else:
+            fdev = 0.0
+        gdev = float(np.max(np.abs(np.array(a["n_ghost"][:m]) - np.array(b["n_ghost"][:m]))) / n_part * 100)
+        ok = fdev <= 1.0 and gdev <= 1.0 and len(a["step"]) == len(b["step"])
+        res.ok &= ok
+        res.rows.append({"impl": n, "front_dev_l0": fdev, "ghost_dev_pct": gdev, "ok": ok})
+    return res

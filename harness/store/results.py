@@ -1,0 +1,315 @@
+"""Result records: one JSON object per run, in JSON-lines files under
+results/records/<machine>/<case>__<group>.jsonl: one folder per machine (so
+records from different machines never conflict in git), one file per case and
+bench / sweep group (so no file grows large). Every write is atomic: the file is rewritten to a
+temporary file, fsynced and renamed over the old one under a lock, so a run
+killed at any moment leaves the earlier records intact and readable.
+
+Records are keyed by machine_id, commit, implementation and case_hash;
+`select()` drops records whose case hash is not the current one (stale), so
+old and new results are never mixed.
+
+The reader (`read_records`) checks every line against RECORD_SCHEMA and its version: a bad
+line (truncated, not JSON, not an object, wrong types, unknown record_version) is skipped with
+a warning naming file:line and the reason and counted; a duplicate id counts once; temporary
+files left by killed writers are removed when no writer holds the shard's lock.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import glob
+import json
+import os
+import sys
+import tempfile
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable
+
+from harness.core.paths import confined, safe_name
+
+RECORD_VERSION = 1
+SUPPORTED_VERSIONS = (1,)
+
+_numq = {"type": ["number", "null"]}
+_stats = {"type": "object", "additionalProperties": _numq}
+_str = {"type": "string", "maxLength": 4096}
+
+# Optional parts of `timings` (records made before them lack them and stay valid): the
+# compact per-step samples of every repeat, and how quiet the machine was (harness.store.noise).
+_SAMPLES = {"type": "object",
+            "properties": {"per_step_s": {"type": "array", "items": {"type": "number"},
+                                          "maxItems": 4096},
+                           "repeat_median_s": {"type": "array", "items": {"type": "number"},
+                                               "maxItems": 1000},
+                           "n": {"type": "integer", "minimum": 0}}}
+_NOISE = {"type": "object",
+          "properties": {"load_before": _numq, "load_after": _numq, "freq_mhz_before": _numq,
+                         "freq_mhz_after": _numq, "cores": {"type": ["integer", "null"]},
+                         "other_cores": _numq,
+                         "spread_rel": _numq, "jitter_rel": _numq, "repeat_spread_rel": _numq,
+                         "unstable": {"type": ["string", "null"], "maxLength": 4096}}}
+
+# What a record of version 1 is; the reader checks every line against it (a line that does
+# not match is skipped with a warning naming file:line and the reason).
+RECORD_SCHEMA: dict = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": "EMPS result record",
+    "type": "object",
+    "required": ["record_version", "id", "date", "status", "impl", "case", "particles", "steps",
+                 "steps_requested", "timings", "machine"],
+    "properties": {
+        "record_version": {"type": "integer"},
+        "id": {"type": "string", "pattern": "^[A-Za-z0-9_.-]{1,64}$"},
+        "date": _str,
+        "status": {"enum": ["ok", "unstable", "error"]},
+        "failure": {"type": ["object", "null"],
+                    "properties": {"detector": _str, "detail": {"type": ["string", "null"]},
+                                   "step": {"type": ["integer", "null"]}, "t": _numq}},
+        "impl": {"type": "object", "required": ["name", "precision", "threads"],
+                 "properties": {"name": _str, "family": _str, "device": {"enum": ["cpu", "gpu"]},
+                                "precision": _str, "threads": {"type": "integer", "minimum": 0},
+                                "extra": {"type": ["object", "null"]},
+                                "info": {"type": ["object", "null"]},
+                                "oversubscribed": {"type": "boolean"}}},
+        "case": {"type": "object", "required": ["name", "hash"],
+                 "properties": {"name": _str, "hash": _str,
+                                "overrides": {"type": ["object", "null"]},
+                                "dim": {"enum": [2, 3]}, "spacing": {"type": "number"},
+                                "dt": {"type": "number"}, "steps_full": {"type": "integer"},
+                                "Cc": _numq, "Cu_est": _numq,
+                                "observables": {"type": "array", "items": _str}}},
+        "particles": {"type": "object", "additionalProperties": {"type": "integer"}},
+        "steps": {"type": "integer", "minimum": 0},
+        "steps_requested": {"type": "integer", "minimum": 0},
+        "repeat": {"type": "integer", "minimum": 0},
+        "timings": {"type": "object",
+                    "properties": {"solver_s": _stats, "per_step_s": _stats,
+                                   "phases_s": {"type": ["object", "null"]},
+                                   "full_run_extrapolated": {"type": "boolean"},
+                                   "samples": _SAMPLES, "noise": _NOISE},
+                    "additionalProperties": {"type": ["number", "boolean", "object", "null"]}},
+        "observables": {"type": ["object", "null"]},
+        "series": {"type": ["object", "null"],
+                   "additionalProperties": {"type": "array", "items": _numq}},
+        "machine": {"type": "object", "required": ["machine_id"],
+                    "properties": {"machine_id": _str, "cpu_model": _str,
+                                   "logical_cores": {"type": ["integer", "null"]},
+                                   "gpus": {"type": ["array", "null"],
+                                            "items": {"type": "object",
+                                                      "properties": {"name": _str}}}}},
+        "versions": {"type": ["object", "null"]},
+        "source": {"type": ["object", "null"]},
+        "tags": {"type": ["object", "null"]},
+        "warnings": {"type": "array", "items": _str},
+    },
+}
+
+
+def results_dir() -> Path:
+    env = os.environ.get("EMPS_RESULTS_DIR")
+    if env:
+        return Path(env)
+    return Path.cwd() / "results"
+
+
+def records_file(machine_slug: str, root: Path | None = None, case_name: str = "misc") -> Path:
+    """results/records/<machine>/<case>__<group>.jsonl, names checked, path confined."""
+    root = root or results_dir()
+    safe_name("machine slug", machine_slug)
+    safe_name("record shard", case_name, r"[A-Za-z0-9_][A-Za-z0-9_.\-]{0,159}")
+    return confined(root / "records", machine_slug, f"{case_name}.jsonl")
+
+
+def _clean_stale_tmp(path: Path) -> int:
+    """Remove <shard>.*.tmp left by killed writers; call with the shard's lock held (a live
+    writer holds it for as long as its temporary file exists, so any seen now is stale)."""
+    n = 0
+    for tmp in path.parent.glob(glob.escape(path.name) + ".*.tmp"):
+        try:
+            tmp.unlink()
+            n += 1
+        except FileNotFoundError:
+            pass
+        except OSError as exc:
+            warnings.warn(f"{tmp}: stale temporary file not removed: {exc}", stacklevel=2)
+    return n
+
+
+def append_record(record: dict, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    line = json.dumps(record, sort_keys=True, separators=(",", ":"), allow_nan=True) + "\n"
+    lock_path = path.with_suffix(path.suffix + ".lock")
+    with open(lock_path, "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            _clean_stale_tmp(path)
+            old = path.read_bytes() if path.exists() else b""
+            if old and not old.endswith(b"\n"):
+                old += b"\n"
+            fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+            try:
+                os.fchmod(fd, 0o644)
+                with os.fdopen(fd, "wb") as f:
+                    f.write(old)
+                    f.write(line.encode())
+                    f.flush()
+                    os.fsync(f.fileno())
+                os.replace(tmp, path)
+            except BaseException:
+                if os.path.exists(tmp):
+                    os.unlink(tmp)
+                raise
+            dfd = os.open(path.parent, os.O_RDONLY)
+            try:
+                os.fsync(dfd)
+            finally:
+                os.close(dfd)
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+@dataclass
+class RecordSet:
+    """What the reader found: the valid records, and every line it skipped and why."""
+    records: list = field(default_factory=list)
+    skipped: list = field(default_factory=list)       # (file:line, reason)
+    duplicates: int = 0
+    stale_tmp_removed: int = 0
+
+    @property
+    def n_skipped(self) -> int:
+        return len(self.skipped)
+
+
+_VALIDATOR = None
+
+
+def _validator():
+    global _VALIDATOR
+    if _VALIDATOR is None:
+        import jsonschema
+        _VALIDATOR = jsonschema.Draft202012Validator(RECORD_SCHEMA)
+    return _VALIDATOR
+
+
+def check_record(rec) -> str | None:
+    """None when rec is a valid record of a supported version, else the reason."""
+    if not isinstance(rec, dict):
+        return f"not a JSON object but a {type(rec).__name__}"
+    v = rec.get("record_version")
+    if isinstance(v, bool) or not isinstance(v, int):
+        return f"record_version = {v!r}: not an integer"
+    if v not in SUPPORTED_VERSIONS:
+        return (f"record_version {v} is not supported (this harness reads "
+                f"{', '.join(map(str, SUPPORTED_VERSIONS))}); refused")
+    err = next(iter(sorted(_validator().iter_errors(rec), key=lambda e: len(e.absolute_path))), None)
+    if err is not None:
+        where = ".".join(str(p) for p in err.absolute_path) or "(top level)"
+        msg = err.message if len(err.message) <= 160 else err.message[:160] + "..."
+        return f"{where}: {msg}"
+    return None
+
+
+def _try_clean(path: Path) -> int:
+    """Stale temporary files of one shard, if its lock is free right now (never waits)."""
+    lock_path = path.with_suffix(path.suffix + ".lock")
+    if not any(path.parent.glob(glob.escape(path.name) + ".*.tmp")):
+        return 0
+    try:
+        with open(lock_path, "a") as lock:
+            try:
+                fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                return 0                  # a writer is at work: its temporary file is live
+            try:
+                return _clean_stale_tmp(path)
+            finally:
+                fcntl.flock(lock, fcntl.LOCK_UN)
+    except OSError as exc:               # read-only results: say so, keep reading
+        warnings.warn(f"{path}: stale temporary files not removed: {exc}", stacklevel=2)
+        return 0
+
+
+def read_records(root: Path | None = None, warn: bool = True) -> RecordSet:
+    """Every record under root/records, each line checked against RECORD_SCHEMA; a bad line
+    is skipped (with a warning naming file:line and the reason, when warn), never fatal;
+    a record id seen twice counts once (the first); stale temporary files of killed writers
+    are removed."""
+    root = Path(root or results_dir())
+    base = root / "records"
+    out = RecordSet()
+    seen: set = set()
+
+    def skip(where: str, reason: str) -> None:
+        out.skipped.append((where, reason))
+        if warn:
+            print(f"emps: warning: {where}: skipped: {reason}", file=sys.stderr)
+
+    if not base.is_dir():
+        return out
+    for path in sorted(base.rglob("*.jsonl")):
+        rel = str(path.relative_to(base))
+        if not path.is_file():
+            skip(rel, "not a regular file")
+            continue
+        out.stale_tmp_removed += _try_clean(path)
+        try:
+            with open(path, "rb") as f:
+                data = f.read()
+        except OSError as exc:
+            skip(rel, f"cannot be read: {exc.strerror or exc}")
+            continue
+        lines = data.split(b"\n")
+        for n, raw in enumerate(lines, 1):
+            where = f"{rel}:{n}"
+            if not raw.strip():
+                continue
+            try:
+                text = raw.decode("utf-8")
+            except UnicodeDecodeError:
+                skip(where, "not UTF-8 text")
+                continue
+            try:
+                rec = json.loads(text)
+            except (json.JSONDecodeError, RecursionError) as exc:
+                why = "truncated line" if n == len(lines) and not data.endswith(b"\n") else "not JSON"
+                skip(where, f"{why} ({getattr(exc, 'msg', type(exc).__name__)})")
+                continue
+            reason = check_record(rec)
+            if reason:
+                skip(where, reason)
+                continue
+            if rec["id"] in seen:
+                out.duplicates += 1
+                if warn:
+                    print(f"emps: warning: {where}: duplicate record id {rec['id']}: counted once",
+                          file=sys.stderr)
+                continue
+            seen.add(rec["id"])
+            rec.setdefault("_source", where)
+            out.records.append(rec)
+    return out
+
+
+def load_records(root: Path | None = None, warn: bool = True) -> list[dict]:
+    """The valid records (read_records(...).records)."""
+    return read_records(root, warn=warn).records
+
+
+def select(records: Iterable[dict], *, case_hash: str | None = None, impl: str | None = None,
+           machine_id: str | None = None, status: str | None = None) -> list[dict]:
+    res = []
+    for r in records:
+        if case_hash is not None and r.get("case", {}).get("hash") != case_hash:
+            continue
+        if impl is not None and r.get("impl", {}).get("name") != impl:
+            continue
+        if machine_id is not None and r.get("machine", {}).get("machine_id") != machine_id:
+            continue
+        if status is not None and r.get("status") != status:
+            continue
+        res.append(r)
+    return res
