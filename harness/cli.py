@@ -175,6 +175,30 @@ def version() -> str:
             return tomllib.load(f)["project"]["version"]
 
 
+def cmd_machine(args) -> int:
+    """This host and its machine type; --name gives the host a name (kept in its machine file)."""
+    from harness.store import machine
+    m = machine.name_host(args.name) if args.name else machine.machine_info()
+    h = machine.host(m)
+    out = {"host_id": m["host_id"], "host_name": m.get("host_name"), "machine_file": h["machine_file"],
+           "persistent": h["persistent"], "machine_id": m["machine_id"], "machine_slug": m["machine_slug"],
+           "cpu_model": m["cpu_model"], "logical_cores": m["logical_cores"],
+           "physical_cores": m["physical_cores"], "ram_bytes": m["ram_bytes"], "gpus": m["gpus"],
+           "records_folder": f"results/records/{machine.host_slug(m)}/"}
+    if args.json:
+        print(json.dumps(out, indent=1))
+        return 0
+    print(f"host      {m.get('host_name') or '(unnamed: emps machine --name NAME)'} (id {m['host_id']}"
+          + ("" if h["persistent"] else ", this process only: no machine file") + ")")
+    print(f"file      {h['machine_file']}" + (f" ({h['note']})" if h.get("note") else ""))
+    print(f"type      {m['cpu_model']}, {m['logical_cores']} logical / {m['physical_cores']} physical "
+          f"cores, {m['ram_bytes'] / 2**30:.0f} GiB"
+          + "".join(f"; {g['name']} (driver {g['driver']})" for g in m["gpus"])
+          + f" (machine_id {m['machine_id']})")
+    print(f"records   {out['records_folder']}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="emps", description="EMPS cross-implementation benchmark harness")
     ap.add_argument("--version", action="version", version=f"emps-bench {version()}")
@@ -185,6 +209,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("list", help="implementations, available or why not")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_list)
+
+    p = sub.add_parser("machine", help="this host (its id, name and machine file) and its machine type")
+    p.add_argument("--name", default=None, help="name this host (letters, digits, _ . -; at most 40)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_machine)
 
     p = sub.add_parser("info", help="case summary as JSON")
     _case_args(p)

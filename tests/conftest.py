@@ -4,8 +4,11 @@ unavailable here is skipped with its reason (never silently)."""
 
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -15,6 +18,12 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 import impls  # noqa: E402
+
+# the test session is one host of its own: its machine file in a temporary folder, never the
+# user's (~/.config/emps-bench/machine.json); child processes inherit it
+_HOST_DIR = tempfile.mkdtemp(prefix="emps-test-host-")
+os.environ["EMPS_MACHINE_FILE"] = os.path.join(_HOST_DIR, "machine.json")
+atexit.register(shutil.rmtree, _HOST_DIR, True)
 
 ALL_IMPLS = list(impls.REGISTRY)
 

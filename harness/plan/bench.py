@@ -43,6 +43,7 @@ from harness.case.case import check_option, load_case, option_type
 from harness.core import reasons
 from harness.plan import plan
 from harness.plan.bench_table import print_comparison
+from harness.plan.published import print_beside
 from harness.plan.distributed import add_cluster_args
 from harness.plan.profiles import PROFILES, default_profile, scaling_threads, weak_points
 from harness.store import keys, machine
@@ -355,6 +356,7 @@ def run_bench(ctx: Ctx, dry_run: bool = False, out=None) -> dict:
     from harness.run.runner import RunConfig
     jobs = make_plan(ctx)
     mid = machine.machine_info()["machine_id"]
+    hid = machine.machine_info()["host_id"]
     records = load_records()
     index = keys.RecordIndex(records)
     versions: dict = {}
@@ -386,7 +388,7 @@ def run_bench(ctx: Ctx, dry_run: bool = False, out=None) -> dict:
         case = load_case(job.case, job.overrides)
         precision = job.precision or case.data["run"]["precision"]
         opts = _step_options(job, spec, case.n_steps, p)
-        run_keys = [keys.run_key(case.hash, job.impl, precision, job.threads, st, mid,
+        run_keys = [keys.run_key(case.hash, job.impl, precision, job.threads, st, hid,
                                  versions[job.impl], ctx.profile, job.extra) for st in opts]
         prep.append((job, spec, case, precision, opts, index.get(run_keys), run_keys))
     family_steps: dict = {}
@@ -491,6 +493,8 @@ def cmd_bench(args) -> int:
                                    TABLE1_GROUPS)])
     elif not args.dry_run:
         print_comparison(ctx, res["ran"] + res["done"])
+    if not args.dry_run:
+        print_beside(res["ran"] + res["done"], load_records(warn=False), sys.stdout)
     reused = list(dict.fromkeys(str(results_dir() / "records" / str(r["_source"]).rsplit(":", 1)[0])
                                 for r in res["done"] if r.get("_source")))
     if res["paths"] or (reused and not args.dry_run):

@@ -1,4 +1,4 @@
-"""The side-by-side table `emps bench` prints after its plan: per case, this machine's runs
+"""The side-by-side table `emps bench` prints after its plan: per case, this host's runs
 in report order (ms/step, spread, ns/particle-step, the ratios), then the notes under it: the
 slow reference's shorter horizon and why the others did not run, short."""
 
@@ -18,11 +18,11 @@ def _plain_comparison(recs: list[dict], out) -> None:
     """The side-by-side table without pandas: per case, the runs of this machine in report
     order, ms/step median (p25-p75), ns/particle-step and the speed-up over the baseline
     where both ran the same steps."""
-    mid = machine.machine_info()["machine_id"]
+    hid = machine.machine_info()["host_id"]
     base = impls.role_of("baseline")
     by_case: dict = {}
     for r in recs:
-        if r.get("machine", {}).get("machine_id") == mid and r.get("timings", {}).get("per_step_s"):
+        if r.get("machine", {}).get("host_id") == hid and r.get("timings", {}).get("per_step_s"):
             by_case.setdefault((r["case"]["name"], r["case"]["hash"]), []).append(r)
     for (case, _), rs in sorted(by_case.items()):
         rs.sort(key=lambda r: (impls.rank(r["impl"]["name"]), r["impl"]["threads"], r["impl"]["precision"]))
@@ -65,8 +65,7 @@ def print_comparison(ctx, recs: list[dict], out=None) -> None:
         _notes(ctx, recs, out)
         return
     df = tables.frame(recs)
-    mid = machine.machine_info()["machine_id"]
-    df = df[df["machine_id"] == mid]
+    df = df[df["host_id"] == machine.machine_info()["host_id"]]
     for case in sorted(set(df["case"])):
         sub = df[(df["case"] == case) & (df["spacing"].notna())]
         for h in sorted(set(sub["case_hash"])):

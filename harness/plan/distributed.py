@@ -190,7 +190,7 @@ class DaskExecutor:
     def machines(self, task):
         if not task.timed:
             return keys.ANY_MACHINE
-        return {w["machine"]["machine_id"] for w in self.workers.values() if w["machine"]}
+        return {w["machine"].get("host_id") for w in self.workers.values() if w["machine"]}
 
     def _fits(self, need: dict) -> bool:
         return any(all(w["resources"].get(k, 0) >= v for k, v in need.items())

@@ -17,11 +17,10 @@ Where the runs execute is the executor's business, never the planner's: `InProce
 default) runs each task here, in order; `harness.plan.distributed.DaskExecutor` (`--cluster`,
 `--scheduler`) runs them on the workers of a Dask cluster and hands the records back, and
 this loop writes them, through the one record store (runner.store_record), as they arrive.
-An executor also says which machines' records satisfy a task (`machines`): in-process, the
-keys as planned (this machine's id); on a cluster, a timed run (a benchmark, a timed
-sweep) is satisfied by a record of any machine id among the cluster's workers (a machine
-id names the hardware: identical nodes share one), an accuracy-only run (Task.timed False:
-the stability map) by a record of any machine at all.
+An executor also says which hosts' records satisfy a task (`machines`): in-process, the
+keys as planned (this host's id); on a cluster, a timed run (a benchmark, a timed sweep) is
+satisfied by a record of any of the cluster's worker hosts, an accuracy-only run
+(Task.timed False: the stability map) by a record of any host at all.
 """
 
 from __future__ import annotations

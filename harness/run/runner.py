@@ -159,10 +159,11 @@ def record_bytes_estimate(case: Case, steps: int) -> int:
     return 64 * 1024 + hydro + n_out * cols * 26
 
 
-def _record_path(case: Case, cfg: RunConfig, slug: Optional[str] = None) -> Path:
+def _record_path(case: Case, cfg: RunConfig, minfo: Optional[dict] = None) -> Path:
+    """The shard of the host that made the record (a worker's records under the worker's)."""
     group = cfg.tags.get("study") or cfg.tags.get("bench") or cfg.tags.get("sweep") or "runs"
-    return records_file(slug or machine.machine_info()["machine_slug"], results_dir(),
-                        f"{case.name}__{group}")
+    m = minfo or machine.machine_info()
+    return records_file(m["machine_slug"], results_dir(), f"{case.name}__{group}", m.get("host_id"))
 
 
 # The fewest chunks a repeat is timed in (a chunk: the steps between two outputs or checks,
@@ -288,10 +289,10 @@ def check_record_store(case: Case, cfg: RunConfig) -> None:
 
 def store_record(case: Case, cfg: RunConfig, res: RunResult) -> RunResult:
     """Append the record to the one record store (when cfg.record), in the folder of the
-    machine that made it (its machine_slug: a worker's records under the worker's machine)."""
+    host that made it (a worker's records under the worker's host)."""
     if not cfg.record:
         return res
-    path = _record_path(case, cfg, res.record.get("machine", {}).get("machine_slug"))
+    path = _record_path(case, cfg, res.record.get("machine") or None)
     try:
         append_record(res.record, path)
     except OSError as exc:

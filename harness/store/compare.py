@@ -7,9 +7,12 @@ A and B each select records: a commit (a prefix of the records' source commit, o
 name git resolves here, e.g. HEAD~1), a machine (its id or slug), or a record id; write
 commit:X, machine:X or record:X to say which. Only like is compared with like: records
 pair when they share the case (name and hash), implementation, threads, precision, solver
-options and steps measured, and, unless A and B are machines or records, the machine. Of
-several records of one side and group, those of its newest implementation version are
-pooled; what could not be paired is listed with the reason.
+options and steps measured, and, unless A and B are machines or records, the machine.
+Between machines or records like code pairs with like: the records of the newest
+implementation version both sides ran are pooled, and a group whose versions differ is not
+paired (listed with both versions and which is older). Between commits the newest version
+of each side is pooled, and a pair whose versions differ says so and which side is older;
+what could not be paired is listed with the reason.
 
 Per pair: B/A, the ratio of the per-step medians, with a bootstrap confidence interval
 (BOOTSTRAP_RESAMPLES resamples, seeded: the same records give the same interval; the
@@ -176,16 +179,47 @@ def _label(k: tuple) -> dict:
 
 
 def _groups(recs: list[dict], with_machine: bool) -> dict:
-    """key -> the records of the newest implementation version seen for that key."""
+    """key -> {implementation version: its records, oldest first}."""
     g: dict = {}
     for r in recs:
-        g.setdefault(group_key(r, with_machine), []).append(r)
-    out = {}
-    for k, rs in g.items():
-        rs.sort(key=lambda r: r.get("date") or "")
-        ver = (rs[-1].get("tags") or {}).get("impl_version")
-        out[k] = [r for r in rs if (r.get("tags") or {}).get("impl_version") == ver]
-    return out
+        ver = (r.get("tags") or {}).get("impl_version")
+        g.setdefault(group_key(r, with_machine), {}).setdefault(ver, []).append(r)
+    for vs in g.values():
+        for rs in vs.values():
+            rs.sort(key=lambda r: r.get("date") or "")
+    return g
+
+
+def _newest(vs: dict) -> str:
+    """The version of a group's newest record."""
+    return max(vs, key=lambda v: vs[v][-1].get("date") or "")
+
+
+def _match_versions(va: dict, vb: dict, like_code: bool) -> tuple:
+    """(records of A, records of B, note or None, reason they cannot pair or None).
+    Across machines or records (like_code) only equal implementation versions pair: the
+    newest version both sides have. Between commits the code is what is compared: the newest
+    of each side pair, and a note says when their versions differ and which side is older."""
+    if like_code:
+        common = [v for v in set(va) & set(vb) if v is not None]
+        if common:
+            v = max(common, key=lambda v: max(va[v][-1].get("date") or "", vb[v][-1].get("date") or ""))
+            return va[v], vb[v], None, None
+        a, b = _newest(va), _newest(vb)
+        if a is None or b is None:
+            who = " and ".join(s for s, v in (("A", a), ("B", b)) if v is None)
+            return None, None, None, (f"{who} recorded no implementation version, so like code "
+                                      "cannot be paired with like")
+        older = "A" if (va[a][-1].get("date") or "") < (vb[b][-1].get("date") or "") else "B"
+        return None, None, None, (f"implementation versions differ (A {a}, B {b}; {older} is the "
+                                  "older code): a machine comparison would mix in a code change")
+    a, b = _newest(va), _newest(vb)
+    note = None
+    if a != b:
+        older = "A" if (va[a][-1].get("date") or "") < (vb[b][-1].get("date") or "") else "B"
+        note = (f"implementation versions differ: A {a or 'unrecorded'}, B {b or 'unrecorded'} "
+                f"({older} is the older code)")
+    return va[a], vb[b], note, None
 
 
 _FIELDS = ("case hash", "implementation", "threads", "precision", "solver options", "steps",
@@ -318,10 +352,20 @@ def compare(a: Side, b: Side, threshold: float = DEFAULT_THRESHOLD,
     ga, gb = _groups(ra, with_machine), _groups(rb, with_machine)
     rows, unpaired = [], []
     for k in sorted(set(ga) & set(gb), key=lambda k: tuple(str(x) for x in k)):
-        rows.append({**_label(k), **compare_pair(ga[k], gb[k], threshold)})
+        xa, xb, note, why = _match_versions(ga[k], gb[k], like_code=not with_machine)
+        if why:
+            for side, vs in (("A", ga[k]), ("B", gb[k])):
+                unpaired.append({"side": side, **_label(k), "reason": why,
+                                 "records": [r["id"] for rs in vs.values() for r in rs]})
+            continue
+        pair = compare_pair(xa, xb, threshold)
+        if note:
+            pair["notes"].append(note)
+        rows.append({**_label(k), **pair, "versions_equal": note is None})
     for side, mine, other in (("A", ga, gb), ("B", gb, ga)):
         for k in sorted(set(mine) - set(other), key=lambda k: tuple(str(x) for x in k)):
-            unpaired.append({"side": side, **_label(k), "records": [r["id"] for r in mine[k]],
+            unpaired.append({"side": side, **_label(k),
+                             "records": [r["id"] for rs in mine[k].values() for r in rs],
                              "reason": _why_unpaired(k, other)})
     count = {v: sum(1 for r in rows if r["verdict"] == v)
              for v in ("slower", "faster", "not significant", "unknown")}

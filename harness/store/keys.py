@@ -1,11 +1,12 @@
 """Record identity: what makes two runs the same run, for the make-like reuse of every plan.
 
-    key = (case hash, implementation, precision, threads, steps requested, machine id,
+    key = (case hash, implementation, precision, threads, steps requested, host id,
            implementation version, profile, solver options)
 
 The implementation version (`impl_version`) is a fingerprint of the code that ran, so a
 record made by older solver code never satisfies a plan; a record without it satisfies
-none. `RecordIndex` answers, for a list of keys, the latest record that satisfies one.
+none. The host id (harness.store.machine) names the computer, not its type: a record of
+another host of the same type never stands in for this host's run. `RecordIndex` answers, for a list of keys, the latest record that satisfies one.
 """
 
 from __future__ import annotations
@@ -59,8 +60,8 @@ def run_key(case_hash: str, impl: str, precision: str, threads: int, steps: int,
             extra_key(extra))
 
 
-MACHINE = 5                     # the machine id's place in a run key
-ANY_MACHINE = "*"               # Executor.machines: a record of any machine satisfies the task
+MACHINE = 5                     # the host id's place in a run key
+ANY_MACHINE = "*"               # Executor.machines: a record of any host satisfies the task
 
 
 def _unplaced(key: tuple) -> tuple:
@@ -72,7 +73,7 @@ def record_key(rec: dict) -> tuple:
     imp = rec.get("impl", {})
     return run_key(rec.get("case", {}).get("hash"), imp.get("name"), imp.get("precision"),
                    imp.get("threads", 1) or 1, rec.get("steps_requested", -1) or 0,
-                   rec.get("machine", {}).get("machine_id"), tags.get("impl_version"),
+                   rec.get("machine", {}).get("host_id"), tags.get("impl_version"),
                    tags.get("profile"), imp.get("extra"))
 
 

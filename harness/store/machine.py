@@ -1,15 +1,31 @@
-"""Machine, software and source metadata for every result record."""
+"""Machine, host, software and source metadata for every result record.
+
+Two levels name where a record was made:
+- the machine *type* (`machine_id`, `machine_slug`): a hash of CPU model, logical cores and
+  GPU names. Hosts of one type share it, so the report can group them;
+- the *host* (`host_id`, `host_name`): this computer. Its id is generated once and kept in a
+  machine file in the user's config folder (`$EMPS_MACHINE_FILE`, else
+  `$XDG_CONFIG_HOME/emps-bench/machine.json`, else `~/.config/emps-bench/machine.json`,
+  asv's convention), beside the facts of the type it was made on; `emps machine` shows it and
+  names the host. The make-like reuse of every plan keys on the host: a record of another
+  host is never up to date for this one, even of the same type. Where no machine file can be
+  read or written the host id lives for this process only (said once on stderr), so every
+  run is measured again.
+"""
 
 from __future__ import annotations
 
 import functools
 import hashlib
+import json
 import os
 import platform
 import re
 import shutil
 import subprocess
 import sys
+import time
+import uuid
 from importlib import metadata
 from pathlib import Path
 
@@ -94,7 +110,131 @@ def machine_info() -> dict:
     info["machine_id"] = hashlib.sha256(key.encode()).hexdigest()[:10]
     tag = g[0]["name"].replace("NVIDIA ", "").split()[0].lower() if g else f"cpu{info['logical_cores']}"
     info["machine_slug"] = f"{re.sub(r'[^a-z0-9]+', '-', tag)}-{info['machine_id']}"
+    h = host(info)
+    info["host_id"], info["host_name"] = h["host_id"], h["host_name"]
     return info
+
+
+# --------------------------------------------------------------------------- the host
+HOST_ID_RE = re.compile(r"[0-9a-f]{12}")
+HOST_NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]{0,39}")
+MACHINE_FILE_MAX = 64 * 1024
+TYPE_FACTS = ("cpu_model", "logical_cores", "physical_cores", "ram_bytes", "gpus", "arch", "os")
+
+
+class MachineFileError(ValueError):
+    """A machine file that exists but cannot be used (bad input: exit 2 where a command
+    depends on it; plans measure anyway with a host id of this process)."""
+
+
+def machine_file() -> Path:
+    env = os.environ.get("EMPS_MACHINE_FILE")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CONFIG_HOME") or os.path.join(os.path.expanduser("~"), ".config")
+    return Path(base) / "emps-bench" / "machine.json"
+
+
+def read_machine_file(path: Path) -> dict | None:
+    """The machine file's content, checked (None where there is none)."""
+    if not os.path.lexists(path):
+        return None
+    if path.is_symlink() or not path.is_file():
+        raise MachineFileError(f"machine file {path}: not a regular file")
+    if path.stat().st_size > MACHINE_FILE_MAX:
+        raise MachineFileError(f"machine file {path}: larger than {MACHINE_FILE_MAX} bytes")
+    try:
+        data = json.loads(path.read_bytes().decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raise MachineFileError(f"machine file {path}: not JSON ({type(exc).__name__})") from None
+    if not isinstance(data, dict):
+        raise MachineFileError(f"machine file {path}: not a JSON object")
+    hid = data.get("host_id")
+    if not isinstance(hid, str) or not HOST_ID_RE.fullmatch(hid):
+        raise MachineFileError(f"machine file {path}: host_id must be 12 lowercase hex digits, "
+                               f"got {hid!r}")
+    name = data.get("host_name")
+    if name is not None and not (isinstance(name, str) and HOST_NAME_RE.fullmatch(name)):
+        raise MachineFileError(f"machine file {path}: host_name must match {HOST_NAME_RE.pattern}, "
+                               f"got {name!r}")
+    return data
+
+
+def write_machine_file(path: Path, data: dict) -> None:
+    """Atomically (a temporary file beside it, then a rename); never through a link."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.is_symlink():
+        raise OSError(f"{path} is a symbolic link")
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0), 0o644)
+    with os.fdopen(fd, "w") as f:
+        f.write(json.dumps(data, indent=1, sort_keys=True) + "\n")
+    os.replace(tmp, path)
+
+
+_EPHEMERAL: dict = {}
+
+
+def host(info: dict | None = None) -> dict:
+    """This host: {host_id, host_name, machine_file, persistent, note}. The machine file is
+    made on first use with a generated id and the type's facts; a file of another machine
+    type (a home folder shared between computers) is left alone and a host id of this
+    process is used."""
+    path = machine_file()
+    note = None
+    try:
+        data = read_machine_file(path)
+        if data is not None and info is not None and data.get("machine_id") not in (None, info["machine_id"]):
+            note = (f"machine file {path} belongs to another machine type "
+                    f"({data.get('machine_id')}, this one is {info['machine_id']})")
+            data = None
+        elif data is None:
+            data = {"host_id": uuid.uuid4().hex[:12], "host_name": None,
+                    "created": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+            if info is not None:
+                data["machine_id"] = info["machine_id"]
+                data["facts"] = {k: info.get(k) for k in TYPE_FACTS}
+            write_machine_file(path, data)
+        if data is not None:
+            return {"host_id": data["host_id"], "host_name": data.get("host_name"),
+                    "machine_file": str(path), "persistent": True, "note": None}
+    except (OSError, MachineFileError) as exc:
+        note = f"machine file {path} cannot be used ({exc})"
+    if "id" not in _EPHEMERAL:
+        _EPHEMERAL["id"] = uuid.uuid4().hex[:12]
+        print(f"emps: warning: {note}; this host's id {_EPHEMERAL['id']} lasts for this process "
+              "only, so earlier records are not reused (every run is measured)", file=sys.stderr)
+    return {"host_id": _EPHEMERAL["id"], "host_name": None, "machine_file": str(path),
+            "persistent": False, "note": note}
+
+
+def name_host(name: str) -> dict:
+    """Give this host a name (kept in its machine file)."""
+    if not HOST_NAME_RE.fullmatch(name or ""):
+        raise MachineFileError(f"--name: must match {HOST_NAME_RE.pattern} (letters, digits, "
+                               f"'_', '.', '-'; at most 40), got {name!r}")
+    info = machine_info()
+    path = machine_file()
+    data = read_machine_file(path)
+    if data is None or data.get("host_id") != info["host_id"]:
+        raise MachineFileError(f"machine file {path}: this host has no machine file to name "
+                               "(it could not be written)")
+    data["host_name"] = name
+    write_machine_file(path, data)
+    machine_info.cache_clear()
+    return machine_info()
+
+
+def host_label(m: dict) -> str:
+    """How a record's host is named: its name, else its id, else 'unknown host' (records made
+    before hosts were recorded)."""
+    return m.get("host_name") or (f"host {m['host_id']}" if m.get("host_id") else "unknown host")
+
+
+def host_slug(m: dict) -> str:
+    """The records folder of a host: <machine_slug>/<host_id> (a host's own shards; records
+    made before hosts were recorded sit in <machine_slug>/ itself)."""
+    return f"{m['machine_slug']}/{m['host_id']}" if m.get("host_id") else m["machine_slug"]
 
 
 def _first_line(cmd: list[str]) -> str | None:

@@ -96,6 +96,8 @@ RECORD_SCHEMA: dict = {
                    "additionalProperties": {"type": "array", "items": _numq}},
         "machine": {"type": "object", "required": ["machine_id"],
                     "properties": {"machine_id": _str, "cpu_model": _str,
+                                   "host_id": {"type": ["string", "null"], "pattern": "^[0-9a-f]{12}$"},
+                                   "host_name": {"type": ["string", "null"], "maxLength": 40},
                                    "logical_cores": {"type": ["integer", "null"]},
                                    "gpus": {"type": ["array", "null"],
                                             "items": {"type": "object",
@@ -115,12 +117,18 @@ def results_dir() -> Path:
     return Path.cwd() / "results"
 
 
-def records_file(machine_slug: str, root: Path | None = None, case_name: str = "misc") -> Path:
-    """results/records/<machine>/<case>__<group>.jsonl, names checked, path confined."""
+def records_file(machine_slug: str, root: Path | None = None, case_name: str = "misc",
+                 host_id: str | None = None) -> Path:
+    """results/records/<machine type>/<host>/<case>__<group>.jsonl (a host's own shards;
+    without a host, the type's folder itself, where records made before hosts were recorded
+    are), names checked, path confined."""
     root = root or results_dir()
     safe_name("machine slug", machine_slug)
     safe_name("record shard", case_name, r"[A-Za-z0-9_][A-Za-z0-9_.\-]{0,159}")
-    return confined(root / "records", machine_slug, f"{case_name}.jsonl")
+    if host_id is None:
+        return confined(root / "records", machine_slug, f"{case_name}.jsonl")
+    safe_name("host id", host_id, r"[0-9a-f]{12}")
+    return confined(root / "records", machine_slug, host_id, f"{case_name}.jsonl")
 
 
 def _clean_stale_tmp(path: Path) -> int:

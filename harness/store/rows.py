@@ -136,6 +136,8 @@ def row(rec: dict) -> dict:
         "date": rec.get("date"),
         "status": rec.get("status"),
         "machine_id": m.get("machine_id"),
+        "host_id": m.get("host_id"),
+        "host_name": m.get("host_name"),
         "machine": machine_label(rec),
         "machine_title": machine_title(rec),
         "cpu_model": m.get("cpu_model"),

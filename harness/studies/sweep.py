@@ -287,7 +287,7 @@ def sweep_tasks(sw: Sweep, repeat: Optional[int] = None) -> list:
     for p, case in zip(pts, cases):
         precision = p.precision or case.data["run"]["precision"]
         steps = case.n_steps if sw.steps is None else sw.steps
-        key = keys.run_key(case.hash, p.impl, precision, p.threads, steps, minfo["machine_id"],
+        key = keys.run_key(case.hash, p.impl, precision, p.threads, steps, minfo["host_id"],
                            versions[p.impl], None, p.extra)
 
         def config(p=p):
