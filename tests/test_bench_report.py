@@ -17,14 +17,14 @@ import pytest
 import impls
 from harness.case.case import load_case
 from harness.cli import main
+from harness.report.sections import SECTIONS
 from harness.run.runner import RunConfig, run_case
 from harness.store.results import append_record, load_records
 
 ROOT = Path(__file__).resolve().parent.parent
 
-REPORT_FILES = ["README.md", "table1.csv", "table2.csv", "table2_gpu.csv", "comparison.csv", "scaling.csv",
-                "front_rms.csv", "records.csv", "figure4_front.png", "figure6_probes.png",
-                "figure7_speedup.png", "figure8_scaling.png", "figureA1_resolution.png"]
+# every file a report section always writes (harness/report/sections/: its `writes`)
+REPORT_FILES = ["README.md"] + [f for s in SECTIONS for f in s.writes]
 
 
 def _csv(path):
@@ -221,6 +221,7 @@ def test_gpu_table_ratio_from_committed_gpu_records(tmp_path):
     equals the ratio of the two records' median ms/step, read from the JSON lines
     directly, and both records come from the same card."""
     from harness.report.report import Report
+    from harness.report.sections.table2_gpu import PAPER_STYLE
     Report(ROOT / "results", tmp_path).build()
     rows = [r for r in _csv(tmp_path / "table2_gpu.csv") if r["x_paper_style"]]
     # the committed H100 records hold taichi-gpu-tuned and taichi-gpu on all three spacings
@@ -232,7 +233,7 @@ def test_gpu_table_ratio_from_committed_gpu_records(tmp_path):
         assert a["case"]["spacing"] == b["case"]["spacing"]
         ms = lambda x: x["timings"]["per_step_s"]["median"]
         assert float(r["x_paper_style"]) == pytest.approx(ms(b) / ms(a), rel=1e-6)
-        assert b["impl"]["name"] == Report.PAPER_STYLE[a["impl"]["name"]]
+        assert b["impl"]["name"] == PAPER_STYLE[a["impl"]["name"]]
     assert "### Table 2, every GPU implementation" in (tmp_path / "README.md").read_text()
 
 

@@ -1,7 +1,7 @@
 """The report's headline: per machine, the fastest CPU and GPU implementation with its time for
 the paper's 1 s dam break (Table 1), its speed-up over the paper's figure for the same row,
 whether the implementations agree, and the water front's error against the experiment; then
-why the others did not run, short (a mixin of harness.report.report.Report, fed by its Table 1)."""
+why the others did not run, short (from the same per-machine data as Table 1)."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ from harness.core import present as fmt
 from harness.core import reasons
 from harness.core.present import short_machine
 from harness.report.common import BASE, DAGGER
+from harness.report.context import Context, Part
 from harness.store import rows as tables
 
 AGREE_STEPS_MIN = 100       # a run with fewer steps has no front curve to compare
@@ -55,7 +56,10 @@ def front_agreement(rows, by_id: dict) -> tuple:
     return True, f"pass: {n} run{'s' if n > 1 else ''} within 1 l0 of {who} (first {span})"
 
 
-class HeadlineSection:
+class Headline:
+    order = 10
+    writes = ()
+
     def _fastest(self, sub, device: str):
         """The fastest plain float64 run of `device`, like for like: among the runs over the
         horizon (steps) that most implementations of the machine were measured over (ties:
@@ -99,34 +103,37 @@ class HeadlineSection:
             return "-"
         return f"{ps / r['run_s']:.2f}x (paper's fastest {device.upper()}: {lab}, {ps:,.2f} s)"
 
-    def _front_cell(self, sub) -> str:
+    def _front_cell(self, ctx: Context, sub) -> str:
         """The front error against Martin & Moyce of this machine's longest current run."""
         if sub is None or sub.empty:
             return "-"
         d = sub[~sub["phase_timing"]].sort_values(["steps", "record_id"], ascending=[False, True])
         for _, r in d.iterrows():
-            rec = self.by_id.get(r["record_id"])
+            rec = ctx.by_id.get(r["record_id"])
             if rec is None or r["steps"] < AGREE_STEPS_MIN or not (rec.get("series") or {}).get("front_T"):
                 continue
-            e = self._front_rms(rec, r)
+            e = ctx.front_rms(rec, r)
             if not e["n_points"]:
                 return f"- (longest run {e['t_end_s']:.2g} s: before the first experimental point)"
             return (f"RMS {e['rms_Z']:.3f} in Z over {e['t_end_s']:.2g} s ({r['impl']}, "
                     f"`{r['record_id']}`)")
         return "-"
 
-    def headline(self) -> list[str]:
-        """Markdown of the headline section (from what table1() kept per machine)."""
+    def build(self, ctx: Context) -> Part:
+        return Part(self.markdown(ctx))
+
+    def markdown(self, ctx: Context) -> list[str]:
         rows = []
         notes = []
-        for mid in sorted(self.machines):
-            cmp, sub, notrun = self.t1.get(mid, (None, None, []))
+        t1 = ctx.dam3d_by_machine()
+        for mid in sorted(ctx.machines):
+            cmp, sub, notrun = t1.get(mid, (None, None, []))
             if sub is None or sub.empty:
                 continue            # no dam_break_3d run on this machine: nothing to headline
             cpu, gpu = self._fastest(sub, "cpu"), self._fastest(sub, "gpu")
-            ok, agree = front_agreement(cmp, self.by_id) if cmp is not None and not cmp.empty \
+            ok, agree = front_agreement(cmp, ctx.by_id) if cmp is not None and not cmp.empty \
                 else (None, "-")
-            m = self.machines[mid]
+            m = ctx.machines[mid]
             name = short_machine(tables.with_cores(m.get("cpu_model", "?"), m))
             if m.get("gpus"):
                 name += f"; {short_machine(m['gpus'][0].get('name', 'GPU'))}"
@@ -137,7 +144,7 @@ class HeadlineSection:
             else:
                 gpu_cell = self._fast_cell(gpu)
             rows.append([f"{name} (`{mid}`)", self._fast_cell(cpu), self._paper_cell(cpu, "cpu"),
-                         gpu_cell, self._paper_cell(gpu, "gpu"), agree, self._front_cell(sub)])
+                         gpu_cell, self._paper_cell(gpu, "gpu"), agree, self._front_cell(ctx, sub)])
             for line in reasons.lines(dict(notrun), prefix="not run"):
                 notes.append(f"- `{mid}`: {line}")
         if not rows:
@@ -159,5 +166,4 @@ class HeadlineSection:
 
     @staticmethod
     def _is_gpu(name: str) -> bool:
-        import impls
         return name in impls.REGISTRY and impls.get(name).device == "gpu"

@@ -1,0 +1,45 @@
+"""The side-by-side benchmark table of dam_break_3d per machine (ratios, parallel efficiency,
+Amdahl P); comparison.csv."""
+
+from __future__ import annotations
+
+from harness.core import present as fmt
+from harness.core.present import short_machine
+from harness.report.context import Context, Part
+from harness.store import rows as tables
+
+
+class Comparison:
+    order = 30
+    writes = ("comparison.csv",)
+
+    def build(self, ctx: Context) -> Part:
+        import pandas as pd
+        d = ctx.dam3d()
+        parts = []
+        lines = []
+        for mid in sorted(ctx.machines):
+            sub = d[d["machine_id"] == mid] if not d.empty else d
+            if sub.empty:
+                continue
+            cmp = tables.comparison(sub)
+            if cmp.empty:
+                continue
+            cmp.insert(0, "machine", cmp.pop("machine"))
+            parts.append(cmp)
+            rows, headers = tables.comparison_rows(cmp)
+            lines += [f"### {short_machine(ctx.machines[mid].get('cpu_model', '?'))} "
+                      f"({ctx.machines[mid].get('logical_cores')} cores, machine `{mid}`)", "",
+                      fmt.md_table(rows, headers), ""]
+            rt = tables.ratios(cmp)
+            if rt:
+                lines += ["; ".join(f"{k}: {v:.0%}" if "efficiency" in k else f"{k}: {v:.2f}"
+                                    for k, v in rt.items()), ""]
+        df = pd.concat(parts) if parts else pd.DataFrame(columns=["machine"])
+        files = [ctx.csv(df, "comparison.csv")]
+        out = ["## Side by side (emps bench default / classic): dam_break_3d", "",
+                    "Amdahl P (phases) = 1 − the neighbour-build share of the 1-thread phase times "
+                    "(the serial part in the paper-style codes). " + tables.HORIZON_NOTE + " "
+                    + tables.VERSION_NOTE, ""]
+        out += lines or ["_no current records_", ""]
+        return Part(out, files)
