@@ -22,17 +22,13 @@ from harness.cli import main
 from harness.run.drive import states_at
 from harness.run.runner import RunConfig, check_memory, run_case
 from harness.store import machine
-from harness.store.results import load_records
-from harness.studies.sweep import (
+from harness.store.results import load_records, results_dir
+from harness.studies.sweep import Entry, Sweep, SweepResult, parse_vary, run_sweep
+from harness.studies.sweep_metrics import (
     INACCURATE_FRONT_RMS,
-    Entry,
-    Sweep,
-    SweepResult,
     classify,
     compute_metrics,
     pareto,
-    parse_vary,
-    run_sweep,
     series_difference,
 )
 from impls.base import FLUID, GHOST
@@ -104,8 +100,7 @@ def test_sweep_metrics_front_error_and_finest():
     assert coarse["vs_finest"] is not None and coarse["vs_finest"] >= 0
     assert fine["front_n"] >= 1 and math.isfinite(fine["front_rms"])   # T = 0.41 point
     assert fine["class"] in ("stable", "inaccurate") and fine["solver_s"] > 0
-    summary = json.loads(open(res.summary_path).read())
-    assert summary["sweep"] == sw.id and len(summary["points"]) == 2
+    assert not (results_dir() / "sweeps").exists()     # the records are the store
 
 
 def test_series_difference_and_pareto():

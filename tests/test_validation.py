@@ -17,7 +17,8 @@ from harness.case.scene import build_scene
 from harness.cli import main
 from harness.run.measure import Measurer, centred_moving_average, measurement_hash
 from harness.studies.convergence import fixed_pad_overrides, observed_order, richardson, study
-from harness.studies.validate import ReferenceMismatch, best_time_shift, check_references
+from harness.studies.references import ReferenceMismatch, check_references
+from harness.studies.validate import best_time_shift
 from impls.base import FLUID, State
 
 G = 9.8
@@ -240,7 +241,8 @@ def test_marin_scores_of_the_experiment_itself_are_zero(tmp_path):
     """The experiment's own record, sampled as a run would be, scores RMS ~ 0 and a peak
     ratio of 1 (gauges, sensors, peak time), and draws its figures."""
     from harness.run.measure import measurement_hash
-    from harness.studies.validate import plot_marin, score
+    from harness.studies.validate import score
+    from harness.studies.validate_plots import plot_marin
     case = load_case("marin_obstacle_3d")
     ds = expdata.load("marin_spheric2")
     t = np.round(np.arange(0, 7.0, 0.01), 10)

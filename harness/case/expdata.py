@@ -6,7 +6,7 @@ and the data set's scaling: which quantity it is (front, column height at the
 back wall, gauge/sensor time series), how lengths and times are made
 dimensionless, and which column geometry it belongs to (aspect ratio n^2 =
 height / width of the collapsing column). A case names the data sets it is
-scored against (observables.*.reference); `harness.studies.validate` refuses a case
+scored against (observables.*.reference); `harness.studies.references` refuses a case
 whose geometry does not match the data set it names.
 
 Martin & Moyce (1952) notation: a = initial column width, n^2 a = its height,

@@ -4,7 +4,6 @@ detector) and writes reports/stability_<case>.md and its figure from the records
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 from pathlib import Path
@@ -17,16 +16,9 @@ from harness.core.paths import confined, safe_name
 from harness.core.present import fmt_value, md_table, pyplot, save_png
 from harness.plan.distributed import add_cluster_args
 from harness.store import machine
-from harness.store.results import results_dir
-from harness.studies.sweep import (
-    INACCURATE_FRONT_RMS,
-    Axis,
-    Sweep,
-    SweepResult,
-    result_table,
-    run_sweep,
-    study_default,
-)
+from harness.studies.sweep import Axis, Sweep, SweepResult, run_sweep, study_default
+from harness.studies.sweep_command import result_table
+from harness.studies.sweep_metrics import INACCURATE_FRONT_RMS
 
 
 def stability_sweep(case: str, impl: str, threads: int, dts: list, cs: list, nus: list,
@@ -174,12 +166,6 @@ def write_stability_report(res: SweepResult, out: Path, args) -> Path:
                          "front RMS", "solver s"], rows=rows), ""]
     path = confined(out, f"stability_{case}.md")
     path.write_text("\n".join(lines) + "\n")
-    jd = results_dir() / "sweeps"
-    jd.mkdir(parents=True, exist_ok=True)
-    confined(jd, f"stability_{case}.json").write_text(json.dumps(
-        {"sweep": res.sweep.id, "boundary": bnd,
-         "points": [{"labels": e.point.labels, "metrics": e.metrics} for e in res.entries]},
-        indent=1, default=str) + "\n")
     return path
 
 
@@ -253,7 +239,7 @@ def cmd_stability_map(args) -> int:
     return 0
 
 
-# --------------------------------------------------------------------------- still tank
+# --------------------------------------------------------------------------- emps stability-map
 
 
 def add_parser(sub) -> None:

@@ -4,7 +4,6 @@ drift, the kinetic energy and leaks through the walls; reports/stability_still_t
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 from pathlib import Path
@@ -18,7 +17,6 @@ from harness.core.paths import confined, safe_name
 from harness.core.present import fmt_value, md_table, pyplot, save_png
 from harness.run.drive import Driver
 from harness.store import machine
-from harness.store.results import results_dir
 from harness.studies.sweep import study_default
 from impls.base import FLUID, GHOST, State, Unavailable
 
@@ -204,9 +202,6 @@ def write_still_tank_report(r: dict, out: Path) -> Path:
                   ""]
     path = confined(out, f"stability_{safe_name('case.name', r['case'])}.md")
     path.write_text("\n".join(lines) + "\n")
-    jd = results_dir() / "sweeps"
-    jd.mkdir(parents=True, exist_ok=True)
-    confined(jd, f"stability_{r['case']}.json").write_text(json.dumps(r, indent=1, default=str) + "\n")
     return path
 
 
@@ -218,7 +213,7 @@ def cmd_still_tank(args) -> int:
     return 0 if r["status"] == "ok" else 1
 
 
-# --------------------------------------------------------------------------- CLI
+# --------------------------------------------------------------------------- emps still-tank
 
 
 def add_parser(sub) -> None:

@@ -18,21 +18,15 @@ from harness.plan import plan
 from harness.plan.distributed import add_cluster_args
 from harness.store import keys, machine
 from harness.store.results import load_records
-from harness.studies.sweep import (
+from harness.studies.sweep import Axis, Sweep, parse_vary, record_key, run_sweep, study_default, sweep_tasks
+from harness.studies.sweep_command import plot_tradeoff
+from harness.studies.sweep_metrics import (
     INACCURATE_FRONT_RMS,
-    Axis,
-    Sweep,
     finest_key,
     fmt_labels,
     front_vs_experiment,
     pareto,
-    parse_vary,
-    plot_tradeoff,
-    record_key,
-    run_sweep,
     series_difference,
-    study_default,
-    sweep_tasks,
 )
 
 TRADEOFF_BASE = {"run.end_time": 0.4}
@@ -360,7 +354,7 @@ def write_tradeoff_report(results: dict, out: Path, args, fm: Optional[str], fm_
     (out / "tradeoff.md").write_text("\n".join(lines) + "\n")
 
 
-# --------------------------------------------------------------------------- stability map
+# --------------------------------------------------------------------------- emps tradeoff
 
 
 def add_parser(sub) -> None:

@@ -27,14 +27,9 @@ from harness.case import expdata
 from harness.case.case import CaseError, load_case
 from harness.core.paths import confined
 from harness.core.present import pyplot, save_figure
-from harness.studies.validate import (
-    check_references,
-    measurement_current,
-    named_references,
-    plot_record,
-    print_score,
-    score,
-)
+from harness.studies.references import check_references, named_references
+from harness.studies.validate import measurement_current, print_score, score
+from harness.studies.validate_plots import plot_record
 
 
 def cmd_validate(args) -> int:
@@ -276,7 +271,7 @@ def print_convergence(res: dict) -> None:
 
 
 def plot_convergence(res: dict, path: Path) -> Path:
-    from harness.studies.validate import STYLES
+    from harness.studies.validate_plots import STYLES
     plt = pyplot()
     studies = res["studies"]
     n = max(1, len(studies))
