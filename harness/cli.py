@@ -6,8 +6,9 @@
   emps check CASE --impls a,b,... [--steps N]    agreement (exit 1 on disagreement)
   emps validate CASE --impl NAME             score against the case's reference data, plots under reports/
                                              (--convergence h1,h2,h3,...: convergence study)
-Further subcommands (bench, report, sweep, render, compare) come from harness modules
-that register themselves through add_parser(subparsers).
+Further subcommands (bench, report, sweep, tradeoff, stability-map, still-tank, render,
+matrix, compare) come from the modules of COMMANDS: each command module declares its
+subcommand with add_parser(subparsers), and a new command is that module and its entry.
 
 Global flags: --version; --verbose (third-party start-up output, e.g. Taichi's banner and
 warnings, which is otherwise silenced).
@@ -21,18 +22,21 @@ stability-map, bench) on the workers of a Dask cluster (harness.plan.distributed
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import os
 import sys
 
 import impls
 from harness.case.case import CaseError, load_case, option_type
+from harness.plan import bench
+from harness.report import matrix, report
+from harness.run import render
+from harness.store import compare
+from harness.studies import stability_map, still_tank, sweep_command, tradeoff
 from impls.base import Unavailable
 
-PLUGINS = ("harness.plan.bench", "harness.report.report", "harness.studies.sweep", "harness.studies.tradeoff",
-           "harness.studies.stability_map", "harness.studies.still_tank", "harness.run.render", "harness.report.matrix",
-           "harness.store.compare")
+# every module that adds a subcommand (its add_parser(sub)), in `emps --help` order
+COMMANDS = (bench, report, sweep_command, tradeoff, stability_map, still_tank, render, matrix, compare)
 
 
 def _case_args(p: argparse.ArgumentParser) -> None:
@@ -232,14 +236,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="score an existing record (results/records) instead of running")
     p.set_defaults(func=cmd_validate)
 
-    for mod in PLUGINS:
-        try:
-            m = importlib.import_module(mod)
-        except ModuleNotFoundError as exc:
-            if exc.name == mod:
-                continue
-            raise
-        m.add_parser(sub)
+    for mod in COMMANDS:
+        mod.add_parser(sub)
     for p in sub.choices.values():      # `emps CMD --verbose` as well as `emps --verbose CMD`
         if not any("--verbose" in a.option_strings for a in p._actions):
             p.add_argument("--verbose", action="store_true", default=argparse.SUPPRESS,
