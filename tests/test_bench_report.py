@@ -234,7 +234,10 @@ def test_gpu_table_ratio_from_committed_gpu_records(tmp_path):
         ms = lambda x: x["timings"]["per_step_s"]["median"]
         assert float(r["x_paper_style"]) == pytest.approx(ms(b) / ms(a), rel=1e-6)
         assert b["impl"]["name"] == PAPER_STYLE[a["impl"]["name"]]
-    assert "### Table 2, every GPU implementation" in (tmp_path / "README.md").read_text()
+    text = (tmp_path / "README.md").read_text()
+    assert "### Table 2, every GPU implementation" in text
+    # a report states measurements (and the published reference values), never a work goal
+    assert "not met" not in text.lower() and "Targets:" not in text
 
 
 def test_thread_speedup_only_between_equal_horizons():

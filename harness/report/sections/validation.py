@@ -27,10 +27,6 @@ from harness.studies.references import named_references
 from harness.studies.validate import score
 from harness.studies.validate_plots import MARKERS, STYLES, plot_marin
 
-TARGETS = {"H2": 0.04, "H4": 0.03}          # m, RMS over 0-6 s
-PEAK_REL, PEAK_DT = 0.30, 0.05              # P1 impact peak: within 30 %, time within 0.05 s
-FRONT_3D_TODAY = 0.110
-
 
 class Validation:
     order = 120
@@ -166,9 +162,7 @@ class Validation:
                         if any(x["dataset"] == ref for x in self.rows) else "_no current full run_", ""]
             r3 = [x["rms"] for x in self.rows if x["case"] == "dam_break_3d" and x["dataset"] == ref]
             if r3:
-                self.md += [f"dam_break_3d front: RMS {min(r3):.4f}–{max(r3):.4f} over {len(r3)} runs "
-                            f"(target: no worse than {FRONT_3D_TODAY:.3f}: "
-                            f"{'met' if max(r3) <= FRONT_3D_TODAY + 5e-4 else 'not met'}).", ""]
+                self.md += [f"dam_break_3d front: RMS {min(r3):.4f}–{max(r3):.4f} over {len(r3)} runs.", ""]
 
     def _heights(self, cases, scores):
         g = 9.8
@@ -222,7 +216,6 @@ class Validation:
             if "gauges" not in refs and "sensors" not in refs and "probes" not in refs:
                 continue
             runs = {}
-            target_rows = []
             for r, sc in scores[c.name]:
                 for name, e in (sc.get("probes") or {}).items():
                     self._row(c, r, "marin_kleefsman_2005", f"{name} (highest particle, legacy)",
@@ -233,22 +226,10 @@ class Validation:
                 for name, e in (sc.get("gauges") or {}).items():
                     self._row(c, r, e["dataset"], f"{name} gauge", e["rms"], e["max"], "m",
                               f"0-6 s; max height sim {e['max_sim_m']:.3f} / exp {e['max_exp_m']:.3f} m")
-                    if name in TARGETS:
-                        target_rows.append([f"{name} RMS 0-6 s", f"<= {TARGETS[name]} m", f"{e['rms']:.4f} m",
-                                            "met" if e["rms"] <= TARGETS[name] else "not met", run_label(r)])
                 for name, e in (sc.get("sensors") or {}).items():
                     self._row(c, r, e["dataset"], f"{name} sensor", e["rms"], e["max"], "Pa",
                               f"raw RMS {e['rms_raw']:.0f}; peak {e['peak_sim']:.0f} at {e['t_peak_sim']:.3f} s vs "
                               f"{e['peak_exp']:.0f} at {e['t_peak_exp']:.3f} s (x{e['peak_ratio']:.2f})")
-                    if name == "P1":
-                        ok1 = abs(e["peak_ratio"] - 1) <= PEAK_REL
-                        ok2 = abs(e["peak_dt"]) <= PEAK_DT
-                        target_rows.append(["P1 impact peak", "within 30 %",
-                                            f"{e['peak_sim']:.0f} vs {e['peak_exp']:.0f} Pa ({e['peak_ratio'] - 1:+.0%})",
-                                            "met" if ok1 else "not met", run_label(r)])
-                        target_rows.append(["P1 impact time", "within 0.05 s",
-                                            f"{e['t_peak_sim']:.3f} vs {e['t_peak_exp']:.3f} s ({e['peak_dt']:+.3f} s)",
-                                            "met" if ok2 else "not met", run_label(r)])
             self.md += [f"### MARIN / SPHERIC Test 2: `{c.name}` (l0 = {c.spacing:g} m)", ""]
             for what in ("gauges", "sensors"):
                 if what in refs and runs:
@@ -257,9 +238,6 @@ class Validation:
                     self.md += [f"![]({png.name})", ""]
             rows = self._md_rows(lambda x: x["case"] == c.name)
             self.md += [fmt.md_table(rows, self.HEAD) if rows else "_no current full run_", ""]
-            if target_rows:
-                self.md += ["Targets:", "", fmt.md_table(target_rows, ["target", "goal", "measured",
-                                                                           "", "run"]), ""]
             if not runs:
                 self.md += ["_No current full run with the gauges and sensors (run `emps validate "
                             f"{c.name} --impl openmp --threads 2`)._", ""]
