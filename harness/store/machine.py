@@ -118,7 +118,7 @@ def versions() -> dict:
     return v
 
 
-# Tracked paths the harness itself writes (run records, availability, sweeps, reports):
+# Tracked paths the harness itself writes (run records, availability, reports):
 # a change there is output, not source, so it does not make a run "dirty". Without this,
 # every run of `make bench` after its first record was flagged dirty by that record.
 OUTPUT_PATHS = ("results", "reports")
