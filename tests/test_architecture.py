@@ -142,3 +142,19 @@ def test_the_checks_can_fail(tmp_path, monkeypatch, bad, expect):
     else:
         assert ("harness.core.planted", "harness.store.results", "_validator") in private
     assert f.read_text() == text
+
+
+def test_every_report_section_and_command_is_listed():
+    """A report section is one module of harness/report/sections/ in its SECTIONS list (each
+    with its own place); a subcommand module (a top-level add_parser) is in cli's COMMANDS."""
+    import pkgutil
+
+    from harness import cli
+    from harness.report import sections
+    mods = {m.name for m in pkgutil.iter_modules(sections.__path__)}
+    assert {s.__module__.rsplit(".", 1)[1] for s in sections.SECTIONS} == mods
+    orders = [s.order for s in sections.SECTIONS]
+    assert len(set(orders)) == len(orders), orders
+    declares = {mod for mod, (f, _) in MODULES.items() if mod != "harness.cli" and any(
+        isinstance(n, ast.FunctionDef) and n.name == "add_parser" for n in ast.parse(f.read_text()).body)}
+    assert declares == {m.__name__ for m in cli.COMMANDS}
