@@ -207,7 +207,7 @@ def test_impl_versions_follow_their_own_sources():
     their own `sources` (numba / numba-cuda) get different versions, and the files named
     exist (a registry typo raises instead of hashing nothing)."""
     import impls
-    from harness.plan.bench import impl_version
+    from harness.store.keys import impl_version
     vers = {n: impl_version(n) for n in impls.REGISTRY}
     assert all(len(v) == 12 for v in vers.values())
     assert vers["numba"] != vers["numba-cuda"]
