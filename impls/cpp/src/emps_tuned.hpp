@@ -2,7 +2,9 @@
 // twice into the module emps_cpp: tuned_serial.cpp (no OpenMP: the pragmas are inert,
 // variant `cpp`) and tuned_omp.cpp (-fopenmp: the same loops run in parallel over
 // particles, variant `openmp`). Templated on the real type (double, float) and the
-// dimension (2D: a row stencil in x-z only, 3D: in x-y-z).
+// dimension (2D: a row stencil in x-z only, 3D: in x-y-z). Files by job: this one holds the
+// class (state, options, load / state / kernel interface); tuned_lists.hpp the neighbour
+// search (cell sort, candidate lists, rebuild trigger); tuned_step.hpp the step's passes.
 // Scheme: docs/EMPS-SPEC.md section 2, steps 1-8 in order. The neighbour set is the spec's at
 // every use (every non-ghost j != i with r < re, the strict test on the same arithmetic
 // as before); the speed devices below change only the order of the neighbour sums.
@@ -543,6 +545,8 @@ private:
         if (D == 3) return (cidx(2, x[2]) * nb[1] + cidx(1, x[1])) * nb[0] + cidx(0, x[0]);
         return cidx(1, x[1]) * nb[0] + cidx(0, x[0]);
     }
+    // r^2 = |x_j - x_i|^2, summed over the axes in order (the one formula of every pass,
+    // so each pass sees the same bits)
     Real dist2(int j, const Real* xi) const {
         Real r2 = 0;
         for (int a = 0; a < D; ++a) {
@@ -551,636 +555,51 @@ private:
         }
         return r2;
     }
-
-    // ---- rebuild: cell sort, candidate lists (inside the parallel region) ----
-
-    // counting sort of the live fluid into cells; ghosts are dropped. cnt is all zeros
-    // between builds; only the cells between the lowest and the highest fluid cell of
-    // this build and the previous one are rewritten (below them fcs = 0, above them
-    // fcs = nf), the whole grid when the fluid count changed.
-    void cell_sort() {
-        const int fb = nw, fe = nw + nf;
-        EMPS_FOR_STATIC
-        for (int k = fb; k < fe; ++k) {
-            if (gh[k]) continue;
-            Real x[D];
-            for (int a = 0; a < D; ++a) x[a] = X[a][k];
-            cell[k] = cell_of(x);
+    Real diff2(int j, const Real* xi, Real* d) const {   // the same, keeping r_ij in d
+        Real r2 = 0;
+        for (int a = 0; a < D; ++a) {
+            d[a] = X[a][j] - xi[a];
+            r2 += d[a] * d[a];
         }
-        // implicit barrier
+        return r2;
+    }
+
+
+    // ---- neighbour lists (tuned_lists.hpp): cell sort, candidate lists, rebuild trigger;
+    // called inside the step's parallel region
+    void cell_sort();
+    void cell_sort_serial();
 #ifdef _OPENMP
-        if (psort && team_size() > 1) {
-            cell_sort_parallel();
-            return;
-        }
+    void cell_sort_parallel();
 #endif
-        EMPS_SINGLE
-        cell_sort_serial();
-    }
+    void move_to(int k, int d);      // reorder: fluid slot k into the spare arrays at d
+    void compact_to(int k, int d);   // no reorder: slot k down to d <= k in place
+    void swap_spare();
+    void build_candidates();
+    void build_wall_candidates();
+    void rebuild();
+    bool need_rebuild() const;
 
-    void cell_sort_serial() {
-        const int fb = nw, fe = nw + nf;
-        int cmin = ncells, cmax = -1, live = 0;
-        for (int k = fb; k < fe; ++k) {
-            if (gh[k]) continue;
-            const int c = cell[k];
-            cnt[c]++;
-            cmin = std::min(cmin, c);
-            cmax = std::max(cmax, c);
-            ++live;
-        }
-        int lo_ = std::min(cmin, pmin), hi_ = std::max(cmax, pmax);
-        const bool full = !fcs_init || live != fcs[ncells];
-        if (full) {
-            lo_ = 0;
-            hi_ = ncells - 1;
-        }
-        int s = 0;
-        for (int c = lo_; c <= hi_; ++c) {
-            const int m = cnt[c];
-            fcs[c] = s;
-            cnt[c] = s;   // becomes the fill pointer
-            s += m;
-        }
-        if (full) fcs[ncells] = s;
-        fcs_init = true;
-        if (reorder) {
-            for (int k = fb; k < fe; ++k) {
-                if (gh[k]) continue;
-                const int d = nw + cnt[cell[k]]++;
-                move_to(k, d);
-            }
-            swap_spare();
-            for (int q = 0; q < live; ++q) fidx[q] = nw + q;
-        } else {
-            int dst = nw;
-            for (int k = fb; k < fe; ++k) {
-                if (gh[k]) continue;
-                if (dst != k) compact_to(k, dst);
-                fidx[cnt[cell[dst]]++] = dst;
-                ++dst;
-            }
-        }
-        for (int k = nw; k < nw + live; ++k) gh[k] = 0;
-        nf = live;
-        for (int c = lo_; c <= hi_; ++c) cnt[c] = 0;
-        pmin = cmin;
-        pmax = cmax;
-        maxc_ = 0;
-        ++ncellsort;
-    }
-
-    void move_to(int k, int d) {   // reorder: fluid slot k into the spare arrays at d
-        idt[d] = ids[k];
-        cellt[d] = cell[k];
-        for (int a = 0; a < D; ++a) {
-            Xt[a][d] = X[a][k];
-            Ut[a][d] = U[a][k];
-        }
-    }
-    void compact_to(int k, int d) {   // no reorder: slot k down to d <= k in place
-        ids[d] = ids[k];
-        cell[d] = cell[k];
-        for (int a = 0; a < D; ++a) {
-            X[a][d] = X[a][k];
-            U[a][d] = U[a][k];
-        }
-    }
-    void swap_spare() {
-        for (int a = 0; a < D; ++a) {
-            X[a].swap(Xt[a]);
-            U[a].swap(Ut[a]);
-        }
-        ids.swap(idt);
-        cell.swap(cellt);
-    }
-
-#ifdef _OPENMP
-    // parallel stable counting sort: thread t counts the live particles of its static
-    // chunk of slots per cell (hist[t * ncells + c]); the offset of (c, t) is the number
-    // of live particles in cells < c plus those of cell c in chunks < t, so the order
-    // within a cell is the slot order, as in the serial sort. The prefix sum runs over
-    // static blocks of cells (block totals, a serial scan of nth numbers, block offsets).
-    void cell_sort_parallel() {
-        const int fb = nw, fe = nw + nf;
-        const int T = team_size(), t = thread_id();
-        EMPS_SINGLE
-        {
-            if (hist.size() < size_t(T) * ncells + 2 * size_t(T) + 2)
-                hist.assign(size_t(T) * ncells + 2 * size_t(T) + 2, 0);
-        }
-        int* h = hist.data() + size_t(t) * ncells;
-        int* blk = hist.data() + size_t(T) * ncells;           // T block totals
-        int* lv = blk + T;                                        // T live counts
-        // my chunk of slots (the same split as schedule(static))
-        const int n = fe - fb;
-        const int kb = fb + int((long long)n * t / T), ke = fb + int((long long)n * (t + 1) / T);
-        int live = 0;
-        for (int k = kb; k < ke; ++k) {
-            if (gh[k]) continue;
-            h[cell[k]]++;
-            ++live;
-        }
-        lv[t] = live;
-        EMPS_BARRIER
-        // block of cells of this thread
-        const int cb = int((long long)ncells * t / T), ce = int((long long)ncells * (t + 1) / T);
-        int sum = 0;
-        for (int c = cb; c < ce; ++c)
-            for (int u = 0; u < T; ++u) sum += hist[size_t(u) * ncells + c];
-        blk[t] = sum;
-        EMPS_BARRIER
-        int s = 0, slive = 0, total = 0;
-        for (int u = 0; u < T; ++u) {
-            if (u < t) s += blk[u];
-            if (u < t) slive += lv[u];
-            total += lv[u];
-        }
-        // offsets: fcs[c] = start of cell c; hist(c, u) becomes the fill pointer
-        for (int c = cb; c < ce; ++c) {
-            fcs[c] = s;
-            for (int u = 0; u < T; ++u) {
-                int& x = hist[size_t(u) * ncells + c];
-                const int m = x;
-                x = s;
-                s += m;
-            }
-        }
-        EMPS_BARRIER
-        if (reorder) {
-            for (int k = kb; k < ke; ++k) {
-                if (gh[k]) continue;
-                const int d = nw + h[cell[k]]++;
-                move_to(k, d);
-            }
-        } else {
-            // stable compaction: my live slots go to nw + slive .. in order, into the
-            // spare arrays (a thread's destinations may overlap another's sources)
-            int dst = nw + slive;
-            for (int k = kb; k < ke; ++k) {
-                if (gh[k]) continue;
-                move_to(k, dst);
-                fidx[h[cell[k]]++] = dst;
-                ++dst;
-            }
-        }
-        EMPS_BARRIER
-        EMPS_SINGLE
-        {
-            if (reorder) {
-                swap_spare();
-                for (int q = 0; q < total; ++q) fidx[q] = nw + q;
-            } else {
-                swap_spare();
-            }
-            fcs[ncells] = total;
-            nf = total;
-            fcs_init = true;
-            maxc_ = 0;
-            ++ncellsort;
-        }
-        // clear my histogram, my part of gh
-        std::fill(h, h + ncells, 0);
-        EMPS_FOR_STATIC
-        for (int k = nw; k < nw + nf; ++k) gh[k] = 0;
-        // pmin / pmax are those of the serial sort's range trick: force a full pass next time
-        EMPS_SINGLE
-        fcs_init = false;
-    }
-#endif
-
-    // candidate lists of the fluid: every particle within rc (walls then fluid, row by
-    // row of the stencil); Xb = the positions now. Grows the lists and redoes when a
-    // particle has more than ccap candidates.
-    void build_candidates() {
-        const int fb = nw;
-        std::vector<int> buf(256);
-        for (;;) {
-            int maxc = 0;
-            const int nfl = nf;
-            EMPS_FOR_NOWAIT
-            for (int q = 0; q < nfl; ++q) {
-                const int k = fb + q;
-                Real xi[D];
-                for (int a = 0; a < D; ++a) {
-                    xi[a] = X[a][k];
-                    Xb[a][k] = xi[a];
-                }
-                const int c = cell[k];
-                int tot = 0;
-                for (int s = 0; s < ns; ++s) {
-                    const int row = c + roff[s], xr = rxr[s];
-                    tot += wcs[row + xr + 1] - wcs[row - xr] + fcs[row + xr + 1] - fcs[row - xr];
-                }
-                if (int(buf.size()) < tot + 1) buf.resize(2 * tot + 1);
-                int* b = buf.data();
-                int m = 0;
-                for (int s = 0; s < ns; ++s) {
-                    const int row = c + roff[s], xr = rxr[s];
-                    for (int j = wcs[row - xr], je = wcs[row + xr + 1]; j < je; ++j) {
-                        Real r2 = 0;
-                        for (int a = 0; a < D; ++a) {
-                            const Real d = X[a][j] - xi[a];
-                            r2 += d * d;
-                        }
-                        b[m] = j;
-                        m += (r2 < rc2);
-                    }
-                    for (int p = fcs[row - xr], pe = fcs[row + xr + 1]; p < pe; ++p) {
-                        const int j = fidx[p];
-                        Real r2 = 0;
-                        for (int a = 0; a < D; ++a) {
-                            const Real d = X[a][j] - xi[a];
-                            r2 += d * d;
-                        }
-                        b[m] = j;
-                        m += (r2 < rc2) & (j != k);
-                    }
-                }
-                const size_t base = size_t(q) * ccap;
-                const int mm = std::min(m, ccap);
-                std::memcpy(&cl_j[base], b, sizeof(int) * size_t(mm));
-                cl_cnt[q] = m;
-                maxc = std::max(maxc, m);
-            }
-            EMPS_CRITICAL
-            maxc_ = std::max(maxc_, maxc);
-            EMPS_BARRIER
-            if (maxc_ <= ccap) break;   // every thread reads the same value
-            EMPS_BARRIER
-            EMPS_SINGLE
-            {
-                ccap = maxc_ + 16;   // a compressed region: grow and redo
-                alloc_lists();
-                maxc_ = 0;
-            }
-        }
-    }
-
-    // candidate lists of the walls near the fluid: the fluid particles within rc of
-    // each wall, read off the fluid's candidate lists (the test is symmetric: r^2 is
-    // the same number both ways), in fluid slot order, as one CSR array; a wall with
-    // none keeps (gets back) its static pressure; wact flags the wall cells with one
-    void build_wall_candidates() {
-        EMPS_SINGLE
-        {
-            const int nfl = nf;
-            std::fill(wcnt.begin(), wcnt.end(), 0);
-            for (int q = 0; q < nfl; ++q) {
-                const int* cj = &cl_j[size_t(q) * ccap];
-                for (int p = 0, m = cl_cnt[q]; p < m; ++p)
-                    if (cj[p] < nw) wcnt[cj[p]]++;
-            }
-            int s = 0;
-            for (int k = 0; k < nw; ++k) {
-                woff[k] = s;
-                s += wcnt[k];
-                wcnt[k] = woff[k];   // fill pointer
-            }
-            woff[nw] = s;
-            if (wcl.size() < size_t(s) + 1) wcl.resize(size_t(s) + s / 4 + 1);
-            for (int q = 0; q < nfl; ++q) {
-                const int* cj = &cl_j[size_t(q) * ccap];
-                for (int p = 0, m = cl_cnt[q]; p < m; ++p)
-                    if (cj[p] < nw) wcl[wcnt[cj[p]]++] = nw + q;
-            }
-        }
-        const int nwc = int(wcells.size());
-        EMPS_FOR_STATIC
-        for (int q = 0; q < nwc; ++q) {
-            const int c = wcells[q];
-            bool any = false;
-            for (int k = wcs[c]; k < wcs[c + 1]; ++k) {
-                wcnt[k] = woff[k + 1] - woff[k];
-                if (wcnt[k] == 0) Pr[k] = pst[k];
-                else any = true;
-            }
-            wact[q] = any;
-        }
-    }
-
-    void rebuild() {
-        if (first_build) {   // walls all at their static pressure; lists empty
-            EMPS_FOR_STATIC
-            for (int k = 0; k < nw; ++k) Pr[k] = pst[k];
-            EMPS_SINGLE
-            first_build = false;
-        }
-        cell_sort();
-        EMPS_MASTER tm.lap(PH_NB_BUILD);
-        EMPS_SINGLE
-        maxc_ = 0;
-        build_candidates();
-        EMPS_SINGLE
-        maxc_ = 0;
-        build_wall_candidates();
-        EMPS_SINGLE
-        ++nrebuild;
-        EMPS_MASTER tm.lap(PH_VERLET);
-    }
-
-    // does any pair within re now possibly lie outside the candidate radius? (after a
-    // move, every thread reads every thread's top two: all take the same decision)
-    bool need_rebuild() const {
-        if (skin <= 0) return true;
-        double d1 = 0, d2 = 0;
-        for (const Top2& t : top) {
-            for (double d : {t.d1, t.d2}) {
-                if (!(d <= d1)) {
-                    d2 = d1;
-                    d1 = d;
-                } else if (!(d <= d2)) {
-                    d2 = d;
-                }
-            }
-        }
-        return !(std::sqrt(d1) + std::sqrt(d2) <= skin);
-    }
-
-    // ---- the step's kernels (inside the parallel region) ----
-
-    // exact lists at the current positions: the candidates with r < re, with their
-    // weights; the fluid number density and pressure on the way; with close = true,
-    // ncl = the number of pairs closer than rlim (for the collision)
-    void filter(bool close) {
-        const int fb = nw, nfl = nf;
-        EMPS_FOR_NOWAIT
-        for (int q = 0; q < nfl; ++q) {
-            const int k = fb + q;
-            if (gh[k]) {
-                nl_cnt[q] = 0;
-                ncl[q] = 0;
-                continue;
-            }
-            Real xi[D];
-            for (int a = 0; a < D; ++a) xi[a] = X[a][k];
-            const size_t base = size_t(q) * ccap;
-            const int* cj = &cl_j[base];
-            int* nj = &nl_j[base];
-            Real* nw_ = &nl_w[base];
-            const int mc = cl_cnt[q];
-            int m = 0, mclose = 0;
-            for (int p = 0; p < mc; ++p) {
-                const int j = cj[p];
-                Real r2 = 0;
-                for (int a = 0; a < D; ++a) {
-                    const Real d = X[a][j] - xi[a];
-                    r2 += d * d;
-                }
-                nj[m] = j;
-                nw_[m] = r2;
-                m += (r2 < re2);
-                mclose += (r2 < rlim2);
-            }
-            for (int p = 0; p < m; ++p) nw_[p] = re / std::sqrt(nw_[p]) - Real(1);
-            Real ni = 0;
-            for (int p = 0; p < m; ++p) ni += nw_[p];
-            nl_cnt[q] = m;
-            ncl[q] = close ? mclose : 0;
-            Pr[k] = (ni > n0) ? rhoA2_f * (ni - n0) : Real(0);
-        }
-    }
-
-    // 2. viscosity and gravity (fluid), into Ac, straight from the candidates: a
-    // candidate with r >= re gets w = 0, and adding (u_j - u_i) 0 = +-0 leaves the sum as
-    // it is, so the result is that of the exact list bit for bit, without writing one
-    void viscosity() {
-        const int fb = nw, nfl = nf;
-        if (!P.viscosity) {
-            EMPS_FOR
-            for (int q = 0; q < nfl; ++q)
-                for (int a = 0; a < D; ++a) Ac[a][fb + q] = g[a];
-            return;
-        }
-        EMPS_FOR
-        for (int q = 0; q < nfl; ++q) {
-            const int k = fb + q;
-            if (gh[k]) continue;
-            Real xi[D], ui[D], acc[D];
-            for (int a = 0; a < D; ++a) {
-                xi[a] = X[a][k];
-                ui[a] = U[a][k];
-                acc[a] = 0;
-            }
-            const int* cj = &cl_j[size_t(q) * ccap];
-            const int mc = cl_cnt[q];
-            for (int p = 0; p < mc; ++p) {
-                const int j = cj[p];
-                Real r2 = 0;
-                for (int a = 0; a < D; ++a) {
-                    const Real d = X[a][j] - xi[a];
-                    r2 += d * d;
-                }
-                const Real w = r2 < re2 ? re / std::sqrt(r2) - Real(1) : Real(0);
-                for (int a = 0; a < D; ++a) acc[a] += (U[a][j] - ui[a]) * w;
-            }
-            for (int a = 0; a < D; ++a) Ac[a][k] = acc[a] * A1 + g[a];
-        }
-    }
-
-    // 8. pressure of the fluid from the candidates (same sum as filter()'s)
-    void pressure_fluid() {
-        const int fb = nw, nfl = nf;
-        EMPS_FOR_NOWAIT
-        for (int q = 0; q < nfl; ++q) {
-            const int k = fb + q;
-            if (gh[k]) continue;
-            Real xi[D];
-            for (int a = 0; a < D; ++a) xi[a] = X[a][k];
-            const int* cj = &cl_j[size_t(q) * ccap];
-            const int mc = cl_cnt[q];
-            Real ni = 0;
-            for (int p = 0; p < mc; ++p) {
-                const int j = cj[p];
-                Real r2 = 0;
-                for (int a = 0; a < D; ++a) {
-                    const Real d = X[a][j] - xi[a];
-                    r2 += d * d;
-                }
-                ni += r2 < re2 ? re / std::sqrt(r2) - Real(1) : Real(0);
-            }
-            Pr[k] = (ni > n0) ? rhoA2_f * (ni - n0) : Real(0);
-        }
-    }
-
-    // 3. / 7. predictor (x += u dt) or corrector (x += a dt^2), then the domain check; a
-    // new ghost's final state goes to the harness-order arrays and its slot is parked at
-    // +inf. Each thread keeps its two largest squared displacements since the rebuild.
-    void move(bool corrector, bool from_uc = false) {
-        const int fb = nw, fe = nw + nf;
-        const Real* us[D];
-        for (int a = 0; a < D; ++a) us[a] = from_uc ? Uc[a].data() : U[a].data();
-        double t1 = 0, t2 = 0;
-        const Real inf = std::numeric_limits<Real>::infinity();
-        EMPS_FOR_NOWAIT
-        for (int k = fb; k < fe; ++k) {
-            if (gh[k]) continue;
-            bool in = true;
-            Real d2 = 0;
-            for (int a = 0; a < D; ++a) {
-                U[a][k] = us[a][k] + Ac[a][k] * dt;
-                X[a][k] += corrector ? Ac[a][k] * dt2 : U[a][k] * dt;
-                in = in && (lo[a] <= X[a][k] && X[a][k] <= hi[a]);
-                const Real d = X[a][k] - Xb[a][k];
-                d2 += d * d;
-            }
-            if (!in) {
-                const int i = ids[k];
-                for (int a = 0; a < D; ++a) {
-                    pos0[size_t(i) * D + a] = double(X[a][k]);
-                    vel0[size_t(i) * D + a] = 0;
-                    U[a][k] = 0;
-                    X[a][k] = inf;
-                }
-                prs0[i] = 0;
-                typ0[i] = GHOST;
-                Pr[k] = 0;
-                gh[k] = 1;
-                continue;
-            }
-            const double dd = double(d2);
-            if (!(dd <= t1)) {
-                t2 = t1;
-                t1 = dd;
-            } else if (!(dd <= t2)) {
-                t2 = dd;
-            }
-        }
-        // publish my top two; every thread reads them all after the barrier
-        top[thread_id()].d1 = t1;
-        top[thread_id()].d2 = t2;
-        EMPS_BARRIER
-    }
-
-    // 4. collision from the old velocities into Uc (exact list); step() swaps U and Uc
-    void collision() {
-        const int fb = nw, nfl = nf;
-        const Real mi = rho_f;
-        EMPS_FOR_NOWAIT
-        for (int q = 0; q < nfl; ++q) {
-            const int k = fb + q;
-            Real ui[D], un[D];
-            for (int a = 0; a < D; ++a) un[a] = ui[a] = U[a][k];
-            if (ncl[q] > 0) {
-                Real xi[D];
-                for (int a = 0; a < D; ++a) xi[a] = X[a][k];
-                const size_t base = size_t(q) * ccap;
-                const int m = nl_cnt[q];
-                for (int p = 0; p < m; ++p) {
-                    const int j = nl_j[base + p];
-                    Real d[D], r2 = 0;
-                    for (int a = 0; a < D; ++a) {
-                        d[a] = X[a][j] - xi[a];
-                        r2 += d[a] * d[a];
-                    }
-                    if (!(r2 < rlim2)) continue;
-                    Real s = 0;
-                    for (int a = 0; a < D; ++a) s += (ui[a] - U[a][j]) * d[a];
-                    if (s > 0) {
-                        const Real mj = j < nw ? rho_w : rho_f;
-                        const Real f = s * e1 * mj / (mi + mj) / r2;
-                        for (int a = 0; a < D; ++a) un[a] -= d[a] * f;
-                    }
-                }
-            }
-            for (int a = 0; a < D; ++a) Uc[a][k] = un[a];
-        }
-    }
-
-    // 5. / 8. pressure of the walls near the fluid (the fluid's comes from filter())
-    void pressure_walls() {
-        const int nwc = int(wcells.size());
-        EMPS_FOR
-        for (int q = 0; q < nwc; ++q) {
-            if (!wact[q]) continue;
-            const int c = wcells[q];
-            for (int k = wcs[c]; k < wcs[c + 1]; ++k) {
-                const int pb = woff[k], pe = woff[k + 1];
-                if (pb == pe) continue;   // static pressure, set at the rebuild
-                Real xi[D];
-                for (int a = 0; a < D; ++a) xi[a] = X[a][k];
-                Real ni = nww[k];
-                for (int p = pb; p < pe; ++p) {
-                    const int j = wcl[p];
-                    Real r2 = 0;
-                    for (int a = 0; a < D; ++a) {
-                        const Real d = X[a][j] - xi[a];
-                        r2 += d * d;
-                    }
-                    if (r2 < re2) ni += re / std::sqrt(r2) - Real(1);
-                }
-                Pr[k] = (ni > n0) ? rhoA2_w * (ni - n0) : Real(0);
-            }
-        }
-    }
-
-    // 6. pressure gradient (exact list), into Ac
-    void gradient() {
-        const int fb = nw, nfl = nf;
-        EMPS_FOR
-        for (int q = 0; q < nfl; ++q) {
-            const int k = fb + q;
-            const size_t base = size_t(q) * ccap;
-            const int m = nl_cnt[q];
-            const int* nj = &nl_j[base];
-            const Real* nwt = &nl_w[base];
-            Real phat = Pr[k];
-            for (int p = 0; p < m; ++p) {
-                const Real pj = Pr[nj[p]];
-                phat = pj < phat ? pj : phat;
-            }
-            Real xi[D], acc[D];
-            for (int a = 0; a < D; ++a) {
-                xi[a] = X[a][k];
-                acc[a] = 0;
-            }
-            for (int p = 0; p < m; ++p) {
-                const int j = nj[p];
-                Real d[D], r2 = 0;
-                for (int a = 0; a < D; ++a) {
-                    d[a] = X[a][j] - xi[a];
-                    r2 += d[a] * d[a];
-                }
-                const Real f = (Pr[j] - phat) / r2 * nwt[p];
-                for (int a = 0; a < D; ++a) acc[a] += d[a] * f;
-            }
-            for (int a = 0; a < D; ++a) Ac[a][k] = acc[a] * kgrad;
-        }
-    }
-
-    void step(bool final_pressure) {
-        // the master's laps time the phases (exactly at 1 thread; with more, a loop
-        // without a barrier at its end hands its waiting time to the next phase)
-        if (int(top.size()) != nth) top.assign(nth, Top2());
-        const bool start_build = !built;
-        tm.start();
-        EMPS_PARALLEL {
-            if (start_build) rebuild();           // 1. (else: the lists of a former step)
-            viscosity();                          // 2.
-            EMPS_MASTER tm.lap(PH_VISC);
-            move(false);                          // 3.
-            EMPS_MASTER tm.lap(PH_MOVE);
-            if (need_rebuild()) rebuild();
-            filter(P.collision);                  // exact lists, fluid pressure (5.); nowait:
-            EMPS_MASTER tm.lap(PH_NB_LIST);
-            pressure_walls();                     // 5. the walls' reads positions only
-            EMPS_MASTER tm.lap(PH_PRES);
-            if (P.collision) collision();         // 4. into Uc; nowait: gradient() reads
-            EMPS_MASTER tm.lap(PH_COLL);          //    neither U nor Uc
-            gradient();                           // 6.
-            EMPS_MASTER tm.lap(PH_GRAD);
-            move(true, P.collision);              // 7. (velocities after the collision)
-            EMPS_MASTER tm.lap(PH_MOVE);
-            if (need_rebuild()) rebuild();
-            if (final_pressure) {
-                pressure_fluid();                 // 8.
-                pressure_walls();
-                EMPS_MASTER tm.lap(PH_PRES);
-            }
-        }
-        built = true;
-    }
+    // ---- the step (tuned_step.hpp): exact lists, viscosity, predictor / corrector,
+    // collision, pressure, gradient, and the step that runs them in order
+    void filter(bool close);
+    void viscosity();
+    void pressure_fluid();
+    void move(bool corrector, bool from_uc = false);
+    void collision();
+    void pressure_walls();
+    void gradient();
+    void step(bool final_pressure);
 };
+
+}  // namespace EMPS_TUNED_NS
+}  // namespace emps
+
+#include "tuned_lists.hpp"
+#include "tuned_step.hpp"
+
+namespace emps {
+namespace EMPS_TUNED_NS {
 
 template <int D>
 std::unique_ptr<SimBase> make_d(const ParamsC& p, const std::string& precision, int threads,

@@ -1,0 +1,365 @@
+// tuned_lists.hpp -- the neighbour search of the tuned solver: cell sort (serial
+// and parallel), Verlet candidate lists of the fluid and of the walls near it, the
+// rebuild and its trigger (the two largest displacements against the skin).
+// Part of the tuned solver `cpp` / `openmp`: member functions of class Tuned, which
+// emps_tuned.hpp declares and then includes this file (once per variant's namespace).
+// Scheme: docs/EMPS-SPEC.md section 2 (step 1, the neighbour structure); the speed devices and
+// their rules are described at the top of emps_tuned.hpp. Deviations from the spec: none.
+#pragma once
+
+#ifndef EMPS_TUNED_NS
+#error "tuned_lists.hpp is part of emps_tuned.hpp: include that instead"
+#endif
+
+namespace emps {
+namespace EMPS_TUNED_NS {
+
+// ---- rebuild: cell sort, candidate lists (inside the parallel region) ----
+
+// counting sort of the live fluid into cells; ghosts are dropped. cnt is all zeros
+// between builds; only the cells between the lowest and the highest fluid cell of
+// this build and the previous one are rewritten (below them fcs = 0, above them
+// fcs = nf), the whole grid when the fluid count changed.
+template <typename Real, int D>
+void Tuned<Real, D>::cell_sort() {
+    const int fb = nw, fe = nw + nf;
+    EMPS_FOR_STATIC
+    for (int k = fb; k < fe; ++k) {
+        if (gh[k]) continue;
+        Real x[D];
+        for (int a = 0; a < D; ++a) x[a] = X[a][k];
+        cell[k] = cell_of(x);
+    }
+    // implicit barrier
+#ifdef _OPENMP
+    if (psort && team_size() > 1) {
+        cell_sort_parallel();
+        return;
+    }
+#endif
+    EMPS_SINGLE
+    cell_sort_serial();
+}
+
+template <typename Real, int D>
+void Tuned<Real, D>::cell_sort_serial() {
+    const int fb = nw, fe = nw + nf;
+    int cmin = ncells, cmax = -1, live = 0;
+    for (int k = fb; k < fe; ++k) {
+        if (gh[k]) continue;
+        const int c = cell[k];
+        cnt[c]++;
+        cmin = std::min(cmin, c);
+        cmax = std::max(cmax, c);
+        ++live;
+    }
+    int lo_ = std::min(cmin, pmin), hi_ = std::max(cmax, pmax);
+    const bool full = !fcs_init || live != fcs[ncells];
+    if (full) {
+        lo_ = 0;
+        hi_ = ncells - 1;
+    }
+    int s = 0;
+    for (int c = lo_; c <= hi_; ++c) {
+        const int m = cnt[c];
+        fcs[c] = s;
+        cnt[c] = s;   // becomes the fill pointer
+        s += m;
+    }
+    if (full) fcs[ncells] = s;
+    fcs_init = true;
+    if (reorder) {
+        for (int k = fb; k < fe; ++k) {
+            if (gh[k]) continue;
+            const int d = nw + cnt[cell[k]]++;
+            move_to(k, d);
+        }
+        swap_spare();
+        for (int q = 0; q < live; ++q) fidx[q] = nw + q;
+    } else {
+        int dst = nw;
+        for (int k = fb; k < fe; ++k) {
+            if (gh[k]) continue;
+            if (dst != k) compact_to(k, dst);
+            fidx[cnt[cell[dst]]++] = dst;
+            ++dst;
+        }
+    }
+    for (int k = nw; k < nw + live; ++k) gh[k] = 0;
+    nf = live;
+    for (int c = lo_; c <= hi_; ++c) cnt[c] = 0;
+    pmin = cmin;
+    pmax = cmax;
+    maxc_ = 0;
+    ++ncellsort;
+}
+
+template <typename Real, int D>
+void Tuned<Real, D>::move_to(int k, int d) {   // reorder: fluid slot k into the spare arrays at d
+    idt[d] = ids[k];
+    cellt[d] = cell[k];
+    for (int a = 0; a < D; ++a) {
+        Xt[a][d] = X[a][k];
+        Ut[a][d] = U[a][k];
+    }
+}
+template <typename Real, int D>
+void Tuned<Real, D>::compact_to(int k, int d) {   // no reorder: slot k down to d <= k in place
+    ids[d] = ids[k];
+    cell[d] = cell[k];
+    for (int a = 0; a < D; ++a) {
+        X[a][d] = X[a][k];
+        U[a][d] = U[a][k];
+    }
+}
+template <typename Real, int D>
+void Tuned<Real, D>::swap_spare() {
+    for (int a = 0; a < D; ++a) {
+        X[a].swap(Xt[a]);
+        U[a].swap(Ut[a]);
+    }
+    ids.swap(idt);
+    cell.swap(cellt);
+}
+
+#ifdef _OPENMP
+// parallel stable counting sort: thread t counts the live particles of its static
+// chunk of slots per cell (hist[t * ncells + c]); the offset of (c, t) is the number
+// of live particles in cells < c plus those of cell c in chunks < t, so the order
+// within a cell is the slot order, as in the serial sort. The prefix sum runs over
+// static blocks of cells (block totals, a serial scan of nth numbers, block offsets).
+template <typename Real, int D>
+void Tuned<Real, D>::cell_sort_parallel() {
+    const int fb = nw, fe = nw + nf;
+    const int T = team_size(), t = thread_id();
+    EMPS_SINGLE
+    {
+        if (hist.size() < size_t(T) * ncells + 2 * size_t(T) + 2)
+            hist.assign(size_t(T) * ncells + 2 * size_t(T) + 2, 0);
+    }
+    int* h = hist.data() + size_t(t) * ncells;
+    int* blk = hist.data() + size_t(T) * ncells;           // T block totals
+    int* lv = blk + T;                                        // T live counts
+    // my chunk of slots (the same split as schedule(static))
+    const int n = fe - fb;
+    const int kb = fb + int((long long)n * t / T), ke = fb + int((long long)n * (t + 1) / T);
+    int live = 0;
+    for (int k = kb; k < ke; ++k) {
+        if (gh[k]) continue;
+        h[cell[k]]++;
+        ++live;
+    }
+    lv[t] = live;
+    EMPS_BARRIER
+    // block of cells of this thread
+    const int cb = int((long long)ncells * t / T), ce = int((long long)ncells * (t + 1) / T);
+    int sum = 0;
+    for (int c = cb; c < ce; ++c)
+        for (int u = 0; u < T; ++u) sum += hist[size_t(u) * ncells + c];
+    blk[t] = sum;
+    EMPS_BARRIER
+    int s = 0, slive = 0, total = 0;
+    for (int u = 0; u < T; ++u) {
+        if (u < t) s += blk[u];
+        if (u < t) slive += lv[u];
+        total += lv[u];
+    }
+    // offsets: fcs[c] = start of cell c; hist(c, u) becomes the fill pointer
+    for (int c = cb; c < ce; ++c) {
+        fcs[c] = s;
+        for (int u = 0; u < T; ++u) {
+            int& x = hist[size_t(u) * ncells + c];
+            const int m = x;
+            x = s;
+            s += m;
+        }
+    }
+    EMPS_BARRIER
+    if (reorder) {
+        for (int k = kb; k < ke; ++k) {
+            if (gh[k]) continue;
+            const int d = nw + h[cell[k]]++;
+            move_to(k, d);
+        }
+    } else {
+        // stable compaction: my live slots go to nw + slive .. in order, into the
+        // spare arrays (a thread's destinations may overlap another's sources)
+        int dst = nw + slive;
+        for (int k = kb; k < ke; ++k) {
+            if (gh[k]) continue;
+            move_to(k, dst);
+            fidx[h[cell[k]]++] = dst;
+            ++dst;
+        }
+    }
+    EMPS_BARRIER
+    EMPS_SINGLE
+    {
+        if (reorder) {
+            swap_spare();
+            for (int q = 0; q < total; ++q) fidx[q] = nw + q;
+        } else {
+            swap_spare();
+        }
+        fcs[ncells] = total;
+        nf = total;
+        fcs_init = true;
+        maxc_ = 0;
+        ++ncellsort;
+    }
+    // clear my histogram, my part of gh
+    std::fill(h, h + ncells, 0);
+    EMPS_FOR_STATIC
+    for (int k = nw; k < nw + nf; ++k) gh[k] = 0;
+    // pmin / pmax are those of the serial sort's range trick: force a full pass next time
+    EMPS_SINGLE
+    fcs_init = false;
+}
+#endif
+
+// candidate lists of the fluid: every particle within rc (walls then fluid, row by
+// row of the stencil); Xb = the positions now. Grows the lists and redoes when a
+// particle has more than ccap candidates.
+template <typename Real, int D>
+void Tuned<Real, D>::build_candidates() {
+    const int fb = nw;
+    std::vector<int> buf(256);
+    for (;;) {
+        int maxc = 0;
+        const int nfl = nf;
+        EMPS_FOR_NOWAIT
+        for (int q = 0; q < nfl; ++q) {
+            const int k = fb + q;
+            Real xi[D];
+            for (int a = 0; a < D; ++a) {
+                xi[a] = X[a][k];
+                Xb[a][k] = xi[a];
+            }
+            const int c = cell[k];
+            int tot = 0;
+            for (int s = 0; s < ns; ++s) {
+                const int row = c + roff[s], xr = rxr[s];
+                tot += wcs[row + xr + 1] - wcs[row - xr] + fcs[row + xr + 1] - fcs[row - xr];
+            }
+            if (int(buf.size()) < tot + 1) buf.resize(2 * tot + 1);
+            int* b = buf.data();
+            int m = 0;
+            for (int s = 0; s < ns; ++s) {
+                const int row = c + roff[s], xr = rxr[s];
+                for (int j = wcs[row - xr], je = wcs[row + xr + 1]; j < je; ++j) {
+                    const Real r2 = dist2(j, xi);
+                    b[m] = j;
+                    m += (r2 < rc2);
+                }
+                for (int p = fcs[row - xr], pe = fcs[row + xr + 1]; p < pe; ++p) {
+                    const int j = fidx[p];
+                    const Real r2 = dist2(j, xi);
+                    b[m] = j;
+                    m += (r2 < rc2) & (j != k);
+                }
+            }
+            const size_t base = size_t(q) * ccap;
+            const int mm = std::min(m, ccap);
+            std::memcpy(&cl_j[base], b, sizeof(int) * size_t(mm));
+            cl_cnt[q] = m;
+            maxc = std::max(maxc, m);
+        }
+        EMPS_CRITICAL
+        maxc_ = std::max(maxc_, maxc);
+        EMPS_BARRIER
+        if (maxc_ <= ccap) break;   // every thread reads the same value
+        EMPS_BARRIER
+        EMPS_SINGLE
+        {
+            ccap = maxc_ + 16;   // a compressed region: grow and redo
+            alloc_lists();
+            maxc_ = 0;
+        }
+    }
+}
+
+// candidate lists of the walls near the fluid: the fluid particles within rc of
+// each wall, read off the fluid's candidate lists (the test is symmetric: r^2 is
+// the same number both ways), in fluid slot order, as one CSR array; a wall with
+// none keeps (gets back) its static pressure; wact flags the wall cells with one
+template <typename Real, int D>
+void Tuned<Real, D>::build_wall_candidates() {
+    EMPS_SINGLE
+    {
+        const int nfl = nf;
+        std::fill(wcnt.begin(), wcnt.end(), 0);
+        for (int q = 0; q < nfl; ++q) {
+            const int* cj = &cl_j[size_t(q) * ccap];
+            for (int p = 0, m = cl_cnt[q]; p < m; ++p)
+                if (cj[p] < nw) wcnt[cj[p]]++;
+        }
+        int s = 0;
+        for (int k = 0; k < nw; ++k) {
+            woff[k] = s;
+            s += wcnt[k];
+            wcnt[k] = woff[k];   // fill pointer
+        }
+        woff[nw] = s;
+        if (wcl.size() < size_t(s) + 1) wcl.resize(size_t(s) + s / 4 + 1);
+        for (int q = 0; q < nfl; ++q) {
+            const int* cj = &cl_j[size_t(q) * ccap];
+            for (int p = 0, m = cl_cnt[q]; p < m; ++p)
+                if (cj[p] < nw) wcl[wcnt[cj[p]]++] = nw + q;
+        }
+    }
+    const int nwc = int(wcells.size());
+    EMPS_FOR_STATIC
+    for (int q = 0; q < nwc; ++q) {
+        const int c = wcells[q];
+        bool any = false;
+        for (int k = wcs[c]; k < wcs[c + 1]; ++k) {
+            wcnt[k] = woff[k + 1] - woff[k];
+            if (wcnt[k] == 0) Pr[k] = pst[k];
+            else any = true;
+        }
+        wact[q] = any;
+    }
+}
+
+template <typename Real, int D>
+void Tuned<Real, D>::rebuild() {
+    if (first_build) {   // walls all at their static pressure; lists empty
+        EMPS_FOR_STATIC
+        for (int k = 0; k < nw; ++k) Pr[k] = pst[k];
+        EMPS_SINGLE
+        first_build = false;
+    }
+    cell_sort();
+    EMPS_MASTER tm.lap(PH_NB_BUILD);
+    EMPS_SINGLE
+    maxc_ = 0;
+    build_candidates();
+    EMPS_SINGLE
+    maxc_ = 0;
+    build_wall_candidates();
+    EMPS_SINGLE
+    ++nrebuild;
+    EMPS_MASTER tm.lap(PH_VERLET);
+}
+
+// does any pair within re now possibly lie outside the candidate radius? (after a
+// move, every thread reads every thread's top two: all take the same decision)
+template <typename Real, int D>
+bool Tuned<Real, D>::need_rebuild() const {
+    if (skin <= 0) return true;
+    double d1 = 0, d2 = 0;
+    for (const Top2& t : top) {
+        for (double d : {t.d1, t.d2}) {
+            if (!(d <= d1)) {
+                d2 = d1;
+                d1 = d;
+            } else if (!(d <= d2)) {
+                d2 = d;
+            }
+        }
+    }
+    return !(std::sqrt(d1) + std::sqrt(d2) <= skin);
+}
+
+}  // namespace EMPS_TUNED_NS
+}  // namespace emps

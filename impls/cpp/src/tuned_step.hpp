@@ -1,0 +1,288 @@
+// tuned_step.hpp -- the step of the tuned solver: exact r < re lists with the
+// fluid pressure, viscosity + gravity, predictor / corrector with the domain check,
+// collision, wall pressure, pressure gradient, and step() running them in order.
+// Part of the tuned solver `cpp` / `openmp`: member functions of class Tuned, which
+// emps_tuned.hpp declares and then includes this file (once per variant's namespace).
+// Scheme: docs/EMPS-SPEC.md section 2 (steps 2-8); the speed devices and
+// their rules are described at the top of emps_tuned.hpp. Deviations from the spec: none.
+#pragma once
+
+#ifndef EMPS_TUNED_NS
+#error "tuned_step.hpp is part of emps_tuned.hpp: include that instead"
+#endif
+
+namespace emps {
+namespace EMPS_TUNED_NS {
+
+// ---- the step's kernels (inside the parallel region) ----
+
+// exact lists at the current positions: the candidates with r < re, with their
+// weights; the fluid number density and pressure on the way; with close = true,
+// ncl = the number of pairs closer than rlim (for the collision)
+template <typename Real, int D>
+void Tuned<Real, D>::filter(bool close) {
+    const int fb = nw, nfl = nf;
+    EMPS_FOR_NOWAIT
+    for (int q = 0; q < nfl; ++q) {
+        const int k = fb + q;
+        if (gh[k]) {
+            nl_cnt[q] = 0;
+            ncl[q] = 0;
+            continue;
+        }
+        Real xi[D];
+        for (int a = 0; a < D; ++a) xi[a] = X[a][k];
+        const size_t base = size_t(q) * ccap;
+        const int* cj = &cl_j[base];
+        int* nj = &nl_j[base];
+        Real* nw_ = &nl_w[base];
+        const int mc = cl_cnt[q];
+        int m = 0, mclose = 0;
+        for (int p = 0; p < mc; ++p) {
+            const int j = cj[p];
+            const Real r2 = dist2(j, xi);
+            nj[m] = j;
+            nw_[m] = r2;
+            m += (r2 < re2);
+            mclose += (r2 < rlim2);
+        }
+        for (int p = 0; p < m; ++p) nw_[p] = re / std::sqrt(nw_[p]) - Real(1);
+        Real ni = 0;
+        for (int p = 0; p < m; ++p) ni += nw_[p];
+        nl_cnt[q] = m;
+        ncl[q] = close ? mclose : 0;
+        Pr[k] = (ni > n0) ? rhoA2_f * (ni - n0) : Real(0);
+    }
+}
+
+// 2. viscosity and gravity (fluid), into Ac, straight from the candidates: a
+// candidate with r >= re gets w = 0, and adding (u_j - u_i) 0 = +-0 leaves the sum as
+// it is, so the result is that of the exact list bit for bit, without writing one
+template <typename Real, int D>
+void Tuned<Real, D>::viscosity() {
+    const int fb = nw, nfl = nf;
+    if (!P.viscosity) {
+        EMPS_FOR
+        for (int q = 0; q < nfl; ++q)
+            for (int a = 0; a < D; ++a) Ac[a][fb + q] = g[a];
+        return;
+    }
+    EMPS_FOR
+    for (int q = 0; q < nfl; ++q) {
+        const int k = fb + q;
+        if (gh[k]) continue;
+        Real xi[D], ui[D], acc[D];
+        for (int a = 0; a < D; ++a) {
+            xi[a] = X[a][k];
+            ui[a] = U[a][k];
+            acc[a] = 0;
+        }
+        const int* cj = &cl_j[size_t(q) * ccap];
+        const int mc = cl_cnt[q];
+        for (int p = 0; p < mc; ++p) {
+            const int j = cj[p];
+            const Real r2 = dist2(j, xi);
+            const Real w = r2 < re2 ? re / std::sqrt(r2) - Real(1) : Real(0);
+            for (int a = 0; a < D; ++a) acc[a] += (U[a][j] - ui[a]) * w;
+        }
+        for (int a = 0; a < D; ++a) Ac[a][k] = acc[a] * A1 + g[a];
+    }
+}
+
+// 8. pressure of the fluid from the candidates (same sum as filter()'s)
+template <typename Real, int D>
+void Tuned<Real, D>::pressure_fluid() {
+    const int fb = nw, nfl = nf;
+    EMPS_FOR_NOWAIT
+    for (int q = 0; q < nfl; ++q) {
+        const int k = fb + q;
+        if (gh[k]) continue;
+        Real xi[D];
+        for (int a = 0; a < D; ++a) xi[a] = X[a][k];
+        const int* cj = &cl_j[size_t(q) * ccap];
+        const int mc = cl_cnt[q];
+        Real ni = 0;
+        for (int p = 0; p < mc; ++p) {
+            const int j = cj[p];
+            const Real r2 = dist2(j, xi);
+            ni += r2 < re2 ? re / std::sqrt(r2) - Real(1) : Real(0);
+        }
+        Pr[k] = (ni > n0) ? rhoA2_f * (ni - n0) : Real(0);
+    }
+}
+
+// 3. / 7. predictor (x += u dt) or corrector (x += a dt^2), then the domain check; a
+// new ghost's final state goes to the harness-order arrays and its slot is parked at
+// +inf. Each thread keeps its two largest squared displacements since the rebuild.
+template <typename Real, int D>
+void Tuned<Real, D>::move(bool corrector, bool from_uc) {
+    const int fb = nw, fe = nw + nf;
+    const Real* us[D];
+    for (int a = 0; a < D; ++a) us[a] = from_uc ? Uc[a].data() : U[a].data();
+    double t1 = 0, t2 = 0;
+    const Real inf = std::numeric_limits<Real>::infinity();
+    EMPS_FOR_NOWAIT
+    for (int k = fb; k < fe; ++k) {
+        if (gh[k]) continue;
+        bool in = true;
+        Real d2 = 0;
+        for (int a = 0; a < D; ++a) {
+            U[a][k] = us[a][k] + Ac[a][k] * dt;
+            X[a][k] += corrector ? Ac[a][k] * dt2 : U[a][k] * dt;
+            in = in && (lo[a] <= X[a][k] && X[a][k] <= hi[a]);
+            const Real d = X[a][k] - Xb[a][k];
+            d2 += d * d;
+        }
+        if (!in) {
+            const int i = ids[k];
+            for (int a = 0; a < D; ++a) {
+                pos0[size_t(i) * D + a] = double(X[a][k]);
+                vel0[size_t(i) * D + a] = 0;
+                U[a][k] = 0;
+                X[a][k] = inf;
+            }
+            prs0[i] = 0;
+            typ0[i] = GHOST;
+            Pr[k] = 0;
+            gh[k] = 1;
+            continue;
+        }
+        const double dd = double(d2);
+        if (!(dd <= t1)) {
+            t2 = t1;
+            t1 = dd;
+        } else if (!(dd <= t2)) {
+            t2 = dd;
+        }
+    }
+    // publish my top two; every thread reads them all after the barrier
+    top[thread_id()].d1 = t1;
+    top[thread_id()].d2 = t2;
+    EMPS_BARRIER
+}
+
+// 4. collision from the old velocities into Uc (exact list); step() swaps U and Uc
+template <typename Real, int D>
+void Tuned<Real, D>::collision() {
+    const int fb = nw, nfl = nf;
+    const Real mi = rho_f;
+    EMPS_FOR_NOWAIT
+    for (int q = 0; q < nfl; ++q) {
+        const int k = fb + q;
+        Real ui[D], un[D];
+        for (int a = 0; a < D; ++a) un[a] = ui[a] = U[a][k];
+        if (ncl[q] > 0) {
+            Real xi[D];
+            for (int a = 0; a < D; ++a) xi[a] = X[a][k];
+            const size_t base = size_t(q) * ccap;
+            const int m = nl_cnt[q];
+            for (int p = 0; p < m; ++p) {
+                const int j = nl_j[base + p];
+                Real d[D];
+                const Real r2 = diff2(j, xi, d);
+                if (!(r2 < rlim2)) continue;
+                Real s = 0;
+                for (int a = 0; a < D; ++a) s += (ui[a] - U[a][j]) * d[a];
+                if (s > 0) {
+                    const Real mj = j < nw ? rho_w : rho_f;
+                    const Real f = s * e1 * mj / (mi + mj) / r2;
+                    for (int a = 0; a < D; ++a) un[a] -= d[a] * f;
+                }
+            }
+        }
+        for (int a = 0; a < D; ++a) Uc[a][k] = un[a];
+    }
+}
+
+// 5. / 8. pressure of the walls near the fluid (the fluid's comes from filter())
+template <typename Real, int D>
+void Tuned<Real, D>::pressure_walls() {
+    const int nwc = int(wcells.size());
+    EMPS_FOR
+    for (int q = 0; q < nwc; ++q) {
+        if (!wact[q]) continue;
+        const int c = wcells[q];
+        for (int k = wcs[c]; k < wcs[c + 1]; ++k) {
+            const int pb = woff[k], pe = woff[k + 1];
+            if (pb == pe) continue;   // static pressure, set at the rebuild
+            Real xi[D];
+            for (int a = 0; a < D; ++a) xi[a] = X[a][k];
+            Real ni = nww[k];
+            for (int p = pb; p < pe; ++p) {
+                const int j = wcl[p];
+                const Real r2 = dist2(j, xi);
+                if (r2 < re2) ni += re / std::sqrt(r2) - Real(1);
+            }
+            Pr[k] = (ni > n0) ? rhoA2_w * (ni - n0) : Real(0);
+        }
+    }
+}
+
+// 6. pressure gradient (exact list), into Ac
+template <typename Real, int D>
+void Tuned<Real, D>::gradient() {
+    const int fb = nw, nfl = nf;
+    EMPS_FOR
+    for (int q = 0; q < nfl; ++q) {
+        const int k = fb + q;
+        const size_t base = size_t(q) * ccap;
+        const int m = nl_cnt[q];
+        const int* nj = &nl_j[base];
+        const Real* nwt = &nl_w[base];
+        Real phat = Pr[k];
+        for (int p = 0; p < m; ++p) {
+            const Real pj = Pr[nj[p]];
+            phat = pj < phat ? pj : phat;
+        }
+        Real xi[D], acc[D];
+        for (int a = 0; a < D; ++a) {
+            xi[a] = X[a][k];
+            acc[a] = 0;
+        }
+        for (int p = 0; p < m; ++p) {
+            const int j = nj[p];
+            Real d[D];
+            const Real r2 = diff2(j, xi, d);
+            const Real f = (Pr[j] - phat) / r2 * nwt[p];
+            for (int a = 0; a < D; ++a) acc[a] += d[a] * f;
+        }
+        for (int a = 0; a < D; ++a) Ac[a][k] = acc[a] * kgrad;
+    }
+}
+
+template <typename Real, int D>
+void Tuned<Real, D>::step(bool final_pressure) {
+    // the master's laps time the phases (exactly at 1 thread; with more, a loop
+    // without a barrier at its end hands its waiting time to the next phase)
+    if (int(top.size()) != nth) top.assign(nth, Top2());
+    const bool start_build = !built;
+    tm.start();
+    EMPS_PARALLEL {
+        if (start_build) rebuild();           // 1. (else: the lists of a former step)
+        viscosity();                          // 2.
+        EMPS_MASTER tm.lap(PH_VISC);
+        move(false);                          // 3.
+        EMPS_MASTER tm.lap(PH_MOVE);
+        if (need_rebuild()) rebuild();
+        filter(P.collision);                  // exact lists, fluid pressure (5.); nowait:
+        EMPS_MASTER tm.lap(PH_NB_LIST);
+        pressure_walls();                     // 5. the walls' reads positions only
+        EMPS_MASTER tm.lap(PH_PRES);
+        if (P.collision) collision();         // 4. into Uc; nowait: gradient() reads
+        EMPS_MASTER tm.lap(PH_COLL);          //    neither U nor Uc
+        gradient();                           // 6.
+        EMPS_MASTER tm.lap(PH_GRAD);
+        move(true, P.collision);              // 7. (velocities after the collision)
+        EMPS_MASTER tm.lap(PH_MOVE);
+        if (need_rebuild()) rebuild();
+        if (final_pressure) {
+            pressure_fluid();                 // 8.
+            pressure_walls();
+            EMPS_MASTER tm.lap(PH_PRES);
+        }
+    }
+    built = true;
+}
+
+}  // namespace EMPS_TUNED_NS
+}  // namespace emps
