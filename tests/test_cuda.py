@@ -1,5 +1,6 @@
 """cuda-specific tests of emps_cuda (cuda-classic, cuda). The generic agreement tests
-of every implementation are in test_agreement.py; here: that the CUDA sources compile
+of every implementation are in test_agreement.py, the kernels' logic on the CPU (the host
+launcher emps_cuda_host) in test_cuda_host.py; here: that the CUDA sources compile
 for sm_90 with nvcc (no GPU needed; skipped only when nvcc is absent), that an installed
 project with nvcc has emps_cuda, the error path, and, on a GPU, agreement with the
 Python reference, determinism, original particle order and float32. GPU tests skip
@@ -35,27 +36,31 @@ def _gpu(name):
     return cls
 
 
+CUDA_UNITS = ("emps_cuda.cu", "engine_classic.cu", "engine_tuned.cu")
+
+
 @pytest.mark.skipif(NVCC is None, reason="nvcc not found on PATH: the CUDA sources cannot be compiled here")
 def test_cuda_sources_compile_for_sm90(tmp_path):
-    """nvcc compiles emps_cuda.cu with the project's flags into sm_90 code; every hot
-    kernel is there in float64 and float32, with no stack frame or register spills."""
-    obj = tmp_path / "emps_cuda.o"
-    cmd = [NVCC, "-std=c++17", "-O3", "-lineinfo", "--expt-relaxed-constexpr",
-           "-gencode=arch=compute_90,code=[sm_90,compute_90]", "-Xptxas=-v", "-c",
-           str(SRC / "emps_cuda.cu"), "-o", str(obj)]
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
-    assert p.returncode == 0, p.stderr[-4000:]
-    assert obj.stat().st_size > 100_000
-    entries, cur = [], None
-    for line in p.stderr.splitlines():
-        m = re.search(r"Compiling entry function '(\w+)' for 'sm_90'", line)
-        if m:
-            cur = m.group(1)
-            continue
-        m = re.search(r"(\d+) bytes stack frame, (\d+) bytes spill stores, (\d+) bytes spill loads", line)
-        if m and cur:
-            entries.append((cur, *m.groups()))
-            cur = None
+    """nvcc compiles every CUDA unit of emps_cuda with the project's flags into sm_90 code;
+    every hot kernel is there in float64 and float32, with no stack frame or register spills."""
+    entries = []
+    for unit in CUDA_UNITS:
+        obj = tmp_path / (unit + ".o")
+        cmd = [NVCC, "-std=c++17", "-O3", "-lineinfo", "--expt-relaxed-constexpr",
+               "-gencode=arch=compute_90,code=[sm_90,compute_90]", "-Xptxas=-v", "-c",
+               str(SRC / unit), "-o", str(obj)]
+        p = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+        assert p.returncode == 0, (unit, p.stderr[-4000:])
+        cur = None
+        for line in p.stderr.splitlines():
+            m = re.search(r"Compiling entry function '(\w+)' for 'sm_90'", line)
+            if m:
+                cur = m.group(1)
+                continue
+            m = re.search(r"(\d+) bytes stack frame, (\d+) bytes spill stores, (\d+) bytes spill loads", line)
+            if m and cur:
+                entries.append((cur, *m.groups()))
+                cur = None
     names = [e[0] for e in entries]
     for k in HOT_KERNELS:
         for t in ("d", "f"):   # mangled template argument: double / float
@@ -63,6 +68,21 @@ def test_cuda_sources_compile_for_sm90(tmp_path):
     for name, stack, st, ld in entries:
         if any(k in name for k in HOT_KERNELS):
             assert (int(stack), int(st), int(ld)) == (0, 0, 0), f"{name}: stack/spills {stack}/{st}/{ld}"
+
+
+def test_kernel_bodies_compile_without_cuda(tmp_path):
+    """The kernels' per-particle bodies (cuda_bodies.hpp) build with the plain C++ compiler,
+    no CUDA headers: what the host launcher (emps_cuda_host, tests/test_cuda_host.py) needs."""
+    cxx = shutil.which("c++") or shutil.which("g++") or shutil.which("clang++")
+    if cxx is None:
+        pytest.skip("no C++ compiler on PATH")
+    src = tmp_path / "bodies.cpp"
+    src.write_text('#include "cuda_bodies.hpp"\n'
+                   "template void emps::classic_pres<double>(const emps::DP<double>&, const int*, "
+                   "const int*, const double*, const int8_t*, double*, int);\n")
+    p = subprocess.run([cxx, "-std=c++17", "-fsyntax-only", "-Wall", "-I", str(SRC), str(src)],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-4000:]
 
 
 def _project_installed() -> bool:

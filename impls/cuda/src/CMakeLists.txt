@@ -1,7 +1,25 @@
-# impls/cuda/src/CMakeLists.txt: the `emps_cuda` pybind11 module (cuda-classic, cuda).
-# Scheme: docs/EMPS-SPEC.md section 2 (kernels in emps_cuda.cu). Built only when CMake finds a
-# CUDA compiler (check_language); otherwise a message, and the implementations report
-# themselves unavailable. Never fails the project's build for want of CUDA.
+# impls/cuda/src/CMakeLists.txt: two pybind11 modules from one binding source (module.cpp).
+# emps_cuda_host: the host launcher (host_engine.cpp), the CUDA kernels' per-particle
+# bodies (cuda_bodies.hpp) built by the C++ compiler and looped over the particles on the
+# CPU, so the kernels' logic is tested without a GPU or nvcc; not a registered
+# implementation. emps_cuda (cuda-classic, cuda): the CUDA engines (engine_classic.cu,
+# engine_tuned.cu, kernels in kernels_*.cuh), built only when CMake finds a CUDA compiler
+# (check_language); otherwise a message, and the implementations report themselves
+# unavailable. Never fails the project's build for want of CUDA.
+# Scheme: docs/EMPS-SPEC.md section 2 (see the sources).
+if(EMPS_BUILD_CUDA_HOST)
+  pybind11_add_module(emps_cuda_host MODULE module.cpp host_engine.cpp)
+  target_compile_definitions(emps_cuda_host PRIVATE EMPS_CUDA_HOST=1)
+  if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang|IntelLLVM")
+    # no FMA contraction, no fast math: the host build rounds as the spec's arithmetic
+    target_compile_options(emps_cuda_host PRIVATE -O2 -ffp-contract=off)
+  endif()
+  install(TARGETS emps_cuda_host LIBRARY DESTINATION .)
+endif()
+if(NOT EMPS_BUILD_CUDA)
+  return()
+endif()
+
 include(CheckLanguage)
 check_language(CUDA)
 if(NOT CMAKE_CUDA_COMPILER)
@@ -16,7 +34,7 @@ endif()
 enable_language(CUDA)
 find_package(CUDAToolkit REQUIRED)
 
-pybind11_add_module(emps_cuda MODULE module.cpp emps_cuda.cu)
+pybind11_add_module(emps_cuda MODULE module.cpp emps_cuda.cu engine_classic.cu engine_tuned.cu)
 set_target_properties(emps_cuda PROPERTIES
   CUDA_STANDARD 17
   CUDA_STANDARD_REQUIRED ON

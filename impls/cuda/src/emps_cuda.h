@@ -1,7 +1,9 @@
 // emps_cuda.h: the plain C++ interface between the pybind11 module (module.cpp,
-// compiled by the host compiler) and the CUDA engines (emps_cuda.cu, nvcc).
-// Scheme: docs/EMPS-SPEC.md section 2 (see emps_cuda.cu for the
-// kernels and how each variant follows it). No CUDA type crosses this header.
+// compiled by the host compiler) and the engines: the CUDA ones (emps_cuda.cu,
+// engine_*.cu, nvcc) and the host launcher that runs the same kernel bodies on the CPU
+// (host_engine.cpp, the system C++ compiler; module emps_cuda_host).
+// Scheme: docs/EMPS-SPEC.md section 2 (see the engine files for how each variant follows
+// it). No CUDA type crosses this header. Deviations: none here.
 #pragma once
 
 #include <cstdint>
@@ -9,6 +11,7 @@
 #include <memory>
 #include <stdexcept>
 #include <string>
+#include <vector>
 
 namespace emps {
 
@@ -40,7 +43,35 @@ struct SimOptions {
   bool conditional = true;          // cuda: rebuilds inside conditional graph nodes
   int block = 128;                  // threads per block
   int device = 0;
+  bool always_rebuild = false;      // host launcher only: rebuild at every check (tests)
 };
+
+// The option checks every engine applies (the registry in impls/__init__.py checks a
+// run's options first; these defend the module when it is called directly).
+inline void check_options(const SimOptions& o) {
+  if (o.variant != "cuda" && o.variant != "cuda-classic")
+    throw std::invalid_argument("emps_cuda: unknown variant '" + o.variant + "'; allowed: cuda, cuda-classic");
+  if (o.block < 32 || o.block > 1024 || o.block % 32)
+    throw std::invalid_argument("emps_cuda: block must be a multiple of 32 in [32, 1024]");
+  if (!(o.tpp == 0 || o.tpp == 1 || o.tpp == 2 || o.tpp == 4 || o.tpp == 8 || o.tpp == 16 ||
+        o.tpp == 32))
+    throw std::invalid_argument("emps_cuda: tpp must be 0 (automatic), 1, 2, 4, 8, 16 or 32");
+  if (o.cell_div < 0 || o.cell_div > 3)
+    throw std::invalid_argument("emps_cuda: cell_div must be 0 (automatic), 1, 2 or 3");
+  if (o.chunk < 1) throw std::invalid_argument("emps_cuda: chunk must be >= 1");
+  if (!(o.pad > 0.0 && o.pad < 1.0)) throw std::invalid_argument("emps_cuda: pad must be in (0, 1)");
+}
+
+// Threads per particle when the option leaves it open (tpp 0): small cases are
+// latency-bound, so each particle is spread over more threads until about 250k threads
+// are in flight (measured on an H200: dam_break_3d best at 16, MARIN 0.02 at 2, MARIN
+// 0.01 at 1). Cells per padded radius when open (cell_div 0): 2 from 500k particles.
+inline int auto_tpp(int n) {
+  int t = 1;
+  while (t < 32 && (long)n * t < 250000) t *= 2;
+  return t;
+}
+inline int auto_cell_div(int n) { return n >= 500000 ? 2 : 1; }
 
 class Engine {
  public:
@@ -56,9 +87,14 @@ class Engine {
   virtual std::map<std::string, std::string> info() = 0;
   // seconds of device time per kernel name, when profiling is on (classic only)
   virtual std::map<std::string, double> phase_times() { return {}; }
+  // the host launcher only: every particle's neighbours as the kernels' walk finds them
+  // now (original ids, sorted; CSR); false where not available
+  virtual bool neighbours(std::vector<int>* /*off*/, std::vector<int>* /*ids*/) { return false; }
 };
 
 std::unique_ptr<Engine> make_engine(const SimParams& p, const SimOptions& o);
+// the host launcher (host_engine.cpp): the same bodies, a C++ loop over the particles
+std::unique_ptr<Engine> make_host_engine(const SimParams& p, const SimOptions& o);
 
 // 0 and the reason when no device can be used
 int device_count(std::string* reason);

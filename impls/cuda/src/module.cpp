@@ -1,7 +1,10 @@
-// module.cpp: pybind11 bindings of the CUDA EMPS engines (module `emps_cuda`).
-// Scheme: docs/EMPS-SPEC.md section 2, implemented in emps_cuda.cu (variants cuda-classic and
-// cuda). This file only converts arrays and dicts; CUDA errors arrive as emps::CudaError
-// and are raised in Python as emps_cuda.CudaError (a RuntimeError) with the CUDA message.
+// module.cpp: pybind11 bindings of the CUDA EMPS engines, compiled twice: into `emps_cuda`
+// (the CUDA engines, engine_*.cu) and, with EMPS_CUDA_HOST defined, into `emps_cuda_host`
+// (the host launcher, host_engine.cpp: the same kernel bodies in a CPU loop, for tests;
+// it adds neighbours() and the option rebuild_every_step, and has no device functions).
+// Scheme: docs/EMPS-SPEC.md section 2 (variants cuda-classic and cuda). This file only
+// converts arrays and dicts; CUDA errors arrive as emps::CudaError and are raised in
+// Python as <module>.CudaError (a RuntimeError) with the CUDA message.
 // Deviations: none (2D arrays are padded to 3D with y = 0 here, and cut back on output).
 #include <pybind11/numpy.h>
 #include <pybind11/pybind11.h>
@@ -51,8 +54,21 @@ std::vector<double> to3(const Arr& a, int n, int dim, const char* what) {
 
 }  // namespace
 
-PYBIND11_MODULE(emps_cuda, m) {
+#ifdef EMPS_CUDA_HOST
+#define EMPS_PYMODULE emps_cuda_host
+#define EMPS_MAKE_ENGINE emps::make_host_engine
+#else
+#define EMPS_PYMODULE emps_cuda
+#define EMPS_MAKE_ENGINE emps::make_engine
+#endif
+
+PYBIND11_MODULE(EMPS_PYMODULE, m) {
+#ifdef EMPS_CUDA_HOST
+  m.doc() = "host launcher of the CUDA EMPS engines (cuda-classic, cuda): the kernels' bodies "
+            "in a C++ loop over the particles, for checking them without a GPU; see impls/cuda";
+#else
   m.doc() = "CUDA EMPS engines (cuda-classic, cuda); see impls/cuda";
+#endif
   static py::exception<emps::CudaError> cuda_exc(m, "CudaError", PyExc_RuntimeError);
   py::register_exception_translator([](std::exception_ptr p) {
     try {
@@ -62,6 +78,7 @@ PYBIND11_MODULE(emps_cuda, m) {
     }
   });
 
+#ifndef EMPS_CUDA_HOST
   m.def("device_count", []() {
     std::string reason;
     int n = emps::device_count(&reason);
@@ -71,6 +88,7 @@ PYBIND11_MODULE(emps_cuda, m) {
   m.def("d2d_bandwidth", &emps::d2d_bandwidth, py::arg("bytes"), py::arg("reps") = 20,
         py::arg("device") = 0, py::call_guard<py::gil_scoped_release>(),
         "device-to-device cudaMemcpy, bytes read + written per second (median)");
+#endif
 
   py::class_<PyEngine>(m, "Engine")
       .def(py::init([](const py::dict& pd, const py::dict& od) {
@@ -119,9 +137,12 @@ PYBIND11_MODULE(emps_cuda, m) {
         so.conditional = get<bool>(od, "conditional", so.conditional);
         so.block = get<int>(od, "block", so.block);
         so.device = get<int>(od, "device", so.device);
+#ifdef EMPS_CUDA_HOST
+        so.always_rebuild = get<bool>(od, "rebuild_every_step", so.always_rebuild);
+#endif
         auto pe = new PyEngine();
         pe->dim = sp.dim;
-        pe->eng = emps::make_engine(sp, so);
+        pe->eng = EMPS_MAKE_ENGINE(sp, so);
         return pe;
       }), py::arg("params"), py::arg("options"))
       .def("load", [](PyEngine& self, const Arr& pos, const Arr& vel, const Arr& prs,
@@ -163,5 +184,11 @@ PYBIND11_MODULE(emps_cuda, m) {
         return py::make_tuple(pos, vel, prs, types);
       })
       .def("info", [](PyEngine& self) { return self.eng->info(); })
+      .def("neighbours", [](PyEngine& self) {
+        std::vector<int> off, ids;
+        if (!self.eng->neighbours(&off, &ids))
+          throw std::runtime_error("neighbours(): only the host launcher (emps_cuda_host) has it");
+        return py::make_tuple(py::array_t<int>(off.size(), off.data()), py::array_t<int>(ids.size(), ids.data()));
+      }, "(offsets, ids): every particle's neighbours as the kernels' walk finds them now (original ids)")
       .def_property_readonly("size", [](PyEngine& self) { return self.eng->size(); });
 }
