@@ -187,21 +187,40 @@ def test_fast_particle_triggers_rebuild():
 
 
 @pytest.mark.parametrize("key,value,match", [
-    ("skin", -0.1, r"skin: allowed 0 .. 2 \(got -0.1\)"),
-    ("skin", 5, r"skin: allowed 0 .. 2 \(got 5\)"),
-    ("skin", "wide", r"skin: not a number: 'wide'"),
-    ("cells_per_re", 5, r"cells_per_re: allowed 1 .. 4"),
-    ("cells_per_re", 1.5, r"cells_per_re: allowed 1, 2, 3, 4"),
-    ("list_cap", 0, r"list_cap: allowed 1 .. 4096"),
-    ("reorder", 2, r"option reorder: allowed 0, 1, true, false \(got 2\)"),
-    ("parallel_sort", "maybe", r"option parallel_sort: allowed 0, 1"),
-    ("verlet", 1, r"cpp: unknown option\(s\) \['verlet'\]; allowed: skin, reorder"),
+    ("skin", -0.1, r"option 'skin' of cpp: got -0.1; allowed: a finite number in \[0, 2\]"),
+    ("skin", 5, r"option 'skin' of cpp: got 5; allowed: a finite number in \[0, 2\]"),
+    ("skin", "wide", r"option 'skin' of cpp: got 'wide'; allowed: a finite number"),
+    ("cells_per_re", 5, r"option 'cells_per_re' of cpp: got 5; allowed: an integer in \[1, 4\]"),
+    ("cells_per_re", 1.5, r"option 'cells_per_re' of cpp: got 1.5; allowed: an integer"),
+    ("list_cap", 0, r"option 'list_cap' of cpp: got 0; allowed: an integer in \[1, 4096\]"),
+    ("reorder", 2, r"option 'reorder' of cpp: got 2; allowed: true or false"),
+    ("parallel_sort", "maybe", r"option 'parallel_sort' of cpp: got 'maybe'; allowed: true or false"),
+    ("verlet", 1, r"option 'verlet': cpp does not take it; allowed options: cells_per_re, "),
 ])
 def test_tuned_options_refused(key, value, match):
-    """The module's own guard (the runner checks the registry's schema before it)."""
+    """A solver built directly checks its options against the registry's schema, with the
+    registry's messages (the runner checks the same schema before it)."""
     cls = require("cpp")
     with pytest.raises(ValueError, match=match):
         cls(derive_params(load_case("dam_break_2d")), Options(extra={key: value}))
+
+
+def test_native_guard_agrees_with_the_registry():
+    """emps_cpp.Sim's own range checks (for direct calls) accept every numeric option of
+    the registry's schema at its bounds and refuse it just outside: one list of ranges."""
+    require("cpp")
+    import emps_cpp
+    from impls.cpp.solver import params_dict
+    p = params_dict(derive_params(load_case("dam_break_2d")))
+    numeric = {k: o for k, o in impls.get("cpp").options.items() if o.kind in ("int", "float")}
+    assert set(numeric) == {"skin", "cells_per_re", "list_cap"}
+    for key, opt in numeric.items():
+        step = 1 if opt.kind == "int" else 1e-9
+        for v in (opt.min, opt.max):
+            emps_cpp.Sim("cpp", "f64", p, 1, {key: str(int(v) if opt.kind == "int" else v)})
+        for v in (opt.min - step, opt.max + step):
+            with pytest.raises(ValueError, match=key):
+                emps_cpp.Sim("cpp", "f64", p, 1, {key: str(int(v) if opt.kind == "int" else v)})
 
 
 @pytest.mark.parametrize("extra", [{"reorder": 0}, {"parallel_sort": 0}, {"skin": 0},

@@ -15,7 +15,11 @@ cells_per_re (cells per search radius re + skin, 1 .. 4), schedule ("static", "d
 "guided", ...: the OpenMP loop schedule), eager_final_pressure (0/1: compute step 8 every
 step, not only at the last step of each advance call), list_cap (initial list slots per
 particle), phase_timing (accepted and ignored: the phases are always timed, at negligible
-cost). Other keys are refused; values out of range are refused with the allowed range.
+cost). The option list, its ranges and its error messages are the registry's (the cpp and
+openmp entries' ImplSpec.options in impls/__init__.py): a solver built directly checks its
+options against that schema too, and hands the native parser the normalised values; the
+parser's own range checks are a guard for direct calls of emps_cpp.Sim and agree with the
+registry (tests/test_cpp.py checks that).
 """
 
 from __future__ import annotations
@@ -32,14 +36,6 @@ from . import import_module
 DEFAULT_SCHEDULE = "guided"
 
 
-def _flag(variant: str, key: str, value) -> str:
-    if value in (True, 1, "1", "true", "True"):
-        return "1"
-    if value in (None, False, 0, "0", "false", "False"):
-        return "0"
-    raise ValueError(f"{variant}: option {key}: allowed 0, 1, true, false (got {value!r})")
-
-
 def params_dict(p: Params) -> dict:
     return {
         "dim": p.dim, "l0": p.l0, "re": p.re, "n0": p.n0, "lam": p.lam, "A1": p.A1, "A2": p.A2,
@@ -51,27 +47,26 @@ def params_dict(p: Params) -> dict:
     }
 
 
+def native_options(variant: str, extra: dict | None) -> dict:
+    """`extra` checked against the registry's schema of `variant` (ValueError naming the
+    option), as the strings emps_cpp.Sim parses: booleans "1" / "0", numbers as written."""
+    import impls
+    checked = impls.get(variant).check_options(extra)
+    opts = {} if variant.endswith("classic") else {"schedule": DEFAULT_SCHEDULE}
+    for key, value in checked.items():
+        if key == "phase_timing":          # always timed
+            continue
+        opts[key] = ("1" if value else "0") if isinstance(value, bool) else str(value)
+    return opts
+
+
 class CppSolver(Solver):
     variant = "cpp"
-    OPTION_KEYS = ("skin", "reorder", "parallel_sort", "cells_per_re", "schedule",
-                   "eager_final_pressure", "list_cap", "phase_timing")
 
     def __init__(self, params: Params, options: Options):
         super().__init__(params, options)
         mod = import_module()
-        extra = dict(options.extra or {})
-        keys = ("phase_timing",) if self.variant.endswith("classic") else self.OPTION_KEYS
-        unknown = set(extra) - set(keys)
-        if unknown:
-            raise ValueError(f"{self.variant}: unknown option(s) {sorted(unknown)}; "
-                             f"allowed: {', '.join(keys)}")
-        opts = {"schedule": str(extra.get("schedule", DEFAULT_SCHEDULE))}
-        for key in ("eager_final_pressure", "reorder", "parallel_sort"):
-            if key in extra:
-                opts[key] = _flag(self.variant, key, extra[key])
-        for key in ("skin", "list_cap", "cells_per_re"):
-            if key in extra:
-                opts[key] = str(extra[key])
+        opts = native_options(self.variant, options.extra)
         threads = int(options.threads or 1) if self.variant.startswith("openmp") else 1
         self._sim = mod.Sim(self.variant, options.precision, params_dict(params), threads, opts)
 

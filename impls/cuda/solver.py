@@ -13,7 +13,10 @@ doubled until about 250k threads, so 16 for dam_break_3d, 2 for MARIN 0.02, 1 at
 cell_div (1 or 2 cells per 1.1 re; default 2 from 500k particles, else 1), pad (0.1),
 chunk (steps per graph, 16), graph (True), conditional (True: rebuilds in conditional
 graph nodes, falling back to flag-gated kernels if the driver refuses), block (128).
-`cuda-classic` takes pad and block.
+`cuda-classic` takes pad, block and device. The option list and its ranges are the
+registry's (ImplSpec.options in impls/__init__.py); emps_cuda keeps its own guard for
+direct calls. The kernels' logic is tested without a GPU through the host launcher
+emps_cuda_host (the same kernel bodies in a C++ loop; tests/test_cuda_host.py).
 
 Deviations from the spec: none in the arithmetic; neighbour sums are taken in a different
 order than the Python reference (rounding-level differences). The end-of-step pressure
@@ -30,8 +33,6 @@ from impls.base import Options, Params, Solver, State
 
 class CudaSolver(Solver):
     VARIANT = "cuda"
-    _OPTION_KEYS = ("deterministic", "tpp", "cell_div", "pad", "chunk", "graph", "conditional",
-                    "block", "device")
 
     def __init__(self, params: Params, options: Options):
         super().__init__(params, options)
@@ -44,11 +45,10 @@ class CudaSolver(Solver):
               "restitution": p.restitution, "rlim": p.rlim, "viscosity": bool(p.viscosity),
               "collision": bool(p.collision), "g": list(p.g),
               "domain_min": list(p.domain_min), "domain_max": list(p.domain_max)}
-        od = {"variant": self.VARIANT, "precision": options.precision}
-        extra = dict(options.extra or {})
-        for k in self._OPTION_KEYS:
-            if k in extra:
-                od[k] = extra[k]
+        import impls
+        # the registry's schema (impls/__init__.py) is the option list: checked values only
+        od = {"variant": self.VARIANT, "precision": options.precision,
+              **impls.get(self.VARIANT).check_options(options.extra)}
         self._engine = emps_cuda.Engine(pd, od)
         self._n = 0
 
