@@ -1,7 +1,8 @@
 """`cuda-classic` and `cuda`: CUDA EMPS solvers (pybind11 module `emps_cuda`).
 
-Scheme: docs/EMPS-SPEC.md section 2, kernels in src/emps_cuda.cu (its header
-says how each variant follows the spec). `load(variant)` returns the Solver class or
+Scheme: docs/EMPS-SPEC.md section 2, engines in src/engine_tuned.cu and
+src/engine_classic.cu (their headers say how each variant follows the spec), kernel bodies in
+src/cuda_bodies.hpp. `load(variant)` returns the Solver class or
 raises ImportError (module not built: no nvcc at install time) or Unavailable (no
 usable CUDA device, with the cudaGetDeviceCount message). Deviations: see solver.py.
 """

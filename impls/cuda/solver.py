@@ -1,6 +1,7 @@
 """Python side of the CUDA solvers `cuda-classic` and `cuda` (module emps_cuda).
 
-Scheme: docs/EMPS-SPEC.md section 2; the kernels are in src/emps_cuda.cu.
+Scheme: docs/EMPS-SPEC.md section 2; the engines are in src/engine_*.cu, the kernels'
+per-particle bodies in src/cuda_bodies.hpp.
 `cuda-classic`: one thread per particle, one kernel per stage, linked-list buckets
 (atomicExch) of width 1.1 re, rebuilt when a particle moved more than 0.1 re since the
 build. `cuda`: particles sorted by cell, fused kernels, state resident on the GPU, the

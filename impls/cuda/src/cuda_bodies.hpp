@@ -39,7 +39,7 @@ template <> struct Vec4<float> { using type = HostFloat4; };
 #endif
 template <class T> using V4 = typename Vec4<T>::type;
 
-constexpr int FLUID = 0, WALL = 1, GHOST = -1;
+// FLUID, WALL, GHOST: emps_common.hpp
 
 // the particle type rides in the position's w component (tuned layout)
 template <class T> EMPS_HD bool is_ghost(T w) { return w < T(-0.5); }
@@ -75,7 +75,11 @@ template <class T> inline DP<T> make_dp(const SimParams& sp, double width, int r
   P.n0 = T(sp.n0); P.A1 = T(sp.A1); P.A2 = T(sp.A2); P.A3 = T(sp.A3);
   P.rho_f = T(sp.rho_fluid); P.rho_w = T(sp.rho_wall);
   P.dt = T(sp.dt); P.dt2 = T(sp.dt * sp.dt); P.e1 = T(1.0 + sp.restitution);
-  for (int a = 0; a < 3; ++a) { P.g[a] = T(sp.g[a]); P.lo[a] = T(sp.dmin[a]); P.hi[a] = T(sp.dmax[a]); }
+  for (int a = 0; a < 3; ++a) {   // 2D embedded as (x, 0, z)
+    P.g[a] = T(embed3(sp.g, sp.dim, a));
+    P.lo[a] = T(embed3(sp.dmin, sp.dim, a));
+    P.hi[a] = T(embed3(sp.dmax, sp.dim, a));
+  }
   if (std::is_same<T, float>::value) {
     // the same operation order as the Python reference, in float: dt*dt in float
     P.dt2 = T(sp.dt) * T(sp.dt);
@@ -85,7 +89,8 @@ template <class T> inline DP<T> make_dp(const SimParams& sp, double width, int r
     double total = 1.0;
     for (int a = 0; a < 3; ++a) {
       const bool flat = (sp.dim == 2 && a == 1);
-      const double n = flat ? 1.0 : std::floor((sp.dmax[a] - sp.dmin[a]) / width) + 1 + 2 * reach;
+      const double ext = embed3(sp.dmax, sp.dim, a) - embed3(sp.dmin, sp.dim, a);
+      const double n = flat ? 1.0 : std::floor(ext / width) + 1 + 2 * reach;
       if (!std::isfinite(n) || n < 1 || n > 1.0e9)
         throw std::length_error("emps_cuda: cell count per axis out of range");
       total *= n;
@@ -95,7 +100,7 @@ template <class T> inline DP<T> make_dp(const SimParams& sp, double width, int r
   for (int a = 0; a < 3; ++a) {
     const bool flat = (sp.dim == 2 && a == 1);
     P.reach[a] = flat ? 0 : reach;
-    P.nb[a] = flat ? 1 : (int)((sp.dmax[a] - sp.dmin[a]) / width) + 1 + 2 * reach;
+    P.nb[a] = flat ? 1 : (int)((embed3(sp.dmax, sp.dim, a) - embed3(sp.dmin, sp.dim, a)) / width) + 1 + 2 * reach;
   }
   P.ncell = P.nb[0] * P.nb[1] * P.nb[2];
   // a neighbour within re of i sits, at build time, within re + margin of i's current

@@ -13,6 +13,8 @@
 #include <string>
 #include <vector>
 
+#include "../../cpp/src/emps_common.hpp"   // the parameter block shared with emps_cpp
+
 namespace emps {
 
 // Raised for every failed CUDA call or launch; the message carries the CUDA
@@ -21,15 +23,15 @@ struct CudaError : public std::runtime_error {
   using std::runtime_error::runtime_error;
 };
 
-struct SimParams {
-  int dim = 3;
-  double l0 = 0, re = 0, n0 = 0, A1 = 0, A2 = 0, A3 = 0;
-  double rho_fluid = 1000, rho_wall = 1000, dt = 0, restitution = 0.2, rlim = 0;
-  bool viscosity = true, collision = true;
-  double g[3] = {0, 0, 0};          // 3 components; 2D: (gx, 0, gz)
-  double dmin[3] = {0, 0, 0};       // 2D: y component 0
-  double dmax[3] = {0, 0, 0};
-};
+// The parameter block is the one of the C++ family (emps_common.hpp, ParamsC): vectors
+// with `dim` components, vertical last; the CUDA code embeds 2D as (x, 0, z) (embed3()).
+using SimParams = ParamsC;
+
+// component of axis a (0..2) of the 3D embedding of a dim-component vector (2D: y is 0)
+inline double embed3(const std::array<double, 3>& v, int dim, int a) {
+  if (dim == 3) return v[a];
+  return a == 0 ? v[0] : (a == 2 ? v[1] : 0.0);
+}
 
 struct SimOptions {
   std::string variant = "cuda";     // "cuda" | "cuda-classic"

@@ -26,13 +26,6 @@ template <class T> T get(const py::dict& d, const char* key, T dflt) {
   return d[key].cast<T>();
 }
 
-void get3(const py::dict& d, const char* key, double out[3], int dim) {
-  auto v = d[key].cast<std::vector<double>>();
-  if ((int)v.size() != dim) throw std::invalid_argument(std::string("emps_cuda: params.") + key + " must have dim components");
-  if (dim == 3) { out[0] = v[0]; out[1] = v[1]; out[2] = v[2]; }
-  else { out[0] = v[0]; out[1] = 0.0; out[2] = v[1]; }
-}
-
 struct PyEngine {
   std::unique_ptr<Engine> eng;
   int dim = 3;
@@ -92,39 +85,28 @@ PYBIND11_MODULE(EMPS_PYMODULE, m) {
 
   py::class_<PyEngine>(m, "Engine")
       .def(py::init([](const py::dict& pd, const py::dict& od) {
+        // the parameter block and guard of the C++ family (emps_common.hpp): one struct,
+        // one set of checks (every value finite, lengths positive, a non-empty domain)
         emps::SimParams sp;
         sp.dim = pd["dim"].cast<int>();
         if (sp.dim != 2 && sp.dim != 3) throw std::invalid_argument("emps_cuda: dim must be 2 or 3");
-        sp.l0 = pd["l0"].cast<double>();
-        sp.re = pd["re"].cast<double>();
-        sp.n0 = pd["n0"].cast<double>();
-        sp.A1 = pd["A1"].cast<double>();
-        sp.A2 = pd["A2"].cast<double>();
-        sp.A3 = pd["A3"].cast<double>();
-        sp.rho_fluid = pd["rho_fluid"].cast<double>();
-        sp.rho_wall = pd["rho_wall"].cast<double>();
-        sp.dt = pd["dt"].cast<double>();
-        sp.restitution = pd["restitution"].cast<double>();
-        sp.rlim = pd["rlim"].cast<double>();
+        for (auto kv : {std::make_pair("l0", &sp.l0), std::make_pair("re", &sp.re),
+                        std::make_pair("n0", &sp.n0), std::make_pair("A1", &sp.A1),
+                        std::make_pair("A2", &sp.A2), std::make_pair("A3", &sp.A3),
+                        std::make_pair("rho_fluid", &sp.rho_fluid), std::make_pair("rho_wall", &sp.rho_wall),
+                        std::make_pair("dt", &sp.dt), std::make_pair("restitution", &sp.restitution),
+                        std::make_pair("rlim", &sp.rlim)})
+          *kv.second = pd[kv.first].cast<double>();
         sp.viscosity = pd["viscosity"].cast<bool>();
         sp.collision = pd["collision"].cast<bool>();
-        get3(pd, "g", sp.g, sp.dim);
-        get3(pd, "domain_min", sp.dmin, sp.dim);
-        get3(pd, "domain_max", sp.dmax, sp.dim);
-        {  // every parameter finite, lengths positive (the harness checks first)
-          const double v[] = {sp.l0, sp.re, sp.n0, sp.A1, sp.A2, sp.A3, sp.rho_fluid, sp.rho_wall,
-                              sp.dt, sp.restitution, sp.rlim};
-          for (double x : v)
-            if (!std::isfinite(x)) throw std::invalid_argument("emps_cuda: params must be finite");
-          for (int a = 0; a < 3; ++a) {   // 2D sits in (x, 0, z): its y axis is flat
-            if (!std::isfinite(sp.g[a]) || !std::isfinite(sp.dmin[a]) || !std::isfinite(sp.dmax[a]))
-              throw std::invalid_argument("emps_cuda: g and the domain must be finite");
-            if (!(sp.dim == 2 && a == 1) && !(sp.dmax[a] > sp.dmin[a]))
-              throw std::invalid_argument("emps_cuda: the domain must not be empty");
-          }
-          if (!(sp.l0 > 0) || !(sp.re > 0) || !(sp.dt > 0))
-            throw std::invalid_argument("emps_cuda: l0, re and dt must be > 0");
+        for (auto kv : {std::make_pair("g", &sp.g), std::make_pair("domain_min", &sp.dmin),
+                        std::make_pair("domain_max", &sp.dmax)}) {
+          auto v = pd[kv.first].cast<std::vector<double>>();
+          if ((int)v.size() != sp.dim)
+            throw std::invalid_argument(std::string("emps_cuda: params.") + kv.first + " must have dim components");
+          for (int a = 0; a < sp.dim; ++a) (*kv.second)[a] = v[a];
         }
+        emps::check_params(sp);
         emps::SimOptions so;
         so.variant = get<std::string>(od, "variant", so.variant);
         so.f32 = get<std::string>(od, "precision", "f64") == "f32";
