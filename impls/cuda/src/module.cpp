@@ -1,7 +1,10 @@
-// module.cpp: pybind11 bindings of the CUDA EMPS engines (module `emps_cuda`).
-// Scheme: docs/EMPS-SPEC.md section 2, implemented in emps_cuda.cu (variants cuda-classic and
-// cuda). This file only converts arrays and dicts; CUDA errors arrive as emps::CudaError
-// and are raised in Python as emps_cuda.CudaError (a RuntimeError) with the CUDA message.
+// module.cpp: pybind11 bindings of the CUDA EMPS engines, compiled twice: into `emps_cuda`
+// (the CUDA engines, engine_*.cu) and, with EMPS_CUDA_HOST defined, into `emps_cuda_host`
+// (the host launcher, host_engine.cpp: the same kernel bodies in a CPU loop, for tests;
+// it adds neighbours() and the option rebuild_every_step, and has no device functions).
+// Scheme: docs/EMPS-SPEC.md section 2 (variants cuda-classic and cuda). This file only
+// converts arrays and dicts; CUDA errors arrive as emps::CudaError and are raised in
+// Python as <module>.CudaError (a RuntimeError) with the CUDA message.
 // Deviations: none (2D arrays are padded to 3D with y = 0 here, and cut back on output).
 #include <pybind11/numpy.h>
 #include <pybind11/pybind11.h>
@@ -21,13 +24,6 @@ namespace {
 template <class T> T get(const py::dict& d, const char* key, T dflt) {
   if (!d.contains(key)) return dflt;
   return d[key].cast<T>();
-}
-
-void get3(const py::dict& d, const char* key, double out[3], int dim) {
-  auto v = d[key].cast<std::vector<double>>();
-  if ((int)v.size() != dim) throw std::invalid_argument(std::string("emps_cuda: params.") + key + " must have dim components");
-  if (dim == 3) { out[0] = v[0]; out[1] = v[1]; out[2] = v[2]; }
-  else { out[0] = v[0]; out[1] = 0.0; out[2] = v[1]; }
 }
 
 struct PyEngine {
@@ -51,8 +47,21 @@ std::vector<double> to3(const Arr& a, int n, int dim, const char* what) {
 
 }  // namespace
 
-PYBIND11_MODULE(emps_cuda, m) {
+#ifdef EMPS_CUDA_HOST
+#define EMPS_PYMODULE emps_cuda_host
+#define EMPS_MAKE_ENGINE emps::make_host_engine
+#else
+#define EMPS_PYMODULE emps_cuda
+#define EMPS_MAKE_ENGINE emps::make_engine
+#endif
+
+PYBIND11_MODULE(EMPS_PYMODULE, m) {
+#ifdef EMPS_CUDA_HOST
+  m.doc() = "host launcher of the CUDA EMPS engines (cuda-classic, cuda): the kernels' bodies "
+            "in a C++ loop over the particles, for checking them without a GPU; see impls/cuda";
+#else
   m.doc() = "CUDA EMPS engines (cuda-classic, cuda); see impls/cuda";
+#endif
   static py::exception<emps::CudaError> cuda_exc(m, "CudaError", PyExc_RuntimeError);
   py::register_exception_translator([](std::exception_ptr p) {
     try {
@@ -62,6 +71,7 @@ PYBIND11_MODULE(emps_cuda, m) {
     }
   });
 
+#ifndef EMPS_CUDA_HOST
   m.def("device_count", []() {
     std::string reason;
     int n = emps::device_count(&reason);
@@ -71,42 +81,32 @@ PYBIND11_MODULE(emps_cuda, m) {
   m.def("d2d_bandwidth", &emps::d2d_bandwidth, py::arg("bytes"), py::arg("reps") = 20,
         py::arg("device") = 0, py::call_guard<py::gil_scoped_release>(),
         "device-to-device cudaMemcpy, bytes read + written per second (median)");
+#endif
 
   py::class_<PyEngine>(m, "Engine")
       .def(py::init([](const py::dict& pd, const py::dict& od) {
+        // the parameter block and guard of the C++ family (emps_common.hpp): one struct,
+        // one set of checks (every value finite, lengths positive, a non-empty domain)
         emps::SimParams sp;
         sp.dim = pd["dim"].cast<int>();
         if (sp.dim != 2 && sp.dim != 3) throw std::invalid_argument("emps_cuda: dim must be 2 or 3");
-        sp.l0 = pd["l0"].cast<double>();
-        sp.re = pd["re"].cast<double>();
-        sp.n0 = pd["n0"].cast<double>();
-        sp.A1 = pd["A1"].cast<double>();
-        sp.A2 = pd["A2"].cast<double>();
-        sp.A3 = pd["A3"].cast<double>();
-        sp.rho_fluid = pd["rho_fluid"].cast<double>();
-        sp.rho_wall = pd["rho_wall"].cast<double>();
-        sp.dt = pd["dt"].cast<double>();
-        sp.restitution = pd["restitution"].cast<double>();
-        sp.rlim = pd["rlim"].cast<double>();
+        for (auto kv : {std::make_pair("l0", &sp.l0), std::make_pair("re", &sp.re),
+                        std::make_pair("n0", &sp.n0), std::make_pair("A1", &sp.A1),
+                        std::make_pair("A2", &sp.A2), std::make_pair("A3", &sp.A3),
+                        std::make_pair("rho_fluid", &sp.rho_fluid), std::make_pair("rho_wall", &sp.rho_wall),
+                        std::make_pair("dt", &sp.dt), std::make_pair("restitution", &sp.restitution),
+                        std::make_pair("rlim", &sp.rlim)})
+          *kv.second = pd[kv.first].cast<double>();
         sp.viscosity = pd["viscosity"].cast<bool>();
         sp.collision = pd["collision"].cast<bool>();
-        get3(pd, "g", sp.g, sp.dim);
-        get3(pd, "domain_min", sp.dmin, sp.dim);
-        get3(pd, "domain_max", sp.dmax, sp.dim);
-        {  // every parameter finite, lengths positive (the harness checks first)
-          const double v[] = {sp.l0, sp.re, sp.n0, sp.A1, sp.A2, sp.A3, sp.rho_fluid, sp.rho_wall,
-                              sp.dt, sp.restitution, sp.rlim};
-          for (double x : v)
-            if (!std::isfinite(x)) throw std::invalid_argument("emps_cuda: params must be finite");
-          for (int a = 0; a < 3; ++a) {   // 2D sits in (x, 0, z): its y axis is flat
-            if (!std::isfinite(sp.g[a]) || !std::isfinite(sp.dmin[a]) || !std::isfinite(sp.dmax[a]))
-              throw std::invalid_argument("emps_cuda: g and the domain must be finite");
-            if (!(sp.dim == 2 && a == 1) && !(sp.dmax[a] > sp.dmin[a]))
-              throw std::invalid_argument("emps_cuda: the domain must not be empty");
-          }
-          if (!(sp.l0 > 0) || !(sp.re > 0) || !(sp.dt > 0))
-            throw std::invalid_argument("emps_cuda: l0, re and dt must be > 0");
+        for (auto kv : {std::make_pair("g", &sp.g), std::make_pair("domain_min", &sp.dmin),
+                        std::make_pair("domain_max", &sp.dmax)}) {
+          auto v = pd[kv.first].cast<std::vector<double>>();
+          if ((int)v.size() != sp.dim)
+            throw std::invalid_argument(std::string("emps_cuda: params.") + kv.first + " must have dim components");
+          for (int a = 0; a < sp.dim; ++a) (*kv.second)[a] = v[a];
         }
+        emps::check_params(sp);
         emps::SimOptions so;
         so.variant = get<std::string>(od, "variant", so.variant);
         so.f32 = get<std::string>(od, "precision", "f64") == "f32";
@@ -119,9 +119,12 @@ PYBIND11_MODULE(emps_cuda, m) {
         so.conditional = get<bool>(od, "conditional", so.conditional);
         so.block = get<int>(od, "block", so.block);
         so.device = get<int>(od, "device", so.device);
+#ifdef EMPS_CUDA_HOST
+        so.always_rebuild = get<bool>(od, "rebuild_every_step", so.always_rebuild);
+#endif
         auto pe = new PyEngine();
         pe->dim = sp.dim;
-        pe->eng = emps::make_engine(sp, so);
+        pe->eng = EMPS_MAKE_ENGINE(sp, so);
         return pe;
       }), py::arg("params"), py::arg("options"))
       .def("load", [](PyEngine& self, const Arr& pos, const Arr& vel, const Arr& prs,
@@ -163,5 +166,11 @@ PYBIND11_MODULE(emps_cuda, m) {
         return py::make_tuple(pos, vel, prs, types);
       })
       .def("info", [](PyEngine& self) { return self.eng->info(); })
+      .def("neighbours", [](PyEngine& self) {
+        std::vector<int> off, ids;
+        if (!self.eng->neighbours(&off, &ids))
+          throw std::runtime_error("neighbours(): only the host launcher (emps_cuda_host) has it");
+        return py::make_tuple(py::array_t<int>(off.size(), off.data()), py::array_t<int>(ids.size(), ids.data()));
+      }, "(offsets, ids): every particle's neighbours as the kernels' walk finds them now (original ids)")
       .def_property_readonly("size", [](PyEngine& self) { return self.eng->size(); });
 }
