@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 
 import impls
-from harness.case import load_case
-from harness.drive import states_at
-from harness.params import derive_params
-from harness.scene import build_scene
+from harness.case.case import load_case
+from harness.run.drive import states_at
+from harness.case.params import derive_params
+from harness.case.scene import build_scene
 
 CASE_3D = ["geometry.spacing=0.06"]
 

@@ -5,7 +5,6 @@ Fast for CI: the python reference on small or short 2D cases; the switch test
 runs every available implementation for a few steps on a small jittered scene.
 """
 
-import json
 import math
 import time
 

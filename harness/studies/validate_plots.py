@@ -13,7 +13,7 @@ from harness.case import expdata
 from harness.case.case import Case
 from harness.core.present import pyplot, save_figure, save_png
 from harness.studies.references import named_references
-from harness.studies.validate import experiment_filtered
+from harness.studies.validate import experiment_filtered, measurement_current
 
 
 STYLES = ["-", "--", "-.", ":"]
