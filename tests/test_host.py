@@ -171,3 +171,26 @@ def test_compare_on_the_published_records_never_pairs_different_versions():
             break
     else:
         pytest.fail("expected the numba rows of different versions to be listed as not paired")
+
+
+def test_report_shows_each_host_of_a_type_apart(host_file, tmp_path, capsys):
+    """Two hosts of one machine type: Table 1 has a table for each (grouped: adjacent, under
+    the same type), never one merged table."""
+    pytest.importorskip("pandas")
+    bench = ["bench", "default", "--impls", "cpp", "--steps", "5", "--repeat", "1"]
+    ids = []
+    for name in ("lab-a", "lab-b"):
+        host_file(name)
+        assert main(["machine", "--name", name]) == 0
+        assert main(bench) == 0
+        ids.append(machine.machine_info()["host_id"])
+    capsys.readouterr()
+    out = tmp_path / "report"
+    assert main(["report", "--out", str(out)]) == 0
+    md = (out / "README.md").read_text()
+    table1 = md.split("## Table 1")[1].split("\n## ")[0]
+    heads = [ln for ln in table1.splitlines() if ln.startswith("### ")]
+    mid = machine.machine_info()["machine_id"]
+    assert len(heads) == 2, heads
+    for name, hid in zip(("lab-a", "lab-b"), ids):
+        assert any(f", {name} (machine `{mid}`, host `{hid}`)" in h for h in heads), heads

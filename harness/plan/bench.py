@@ -100,9 +100,10 @@ class Ctx:
 
 
 def write_availability(checked: dict, root: Path | None = None) -> Path:
-    """results/availability/<machine>.json: which implementations can run here and why not."""
+    """results/availability/<machine_slug>/<host_id>.json: which implementations can run on
+    this host and why not (the published files of other hosts are never rewritten)."""
     m = machine.machine_info()
-    path = (root or results_dir()) / "availability" / f"{m['machine_slug']}.json"
+    path = (root or results_dir()) / "availability" / m["machine_slug"] / f"{m['host_id']}.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     data = {}
     if path.exists():
@@ -111,7 +112,7 @@ def write_availability(checked: dict, root: Path | None = None) -> Path:
         except (OSError, json.JSONDecodeError):
             data = {}
     data.setdefault("impls", {}).update(checked)
-    data["machine"] = {k: m.get(k) for k in ("machine_id", "machine_slug", "cpu_model",
+    data["machine"] = {k: m.get(k) for k in ("machine_id", "machine_slug", "host_id", "host_name", "cpu_model",
                                              "logical_cores", "gpus")}
     data["updated"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
     tmp = path.with_suffix(".json.tmp")

@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 import impls
+from harness.store.machine import where
 
 BASE, REF = impls.role_of("baseline"), impls.role_of("reference")
 # Table 2's serial row on a machine: the baseline, its paper-style twin, then the other
@@ -19,14 +20,15 @@ DAGGER = "†"
 
 
 def load_availability(root: Path) -> dict:
-    """machine_id -> {impl: {'ok', 'reason'}} from results/availability/*.json."""
+    """where (machine type, and host where named) -> {impl: {'ok', 'reason'}} from
+    results/availability/ (<machine_slug>.json, and <machine_slug>/<host_id>.json per host)."""
     out = {}
-    for p in sorted((root / "availability").glob("*.json")):
+    for p in sorted((root / "availability").glob("*.json")) + sorted((root / "availability").glob("*/*.json")):
         try:
             d = json.loads(p.read_text())
         except (OSError, json.JSONDecodeError):
             continue
-        mid = d.get("machine", {}).get("machine_id")
+        mid = where(d.get("machine") or {}) if isinstance(d.get("machine"), dict) else None
         if mid:
             out.setdefault(mid, {}).update(d.get("impls", {}))
     return out

@@ -13,6 +13,7 @@ from typing import Callable
 import impls
 from harness.report.common import load_availability
 from harness.store import rows as tables
+from harness.store.machine import where
 from harness.store.results import read_records
 
 
@@ -63,7 +64,7 @@ class Context:
         self.machines: dict = {}
         for r in self.records:
             m = r.get("machine", {})
-            self.machines.setdefault(m.get("machine_id"), m)
+            self.machines.setdefault(where(m), m)
         self._memo: dict = {}
 
     def memo(self, key: str, make: Callable):

@@ -9,6 +9,7 @@ import numpy as np
 from harness.case.case import CaseError, list_cases, load_case
 from harness.core.present import short_machine
 from harness.store import rows as tables
+from harness.store.machine import where
 from harness.studies.references import named_references
 from harness.studies.validate import measurement_current
 
@@ -35,7 +36,7 @@ def full_runs(records: list, case) -> list:
         if (c.get("name") != case.name or c.get("hash") != h or r.get("status") != "ok"
                 or r.get("steps") != case.n_steps):
             continue
-        k = (r["machine"].get("machine_id"), r["impl"]["name"], r["impl"]["threads"], r["impl"]["precision"])
+        k = (where(r["machine"]), r["impl"]["name"], r["impl"]["threads"], r["impl"]["precision"])
         # prefer a record with current measurements, then the newest
         key = (measurement_current(r, case), r.get("date", ""))
         if k not in best or key > best[k][0]:

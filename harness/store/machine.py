@@ -231,6 +231,14 @@ def host_label(m: dict) -> str:
     return m.get("host_name") or (f"host {m['host_id']}" if m.get("host_id") else "unknown host")
 
 
+def where(m: dict) -> str | None:
+    """The key the report groups a record's measurements by: the machine type, and the host
+    where the record names one ('<machine_id>/<host_id>'; records made before hosts were
+    recorded: the type alone). Hosts of one type sort together and are never merged."""
+    mid = m.get("machine_id")
+    return f"{mid}/{m['host_id']}" if mid and m.get("host_id") else mid
+
+
 def host_slug(m: dict) -> str:
     """The records folder of a host: <machine_slug>/<host_id> (a host's own shards; records
     made before hosts were recorded sit in <machine_slug>/ itself)."""

@@ -16,6 +16,7 @@ import numpy as np
 
 import impls
 from harness.core.present import fnum
+from harness.store.machine import host_label, where
 from harness.store.noise import unstable_reason
 
 # The paper's figures (EMPS-SPEC section 7).
@@ -84,8 +85,10 @@ def memory_per_particle(info: dict, n: int) -> Optional[float]:
 def machine_label(rec: dict) -> str:
     m = rec.get("machine", {})
     if rec.get("impl", {}).get("device") == "gpu" and m.get("gpus"):
-        return f"{m['gpus'][0]['name']} (host {m.get('cpu_model', '?')})"
-    return m.get("cpu_model", "?")
+        label = f"{m['gpus'][0]['name']} (host {m.get('cpu_model', '?')})"
+    else:
+        label = m.get("cpu_model", "?")
+    return label + (f" [{host_label(m)}]" if m.get("host_id") else "")
 
 
 def with_cores(label: str, m: dict) -> str:
@@ -135,7 +138,10 @@ def row(rec: dict) -> dict:
         "source": rec.get("_source"),
         "date": rec.get("date"),
         "status": rec.get("status"),
-        "machine_id": m.get("machine_id"),
+        # where it was measured: the machine type, and the host where the record names one
+        # (harness.store.machine.where); every per-machine table groups by it
+        "machine_id": where(m),
+        "machine_type": m.get("machine_id"),
         "host_id": m.get("host_id"),
         "host_name": m.get("host_name"),
         "machine": machine_label(rec),

@@ -14,6 +14,7 @@ from harness.core.present import short_machine
 from harness.report.context import Context, Part
 from harness.report.validation_runs import same_domain_in_metres
 from harness.store import rows as tables
+from harness.store.machine import where
 
 
 class Convergence:
@@ -25,11 +26,11 @@ class Convergence:
 
         from harness.studies.validate_run import convergence_from_records, plot_convergence
         groups: dict = {}
-        studied = {(r["case"]["name"], r["machine"].get("machine_id"), r["impl"]["name"], r["impl"]["threads"])
+        studied = {(r["case"]["name"], where(r["machine"]), r["impl"]["name"], r["impl"]["threads"])
                    for r in ctx.records if (r.get("tags") or {}).get("bench") == "convergence"}
         for r in ctx.records:
             c = r["case"]
-            k = (c["name"], r["machine"].get("machine_id"), r["impl"]["name"], r["impl"]["threads"])
+            k = (c["name"], where(r["machine"]), r["impl"]["name"], r["impl"]["threads"])
             if k not in studied or r.get("status") != "ok" or r.get("steps") != c.get("steps_full"):
                 continue
             if not same_domain_in_metres(c):

@@ -10,6 +10,7 @@ from harness.core.present import short_machine
 from harness.report.common import BASE, DAGGER, REF
 from harness.report.context import Context, Part
 from harness.store import rows as tables
+from harness.store.machine import host_label
 
 
 def _table1_row(r, mid: str, implementation: str, **more) -> dict:
@@ -86,7 +87,9 @@ class Table1:
                              "implementation": name, "status": "not run", "reason": reason})
             if not md_rows and not notrun:
                 continue
-            md += [f"### {mname} (machine `{mid}`)", ""]
+            m = ctx.machines[mid]
+            host = (f", {host_label(m)}", f", host `{m['host_id']}`") if m.get("host_id") else ("", "")
+            md += [f"### {mname}{host[0]} (machine `{m.get('machine_id')}`{host[1]})", ""]
             if md_rows:
                 md += [fmt.md_table(md_rows, headers), ""]
             # why the others did not run: once per reason, short (table1.csv has the full text)
