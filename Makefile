@@ -37,7 +37,7 @@ kernel-bench: setup
 	$(VPY) -m pytest tests/bench --benchmark-only -p no:randomly -m kernel_bench
 
 check: setup
-	$(EMPS) check dam_break_2d --impls python,cpp,openmp,numba,taichi-cpu --steps 100 --skip-unavailable
+	$(EMPS) check dam_break_2d --impls cpu --steps 100 --skip-unavailable
 
 ## on a machine with an NVIDIA GPU
 gpu-check: setup

@@ -58,14 +58,17 @@ def cmd_list(args) -> int:
         ok, reason, _ = impls.availability(name)
         rows.append({"name": name, "available": ok, "reason": reason, "device": spec.device,
                      "precisions": list(spec.precisions), "threads": spec.threads,
-                     "description": spec.description})
+                     "description": spec.description, "origin": spec.origin})
     if args.json:
         print(json.dumps(rows, indent=2))
         return 0
     for r in rows:
         state = "available" if r["available"] else f"unavailable: {r['reason']}"
+        o = r["origin"] or {}
+        src = (f"  [{o['distribution']} {o.get('version', '')}]" if o.get("distribution")
+               else f"  [external: {o['spec_file']}]" if o.get("spec_file") else "")
         print(f"{r['name']:18s} {r['device']:4s} {'/'.join(r['precisions']):8s} "
-              f"{'threads' if r['threads'] else '       '}  {state}")
+              f"{'threads' if r['threads'] else '       '}  {state}{src}")
     return 0
 
 
@@ -146,15 +149,32 @@ def cmd_run(args) -> int:
 
 
 def cmd_check(args) -> int:
+    if args.contract:
+        return cmd_contract(args)
     from harness.run.check import check
+    if not args.case or not args.impls:
+        raise ValueError("emps check: give CASE --impls a,b,... (agreement) or --contract NAME")
     case = load_case(args.case, args.overrides)
-    names = [n.strip() for n in args.impls.split(",") if n.strip()]
+    names = impls.select(args.impls)
     for n in names:
         impls.get(n)
     res = check(case, names, args.steps, threads=args.threads, skip_unavailable=args.skip_unavailable)
     print(res.table())
     print("AGREE" if res.ok else "DISAGREE")
     return 0 if res.ok else 1
+
+
+def cmd_contract(args) -> int:
+    """The implementation contract on one implementation: a table, exit 0 / 1 / 2."""
+    from harness.run.contract import run_contract, table
+    name = args.contract
+    impls.get(name)
+    ok, reason, _ = impls.availability(name)
+    if not ok:
+        raise Unavailable(f"{name} is not available here: {reason}")
+    outcomes = run_contract(name)
+    print(table(name, outcomes))
+    return 1 if any(o.status == "fail" for o in outcomes) else 0
 
 
 def cmd_validate(args) -> int:
@@ -235,10 +255,17 @@ def build_parser() -> argparse.ArgumentParser:
                         "under reports/snapshots/ (git-ignored); `emps render DIR` draws them")
     p.set_defaults(func=cmd_run)
 
-    p = sub.add_parser("check", help="agreement between implementations (spec section 5)")
-    _case_args(p)
-    p.add_argument("--impls", required=True,
-                   help=impls.help_text("comma-separated implementations, the first the reference"))
+    p = sub.add_parser("check", help="agreement between implementations (spec section 5); "
+                                     "--contract NAME: the implementation contract on one")
+    p.add_argument("case", nargs="?", default=None, help="case name in cases/ or a path to a .toml file")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE",
+                   help="override any case field, e.g. --set run.dt=5e-4 (repeatable)")
+    p.add_argument("--impls", default=None,
+                   help=impls.help_text("comma-separated implementations, the first the reference; "
+                                        "or cpu / gpu / all (the reference, then those of the registry)"))
+    p.add_argument("--contract", default=None, metavar="NAME",
+                   help="run the implementation contract (impls/CONTRACT.md) on NAME: a pass/fail "
+                        "table; exit 0 all pass, 1 a failure, 2 bad input or unavailable")
     p.add_argument("--steps", type=option_type("--steps"), default=1)
     p.add_argument("--threads", type=option_type("--threads"), default=2)
     p.add_argument("--skip-unavailable", action="store_true",

@@ -64,17 +64,100 @@ class ImplSpec:
         """Raises ValueError naming the option when `extra` does not fit the schema."""
         return _validate_options(self.name, self.options, extra)
     module: Optional[str] = None    # loader module (default impls.<family>; plugins name theirs)
+    packages: tuple = ()            # distributions it runs on; their versions go into every record
+    origin: Optional[dict] = None   # None: built in; else where it came from (impls/plugins.py)
+    error: Optional[str] = None     # set: refused (invalid plugin, name clash); the reason
 
     def load(self):
+        if self.error:
+            raise Unavailable(self.error)
         mod = importlib.import_module(self.module or f"impls.{self.family.replace('-', '_')}")
         return getattr(mod, self.loader)(**self.loader_kwargs)
 
 
-REGISTRY: dict[str, ImplSpec] = {}
+class _Registry(dict):
+    """name -> ImplSpec. Reading it first adds the implementations of installed plugins and
+    external-program specs (impls/plugins.py), once per process; registering does not."""
+
+    def _full(self):
+        if not _PLUGINS["loaded"]:
+            _load_installed()
+        return self
+
+    def __iter__(self):
+        return dict.__iter__(self._full())
+
+    def __len__(self):
+        return dict.__len__(self._full())
+
+    def __contains__(self, key):
+        return dict.__contains__(self._full(), key)
+
+    def __getitem__(self, key):
+        return dict.__getitem__(self._full(), key)
+
+    def get(self, key, default=None):
+        return dict.get(self._full(), key, default)
+
+    def keys(self):
+        return dict.keys(self._full())
+
+    def values(self):
+        return dict.values(self._full())
+
+    def items(self):
+        return dict.items(self._full())
+
+
+REGISTRY: dict[str, ImplSpec] = _Registry()
+_PLUGINS: dict = {"loaded": False, "names": []}
 
 
 def register(spec: ImplSpec) -> None:
     REGISTRY[spec.name] = spec
+
+
+def _load_installed() -> None:
+    """The implementations of the entry-point group `emps_bench.implementations` and of the
+    external-program specs named by EMPS_EXTERNAL_IMPLS; a broken one, or one whose name is
+    taken, is registered refused, with the reason (impls/plugins.py)."""
+    _PLUGINS["loaded"] = True
+    from . import plugins
+    taken = {n: s for n, s in dict.items(REGISTRY)}
+    for spec in plugins.admit(plugins.discover(), taken):
+        dict.__setitem__(REGISTRY, spec.name, spec)
+        _PLUGINS["names"].append(spec.name)
+
+
+def reload_plugins() -> list[str]:
+    """Forget the installed implementations and look for them again (after installing one
+    into a running process, and in tests); the names registered now."""
+    for n in _PLUGINS["names"]:
+        dict.pop(REGISTRY, n, None)
+        _AVAIL.pop(n, None)
+    _PLUGINS["names"] = []
+    importlib.invalidate_caches()
+    _load_installed()
+    return list(_PLUGINS["names"])
+
+
+def origin_fingerprint(name: str) -> str:
+    """The version fingerprint of an implementation from outside the tree (its distribution's
+    files, or its program and spec file)."""
+    from . import plugins
+    return plugins.fingerprint(get(name))
+
+
+def packages() -> list[str]:
+    """The distributions whose versions a record carries: every implementation's `packages`
+    and the distribution of every installed plugin."""
+    out: list[str] = []
+    for s in REGISTRY.values():
+        extra = [(s.origin or {}).get("distribution")] if s.origin else []
+        for p in list(s.packages) + extra:
+            if p and p not in out:
+                out.append(p)
+    return out
 
 
 _TAICHI_OPTS = {"fast_math": Opt("bool", "Taichi's fast_math (off by default)"), **PHASE_TIMING}
@@ -103,25 +186,30 @@ register(ImplSpec("python", "python", "pure-Python loops, bucket search of Algor
                   slow=True, bytes_per_particle=600, roles=("reference",), speed_rank=100,
                   paper=("Python", None)))
 register(ImplSpec("cpp-classic", "cpp", "serial C++17, straightforward port of the paper's loops",
+                  packages=("pybind11",),
                   precisions=("f64", "f32"), loader_kwargs={"variant": "cpp-classic"},
                   bytes_per_particle=112, speed_rank=9, paper=("C++", None), phases=True,
                   options=dict(PHASE_TIMING)))
 register(ImplSpec("openmp-classic", "cpp", "C++17 + OpenMP on the paper's loops (the paper's OpenMP code)",
+                  packages=("pybind11",),
                   precisions=("f64", "f32"), threads=True, loader_kwargs={"variant": "openmp-classic"},
                   bytes_per_particle=112, paper=(None, "OpenMP 6 cores"), phases=True,
                   options=dict(PHASE_TIMING)))
 register(ImplSpec("cpp", "cpp", "serial C++17, tuned: Verlet (skin) lists, cell-ordered fluid (pybind11)",
+                  packages=("pybind11",),
                   precisions=("f64", "f32"), loader_kwargs={"variant": "cpp"},
                   bytes_per_particle=640, cells_per_re=2, roles=("baseline", "serial"), speed_rank=5,
                   twin="cpp-classic", paper=("C++", None), phases=True, options=_CPP_TUNED_OPTS,
                   studies=("switch3d", "compare"),
                   devices_off=(({"skin": 0}, 1), ({"reorder": 0}, 1), ({"eager_final_pressure": 1}, 1))))
 register(ImplSpec("openmp", "cpp", "C++17 + OpenMP over particles (same source as cpp)",
+                  packages=("pybind11",),
                   precisions=("f64", "f32"), threads=True, loader_kwargs={"variant": "openmp"},
                   bytes_per_particle=640, cells_per_re=2, roles=("parallel",), speed_rank=4, twin="openmp-classic",
                   paper=(None, "OpenMP 6 cores"), phases=True, options=_CPP_TUNED_OPTS,
                   devices_off=(({"parallel_sort": 0}, 0),)))
 register(ImplSpec("numba", "numba", "Numba @njit(parallel=True), Verlet (skin) lists, cell-ordered fluid",
+                  packages=("numba",),
                   precisions=("f64", "f32"), threads=True, cells_per_re=2,
                   sources=_NUMBA_SHARED + ("kernels.py", "solver.py"), roles=("serial", "parallel"),
                   speed_rank=6, phases=True, studies=("compare",),
@@ -131,27 +219,32 @@ register(ImplSpec("numba", "numba", "Numba @njit(parallel=True), Verlet (skin) l
                                                            "workqueue", "omp", "tbb")),
                            **PHASE_TIMING}))
 register(ImplSpec("taichi-cpu", "taichi", "Taichi on the CPU, paper-style kernels, serial bucket build",
+                  packages=("taichi",),
                   precisions=("f64", "f32"), threads=True,
                   loader_kwargs={"arch": "cpu", "tuned": False}, roles=("serial", "parallel"),
                   speed_rank=8, paper=("Taichi 1 core", "Taichi 6 cores"), phases=True,
                   options={**_TAICHI_OPTS, **_ORDER_INDEX},
                   studies=("tradeoff", "fast_math", "stability", "still_tank", "compare")))
 register(ImplSpec("taichi-cpu-tuned", "taichi", "Taichi on the CPU, Verlet (skin) lists, the rebuild launched only when flagged",
+                  packages=("taichi",),
                   precisions=("f64", "f32"), threads=True,
                   loader_kwargs={"arch": "cpu", "tuned": True}, roles=("serial", "parallel"),
                   speed_rank=7, twin="taichi-cpu", paper=("Taichi 1 core", "Taichi 6 cores"),
                   phases=True, options={**_TAICHI_OPTS, **_ORDER_TUNED},
                   studies=("switch3d", "compare")))
 register(ImplSpec("taichi-gpu", "taichi", "Taichi on CUDA, paper-style kernels, serial bucket build",
+                  packages=("taichi",),
                   device="gpu", precisions=("f64", "f32"),
                   loader_kwargs={"arch": "cuda", "tuned": False}, roles=("gpu",),
                   paper=("Taichi GPU", None), phases=True, options={**_TAICHI_OPTS, **_ORDER_INDEX}))
 register(ImplSpec("taichi-gpu-tuned", "taichi", "Taichi on CUDA, Verlet (skin) lists rebuilt inside the step kernel",
+                  packages=("taichi",),
                   device="gpu", precisions=("f64", "f32"),
                   loader_kwargs={"arch": "cuda", "tuned": True}, roles=("gpu",), speed_rank=2,
                   twin="taichi-gpu", paper=("Taichi GPU", None), phases=True,
                   options={**_TAICHI_OPTS, **_ORDER_TUNED}))
 register(ImplSpec("numba-cuda", "numba", "numba-cuda kernels, one thread per particle",
+                  packages=("numba", "numba-cuda"),
                   device="gpu", precisions=("f64", "f32"), loader="load_cuda",
                   sources=_NUMBA_SHARED + ("gpu_solver.py",), roles=("gpu",), phases=True,
                   options=dict(PHASE_TIMING)))
@@ -213,6 +306,22 @@ def by_speed(candidates=None) -> list[str]:
 def for_study(study: str) -> list[str]:
     """The implementations a study runs by default, in report order."""
     return [n for n, s in REGISTRY.items() if study in s.studies]
+
+
+GROUPS = ("cpu", "gpu", "all")
+
+
+def select(expr: str) -> list[str]:
+    """A comma-separated list of names, or a group of GROUPS: the reference first, then every
+    implementation of that device in report order (`make check`'s list, derived from here)."""
+    words = [w.strip() for w in str(expr).split(",") if w.strip()]
+    if len(words) == 1 and words[0] in GROUPS:
+        ref = role_of("reference")
+        return [ref] + [n for n, s in REGISTRY.items()
+                        if n != ref and words[0] in ("all", s.device) and not s.error]
+    for w in words:
+        get(w)
+    return words
 
 
 def role_of(role: str) -> str:

@@ -94,6 +94,11 @@ class Solver:
     def state(self) -> State:
         raise NotImplementedError
 
+    def solver_seconds(self):
+        """Seconds of the last advance() by the implementation's own clock, or None (the
+        harness's clock rules). External programs report theirs (impls/external)."""
+        return None
+
     def phase_times(self) -> dict:
         """Cumulative seconds per phase since load(), e.g. {'neighbour_build': 0.3}.
         Optional; used for the serial fraction (Amdahl P)."""

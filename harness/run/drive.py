@@ -30,6 +30,7 @@ class Driver:
         self.setup_s = time.perf_counter() - t0
         self.compile_s = 0.0
         self.solver_s = 0.0        # timed advances since the last load()
+        self.wall_s = 0.0          # the same by the harness's clock, always
         self.step = 0
 
     # context manager: close() even when a step raises
@@ -45,6 +46,7 @@ class Driver:
         self.setup_s += time.perf_counter() - t0
         self.step = 0
         self.solver_s = 0.0
+        self.wall_s = 0.0
 
     def prepare(self) -> float:
         t0 = time.perf_counter()
@@ -62,6 +64,10 @@ class Driver:
         self.solver.advance(n)
         self.solver.synchronize()
         el = time.perf_counter() - t0
+        self.wall_s += el
+        own = self.solver.solver_seconds() if hasattr(self.solver, "solver_seconds") else None
+        if own is not None:         # an external program's own clock (its start-up and I/O
+            el = float(own)         # stay in wall_s and its info())
         self.step += n
         self.solver_s += el
         return el

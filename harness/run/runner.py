@@ -258,7 +258,8 @@ def build_record(case: Case, cfg: RunConfig, out: dict, *, precision: str, n_ste
         "failure": out["failure"],
         "impl": {"name": cfg.impl, "family": spec.family, "device": spec.device,
                  "precision": precision, "threads": cfg.threads, "extra": cfg.extra,
-                 "info": out["info"], **({"oversubscribed": True} if oversubscribed_ else {})},
+                 "info": out["info"], **({"oversubscribed": True} if oversubscribed_ else {}),
+                 **({"origin": spec.origin} if spec.origin else {})},
         "case": {"name": case.name, "hash": case.hash, "overrides": case.overrides,
                  "dim": case.dim, "spacing": case.spacing, "dt": params.dt,
                  "steps_full": full, "Cc": limits.Cc, "Cu_est": limits.Cu_est,
@@ -449,7 +450,7 @@ def _execute(job: dict, cls, report=None, tick=None) -> dict:
     except Exception as exc:  # a crash inside an implementation is a classified failure
         status = "error"
         error = f"{type(exc).__name__}: {exc}"
-        failure = {"detector": "exception", "detail": error, "step": steps_done,
+        failure = {"detector": getattr(exc, "detector", None) or "exception", "detail": error, "step": steps_done,
                    "t": steps_done * params.dt}
     finally:
         if solver is not None:

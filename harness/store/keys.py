@@ -25,6 +25,8 @@ def impl_version(name: str) -> str:
     """Fingerprint of the implementation's source folder, or of the files its registry
     entry names in `sources` (and its class's BUILD_ID/VERSION)."""
     spec = impls.get(name)
+    if spec.origin:                     # a plugin or an external program: its files, not impls/
+        return impls.origin_fingerprint(name)
     root = Path(impls.__file__).resolve().parent / spec.family.replace("-", "_")
     if not root.is_dir():
         root = Path(impls.__file__).resolve().parent / spec.family
