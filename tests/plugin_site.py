@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 import impls
+from harness.store import machine
 
 GROUP = "emps_bench.implementations"
 
@@ -43,8 +44,7 @@ def installed(*sites: Path, modules=()):
     """The distributions of `sites` importable and registered; afterwards gone again."""
     for s in sites:
         sys.path.insert(0, str(s))
-    importlib.invalidate_caches()
-    impls.reload_plugins()
+    _reload()
     try:
         yield
     finally:
@@ -54,5 +54,10 @@ def installed(*sites: Path, modules=()):
         for m in list(sys.modules):
             if m.split(".")[0] in modules:
                 del sys.modules[m]
-        importlib.invalidate_caches()
-        impls.reload_plugins()
+        _reload()
+
+
+def _reload() -> None:
+    importlib.invalidate_caches()
+    impls.reload_plugins()
+    machine.versions.cache_clear()      # the versions a record carries name the plugins

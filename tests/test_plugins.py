@@ -6,6 +6,7 @@ one whose spec is invalid and names that clash are listed refused, with the reas
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -153,6 +154,15 @@ def test_built_ins_are_declared_in_one_place():
     makefile = (ROOT / "Makefile").read_text()
     check_line = next(line for line in makefile.splitlines() if "$(EMPS) check " in line)
     assert not any(f"{n}," in check_line or f",{n}" in check_line for n in impls.REGISTRY), check_line
+    import tomllib
+    with open(ROOT / "pyproject.toml", "rb") as f:
+        py = tomllib.load(f)
+    reqs = py["build-system"]["requires"] + [r for v in py["project"]["optional-dependencies"].values() for r in v]
+    declared = {re.split(r"[<>=!~;\[ ]", r, maxsplit=1)[0].lower() for r in reqs}
+    for name, spec in impls.REGISTRY.items():
+        if not spec.origin:
+            missing = [p for p in spec.packages if p.lower() not in declared]
+            assert not missing, f"{name}: packages {missing} are in no pyproject.toml extra"
     cpu = impls.select("cpu")
     assert cpu[0] == impls.role_of("reference")
     assert set(cpu) == {n for n, s in impls.REGISTRY.items() if s.device == "cpu" and not s.error}

@@ -12,8 +12,10 @@ from harness.case.case import list_cases, load_case
 BEGIN, END = "<!-- support-matrix:begin -->", "<!-- support-matrix:end -->"
 
 
-def matrix_markdown() -> str:
-    names = list(impls.REGISTRY)
+def matrix_markdown(installed: bool = False) -> str:
+    """The built-in implementations' matrix (the README's); installed: with the plugins and
+    external programs registered here too (`emps matrix`)."""
+    names = [n for n, s in impls.REGISTRY.items() if installed or not s.origin]
     lines = ["| case | dim | " + " | ".join(f"`{n}`" for n in names) + " |",
              "|---|---|" + "---|" * len(names)]
     for cname in list_cases():
@@ -56,7 +58,7 @@ def add_parser(sub) -> None:
             changed = update_readme(Path(args.update_readme))
             print(f"{args.update_readme}: {'updated' if changed else 'already up to date'}")
         else:
-            print(matrix_markdown())
+            print(matrix_markdown(installed=True))
         return 0
 
     p.set_defaults(func=run)
