@@ -246,16 +246,16 @@ def test_a_worker_never_runs_two_timed_runs_at_once():
 
 def test_machine_policy_of_a_distributed_plan():
     rec = {"case": {"hash": "h"}, "impl": {"name": "cpp", "precision": "f64", "threads": 1},
-           "steps_requested": 10, "machine": {"machine_id": "other"}, "status": "ok",
+           "steps_requested": 10, "machine": {"machine_id": "m", "host_id": "other"}, "status": "ok",
            "tags": {"impl_version": "v"}, "date": "1", "id": "r1"}
     idx = keys.RecordIndex([rec])
     key = keys.run_key("h", "cpp", "f64", 1, 10, "client", "v", None, None)
-    assert idx.get([key]) is None                                  # in-process: this machine
-    assert idx.get([key], {"client", "w1"}) is None                # timed: the cluster's machines
+    assert idx.get([key]) is None                                  # in-process: this host
+    assert idx.get([key], {"client", "w1"}) is None                # timed: the cluster's hosts
     assert idx.get([key], {"other"})["id"] == "r1"
-    assert idx.get([key], keys.ANY_MACHINE)["id"] == "r1"          # accuracy: any machine
+    assert idx.get([key], keys.ANY_MACHINE)["id"] == "r1"          # accuracy: any host
     ex = hd.DaskExecutor(client=None)
-    ex.workers = {"tcp://a:1": {"resources": {}, "machine": {"machine_id": "other"}}}
+    ex.workers = {"tcp://a:1": {"resources": {}, "machine": {"machine_id": "m", "host_id": "other"}}}
     timed = plan.Task("t", None, [key], lambda: None)
     acc = plan.Task("a", None, [key], lambda: None, timed=False)
     assert ex.machines(timed) == {"other"} and ex.machines(acc) == keys.ANY_MACHINE
