@@ -16,7 +16,7 @@ import numpy as np
 
 import impls
 from harness.core.present import fnum
-from harness.store.machine import host_label, where
+from harness.store.machine import where
 from harness.store.noise import unstable_reason
 
 # The paper's figures (EMPS-SPEC section 7).
@@ -85,10 +85,8 @@ def memory_per_particle(info: dict, n: int) -> Optional[float]:
 def machine_label(rec: dict) -> str:
     m = rec.get("machine", {})
     if rec.get("impl", {}).get("device") == "gpu" and m.get("gpus"):
-        label = f"{m['gpus'][0]['name']} (host {m.get('cpu_model', '?')})"
-    else:
-        label = m.get("cpu_model", "?")
-    return label + (f" [{host_label(m)}]" if m.get("host_id") else "")
+        return f"{m['gpus'][0]['name']} (host {m.get('cpu_model', '?')})"
+    return m.get("cpu_model", "?")
 
 
 def with_cores(label: str, m: dict) -> str:
