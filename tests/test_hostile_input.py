@@ -345,7 +345,7 @@ def test_full_disk_is_found_before_the_run(monkeypatch, capsys):
                         lambda p: real(p)._replace(free=1024))
     called = []
     import harness.run.runner as runner
-    monkeypatch.setattr(runner, "_execute", lambda *a, **k: called.append(1))
+    monkeypatch.setattr(runner, "execute", lambda *a, **k: called.append(1))
     rc = main(["run", "dam_break_2d", "--impl", "python", "--steps", "1"])
     err = capsys.readouterr().err
     assert rc == 2 and "results folder" in err and "MiB free" in err, err

@@ -75,5 +75,5 @@ def test_bench_runs_are_not_cut_by_pressure_sensors(capsys):
     assert bench.record["observables"]["measurements"]["sampled_every_steps"] == 10
     assert meas.record["timings"]["per_step_s"]["n"] > bench.record["timings"]["per_step_s"]["n"]
     # a short run is timed in MIN_CHUNKS chunks (2 steps each here), never one per step
-    from harness.run.runner import MIN_CHUNKS
+    from harness.run.timed import MIN_CHUNKS
     assert bench.record["timings"]["per_step_s"]["n"] == MIN_CHUNKS < 20

@@ -19,8 +19,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from harness.case.case import SITE_TOL, Case, CaseError
+from impls.base import FLUID, GHOST, WALL
 
-FLUID, WALL, GHOST = 0, 1, -1
 TYPE_NAMES = {FLUID: "fluid", WALL: "wall", GHOST: "ghost"}
 
 # Refuse to enumerate more lattice sites than this (memory of the builder itself).
@@ -151,3 +151,17 @@ def build_scene(case: Case) -> Scene:
               "lattice": {"inner": n_inner, "wall_top_row": k_top}}
     return Scene(pos=pos, vel=np.zeros_like(pos), types=types, dim=dim, l0=l0,
                  counts=counts, blocks=blocks)
+
+
+_SCENES: dict = {}
+
+
+def build_scene_cached(case: Case) -> Scene:
+    """build_scene, kept for the last few cases (by case hash): a run, its record and its
+    checks build one case's scene once."""
+    key = case.hash
+    if key not in _SCENES:
+        if len(_SCENES) > 8:
+            _SCENES.clear()
+        _SCENES[key] = build_scene(case)
+    return _SCENES[key]

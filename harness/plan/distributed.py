@@ -126,7 +126,8 @@ def _worker_address() -> Optional[str]:
 
 def run_on_worker(case, cfg, version: Optional[str]) -> dict:
     """One run, on a worker: the record, built here and written nowhere, and when it ran."""
-    from harness.run.runner import RunError, produce_record, version_or_none
+    from harness.run.record import version_or_none
+    from harness.run.runner import RunError, produce_record
     start = time.time()
     here = version_or_none(cfg.impl)
     if version is not None and here != version:
@@ -249,7 +250,8 @@ class DaskExecutor:
 
     def _lost(self, task, cfg, exc):
         """The record of a run whose workers all died under it: error, worker-lost."""
-        from harness.run.runner import RunResult, build_record, failure_result
+        from harness.run.record import build_record, failure_result
+        from harness.run.runner import RunResult
         case = task.case
         addr = _addr(exc)
         minfo = (self.workers.get(addr) or {}).get("machine")

@@ -1,0 +1,136 @@
+"""One run in a spawned child process (the command line's default): the implementation is
+timed there exactly as in-process (harness.run.timed); its progress and its result come
+back through a pipe. A child killed by a signal (segfault, abort, OOM killer) or exiting
+without a result becomes an `error` result naming the signal or the exit status, never a
+lost run; a refusal in the child (bad options, unavailable, bad case) is raised here."""
+
+from __future__ import annotations
+
+import os
+import signal
+
+import impls
+from harness.case.case import CaseError
+from harness.run.config import RunError
+from harness.run.record import failure_result
+from harness.run.timed import execute
+from impls.base import Unavailable
+
+_REFUSALS = {"CaseError": CaseError, "Unavailable": Unavailable}
+
+
+def _child(conn, job: dict) -> None:
+    """Entry point of the child process: availability, then execute; the result goes back
+    through conn. A signal that kills it leaves the parent to record the failure."""
+    try:
+        ok, reason, _ = impls.availability(job["cfg"].impl)
+        if not ok:
+            conn.send(("unavailable", reason))
+            return
+        conn.send(("started", os.getpid()))
+        out = execute(job, report=lambda step: conn.send(("step", step)),
+                      tick=lambda done, total: conn.send(("tick", (done, total))))
+        conn.send(("done", out))
+    except (Unavailable, RunError, CaseError) as exc:
+        conn.send(("refused", (type(exc).__name__, str(exc))))
+    except KeyboardInterrupt:
+        pass
+    except Exception as exc:       # outside the solver's run (scene, observers): still classified
+        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+    finally:
+        conn.close()
+
+
+def signal_name(code: int) -> str:
+    try:
+        return signal.Signals(code).name
+    except ValueError:
+        return f"signal {code}"
+
+
+class _Listener:
+    """The parent's side of the pipe: what the child said so far."""
+
+    def __init__(self, job: dict, tick):
+        self.job, self.tick = job, tick
+        self.result, self.step, self.started, self.crash = None, 0, False, None
+
+    def handle(self, kind: str, payload) -> bool:
+        """One message; True when it ends the run (a result or a crash report)."""
+        if kind == "step":
+            self.step = payload
+        elif kind == "tick":
+            if self.tick is not None:
+                self.tick(*payload)
+        elif kind == "started":
+            self.started = True
+        elif kind == "done":
+            self.result = payload
+            return True
+        elif kind == "unavailable":
+            raise Unavailable(f"{self.job['cfg'].impl} is not available here: {payload}")
+        elif kind == "error":
+            self.crash = payload
+            return True
+        elif kind == "refused":
+            raise _REFUSALS.get(payload[0], RunError)(payload[1])
+        return False
+
+    def listen(self, parent, proc) -> None:
+        """Messages until the run ends or the child is gone with nothing left to read."""
+        while True:
+            try:
+                if parent.poll(0.2):
+                    if self.handle(*parent.recv()):
+                        return
+                elif not proc.is_alive():
+                    if not parent.poll(0):
+                        return
+            except (EOFError, OSError):
+                return
+
+
+def _stop(proc) -> None:
+    if proc.is_alive():
+        proc.terminate()
+        proc.join(5)
+        if proc.is_alive():
+            proc.kill()
+            proc.join()
+
+
+def execute_isolated(job: dict, tick=None) -> dict:
+    """harness.run.timed.execute in a spawned child process; the child's progress is passed to
+    tick(done, total)."""
+    import multiprocessing as mp
+    ctx = mp.get_context("spawn")
+    parent, child = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_child, args=(child, job), name=f"emps-{job['cfg'].impl}")
+    proc.start()
+    child.close()
+    heard = _Listener(job, tick)
+    try:
+        heard.listen(parent, proc)
+        proc.join()
+    except BaseException:
+        _stop(proc)
+        raise
+    finally:
+        parent.close()
+    if heard.result is not None:
+        return heard.result
+    return _lost(job, heard, proc.exitcode)
+
+
+def _lost(job: dict, heard: _Listener, code) -> dict:
+    """The failure result of a child that ended without a result."""
+    if heard.crash is not None:
+        detector, detail = "exception", heard.crash
+    elif code is not None and code < 0:
+        detector, detail = "signal", (f"the implementation's process was killed by "
+                                      f"{signal_name(-code)} (signal {-code})")
+    else:
+        detector, detail = "exit", f"the implementation's process exited with status {code}"
+    if not heard.started and heard.crash is None:
+        detail += " before the run started"
+    return failure_result(job["case"], detector, detail, heard.step)
