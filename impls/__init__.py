@@ -57,6 +57,11 @@ class ImplSpec:
                                     # speed device switched off (threads 0: all cores), so
                                     # Table 1 shows what each device buys
 
+    def clamp_threads(self, threads: Optional[int]) -> int:
+        """The threads a run of this implementation uses when `threads` are asked for: that
+        many (at least 1) if it is multi-threaded, else 1 (the one place that decides it)."""
+        return max(1, int(threads or 1)) if self.threads else 1
+
     def paper_label(self, threads: int) -> Optional[str]:
         return self.paper[0] if threads <= 1 else self.paper[1]
 

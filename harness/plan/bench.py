@@ -34,64 +34,24 @@ import math
 import os
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
 import impls
-from harness.case.case import check_option, load_case, option_type
+from harness.case.case import Case, check_option, load_case, option_type
 from harness.core import reasons
 from harness.plan import plan
+from harness.plan.bench_plans import NAMES, Ctx, Job, make_plan
 from harness.plan.bench_table import print_comparison
 from harness.plan.distributed import add_cluster_args
-from harness.plan.profiles import PROFILES, default_profile, scaling_threads, weak_points
+from harness.plan.profiles import PROFILES, default_profile
 from harness.store import keys, machine
 from harness.store.results import load_records, results_dir
 
-NAMES = ("default", "classic", "table1", "table2", "scaling", "resolution", "marin", "all")
 # the plans whose runs make Table 1 and the side-by-side table
 TABLE1_GROUPS = ("default", "classic", "table1")
 PILOT_STEPS = 20
-
-
-@dataclass
-class Job:
-    group: str
-    case: str
-    overrides: dict
-    impl: str
-    threads: int = 1
-    steps: Optional[int] = None     # exact steps; None: full length under the budget rule
-    precision: Optional[str] = None
-    extra: dict = field(default_factory=dict)
-    extrapolate_ok: bool = True     # False: a run that must cover the whole time (figures)
-
-    def point(self) -> dict:
-        """What distinguishes this run within its plan (the record's point tag)."""
-        return {"overrides": dict(self.overrides), "threads": self.threads,
-                **({"extra": dict(self.extra)} if self.extra else {})}
-
-    def label(self) -> str:
-        ov = ",".join(f"{k.split('.')[-1]}={v}" for k, v in self.overrides.items())
-        ex = " phases" if self.extra.get("phase_timing") else ""
-        ex += "".join(f" {k}={v}" for k, v in sorted(self.extra.items()) if k != "phase_timing")
-        return (f"{self.group}: {self.case}{'[' + ov + ']' if ov else ''} {self.impl} "
-                f"{self.threads}T{ex}")
-
-
-@dataclass
-class Ctx:
-    name: str
-    profile: str
-    p: dict
-    impls: Optional[list]
-    threads: Optional[list]
-    force: bool
-    case: Optional[str]
-    steps: Optional[int]
-    repeat: Optional[int]
-    ncores: int
-    notrun: dict = field(default_factory=dict)
 
 
 # --- implementation versions and availability ----------------------------------
@@ -119,162 +79,7 @@ def write_availability(checked: dict, root: Path | None = None) -> Path:
     return path
 
 
-# --- plans ---------------------------------------------------------------------
-
-def _avail(ctx: Ctx, name: str) -> bool:
-    ok, reason, _ = impls.availability(name)
-    if not ok:
-        ctx.notrun[name] = reason
-    return ok
-
-
-def _selected(ctx: Ctx, default: list[str]) -> list[str]:
-    names = ctx.impls if ctx.impls is not None else default
-    return [n for n in names if _avail(ctx, n)]
-
-
-def _thread_list(ctx: Ctx, name: str) -> list[int]:
-    spec = impls.get(name)
-    if not spec.threads:
-        return [1]
-    if ctx.threads:
-        return sorted(set(ctx.threads))
-    return sorted({1, ctx.ncores})
-
-
-def _scaling_threads(ctx: Ctx) -> list[int]:
-    return scaling_threads(ctx.ncores, ctx.threads)
-
-
-def _fastest(ctx: Ctx) -> Optional[tuple[str, int]]:
-    for n in (ctx.impls or impls.by_speed()):
-        if _avail(ctx, n):
-            return n, (ctx.ncores if impls.get(n).threads else 1)
-    return None
-
-
-def plan_case_all_impls(ctx: Ctx, group: str, default_impls: list[str], phases: bool) -> list[Job]:
-    case = ctx.case or "dam_break_3d"
-    jobs = []
-    for name in _selected(ctx, default_impls):
-        for thr in _thread_list(ctx, name):
-            jobs.append(Job(group, case, {}, name, thr, steps=ctx.steps))
-        if group == "default" and ctx.p.get("devices", True):
-            # the speed devices, each switched off in a run of its own (registry devices_off)
-            for extra, thr in impls.get(name).devices_off:
-                t = thr or max(_thread_list(ctx, name))
-                if t > 1 or thr == 1:
-                    jobs.append(Job(group + "-devices", case, {}, name, t, steps=ctx.steps,
-                                    extra=dict(extra)))
-        if phases and ctx.p.get("phases", True) and impls.get(name).threads:
-            jobs.append(Job(group + "-phases", case, {}, name, 1,
-                            steps=ctx.steps or ctx.p["phase_steps"], extra={"phase_timing": True}))
-    return jobs
-
-
-def plan_table2(ctx: Ctx) -> list[Job]:
-    if ctx.impls is not None:
-        chosen = [(n, thr) for n in _selected(ctx, []) for thr in
-                  ([1] if not impls.get(n).threads else [ctx.ncores])]
-    else:
-        chosen = []
-        serial = [n for n in impls.by_speed(impls.with_role("serial")) if _avail(ctx, n)]
-        if serial:
-            chosen.append((serial[0], 1))
-        par = [n for n in impls.by_speed(impls.with_role("parallel")) if _avail(ctx, n)]
-        if par and ctx.ncores > 1:
-            chosen.append((par[0], ctx.ncores))
-        for n in impls.with_role("gpu"):
-            if _avail(ctx, n):
-                chosen.append((n, 1))
-    jobs = []
-    for sp in ctx.p["table2_spacings"]:
-        for n, thr in chosen:
-            jobs.append(Job("table2", "marin_obstacle_3d", {"geometry.spacing": sp}, n, thr,
-                            steps=ctx.steps))
-    return jobs
-
-
-def _weak_points(ctx: Ctx, threads: list[int]) -> list[tuple[float, int]]:
-    return weak_points(ctx.p, threads)
-
-
-def plan_scaling(ctx: Ctx) -> list[Job]:
-    strong = ((ctx.case, {}),) if ctx.case else ctx.p["strong"]
-    steps = ctx.steps or ctx.p["scaling_steps"]
-    names = _selected(ctx, impls.by_speed(impls.with_role("parallel")))
-    names = [n for n in names if impls.get(n).threads]
-    thr = _scaling_threads(ctx)
-    jobs = [Job("strong", case, dict(ov), n, t, steps=steps)
-            for case, ov in strong for n in names for t in thr]
-    for sp, t in _weak_points(ctx, thr):
-        for n in names:
-            jobs.append(Job("weak", ctx.p["weak_case"], {"geometry.spacing": sp}, n, t, steps=steps))
-    return jobs
-
-
-def plan_resolution(ctx: Ctx) -> list[Job]:
-    f = _fastest(ctx)
-    if f is None:
-        return []
-    name, thr = f
-    jobs = []
-    for case, spacings in ctx.p["resolution"].items():
-        if ctx.case and case != ctx.case:
-            continue
-        for sp in spacings:
-            jobs.append(Job("resolution", case, {"geometry.spacing": sp}, name, thr,
-                            steps=ctx.steps or ctx.p["resolution_steps"], extrapolate_ok=False))
-    return jobs
-
-
-def plan_marin(ctx: Ctx) -> list[Job]:
-    f = _fastest(ctx)
-    if f is None:
-        return []
-    name, thr = f
-    return [Job("marin", "marin_obstacle_3d", {"geometry.spacing": 0.04}, name, thr,
-                steps=ctx.steps or ctx.p["marin_steps"], extrapolate_ok=False)]
-
-
-def classic_impls() -> list[str]:
-    """The reference, the baseline's paper-style twin, the baseline and the fastest parallel
-    implementation: the classic code against the tuned one, side by side."""
-    base = impls.role_of("baseline")
-    out = [impls.role_of("reference"), impls.get(base).twin, base,
-           impls.by_speed(impls.with_role("parallel"))[0]]
-    return [n for n in dict.fromkeys(out) if n]
-
-
-def make_plan(ctx: Ctx) -> list[Job]:
-    n = ctx.name
-    if n == "default":
-        return plan_case_all_impls(ctx, "default", impls.names(), phases=True)
-    if n == "classic":
-        return plan_case_all_impls(ctx, "classic", classic_impls(), phases=False)
-    if n == "table1":
-        return plan_case_all_impls(ctx, "table1", impls.names(), phases=False)
-    if n == "table2":
-        return plan_table2(ctx)
-    if n == "scaling":
-        return plan_scaling(ctx)
-    if n == "resolution":
-        return plan_resolution(ctx)
-    if n == "marin":
-        return plan_marin(ctx)
-    if n == "all":
-        jobs = []
-        for sub in ("default", "table2", "scaling", "resolution", "marin"):
-            jobs += make_plan(Ctx(**{**ctx.__dict__, "name": sub, "notrun": ctx.notrun}))
-        return jobs
-    raise ValueError(f"emps bench: unknown benchmark '{n}'; allowed: {', '.join(NAMES)}")
-
-
-# --- keys, matching, running ----------------------------------------------------
-
-def _extra_key(extra: dict | None) -> str:
-    return keys.extra_key(extra)
-
+# --- step counts, estimates, running --------------------------------------------
 
 def _step_options(job: Job, spec, full: int, p: dict) -> list[int]:
     """The step counts a job may measure, preferred first (two: the whole run, or the
@@ -293,28 +98,29 @@ def _step_options(job: Job, spec, full: int, p: dict) -> list[int]:
 def _family(job: Job) -> tuple:
     """Runs that differ only in their thread count (they share one horizon)."""
     return (job.group, job.case, json.dumps(job.overrides, sort_keys=True), job.impl,
-            job.precision, _extra_key(job.extra))
+            job.precision, keys.extra_key(job.extra))
 
 
-def _same_kind(r: dict, job: Job, case, precision: str, mid: str, profile: Optional[str]) -> bool:
-    """An earlier record that may set this job's run length: same case, implementation,
-    threads, precision and machine, a whole (ok) run of the same profile and the same solver
-    options (a phase-timing or device-off run costs more per step than the plain one)."""
-    imp = r.get("impl", {})
-    return (r.get("case", {}).get("hash") == case.hash and imp.get("name") == job.impl
-            and imp.get("threads") == job.threads and imp.get("precision") == precision
-            and r.get("machine", {}).get("machine_id") == mid and r.get("status") == "ok"
-            and bool(r.get("timings", {}).get("per_step_s"))
-            and (r.get("tags") or {}).get("profile") == profile
-            and _extra_key(imp.get("extra")) == _extra_key(job.extra))
+def _earlier(records: list[dict], job: Job, case, precision: str, mid: str,
+             profile: Optional[str] = None, any_profile: bool = False):
+    """The records of this machine with per-step times, newest first, of the job's case,
+    implementation, threads, precision, solver options and profile (any_profile: of any),
+    whatever their steps and code version."""
+    key = keys.run_key(case.hash, job.impl, precision, job.threads, 0, mid, None, profile,
+                       job.extra)
+    ignore = ("steps", "impl_version") + (("profile",) if any_profile else ())
+    for r in reversed(records):
+        if (r.get("timings") or {}).get("per_step_s") and keys.matches(r, key, ignore):
+            yield r
 
 
 def _estimate_step_s(job: Job, case, precision: str, records: list[dict], mid: str,
                      profile: Optional[str] = None) -> tuple:
-    """Seconds per step for the budget rule: an earlier record of the same kind here
-    (_same_kind), else a pilot run."""
-    for r in reversed(records):
-        if _same_kind(r, job, case, precision, mid, profile):
+    """Seconds per step for the budget rule: the latest whole (ok) run here of the same
+    profile and solver options (a phase-timing or device-off run costs more per step than
+    the plain one), else a pilot run."""
+    for r in _earlier(records, job, case, precision, mid, profile):
+        if r.get("status") == "ok":
             return r["timings"]["per_step_s"]["median"], f"record {r['id']}"
     from harness.run.runner import RunConfig, run_case
     res = run_case(case, RunConfig(impl=job.impl, steps=min(PILOT_STEPS, case.n_steps),
@@ -324,119 +130,145 @@ def _estimate_step_s(job: Job, case, precision: str, records: list[dict], mid: s
     return ps.get("median", 0.0), f"pilot of {PILOT_STEPS} steps"
 
 
-def _estimate_run_s(job: Job, case, precision: str, opts: list, records: list[dict], mid: str,
-                    p: dict, repeat: int) -> Optional[float]:
+def _estimate_run_s(q: "Planned", records: list[dict], mid: str, p: dict,
+                    repeat: int) -> Optional[float]:
     """Seconds one planned run will take, for the plan's ETA: the latest record of this machine
     of the same implementation, threads, precision, options and case (its cost per step and
     its overhead beyond the timed steps), over the steps the run will measure; None without
     such a record."""
-    for r in reversed(records):
-        t = r.get("timings") or {}
-        ps = (t.get("per_step_s") or {}).get("median")
-        if not (ps and r.get("case", {}).get("hash") == case.hash
-                and r["impl"]["name"] == job.impl and r["impl"]["threads"] == job.threads
-                and r["impl"]["precision"] == precision
-                and keys.extra_key(r["impl"].get("extra")) == keys.extra_key(job.extra)
-                and r.get("machine", {}).get("machine_id") == mid):
+    for r in _earlier(records, q.job, q.case, q.precision, mid, any_profile=True):
+        t = r["timings"]
+        ps = t["per_step_s"].get("median")
+        if not ps:
             continue
-        steps = opts[0]
-        if len(opts) > 1 and p.get("budget_s") and ps * case.n_steps * repeat > p["budget_s"]:
-            steps = opts[1]
+        steps = q.opts[0]
+        if len(q.opts) > 1 and p.get("budget_s") and ps * q.case.n_steps * repeat > p["budget_s"]:
+            steps = q.opts[1]
         solver = (t.get("solver_s") or {}).get("median") or ps * (r.get("steps") or 0)
         overhead = max(0.0, (t.get("wall_s") or 0.0) - solver * (r.get("repeat") or 1)
                        - (t.get("warmup_s") or 0.0))
-        warm = 1 if impls.get(job.impl).slow else p["warmup"]
-        return ps * (steps * repeat + warm) + overhead
+        return ps * (steps * repeat + q.warmup(p)) + overhead
     return None
 
 
-def run_bench(ctx: Ctx, dry_run: bool = False, out=None) -> dict:
-    out = out or sys.stdout    # looked up per call: a default bound at import outlives its stream
+@dataclass
+class Planned:
+    """A job of the plan, resolved: its case, precision, the step counts it may measure
+    (preferred first), their run keys and the record that satisfies one now (if any)."""
+    job: Job
+    spec: impls.ImplSpec
+    case: Case
+    precision: str
+    opts: list
+    keys: list
+    hit: Optional[dict]
+
+    def warmup(self, p: dict) -> int:
+        return 1 if self.spec.slow else p["warmup"]
+
+
+def _resolve(job: Job, ctx: Ctx, versions: dict, mid: str, index) -> Planned:
+    spec = impls.get(job.impl)
+    case = load_case(job.case, job.overrides)
+    precision = job.precision or case.data["run"]["precision"]
+    opts = _step_options(job, spec, case.n_steps, ctx.p)
+    run_keys = [keys.run_key(case.hash, job.impl, precision, job.threads, st, mid,
+                             versions[job.impl], ctx.profile, job.extra) for st in opts]
+    return Planned(job, spec, case, precision, opts, run_keys, index.get(run_keys))
+
+
+class Horizons:
+    """The steps of each family (one implementation's runs of one case at its thread counts),
+    chosen once, by the run with the fewest threads (the slowest), so 1T and NT cover the same
+    steps and their speedup compares like with like (the cost per step grows as the flow
+    develops): an earlier record's horizon, else the whole run when its estimate fits the
+    budget, else the profile's measure_steps."""
+
+    def __init__(self, ctx: Ctx, planned: list[Planned], records: list[dict], mid: str):
+        self.ctx, self.planned, self.records, self.mid = ctx, planned, records, mid
+        self.steps: dict = {}          # family -> (steps, why)
+        self.step_s: dict = {}         # family -> seconds per step of its pilot (or earlier record)
+
+    def of(self, q: Planned) -> tuple[int, str]:
+        if len(q.opts) == 1:
+            return q.opts[0], ""
+        fam = _family(q.job)
+        if fam not in self.steps:
+            lead = min((x for x in self.planned if _family(x.job) == fam), key=lambda x: x.job.threads)
+            self.steps[fam] = self._choose(fam, lead, q.case, q.precision)
+        return self.steps[fam]
+
+    def _choose(self, fam: tuple, lead: Planned, case, precision: str) -> tuple[int, str]:
+        ctx, p = self.ctx, self.ctx.p
+        if lead.hit is not None and not ctx.force:
+            return lead.hit["steps"], (f" (the horizon of the {lead.job.threads}T record "
+                                       f"{lead.hit['id']})" if lead.hit["steps"] < case.n_steps else "")
+        est, src = _estimate_step_s(lead.job, case, precision, self.records, self.mid,
+                                    profile=ctx.profile)
+        self.step_s[fam] = est
+        total = est * case.n_steps * (ctx.repeat or p["repeat"])
+        if total > p["budget_s"]:
+            return lead.opts[1], (
+                f" (estimated {total:.0f} s for {lead.job.threads}T > budget "
+                f"{p['budget_s']:.0f} s from {src}: {lead.opts[1]} steps measured at every "
+                f"thread count, extrapolated to {case.n_steps})")
+        return lead.opts[0], ""
+
+
+def _task(q: Planned, ctx: Ctx, versions: dict, horizons: Horizons, estimate_s) -> plan.Task:
+    """The plan engine's task of a resolved job; its RunConfig made when it must run."""
     from harness.run.runner import RunConfig
-    jobs = make_plan(ctx)
-    mid = machine.machine_info()["machine_id"]
-    records = load_records()
-    index = keys.RecordIndex(records)
-    versions: dict = {}
-    done, ran, failed, planned = [], [], [], []
-    p = ctx.p
+    p, repeat = ctx.p, ctx.repeat or ctx.p["repeat"]
+    data = {"job": q.job, "estimate_s": estimate_s}
+
+    def config():
+        steps, why = horizons.of(q)
+        est = horizons.step_s.get(_family(q.job))
+        if est and data.get("estimate_s") is None:      # the plan's ETA learns from the pilot
+            data["estimate_s"] = est * (steps * repeat + q.warmup(p))
+        tags = {"profile": ctx.profile, "bench": ctx.name, "study": ctx.name,
+                "group": q.job.group, "point": q.job.point(), "impl_version": versions[q.job.impl],
+                "extrapolated": steps < q.case.n_steps}
+        return RunConfig(impl=q.job.impl, steps=steps, threads=q.job.threads, precision=q.precision,
+                         repeat=repeat, warmup_steps=q.warmup(p), extra=dict(q.job.extra),
+                         tags=tags, sample_sensors=False), why
+    return plan.Task(q.job.label(), q.case, q.keys, config, data)
+
+
+def _check_impls(ctx: Ctx, jobs: list[Job], dry_run: bool) -> dict:
+    """Availability of every implementation of the plan (written to results/availability
+    unless a dry run) and their versions."""
     checked = {}
     for name in set(j.impl for j in jobs) | set(ctx.notrun):
         ok, reason, _ = impls.availability(name)
         checked[name] = {"ok": ok, "reason": reason}
     # the source fingerprints now, when availability() has imported the code that will run:
     # a file edited while the bench runs must not lend its version to records of the old code
-    for name in sorted(set(j.impl for j in jobs)):
-        versions[name] = keys.impl_version(name)
+    versions = {name: keys.impl_version(name) for name in sorted(set(j.impl for j in jobs))}
     if checked and not dry_run:
         write_availability(checked)
+    return versions
+
+
+def run_bench(ctx: Ctx, dry_run: bool = False, out=None) -> dict:
+    out = out or sys.stdout    # looked up per call: a default bound at import outlives its stream
+    jobs = make_plan(ctx)
+    mid = machine.machine_info()["machine_id"]
+    records = load_records()
+    index = keys.RecordIndex(records)
+    versions = _check_impls(ctx, jobs, dry_run)
     print(f"emps bench {ctx.name} --profile {ctx.profile}: {len(jobs)} runs planned on "
           f"{machine.machine_info()['cpu_model']} ({ctx.ncores} cores"
           + (f", {', '.join(g['name'] for g in machine.gpus())}" if machine.gpus() else "") + ")",
           file=out, flush=True)
     for line in reasons.lines(ctx.notrun):
         print(f"  {line}", file=out)
-    # every job's step options and existing record first: the horizon of a family (one
-    # implementation's runs of one case at its thread counts) is chosen once, by the run with
-    # the fewest threads (the slowest), so 1T and NT cover the same steps and their speedup
-    # compares like with like (the cost per step grows as the flow develops)
-    prep = []
-    for job in jobs:
-        spec = impls.get(job.impl)
-        case = load_case(job.case, job.overrides)
-        precision = job.precision or case.data["run"]["precision"]
-        opts = _step_options(job, spec, case.n_steps, p)
-        run_keys = [keys.run_key(case.hash, job.impl, precision, job.threads, st, mid,
-                                 versions[job.impl], ctx.profile, job.extra) for st in opts]
-        prep.append((job, spec, case, precision, opts, index.get(run_keys), run_keys))
-    family_steps: dict = {}
-
-    def horizon(job: Job, case, precision: str) -> tuple[int, str]:
-        fam = _family(job)
-        if fam not in family_steps:
-            lead = min((q for q in prep if _family(q[0]) == fam), key=lambda q: q[0].threads)
-            ljob, _, _, _, lopts, lhit, _ = lead
-            if lhit is not None and not ctx.force:
-                family_steps[fam] = (lhit["steps"], f" (the horizon of the {ljob.threads}T record "
-                                     f"{lhit['id']})" if lhit["steps"] < case.n_steps else "")
-            else:
-                est, src = _estimate_step_s(ljob, case, precision, records, mid,
-                                            profile=ctx.profile)
-                pilot_step_s[fam] = est
-                total = est * case.n_steps * (ctx.repeat or p["repeat"])
-                if total > p["budget_s"]:
-                    family_steps[fam] = (lopts[1], (
-                        f" (estimated {total:.0f} s for {ljob.threads}T > budget "
-                        f"{p['budget_s']:.0f} s from {src}: {lopts[1]} steps measured at every "
-                        f"thread count, extrapolated to {case.n_steps})"))
-                else:
-                    family_steps[fam] = (lopts[0], "")
-        return family_steps[fam]
-
-    pilot_step_s: dict = {}      # family -> seconds per step of its pilot (or earlier record)
-
-    def make_config(job, spec, case, precision, opts, data):
-        def config():
-            steps, why = (horizon(job, case, precision) if len(opts) > 1 else (opts[0], ""))
-            est = pilot_step_s.get(_family(job))
-            if est and data.get("estimate_s") is None:      # the plan's ETA learns from the pilot
-                warm = 1 if spec.slow else p["warmup"]
-                data["estimate_s"] = est * (steps * (ctx.repeat or p["repeat"]) + warm)
-            tags = {"profile": ctx.profile, "bench": ctx.name, "study": ctx.name,
-                    "group": job.group, "point": job.point(), "impl_version": versions[job.impl],
-                    "extrapolated": steps < case.n_steps}
-            return RunConfig(impl=job.impl, steps=steps, threads=job.threads, precision=precision,
-                             repeat=ctx.repeat or p["repeat"], warmup_steps=1 if spec.slow else p["warmup"],
-                             extra=dict(job.extra), tags=tags, sample_sensors=False), why
-        return config
-
-    rep = ctx.repeat or p["repeat"]
-    tasks = []
-    for job, spec, case, precision, opts, _, run_keys in prep:
-        data = {"job": job, "estimate_s": _estimate_run_s(job, case, precision, opts, records,
-                                                          mid, p, rep)}
-        tasks.append(plan.Task(job.label(), case, run_keys,
-                               make_config(job, spec, case, precision, opts, data), data))
+    # every job's step options and existing record first: a family's horizon needs them all
+    planned = [_resolve(job, ctx, versions, mid, index) for job in jobs]
+    horizons = Horizons(ctx, planned, records, mid)
+    rep = ctx.repeat or ctx.p["repeat"]
+    tasks = [_task(q, ctx, versions, horizons, _estimate_run_s(q, records, mid, ctx.p, rep))
+             for q in planned]
     todo = [t for t in tasks if ctx.force or index.get(t.keys) is None]
     known = [t.data["estimate_s"] for t in todo if t.data["estimate_s"] is not None]
     if todo and known:
@@ -446,6 +278,10 @@ def run_bench(ctx: Ctx, dry_run: bool = False, out=None) -> dict:
     outcomes = plan.execute(tasks, index, force=ctx.force, dry_run=dry_run,
                             log=lambda m: print(m, file=out, flush=True),
                             estimate=lambda t: t.data["estimate_s"])
+    return _summary(ctx, jobs, outcomes, dry_run, out)
+
+
+def _summary(ctx: Ctx, jobs: list[Job], outcomes: list, dry_run: bool, out) -> dict:
     done = [o.record for o in outcomes if o.action == "reused"]
     ran = [o.record for o in outcomes if o.action == "ran"]
     failed = [(o.task.data["job"], o.message) for o in outcomes

@@ -59,7 +59,10 @@ def run_key(case_hash: str, impl: str, precision: str, threads: int, steps: int,
             extra_key(extra))
 
 
-MACHINE = 5                     # the machine id's place in a run key
+# a run key's fields, in order
+FIELDS = ("case_hash", "impl", "precision", "threads", "steps", "machine_id", "impl_version",
+          "profile", "extra")
+MACHINE = FIELDS.index("machine_id")    # the machine id's place in a run key
 ANY_MACHINE = "*"               # Executor.machines: a record of any machine satisfies the task
 
 
@@ -74,6 +77,15 @@ def record_key(rec: dict) -> tuple:
                    imp.get("threads", 1) or 1, rec.get("steps_requested", -1) or 0,
                    rec.get("machine", {}).get("machine_id"), tags.get("impl_version"),
                    tags.get("profile"), imp.get("extra"))
+
+
+def matches(rec: dict, key: tuple, ignore: tuple = ()) -> bool:
+    """Whether the record's key equals `key` in every field but those named in `ignore`
+    (FIELDS): e.g. the same run whatever its steps and code version."""
+    unknown = set(ignore) - set(FIELDS)
+    if unknown:
+        raise ValueError(f"run key fields {sorted(unknown)}: not among {FIELDS}")
+    return all(a == b for f, a, b in zip(FIELDS, record_key(rec), key) if f not in ignore)
 
 
 class RecordIndex:
