@@ -44,6 +44,8 @@ import numpy as np
 import impls
 from harness.case.case import Case, load_case
 from harness.case.params import derive_params
+from harness.run.check import observable_agreement as agreement_of_series
+from harness.run.check import state_agreement
 from harness.run.drive import states_at
 from harness.run.runner import RunConfig, run_case
 from harness.store.keys import impl_version
@@ -116,8 +118,8 @@ def stage_agree(s: Session) -> None:
         try:
             got, secs, info = states_at(name, params, st0, [1, 100], extra=extra)
             r1, r100 = diff(ref[1], got[1]), diff(ref[100], got[100])
-            passed = (r1["max_dpos_m"] < 1e-12 and r100["max_dpos_m"] < 1e-9
-                      and r1["types_equal"] and r100["types_equal"])
+            passed = (state_agreement(ref[1], got[1], 1)["ok"]
+                      and state_agreement(ref[100], got[100], 100)["ok"])
             res["dam_break_2d"][key] = {"step1": r1, "step100": r100, "pass": passed,
                                         "graph": info.get("graph"), "rebuilds": info.get("rebuilds")}
             s.log(f"agree 2D {key:32s} 1 step {r1['max_dpos_m']:.2e} m, 100 steps "
@@ -147,7 +149,7 @@ def stage_agree(s: Session) -> None:
         try:
             got, _, info = states_at(name, params, st0, steps, extra=extra)
             r1, rn = diff(ref[steps[0]], got[steps[0]]), diff(ref[steps[1]], got[steps[1]])
-            passed = (r1["max_dpos_m"] < 1e-12 and rn["max_dpos_m"] < 1e-9 and rn["types_equal"])
+            passed = all(state_agreement(ref[st], got[st], st)["ok"] for st in steps)
             res["dam_break_3d_l0_0.04"][key] = {"step1": r1, f"step{steps[1]}": rn, "pass": passed}
             s.log(f"agree 3D {key:32s} 1 step {r1['max_dpos_m']:.2e} m, {steps[1]} steps "
                 f"{rn['max_dpos_m']:.2e} m -> {'PASS' if passed else 'FAIL'}")
@@ -301,19 +303,11 @@ def reference_record(case: Case, steps: int, records: list, checked: str) -> dic
 
 def observable_agreement(rec: dict, ref: dict, l0: float, n_particles: int) -> dict:
     """Front (in l0) and ghost count (in % of the particles) of `rec` against `ref` at
-    their common output steps; passes at <= 1 l0 and <= 1 %."""
-    a, b = rec["series"], ref["series"]
-    common = sorted(set(a["step"]) & set(b["step"]))
-    ia = {st: k for k, st in enumerate(a["step"])}
-    ib = {st: k for k, st in enumerate(b["step"])}
-    fa = np.array([a["front_x"][ia[st]] for st in common], float)
-    fb = np.array([b["front_x"][ib[st]] for st in common], float)
-    ga = np.array([a["n_ghost"][ia[st]] for st in common], float)
-    gb = np.array([b["n_ghost"][ib[st]] for st in common], float)
-    front = float(np.nanmax(np.abs(fa - fb)) / l0) if common else float("nan")
-    ghost = float(np.max(np.abs(ga - gb)) / n_particles * 100) if common else float("nan")
-    return {"outputs_compared": len(common), "max_front_dev_l0": front,
-            "max_ghost_dev_pct": ghost, "pass": bool(common) and front <= 1.0 and ghost <= 1.0}
+    their common output steps: the harness's agreement rule (harness.run.check)."""
+    agree = agreement_of_series(rec["series"], ref["series"], l0, n_particles)
+    return {"outputs_compared": agree["outputs_compared"],
+            "max_front_dev_l0": agree["front_dev_l0"],
+            "max_ghost_dev_pct": agree["ghost_dev_pct"], "pass": agree["ok"]}
 
 
 def _whole_run(case: Case, name: str, steps: int, threads: int = 1) -> dict:
@@ -334,7 +328,7 @@ def stage_full3d(s: Session) -> None:
     if ref is None:
         for name in reference_names(impl):
             if avail(name)[0]:
-                thr = (os.cpu_count() or 1) if impls.get(name).threads else 1
+                thr = impls.get(name).clamp_threads(os.cpu_count())
                 ref = _whole_run(case, name, steps, thr)
                 break
     if ref is None:

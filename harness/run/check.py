@@ -23,8 +23,46 @@ from impls.base import State
 STATE_STEPS_MAX = 100
 
 
+FRONT_TOL_L0 = 1.0        # water front within 1 l0 at every output ...
+GHOST_TOL_PCT = 1.0       # ... and the ghost count within 1 % of the particles
+
+
 def position_tolerance(steps: int) -> float:
     return 1e-12 if steps <= 1 else 1e-9
+
+
+def state_agreement(ref: State, got: State, steps: int) -> dict:
+    """The agreement rule on states after `steps` steps from one initial state: every
+    particle's position within position_tolerance(steps) of the reference's (NaN: never),
+    types identical. `dx`: each particle's largest coordinate difference."""
+    dx = np.abs(got.pos - ref.pos).max(axis=1)
+    dx = np.where(np.isnan(dx), np.inf, dx)
+    types_equal = bool(np.array_equal(got.types, ref.types))
+    mx = float(dx.max()) if dx.size else 0.0
+    tol = position_tolerance(steps)
+    return {"max_dx": mx, "tol": tol, "types_equal": types_equal,
+            "ok": mx <= tol and types_equal, "dx": dx}
+
+
+def observable_agreement(a: dict, b: dict, l0: float, n_particles: int) -> dict:
+    """The agreement rule on observable series (a run's `series`) beyond the chaotic
+    horizon, at the output steps both have: water front (front_x, when recorded) within
+    FRONT_TOL_L0 l0, ghost count within GHOST_TOL_PCT % of the particles."""
+    common = sorted(set(a["step"]) & set(b["step"]))
+    ia = {st: k for k, st in enumerate(a["step"])}
+    ib = {st: k for k, st in enumerate(b["step"])}
+
+    def at(series, index, name):
+        return np.array([series[name][index[st]] for st in common], float)
+    if "front_x" in a and "front_x" in b:
+        front = (float(np.nanmax(np.abs(at(a, ia, "front_x") - at(b, ib, "front_x"))) / l0)
+                 if common else float("nan"))
+    else:
+        front = 0.0
+    ghost = (float(np.max(np.abs(at(a, ia, "n_ghost") - at(b, ib, "n_ghost"))) / n_particles * 100)
+             if common else float("nan"))
+    return {"outputs_compared": len(common), "front_dev_l0": front, "ghost_dev_pct": ghost,
+            "ok": bool(common) and front <= FRONT_TOL_L0 and ghost <= GHOST_TOL_PCT}
 
 
 @dataclass
@@ -83,7 +121,7 @@ def check(case: Case, names: list[str], steps: int, threads: int = 1,
         raise ValueError(f"--impls: need at least two available implementations, got {run_names}")
     for n in run_names:       # bounded options and the whole run's memory, before any allocation
         spec, _ = validate_config(case, RunConfig(impl=n, steps=steps,
-                                                  threads=threads if impls.get(n).threads else 1,
+                                                  threads=impls.get(n).clamp_threads(threads),
                                                   precision="f64"))
         check_memory(case, spec, "f64", steps)
     if steps <= STATE_STEPS_MAX:
@@ -94,22 +132,17 @@ def check(case: Case, names: list[str], steps: int, threads: int = 1,
 def _check_state(case, names, steps, threads, worst_n, skipped) -> CheckResult:
     scene = build_scene_cached(case)
     state0 = scene.initial_state()
-    states = {n: _run_state(case, n, steps, threads if impls.get(n).threads else 1, state0)
+    states = {n: _run_state(case, n, steps, impls.get(n).clamp_threads(threads), state0)
               for n in names}
     ref = names[0]
-    tol = position_tolerance(steps)
     rs = states[ref]
     res = CheckResult(ok=True, mode="state", steps=steps, reference=ref, skipped=skipped)
     worst = []
     for n in names[1:]:
-        s = states[n]
-        dx = np.abs(s.pos - rs.pos).max(axis=1)
-        dx = np.where(np.isnan(dx), np.inf, dx)
-        types_equal = bool(np.array_equal(s.types, rs.types))
-        mx = float(dx.max()) if dx.size else 0.0
-        ok = mx <= tol and types_equal
-        res.ok &= ok
-        res.rows.append({"impl": n, "max_dx": mx, "tol": tol, "types_equal": types_equal, "ok": ok})
+        agree = state_agreement(rs, states[n], steps)
+        dx = agree.pop("dx")
+        res.ok &= agree["ok"]
+        res.rows.append({"impl": n, **agree})
         for i in np.argsort(dx)[::-1][:worst_n]:
             worst.append({"impl": n, "particle": int(i), "type": int(rs.types[i]), "dx": float(dx[i]),
                           "ref_pos": np.array2string(rs.pos[i], precision=6)})
@@ -120,7 +153,7 @@ def _check_state(case, names, steps, threads, worst_n, skipped) -> CheckResult:
 def _check_observables(case, names, steps, threads, skipped) -> CheckResult:
     series = {}
     for n in names:
-        cfg = RunConfig(impl=n, steps=steps, threads=threads if impls.get(n).threads else 1,
+        cfg = RunConfig(impl=n, steps=steps, threads=impls.get(n).clamp_threads(threads),
                         precision="f64", record=False, warmup_steps=0)
         series[n] = run_case(case, cfg).series
     ref = names[0]
@@ -129,14 +162,9 @@ def _check_observables(case, names, steps, threads, skipped) -> CheckResult:
     res = CheckResult(ok=True, mode="observables", steps=steps, reference=ref, skipped=skipped)
     for n in names[1:]:
         a, b = series[ref], series[n]
-        m = min(len(a["step"]), len(b["step"]))
-        if "front_x" in a:
-            fa, fb = np.array(a["front_x"][:m]), np.array(b["front_x"][:m])
-            fdev = float(np.nanmax(np.abs(fa - fb)) / l0) if m else 0.0
-        else:
-            fdev = 0.0
-        gdev = float(np.max(np.abs(np.array(a["n_ghost"][:m]) - np.array(b["n_ghost"][:m]))) / n_part * 100)
-        ok = fdev <= 1.0 and gdev <= 1.0 and len(a["step"]) == len(b["step"])
+        agree = observable_agreement(a, b, l0, n_part)
+        ok = agree["ok"] and len(a["step"]) == len(b["step"])
         res.ok &= ok
-        res.rows.append({"impl": n, "front_dev_l0": fdev, "ghost_dev_pct": gdev, "ok": ok})
+        res.rows.append({"impl": n, "front_dev_l0": agree["front_dev_l0"],
+                         "ghost_dev_pct": agree["ghost_dev_pct"], "ok": ok})
     return res

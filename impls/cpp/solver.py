@@ -53,14 +53,14 @@ def params_dict(p: Params) -> dict:
 
 class CppSolver(Solver):
     variant = "cpp"
-    OPTION_KEYS = ("skin", "reorder", "parallel_sort", "cells_per_re", "schedule",
-                   "eager_final_pressure", "list_cap", "phase_timing")
 
     def __init__(self, params: Params, options: Options):
         super().__init__(params, options)
+        import impls
         mod = import_module()
         extra = dict(options.extra or {})
-        keys = ("phase_timing",) if self.variant.endswith("classic") else self.OPTION_KEYS
+        spec = impls.get(self.variant)
+        keys = tuple(spec.options)         # the registry's option list is the one source
         unknown = set(extra) - set(keys)
         if unknown:
             raise ValueError(f"{self.variant}: unknown option(s) {sorted(unknown)}; "
@@ -72,8 +72,8 @@ class CppSolver(Solver):
         for key in ("skin", "list_cap", "cells_per_re"):
             if key in extra:
                 opts[key] = str(extra[key])
-        threads = int(options.threads or 1) if self.variant.startswith("openmp") else 1
-        self._sim = mod.Sim(self.variant, options.precision, params_dict(params), threads, opts)
+        self._sim = mod.Sim(self.variant, options.precision, params_dict(params),
+                            spec.clamp_threads(options.threads), opts)
 
     def load(self, state: State) -> None:
         self._sim.load(np.ascontiguousarray(state.pos, dtype=np.float64),

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from impls.base import BucketGrid
+from impls.base import FLUID, GHOST, WALL, BucketGrid  # noqa: F401 (the kernels' particle types)
 
 # float parameter slots (cf) and integer slots (ci)
 (F_RE, F_RE2, F_RLIM2, F_A1, F_A2, F_A3, F_N0, F_DT, F_DT2, F_E1, F_RHOF, F_RHOW,
@@ -14,7 +14,6 @@ from impls.base import BucketGrid
  F_ZERO, F_ONE) = range(24)
 (I_N, I_NBX, I_NBY, I_NBZ, I_NB, I_YD, I_VISC, I_COLL) = range(8)
 N_CF, N_CI = 24, 8
-FLUID, WALL, GHOST = 0, 1, -1
 
 
 Geometry = BucketGrid   # 3-component parameters and the bucket grid (impls/base.py)
