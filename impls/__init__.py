@@ -158,7 +158,7 @@ register(ImplSpec("taichi-gpu-tuned", "taichi", "Taichi on CUDA, Verlet (skin) l
                   options={**_TAICHI_OPTS, **_ORDER_TUNED}))
 register(ImplSpec("numba-cuda", "numba", "numba-cuda kernels, one thread per particle",
                   device="gpu", precisions=("f64", "f32"), loader="load_cuda",
-                  sources=_NUMBA_SHARED + ("gpu_solver.py",), roles=("gpu",), phases=True,
+                  sources=_NUMBA_SHARED + ("gpu_kernels.py", "gpu_solver.py"), roles=("gpu",), phases=True,
                   options=dict(PHASE_TIMING)))
 register(ImplSpec("cuda-classic", "cuda", "CUDA, one thread per particle, linked-list buckets as the paper's",
                   device="gpu", precisions=("f64", "f32"), loader_kwargs={"variant": "cuda-classic"},

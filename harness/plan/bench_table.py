@@ -1,6 +1,7 @@
 """The side-by-side table `emps bench` prints after its plan: per case, this machine's runs
-in report order (ms/step, spread, ns/particle-step, the ratios), then the notes under it: the
-slow reference's shorter horizon and why the others did not run, short."""
+in report order (the one table of harness.store.side_by_side: ms/step, spread,
+ns/particle-step, the ratios), then the notes under it: the slow reference's shorter
+horizon and why the others did not run, short."""
 
 from __future__ import annotations
 
@@ -11,37 +12,8 @@ from harness.core import present as fmt
 from harness.core import reasons
 from harness.store import machine
 from harness.store import rows as tables
+from harness.store import side_by_side
 from harness.store.noise import unstable_reason
-
-
-def _plain_comparison(recs: list[dict], out) -> None:
-    """The side-by-side table without pandas: per case, the runs of this machine in report
-    order, ms/step median (p25-p75), ns/particle-step and the speed-up over the baseline
-    where both ran the same steps."""
-    mid = machine.machine_info()["machine_id"]
-    base = impls.role_of("baseline")
-    by_case: dict = {}
-    for r in recs:
-        if r.get("machine", {}).get("machine_id") == mid and r.get("timings", {}).get("per_step_s"):
-            by_case.setdefault((r["case"]["name"], r["case"]["hash"]), []).append(r)
-    for (case, _), rs in sorted(by_case.items()):
-        rs.sort(key=lambda r: (impls.rank(r["impl"]["name"]), r["impl"]["threads"], r["impl"]["precision"]))
-        ref = next((r for r in rs if r["impl"]["name"] == base and r["impl"]["threads"] == 1
-                    and r["impl"]["precision"] == "f64"), None)
-        rows = []
-        for r in rs:
-            ps = r["timings"]["per_step_s"]
-            x = (f"{ref['timings']['per_step_s']['median'] / ps['median']:.2f}"
-                 if ref is not None and ref["steps"] == r["steps"] else "-")
-            rows.append([r["impl"]["name"], r["impl"]["threads"], r["impl"]["precision"],
-                         f"{r['steps']}/{r['case']['steps_full']}", f"{ps['median'] * 1e3:.2f}",
-                         f"{ps['p25'] * 1e3:.2f}-{ps['p75'] * 1e3:.2f}",
-                         f"{r['timings'].get('ns_per_particle_step', float('nan')):.0f}", x,
-                         r["id"] + (f" {tables.UNSTABLE_MARK}" if unstable_reason(r) else "")])
-        print(f"\n{case} ({rs[0]['particles'].get('total', 0):,} particles):", file=out)
-        print(fmt.text_table(rows, ["implementation", "threads", "prec", "steps", "ms/step",
-                                       "p25-p75", "ns/particle-step", f"x {base}", "record"]), file=out)
-        _unstable_lines(rs, out)
 
 
 def _unstable_lines(recs: list[dict], out) -> None:
@@ -54,39 +26,37 @@ def _unstable_lines(recs: list[dict], out) -> None:
 
 
 def print_comparison(ctx, recs: list[dict], out=None) -> None:
-    """The side-by-side table of the bench's case on this machine (the full table needs
-    pandas, the report extra; without it a plain one)."""
+    """The side-by-side table of the bench's cases on this machine (harness.store.side_by_side,
+    from rows: no pandas needed), its headline ratios, the runs with a speed device off, then
+    the notes under it."""
     out = out or sys.stdout
     if not recs:
         return
-    import importlib.util
-    if importlib.util.find_spec("pandas") is None:
-        _plain_comparison(recs, out)
-        _notes(ctx, recs, out)
-        return
-    df = tables.frame(recs)
     mid = machine.machine_info()["machine_id"]
-    df = df[df["machine_id"] == mid]
-    for case in sorted(set(df["case"])):
-        sub = df[(df["case"] == case) & (df["spacing"].notna())]
-        for h in sorted(set(sub["case_hash"])):
-            d = sub[sub["case_hash"] == h]
-            cmp = tables.comparison(d)
-            if cmp.empty:
-                continue
-            rows, headers = tables.comparison_rows(cmp)
-            sp = d["spacing"].iloc[0]
-            print(f"\n{case} (spacing {sp} m, {int(d['particles'].iloc[0]):,} particles) on "
-                  f"{d['machine'].iloc[0]}:", file=out)
-            print(fmt.text_table(rows, headers), file=out)
-            _unstable_lines([r for r in recs if r.get("id") in set(cmp["record_id"])], out)
-            for k, v in tables.ratios(cmp).items():
-                print(f"  {k}: {v:.2f}" if "efficiency" not in k else f"  {k}: {v:.0%}", file=out)
-            for _, r in tables.devices(d, cmp).iterrows():
-                print(f"  {r['impl']} {r['threads']}T with {r['options']}: "
-                      f"{fmt.fnum(r['ms_per_step'], '{:.2f}')} ms/step, "
-                      f"{fmt.fnum(r['slowdown'], '{:.2f}')}x the plain run's time", file=out)
+    rows = [r for r in tables.rows_of(recs) if r["machine_id"] == mid]
+    for case in sorted({r["case"] for r in rows}):
+        sub = [r for r in rows if r["case"] == case and r["spacing"] is not None]
+        for h in sorted({r["case_hash"] for r in sub}):
+            _print_case(case, [r for r in sub if r["case_hash"] == h], recs, out)
     _notes(ctx, recs, out)
+
+
+def _print_case(case: str, d: list[dict], recs: list[dict], out) -> None:
+    cmp = side_by_side.comparison_of(d)
+    if not cmp:
+        return
+    rows, headers = tables.comparison_rows(cmp)
+    print(f"\n{case} (spacing {d[0]['spacing']} m, {int(d[0]['particles'] or 0):,} particles) on "
+          f"{d[0]['machine']}:", file=out)
+    print(fmt.text_table(rows, headers), file=out)
+    ids = {r["record_id"] for r in cmp}
+    _unstable_lines([r for r in recs if r.get("id") in ids], out)
+    for k, v in side_by_side.ratios(cmp).items():
+        print(f"  {k}: {v:.2f}" if "efficiency" not in k else f"  {k}: {v:.0%}", file=out)
+    for r in side_by_side.devices_of(d, cmp):
+        print(f"  {r['impl']} {r['threads']}T with {r['options']}: "
+              f"{fmt.fnum(r['ms_per_step'], '{:.2f}')} ms/step, "
+              f"{fmt.fnum(r['slowdown'], '{:.2f}')}x the plain run's time", file=out)
 
 
 def _notes(ctx, recs: list[dict], out) -> None:

@@ -1,6 +1,7 @@
 """Shared helpers for `emps bench` and `emps report`: record -> flat row,
-stale-record filtering, best-record selection, the side-by-side comparison
-table of one case on one machine, Amdahl/Gustafson fits, Markdown tables.
+stale-record filtering, the marks and cells of the printed tables (the side-by-side
+comparison itself, best-record selection and the Amdahl/Gustafson fits are in
+harness.store.side_by_side, re-exported here).
 
 A record is *current* when its case hash equals the hash of the current case
 file with the same overrides; everything else is stale and is never mixed in.
@@ -12,11 +13,12 @@ import functools
 import json
 from typing import Iterable, Optional
 
-import numpy as np
-
 import impls
 from harness.core.present import fnum
 from harness.store.noise import unstable_reason
+# the side-by-side table, written once over rows (re-exported: the reports' names)
+from harness.store.side_by_side import (amdahl, amdahl_fit, best, comparison,  # noqa: F401
+                                        devices, gustafson, gustafson_fit, impl_rank, ratios)
 
 # The paper's figures (EMPS-SPEC section 7).
 PAPER_TABLE1 = {  # label -> solver time for dam_break_3d, 1 s
@@ -179,6 +181,25 @@ def options_label(extra: dict | None) -> str:
     return ",".join(f"{k}={v}" for k, v in sorted((extra or {}).items()) if k != "phase_timing")
 
 
+def _superseded(rows: list[dict]) -> list[bool]:
+    newest: dict = {}
+    for r in rows:
+        k = (r["machine_id"], r["impl"])
+        if r["impl_version"] and (k not in newest or (r["date"] or "") > newest[k][0]):
+            newest[k] = (r["date"] or "", r["impl_version"])
+    return [bool(r["impl_version"]) and
+            newest.get((r["machine_id"], r["impl"]), ("", r["impl_version"]))[1]
+            != r["impl_version"] for r in rows]
+
+
+def rows_of(records: Iterable[dict]) -> list[dict]:
+    """One row per record, with `version_superseded` (see frame): the rows without pandas."""
+    rows = [row(r) for r in records]
+    for r, sup in zip(rows, _superseded(rows)):
+        r["version_superseded"] = sup
+    return rows
+
+
 def frame(records: Iterable[dict]):
     """One row per record; `version_superseded` is True for a record made with another
     implementation version (source fingerprint) than the newest record of the same
@@ -188,197 +209,8 @@ def frame(records: Iterable[dict]):
     rows = [row(r) for r in records]
     cols = list(row({}).keys())
     df = pd.DataFrame(rows, columns=cols)
-    newest: dict = {}
-    for r in rows:
-        k = (r["machine_id"], r["impl"])
-        if r["impl_version"] and (k not in newest or (r["date"] or "") > newest[k][0]):
-            newest[k] = (r["date"] or "", r["impl_version"])
-    df["version_superseded"] = [bool(r["impl_version"]) and
-                                newest.get((r["machine_id"], r["impl"]), ("", r["impl_version"]))[1]
-                                != r["impl_version"] for r in rows]
+    df["version_superseded"] = _superseded(rows)
     return df
-
-
-def _pref(r, timing_group: str | None = None) -> tuple:
-    """Best record of a group: from the timing plan `timing_group` when given (a long
-    validation run of another plan may have shared the machine), then full profile, not
-    extrapolated, most steps, latest."""
-    return ((timing_group is None or r.get("group") == timing_group), r.get("profile") == "full",
-            not r.get("extrapolated"), r.get("steps") or 0, r.get("repeat") or 0,
-            r.get("date") or "")
-
-
-def best(df, keys: list[str], timing_group: str | None = None):
-    """One row per group of `keys`: the preferred record (see _pref)."""
-    if df.empty:
-        return df
-    order = sorted(range(len(df)), key=lambda i: _pref(df.iloc[i].to_dict(), timing_group),
-                   reverse=True)
-    d = df.iloc[order]
-    return d.drop_duplicates(subset=keys, keep="first").sort_index()
-
-
-def impl_rank(name: str) -> int:
-    return impls.rank(name)
-
-
-def comparison(df):
-    """Side-by-side table of one case on one machine (rows: impl x threads x precision):
-    ratios against cpp and python, cpp-classic/cpp, openmp 1T/NT, parallel efficiency,
-    Amdahl P from the 1-thread neighbour-build share."""
-    import pandas as pd
-    if df.empty:
-        return df
-    plain = df["options"].fillna("") == "" if "options" in df.columns else True
-    timed = df[~df["phase_timing"] & plain]
-    phased = df[df["phase_timing"] & plain]
-    d = best(timed, ["machine_id", "impl", "threads", "precision"]).copy()
-    d["_r"] = d["impl"].map(impl_rank)
-    d = d.sort_values(["_r", "threads", "precision", "record_id"], kind="stable").drop(columns="_r")
-
-    def ref(name, thr=1, prec="f64"):
-        s = d[(d["impl"] == name) & (d["threads"] == thr) & (d["precision"] == prec)]
-        return s.iloc[0] if len(s) else None
-
-    cpp, py = ref(impls.role_of("baseline")), ref(impls.role_of("reference"))
-    out = []
-    for _, r in d.iterrows():
-        x = r.to_dict()
-        ms = x["ms_per_step"]
-        x["speedup_vs_cpp"] = cpp["ms_per_step"] / ms if cpp is not None and ms else None
-        x["speedup_vs_python"] = py["ms_per_step"] / ms if py is not None and ms else None
-        # a ratio between runs over different steps (python: a few steps; a 500-step run
-        # against a whole-run one) mixes the flow's cost per step with the code's speed:
-        # kept, but flagged so the tables mark it
-        x["cpp_horizon_differs"] = bool(cpp is not None and cpp["steps"] != x["steps"])
-        x["python_horizon_differs"] = bool(py is not None and py["steps"] != x["steps"])
-        one = ref(x["impl"], 1, x["precision"])
-        # thread speedup only between runs of the same horizon: the flow's cost per step
-        # grows as the column collapses (dam_break_3d: ~2x from the first 500 steps to the
-        # whole run), so a 500-step 2T run over a whole-run 1T one would claim >100 %
-        if (x["threads"] and x["threads"] > 1 and one is not None and ms
-                and one["steps"] == x["steps"]):
-            s = one["ms_per_step"] / ms
-            x["speedup_vs_1T"] = s
-            x["parallel_efficiency"] = s / x["threads"]
-            x["amdahl_P_from_speedup"] = amdahl_fit([1, x["threads"]], [1.0, s])
-        else:
-            x["speedup_vs_1T"] = x["parallel_efficiency"] = x["amdahl_P_from_speedup"] = None
-        ph = phased[(phased["impl"] == x["impl"]) & (phased["threads"] == 1)
-                    & (phased["precision"] == x["precision"])]
-        if "date" in ph.columns:        # the newest phase record (the current code's)
-            ph = ph.sort_values(["date", "record_id"], ascending=False, na_position="last",
-                                kind="stable")
-        share = ph["neighbour_share"].dropna()
-        if share.empty and x["threads"] == 1 and x["neighbour_share"] is not None:
-            share = pd.Series([x["neighbour_share"]])
-        x["amdahl_P_from_phases"] = (1.0 - float(share.iloc[0])) if not share.empty else None
-        out.append(x)
-    res = pd.DataFrame(out)
-    return res
-
-
-def devices(df, cmp):
-    """The runs of one machine with a speed device switched off (solver options, e.g.
-    `cpp` with skin=0), one row per implementation x threads x precision x options, beside
-    the plain run of the same implementation in `cmp` (a comparison() table):
-    `slowdown` = its ms/step over the plain run's, when both cover the same steps."""
-    import pandas as pd
-    if df.empty or "options" not in df.columns:
-        return pd.DataFrame()
-    dev = df[~df["phase_timing"] & (df["options"].fillna("") != "")]
-    if dev.empty:
-        return pd.DataFrame()
-    d = best(dev, ["machine_id", "impl", "threads", "precision", "options"]).copy()
-    d["_r"] = d["impl"].map(impl_rank)
-    d = d.sort_values(["_r", "threads", "precision", "options", "record_id"],
-                      kind="stable").drop(columns="_r")
-    out = []
-    for _, r in d.iterrows():
-        x = r.to_dict()
-        base = cmp[(cmp["impl"] == x["impl"]) & (cmp["threads"] == x["threads"])
-                   & (cmp["precision"] == x["precision"])] if not cmp.empty else cmp
-        b = base.iloc[0] if len(base) else None
-        same = b is not None and b["steps"] == x["steps"]
-        x["plain_ms_per_step"] = b["ms_per_step"] if b is not None else None
-        x["slowdown"] = (x["ms_per_step"] / b["ms_per_step"]
-                         if same and x["ms_per_step"] and b["ms_per_step"] else None)
-        cpp = cmp[(cmp["impl"] == impls.role_of("baseline")) & (cmp["threads"] == 1)
-                  & (cmp["precision"] == x["precision"])] if not cmp.empty else cmp
-        c = cpp.iloc[0] if len(cpp) else None
-        x["speedup_vs_cpp"] = (c["ms_per_step"] / x["ms_per_step"]
-                               if c is not None and x["ms_per_step"] else None)
-        x["cpp_horizon_differs"] = bool(c is not None and c["steps"] != x["steps"])
-        out.append(x)
-    return pd.DataFrame(out)
-
-
-def ratios(cmp) -> dict:
-    """cpp-classic / cpp and openmp 1T / NT from a comparison() table."""
-    out = {}
-    if cmp is None or cmp.empty:
-        return out
-
-    def sel(name, thr, col):
-        s = cmp[(cmp["impl"] == name) & (cmp["threads"] == thr) & (cmp["precision"] == "f64")]
-        return s.iloc[0][col] if len(s) else None
-
-    def ms(name, thr=1):
-        v = sel(name, thr, "ms_per_step")
-        return float(v) if v is not None else None
-
-    def steps(name, thr=1):
-        return sel(name, thr, "steps")
-
-    base = impls.role_of("baseline")
-    twin = impls.get(base).twin
-    a, b = ms(twin), ms(base)
-    if a and b and steps(twin) == steps(base):
-        out[f"{twin} / {base}"] = a / b
-    par = impls.by_speed(impls.with_role("parallel"))[0]
-    om = cmp[(cmp["impl"] == par) & (cmp["precision"] == "f64")]
-    if len(om) > 1:
-        nt = int(om["threads"].max())
-        one, many = ms(par, 1), ms(par, nt)
-        if one and many and steps(par, 1) == steps(par, nt):
-            out[f"{par} 1T / {nt}T"] = one / many
-            out[f"{par} {nt}T efficiency"] = one / many / nt
-    return out
-
-
-def amdahl(n, P):
-    n = np.asarray(n, float)
-    return 1.0 / ((1.0 - P) + P / n)
-
-
-def gustafson(n, P):
-    n = np.asarray(n, float)
-    return (1.0 - P) + P * n
-
-
-def amdahl_fit(threads, speedups) -> Optional[float]:
-    """Least-squares P in [0, 1] for S(n) = 1 / ((1 - P) + P / n), fitted on 1/S
-    (linear in P: 1/S = 1 - P (1 - 1/n))."""
-    n = np.asarray(threads, float)
-    s = np.asarray(speedups, float)
-    ok = (n > 1) & np.isfinite(s) & (s > 0)
-    if not ok.any():
-        return None
-    x = 1.0 - 1.0 / n[ok]
-    y = 1.0 - 1.0 / s[ok]
-    P = float(np.dot(x, y) / np.dot(x, x))
-    return min(1.0, max(0.0, P))
-
-
-def gustafson_fit(threads, scaled) -> Optional[float]:
-    n = np.asarray(threads, float)
-    s = np.asarray(scaled, float)
-    ok = (n > 1) & np.isfinite(s)
-    if not ok.any():
-        return None
-    x = n[ok] - 1.0
-    P = float(np.dot(x, s[ok] - 1.0) / np.dot(x, x))
-    return min(1.0, max(0.0, P))
 
 
 # --- formatting ---------------------------------------------------------------
@@ -422,12 +254,13 @@ def fratio(r, col: str, flag: str, fmt: str) -> str:
 
 
 def comparison_rows(cmp) -> tuple[list[list], list[str]]:
+    """The printed side-by-side table of a comparison (a DataFrame, or comparison_of rows)."""
     headers = ["implementation", "threads", "prec", "steps", "ms/step (median)", "p25-p75 ms",
                "ns/particle-step", f"x {impls.role_of('baseline')}", f"x {impls.role_of('reference')}",
                "x 1T", "par. eff.", "Amdahl P (phases)",
                "B/particle", "record"]
     rows = []
-    for _, r in cmp.iterrows():
+    for r in (r for _, r in cmp.iterrows()) if hasattr(cmp, "iterrows") else cmp:
         ext = " (extrapolated)" if r["extrapolated"] else ""
         rows.append([
             r["impl"], r["threads"], r["precision"], f"{r['steps']}/{r['steps_full']}{ext}",
