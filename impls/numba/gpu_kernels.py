@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import math
 
+import numba
+
 from .compat import restore_numpy_aliases
 
 restore_numpy_aliases()                 # before numba.cuda: numba-cuda 0.30 with numpy >= 2.5
