@@ -66,10 +66,11 @@ class CppSolver(Solver):
 
     def __init__(self, params: Params, options: Options):
         super().__init__(params, options)
+        import impls
         mod = import_module()
         opts = native_options(self.variant, options.extra)
-        threads = int(options.threads or 1) if self.variant.startswith("openmp") else 1
-        self._sim = mod.Sim(self.variant, options.precision, params_dict(params), threads, opts)
+        self._sim = mod.Sim(self.variant, options.precision, params_dict(params),
+                            impls.get(self.variant).clamp_threads(options.threads), opts)
 
     def load(self, state: State) -> None:
         self._sim.load(np.ascontiguousarray(state.pos, dtype=np.float64),
