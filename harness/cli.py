@@ -224,7 +224,12 @@ def cmd_machine(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="emps", description="EMPS cross-implementation benchmark harness")
+    ap = argparse.ArgumentParser(
+        prog="emps", description="EMPS cross-implementation benchmark harness",
+        epilog="Records go to ./results/ (the results folder of the current directory), or to "
+               "$EMPS_RESULTS_DIR where it is set; `emps report` writes reports/ beside the results "
+               "folder (--out to choose). Built-in cases are found by name from any folder, a "
+               "case file of your own by its path. This host's id and name: `emps machine`.")
     ap.add_argument("--version", action="version", version=f"emps-bench {version()}")
     ap.add_argument("--verbose", action="store_true",
                     help="show third-party start-up output (Taichi's banner and warnings)")

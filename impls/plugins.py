@@ -209,7 +209,7 @@ def fingerprint(spec: ImplSpec) -> str:
     if dist is not None and dist.files:
         _hash_files(h, sorted(str(dist.locate_file(f)) for f in dist.files
                               if str(f).endswith(_SRC_EXT) and "__pycache__" not in str(f)))
-    if spec.module and not spec.module.startswith("impls."):
+    if spec.module and not spec.module.startswith("emps_bench.impls."):
         try:
             found = importlib.util.find_spec(spec.module)
         except (ImportError, ValueError):

@@ -23,7 +23,7 @@ def _modules() -> dict:
     for f in sorted(HARNESS.rglob("*.py")):
         parts = f.relative_to(ROOT).with_suffix("").parts
         pkg = parts[-1] == "__init__"
-        out[".".join(parts[:-1] if pkg else parts)] = (f, pkg)
+        out[".".join(("emps_bench",) + (parts[:-1] if pkg else parts))] = (f, pkg)
     return out
 
 
@@ -47,7 +47,7 @@ def import_graph() -> tuple[dict, list]:
         for node in ast.walk(ast.parse(f.read_text())):
             if isinstance(node, ast.ImportFrom):
                 src = _target(mod, pkg, node)
-                if not (src == "harness" or src.startswith("harness.")):
+                if not (src == "emps_bench.harness" or src.startswith("emps_bench.harness.")):
                     continue
                 for a in node.names:
                     full = f"{src}.{a.name}"
@@ -58,13 +58,13 @@ def import_graph() -> tuple[dict, list]:
                         if a.name.startswith("_") and src != mod:
                             private.append((mod, src, a.name))
             elif isinstance(node, ast.Import):
-                deps |= {a.name for a in node.names if a.name.startswith("harness.")}
+                deps |= {a.name for a in node.names if a.name.startswith("emps_bench.harness.")}
         graph[mod] = deps - {mod}
     return graph, private
 
 
 def layer(mod: str) -> int:
-    parts = mod.split(".")
+    parts = mod.split(".")[1:]          # less the emps_bench namespace
     if len(parts) == 1:
         return -1                       # the harness package itself
     return LAYERS.index(parts[1])
@@ -72,7 +72,7 @@ def layer(mod: str) -> int:
 
 def test_every_module_has_a_layer():
     for mod in MODULES:
-        parts = mod.split(".")
+        parts = mod.split(".")[1:]
         assert len(parts) == 1 or parts[1] in LAYERS, f"{mod}: not in a layer of {LAYERS}"
 
 

@@ -21,7 +21,7 @@ PACKAGE_KEYS = {("machine.py", "python"), ("machine.py", "numba"), ("machine.py"
 def test_no_implementation_name_literals_in_harness():
     names = set(impls.REGISTRY)
     found = []
-    for f in sorted((ROOT / "harness").glob("*.py")):
+    for f in sorted((ROOT / "harness").rglob("*.py")):
         for node in ast.walk(ast.parse(f.read_text())):
             if (isinstance(node, ast.Constant) and isinstance(node.value, str)
                     and node.value in names and (f.name, node.value) not in PACKAGE_KEYS):
@@ -31,14 +31,14 @@ def test_no_implementation_name_literals_in_harness():
 
 def test_no_import_from_impls_subpackages_in_harness():
     bad = []
-    for f in sorted((ROOT / "harness").glob("*.py")):
+    for f in sorted((ROOT / "harness").rglob("*.py")):
         for node in ast.walk(ast.parse(f.read_text())):
-            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("impls."):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("emps_bench.impls."):
                 if node.module not in ("emps_bench.impls.base", "emps_bench.impls.options"):
                     bad.append(f"{f.name}: from {node.module}")
             if isinstance(node, ast.Import):
                 bad += [f"{f.name}: import {a.name}" for a in node.names
-                        if a.name.startswith("impls.") and a.name not in ("emps_bench.impls.base", "emps_bench.impls.options")]
+                        if a.name.startswith("emps_bench.impls.") and a.name not in ("emps_bench.impls.base", "emps_bench.impls.options")]
     assert not bad, bad
 
 

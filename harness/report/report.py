@@ -64,8 +64,9 @@ class Report:
 
 
 def cmd_report(args) -> int:
-    rep = Report(Path(args.results) if args.results else results_dir(), Path(args.out),
-                 include_quick=args.include_quick)
+    results = Path(args.results) if args.results else results_dir()
+    args.out = args.out or str(results.parent / "reports")      # beside the results folder
+    rep = Report(results, Path(args.out), include_quick=args.include_quick)
     files = rep.build()
     print(f"emps report: {len(rep.records)} current records ({len(rep.stale)} stale ignored, "
           f"{rep.read.n_skipped} bad lines skipped, {rep.read.duplicates} duplicates counted once) -> "
@@ -78,7 +79,8 @@ def cmd_report(args) -> int:
 def add_parser(sub) -> None:
     p = sub.add_parser("report", help="regenerate reports/ (tables, figures) from the records")
     p.add_argument("--results", default=None, help="results folder (default: $EMPS_RESULTS_DIR or results)")
-    p.add_argument("--out", default="reports", help="output folder")
+    p.add_argument("--out", default=None,
+                   help="output folder (default: reports/ beside the results folder)")
     p.add_argument("--include-quick", action="store_true",
                    help="time quick-profile (smoke) runs in the tables too; by default they are "
                         "counted but left out")

@@ -1,0 +1,17 @@
+"""emps-bench: the reference benchmark and cross-implementation harness for explicit MPS.
+
+Everything installed lives under this one import name: `emps_bench.harness` (the harness and
+the `emps` command), `emps_bench.impls` (the implementations and their registry), the native
+modules `emps_bench.emps_cpp`, `emps_bench.emps_cuda` and `emps_bench.emps_cuda_host`, and the
+built-in cases and data sets as package data (`emps_bench/cases/`). In a source checkout the
+folders `harness/`, `impls/` and `cases/` sit at the repository's top level; this package's
+path then includes the checkout, so the same names resolve to them.
+"""
+
+import os as _os
+
+_checkout = _os.path.dirname(_os.path.dirname(_os.path.abspath(__file__)))
+if (_os.path.isfile(_os.path.join(_checkout, "pyproject.toml"))
+        and _os.path.isfile(_os.path.join(_checkout, "harness", "__init__.py"))
+        and _checkout not in __path__):
+    __path__.append(_checkout)
