@@ -78,6 +78,7 @@ def cmd_list(args) -> int:
 
 def case_info(case) -> dict:
     from harness.case.params import derive_params, lattice_constants
+    from harness.case.scene import lattice_extents
     from harness.run import memory
     from harness.run.runner import build_scene_cached
     from harness.run.stability import courant
@@ -90,6 +91,7 @@ def case_info(case) -> dict:
         "case": case.name, "hash": case.hash, "overrides": case.overrides,
         "dimension": case.dim, "spacing_m": case.spacing,
         "particles": {k: v for k, v in scene.counts.items() if k != "lattice"},
+        "geometry_lattice": lattice_extents(case, scene),
         "n0": n0, "lambda_m2": p.lam, "lambda_over_l0_sq": lam_l02, "lattice_neighbours": nn,
         "re_m": p.re, "A1": p.A1, "A2": p.A2, "A3": p.A3,
         "dt_s": case.dt, "end_time_s": case.data["run"]["end_time"], "steps": case.n_steps,

@@ -26,6 +26,7 @@ except ModuleNotFoundError:  # pragma: no cover
 
 import jsonschema
 
+from harness.core.paths import cases_dir, repo_root  # noqa: F401 (the case folder)
 from harness.case.schema import (
     CASE_SCHEMA,
     INT_MAX_STEPS,
@@ -63,20 +64,6 @@ SITE_TOL = 1e-9
 
 class CaseError(ValueError):
     """A case (or an override) is invalid. The message names the field."""
-
-
-def repo_root() -> Path:
-    return Path(__file__).resolve().parents[2]
-
-
-def cases_dir() -> Path:
-    env = os.environ.get("EMPS_CASES_DIR")
-    if env:
-        return Path(env)
-    local = Path.cwd() / "cases"
-    if local.is_dir():
-        return local
-    return repo_root() / "cases"
 
 
 def list_cases() -> list[str]:
@@ -425,6 +412,15 @@ def validate_data(data: dict) -> None:
     _check_semantics(data)
 
 
+def check_references(data: dict, path: str | None) -> None:
+    """The data sets a case names exist, parse, and fit their observables (harness.case.expdata)."""
+    from harness.case import expdata
+    try:
+        expdata.check_case_references(data, path)
+    except expdata.DatasetError as exc:
+        raise CaseError(str(exc)) from None
+
+
 def load_case(name_or_path: str, overrides: list[str] | dict | None = None) -> Case:
     path = find_case_file(name_or_path)
     try:
@@ -451,5 +447,6 @@ def resolve_case(data: dict, path: str = "<memory>", overrides: list[str] | dict
         applied[key] = value
     _merge_defaults(data, DEFAULTS)
     validate_data(data)
+    check_references(data, path)
     name = data["case"]["name"]
     return Case(name=name, path=path, data=data, overrides=applied)

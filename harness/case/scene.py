@@ -9,6 +9,13 @@ k = -layers .. -1; side walls rise to K = round(wall_top / l0). A closed top
 adds `layers` lid rows k = K+1 .. K+layers over the whole width. Fluid and
 obstacle membership is decided on indices, from bounds inclusive with a
 tolerance of 1e-9 l0; no accumulated floats are compared.
+
+`geometry.lattice = "cell_centred"` (opt-in) shifts the lattice by half a spacing: site i
+sits at (i + 1/2) l0, so that each particle is the centre of a cell of side l0, the tank's
+inner faces are at 0 and N l0 and the floor face at 0; a block keeps the sites whose whole
+cell lies inside it, so a block [0, L] holds L / l0 sites per axis and its lattice extent is
+exactly L when L is a multiple of l0. The side walls' inner rows end at k = K - 1 (the last
+cell's top at wall_top). The default ("vertex") is the spec's lattice above.
 """
 
 from __future__ import annotations
@@ -32,9 +39,46 @@ def lattice_count(length: float, l0: float) -> int:
     return int(round(round(length / l0, 9)))
 
 
-def index_range(lo: float, hi: float, l0: float) -> tuple[int, int]:
-    """Integer sites i with lo <= i l0 <= hi (inclusive, tolerance 1e-9 l0)."""
+def index_range(lo: float, hi: float, l0: float, cell: bool = False) -> tuple[int, int]:
+    """Integer sites i with lo <= i l0 <= hi (inclusive, tolerance 1e-9 l0); cell: the sites
+    whose cell [i l0, (i + 1) l0] lies inside [lo, hi] (the cell-centred lattice)."""
+    if cell:
+        return int(math.ceil(lo / l0 - SITE_TOL)), int(math.floor(hi / l0 + SITE_TOL)) - 1
     return int(math.ceil(lo / l0 - SITE_TOL)), int(math.floor(hi / l0 + SITE_TOL))
+
+
+def cell_centred(case: Case) -> bool:
+    return case.data["geometry"].get("lattice", "vertex") == "cell_centred"
+
+
+def origin(case: Case) -> float:
+    """Where site 0 sits, m: 0 on the spec's lattice, l0/2 on the cell-centred one. Every
+    face of the model is (index - 1/2) l0 + origin."""
+    return 0.5 * case.spacing if cell_centred(case) else 0.0
+
+
+def lattice_extents(case: Case, scene: "Scene") -> dict:
+    """Nominal (case file) and lattice sizes of the tank and of every fluid block: what the
+    lattice made of each size (emps info)."""
+    geo, l0 = case.data["geometry"], case.spacing
+    cell = cell_centred(case)
+    n_inner = scene.counts["lattice"]["inner"]
+    k_top = scene.counts["lattice"]["wall_top_row"]
+    out = {"lattice": "cell_centred" if cell else "vertex", "spacing_m": l0,
+           "tank": [{"axis": a, "nominal_m": float(geo["tank_inner"][a]), "sites": n,
+                     "lattice_m": round(n * l0, 12)} for a, n in enumerate(n_inner)],
+           "wall_top": {"nominal_m": float(geo["wall_top"]),
+                        "lattice_m": round((k_top + (1 if cell else 0.5)) * l0, 12)},
+           "blocks": {}}
+    for blk in geo["fluid"]:
+        rows = []
+        for a in range(case.dim):
+            i0, i1 = index_range(blk["min"][a], blk["max"][a], l0, cell)
+            n = max(0, i1 - i0 + 1)
+            rows.append({"axis": a, "nominal_m": round(blk["max"][a] - blk["min"][a], 12), "sites": n,
+                         "lattice_m": round(n * l0, 12)})
+        out["blocks"][blk["name"]] = rows
+    return out
 
 
 @dataclass
@@ -46,6 +90,7 @@ class Scene:
     l0: float
     counts: dict = field(default_factory=dict)
     blocks: dict = field(default_factory=dict)   # fluid block name -> info
+    origin: float = 0.0      # m, where site 0 sits (l0/2 on the cell-centred lattice)
 
     @property
     def n(self) -> int:
@@ -66,7 +111,7 @@ def grid(case: Case):
         if n < 1:
             raise CaseError(f"geometry.tank_inner.{a} = {geo['tank_inner'][a]} m is shorter than "
                             f"one spacing ({l0} m)")
-    k_top = lattice_count(geo["wall_top"], l0)
+    k_top = lattice_count(geo["wall_top"], l0) - (1 if cell_centred(case) else 0)
     k_max = k_top + (L if geo["top"] == "closed" else 0)
     lo = [-L] * (dim - 1) + [-L]
     hi = [n + L - 1 for n in n_inner] + [k_max]
@@ -88,7 +133,7 @@ def estimate_particles(case: Case) -> int:
     for blk in case.data["geometry"]["fluid"]:
         c = 1
         for a in range(case.dim):
-            i0, i1 = index_range(blk["min"][a], blk["max"][a], l0)
+            i0, i1 = index_range(blk["min"][a], blk["max"][a], l0, cell_centred(case))
             c *= max(0, i1 - i0 + 1)
         fluid += c
     return box - inner + fluid
@@ -114,10 +159,12 @@ def build_scene(case: Case) -> Scene:
         inner &= (idx[:, a] >= 0) & (idx[:, a] <= n_inner[a] - 1)
     inner &= (idx[:, dim - 1] >= 0) & (idx[:, dim - 1] <= k_top)
 
+    cell = cell_centred(case)
+
     def in_box(bmin, bmax) -> np.ndarray:
         m = np.ones(len(idx), dtype=bool)
         for a in range(dim):
-            i0, i1 = index_range(bmin[a], bmax[a], l0)
+            i0, i1 = index_range(bmin[a], bmax[a], l0, cell)
             m &= (idx[:, a] >= i0) & (idx[:, a] <= i1)
         return m
 
@@ -128,8 +175,8 @@ def build_scene(case: Case) -> Scene:
     for blk in geo["fluid"]:
         m = in_box(blk["min"], blk["max"]) & inner
         fluid_any |= m
-        i0, i1 = index_range(blk["min"][0], blk["max"][0], l0)
-        k0, k1 = index_range(blk["min"][dim - 1], blk["max"][dim - 1], l0)
+        i0, i1 = index_range(blk["min"][0], blk["max"][0], l0, cell)
+        k0, k1 = index_range(blk["min"][dim - 1], blk["max"][dim - 1], l0, cell)
         blocks[blk["name"]] = {"sites": int(m.sum()), "x_index": [i0, min(i1, n_inner[0] - 1)],
                                "width": (min(i1, n_inner[0] - 1) - i0 + 1) * l0,
                                "height": (min(k1, k_top) - k0 + 1) * l0}
@@ -142,7 +189,7 @@ def build_scene(case: Case) -> Scene:
     keep = kind != -2
     idx = idx[keep]
     types = kind[keep].astype(np.int8)
-    pos = idx.astype(np.float64) * l0
+    pos = idx.astype(np.float64) * l0 + origin(case)
     n_fluid = int((types == FLUID).sum())
     if n_fluid == 0:
         raise CaseError("geometry.fluid: the fluid blocks contain no lattice site")
@@ -150,4 +197,4 @@ def build_scene(case: Case) -> Scene:
               "obstacle": n_obstacle, "total": int(len(types)),
               "lattice": {"inner": n_inner, "wall_top_row": k_top}}
     return Scene(pos=pos, vel=np.zeros_like(pos), types=types, dim=dim, l0=l0,
-                 counts=counts, blocks=blocks)
+                 counts=counts, blocks=blocks, origin=origin(case))

@@ -20,6 +20,17 @@ MEASUREMENT_KEYS = ("gauges", "sensors", "column_height", "measurement")
 HEIGHT_REFERENCES = ("martin_moyce_1952_n2eq2_height", "martin_moyce_1952_n2eq1_height", "none")
 SERIES_REFERENCES = ("marin_spheric2", "marin_kleefsman_2005", "none")
 GAUGE_METHODS = ("fluid_fraction", "highest_particle")
+LATTICES = ("vertex", "cell_centred")
+REFERENCE_MAX = 1000          # characters of a reference (a built-in name or a file path)
+
+
+def _reference(builtins: tuple) -> dict:
+    """A reference data set: a built-in name, a .csv / .csv.gz file (a path relative to the
+    case file, with its own header: harness/case/datafile.py) or none; the semantic pass
+    (harness.case.case) loads it and checks that its kind fits the observable."""
+    return {"type": "string", "minLength": 1, "maxLength": REFERENCE_MAX,
+            "description": f"a built-in data set ({', '.join(builtins)}), a path to a .csv or "
+                           ".csv.gz data set relative to the case file, or none"}
 TOP_KINDS = ("open", "closed")
 OBSTACLE_SHAPES = ("box",)
 
@@ -137,6 +148,10 @@ CASE_SCHEMA: dict = {
                                    0.0, LENGTH_MAX_M, lo_excl=True),
                 "wall_top": _pos("height of the side walls' last row, m", LENGTH_MAX_M),
                 "top": {"enum": list(TOP_KINDS), "description": "open or closed (a lid of wall_layers rows)"},
+                "lattice": {"enum": list(LATTICES),
+                            "description": "vertex (default: sites at i l0, inclusive bounds) or "
+                                           "cell_centred (particle centres at (i + 1/2) l0, one "
+                                           "cell per particle inside each block and the tank)"},
                 "fluid": {
                     "type": "array", "minItems": 1,
                     "items": {
@@ -204,7 +219,7 @@ CASE_SCHEMA: dict = {
                     "type": "object", "additionalProperties": False, "required": ["fluid_block"],
                     "properties": {
                         "fluid_block": _name("name of the collapsing fluid block"),
-                        "reference": {"enum": list(FRONT_REFERENCES)},
+                        "reference": _reference(FRONT_REFERENCES),
                     },
                 },
                 "probes": {
@@ -231,7 +246,7 @@ CASE_SCHEMA: dict = {
                                        "description": "fluid_fraction (free surface where the "
                                                       "interpolated fluid fraction falls below 1/2) "
                                                       "or highest_particle"},
-                            "reference": {"enum": list(SERIES_REFERENCES)},
+                            "reference": _reference(SERIES_REFERENCES),
                             "column": _name("reference column (default: the name)", PROBE_NAME_PATTERN),
                         },
                     },
@@ -248,7 +263,7 @@ CASE_SCHEMA: dict = {
                             "normal": _vec("face normal into the fluid (any length > 0)", 2, 3, -1e3, 1e3),
                             "include_walls": {"type": "boolean",
                                               "description": "average wall particles' pressure too (default false)"},
-                            "reference": {"enum": list(SERIES_REFERENCES)},
+                            "reference": _reference(SERIES_REFERENCES),
                             "column": _name("reference column (default: the name)", PROBE_NAME_PATTERN),
                         },
                     },
@@ -258,7 +273,7 @@ CASE_SCHEMA: dict = {
                     "description": "residual column height at the back wall [m]",
                     "properties": {
                         "fluid_block": _name("name of the collapsing fluid block"),
-                        "reference": {"enum": list(HEIGHT_REFERENCES)},
+                        "reference": _reference(HEIGHT_REFERENCES),
                     },
                 },
                 "measurement": {

@@ -21,6 +21,21 @@ NAME_MAX = 64
 FREE_MARGIN_BYTES = 16 * 2**20
 
 
+def repo_root() -> Path:
+    return Path(__file__).resolve().parents[2]
+
+
+def cases_dir() -> Path:
+    """The case folder: $EMPS_CASES_DIR, else ./cases, else the repository's cases/."""
+    env = os.environ.get("EMPS_CASES_DIR")
+    if env:
+        return Path(env)
+    local = Path.cwd() / "cases"
+    if local.is_dir():
+        return local
+    return repo_root() / "cases"
+
+
 class OutputError(ValueError):
     """The harness cannot write where it must (exit 2, nothing run)."""
 

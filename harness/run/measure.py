@@ -142,8 +142,9 @@ class Measurer:
         self.cfg = measurement_config(case)
         self.support = float(self.cfg["kernel_support"])
         self.R = self.support * l0
-        self.z_floor = -l0 / 2.0
-        self.z_top = lattice_top(case, l0)
+        o = float(getattr(scene, "origin", 0.0))     # l0/2 on the cell-centred lattice
+        self.z_floor = -l0 / 2.0 + o
+        self.z_top = lattice_top(case, l0) + o
         self.gauges = list(obs.get("gauges") or [])
         self.sensors = list(obs.get("sensors") or [])
         self.colh = obs.get("column_height")
@@ -153,14 +154,14 @@ class Measurer:
         self.dt = float(case.data["run"]["dt"])
         n_inner = scene.counts["lattice"]["inner"]
         # inner faces of the side walls, per horizontal axis
-        self.faces = [(-l0 / 2.0, (n - 1) * l0 + l0 / 2.0) for n in n_inner]
+        self.faces = [(-l0 / 2.0 + o, (n - 1) * l0 + l0 / 2.0 + o) for n in n_inner]
         self.obstacles = [ob for ob in case.data["geometry"].get("obstacles", [])]
         self.warnings: list = []
         for g in self.gauges:
             self._check_clear(g, "observables.gauges")
         if self.colh:
             blk = scene.blocks[self.colh["fluid_block"]]
-            self.colh_x = blk["x_index"][0] * l0 - l0 / 2.0
+            self.colh_x = blk["x_index"][0] * l0 - l0 / 2.0 + o
             # the line on the back wall face; in 3D at the middle of the tank's width
             self.colh_at = [self.colh_x] + [0.5 * (lo + hi) for lo, hi in self.faces[1:]]
             self.colh_a, self.colh_h = float(blk["width"]), float(blk["height"])
@@ -314,6 +315,8 @@ def centred_moving_average(ts: np.ndarray, v: np.ndarray, t_at: np.ndarray, wind
 
 
 def lattice_top(case: Case, l0: float) -> float:
-    """Top of the scan for gauges: the side walls' top row + l0/2."""
-    from harness.case.scene import lattice_count
-    return lattice_count(case.data["geometry"]["wall_top"], l0) * l0 + l0 / 2.0
+    """Top of the scan for gauges: the side walls' top row + l0/2 (in index units: add the
+    scene's origin for positions)."""
+    from harness.case.scene import cell_centred, lattice_count
+    k = lattice_count(case.data["geometry"]["wall_top"], l0) - (1 if cell_centred(case) else 0)
+    return k * l0 + l0 / 2.0

@@ -27,6 +27,7 @@ class Observer:
         self.case, self.params = case, params
         self.l0 = params.l0
         self.dim = params.dim
+        self.origin = float(getattr(scene, "origin", 0.0))   # l0/2 on the cell-centred lattice
         self.mass = params.rho_fluid * self.l0 ** self.dim
         self.wanted = set(case.observables)
         g = case.data["physics"]["gravity"]
@@ -37,9 +38,10 @@ class Observer:
         if "front" in self.wanted:
             blk = scene.blocks[obs["front"]["fluid_block"]]
             self.front_L = blk["width"]
-            self.x_wall = blk["x_index"][0] * self.l0 - self.l0 / 2
+            self.x_wall = blk["x_index"][0] * self.l0 - self.l0 / 2 + self.origin
             inner_x = scene.counts["lattice"]["inner"][0]
-            self.front_Zmax = ((inner_x - 1) * self.l0 + self.l0 / 2 - self.x_wall) / self.front_L
+            self.front_Zmax = ((inner_x - 1) * self.l0 + self.l0 / 2 + self.origin
+                               - self.x_wall) / self.front_L
             self.series.update({"front_x": [], "front_Z": [], "front_T": []})
         if "probes" in self.wanted:
             self.probes = [(p["name"], p["at"]) for p in obs["probes"]]
@@ -102,7 +104,7 @@ class Observer:
         z_floor is the bottom wall's inner face, -l0/2."""
         fluid = state.types == FLUID
         z = state.pos[:, -1]
-        m = fluid & (z < -self.l0 / 2 + 2 * self.l0)
+        m = fluid & (z < -self.l0 / 2 + self.origin + 2 * self.l0)
         if not m.any():
             return float("nan")
         return float(state.pos[m, 0].max() + self.l0 / 2)
@@ -110,7 +112,7 @@ class Observer:
     def front_fixed(self, state: State) -> float:
         """The front of the fluid within front_height (m, fixed) of the floor face, + l0/2."""
         fluid = state.types == FLUID
-        m = fluid & (state.pos[:, -1] < -self.l0 / 2 + self.front_h)
+        m = fluid & (state.pos[:, -1] < -self.l0 / 2 + self.origin + self.front_h)
         if not m.any():
             return float("nan")
         return float(state.pos[m, 0].max() + self.l0 / 2)

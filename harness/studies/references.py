@@ -25,17 +25,26 @@ class ReferenceMismatch(CaseError):
 
 
 # --------------------------------------------------------------------------- which references
+def resolve(case: Case, ref: str) -> str:
+    """A reference as expdata.load takes it: a built-in name, or a data-set file's full path
+    (a file is named relative to the case file)."""
+    if expdata.is_file_reference(ref):
+        return str(expdata.resolve_path(ref, case.path).resolve())
+    return ref
+
+
 def named_references(case: Case) -> dict:
-    """observable kind -> data set name, for every reference the case names."""
+    """observable kind -> data set name (or a data-set file's full path), for every
+    reference the case names."""
     obs = case.data.get("observables", {})
     out = {}
     if "front" in case.observables and obs.get("front", {}).get("reference", "none") != "none":
-        out["front"] = obs["front"]["reference"]
+        out["front"] = resolve(case, obs["front"]["reference"])
     ch = obs.get("column_height")
     if ch and ch.get("reference", "none") != "none":
-        out["column_height"] = ch["reference"]
+        out["column_height"] = resolve(case, ch["reference"])
     for kind in ("gauges", "sensors"):
-        refs = sorted({g["reference"] for g in obs.get(kind) or []
+        refs = sorted({resolve(case, g["reference"]) for g in obs.get(kind) or []
                        if g.get("reference", "none") != "none"})
         if refs:
             out[kind] = refs[0] if len(refs) == 1 else refs
@@ -64,6 +73,11 @@ def check_references(case: Case, scene=None) -> list:
     for kind, name in refs.items():
         for nm in (name if isinstance(name, list) else [name]):
             ds = expdata.load(nm)
+            if ds.from_file:
+                notes.append(f"{kind}: {ds.path} ({ds.kind}; {ds.label}); {ds.scaling}"
+                             + (f"; uncertainty {ds.spec['uncertainty']}" if ds.spec.get("uncertainty")
+                                else ""))
+                continue
             if ds.kind in ("front", "column_height"):
                 block = obs["front" if kind == "front" else "column_height"]["fluid_block"]
                 geo = _block_geometry(case, scene, block)

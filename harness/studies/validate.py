@@ -34,6 +34,7 @@ import numpy as np
 from harness.case import expdata
 from harness.case.case import Case
 from harness.studies.references import named_references
+from harness.studies.time_shift import best_time_shift  # noqa: F401 (the scores' diagnostic)
 
 T_RANGE_MARIN = (0.0, 6.0)          # s, the scored window of the MARIN record
 PEAK_WINDOW = T_RANGE_MARIN        # s, where the impact peak (the largest filtered pressure) is sought
@@ -70,26 +71,6 @@ def front_error(series: dict, Zmax: float, reference: str = "martin_moyce_1952_n
         "reference": ds.path.name, "dataset": reference, "scaling": ds.scaling,
         "time_shift": best_time_shift(T_sim, Z_sim, T_exp[use], Z_exp[use]),
     }
-
-
-def best_time_shift(T_sim, Z_sim, T_exp, Z_exp, span: float = 1.5, step: float = 0.005) -> dict:
-    """The shift s minimising RMS(Z_sim(T - s) - Z_exp(T)): s > 0 = the simulation is
-    ahead of the experiment by s (in the data set's time unit). A diagnostic only."""
-    T_sim, Z_sim = np.asarray(T_sim, float), np.asarray(Z_sim, float)
-    T_exp, Z_exp = np.asarray(T_exp, float), np.asarray(Z_exp, float)
-    if len(T_exp) < 2 or len(T_sim) < 2:
-        return {"shift": float("nan"), "rms_shifted": float("nan"), "n_points": 0}
-    best = (float("inf"), 0.0, 0)
-    for s in np.arange(-span, span + step / 2, step):
-        tq = T_exp - s
-        m = (tq >= T_sim.min()) & (tq <= T_sim.max())
-        if m.sum() < max(2, int(0.6 * len(T_exp))):
-            continue
-        d = np.interp(tq[m], T_sim, Z_sim) - Z_exp[m]
-        r = float(np.sqrt(np.mean(d * d)))
-        if r < best[0] - 1e-12:
-            best = (r, float(s), int(m.sum()))
-    return {"shift": round(best[1], 4), "rms_shifted": best[0], "n_points": best[2]}
 
 
 # --------------------------------------------------------------------------- column height
@@ -164,7 +145,7 @@ def gauge_errors(series: dict, case: Case) -> dict:
     for g in case.data["observables"].get("gauges") or []:
         nm = g.get("reference", "none")
         key = f"gauge_{g['name']}"
-        if nm == "none" or key not in series:
+        if nm == "none" or key not in series or expdata.is_file_reference(nm):
             continue
         ds = expdata.load(nm)
         col = expdata.series_column(ds, g.get("column") or g["name"])
@@ -182,7 +163,7 @@ def sensor_errors(series: dict, case: Case, window: float) -> dict:
     for s in case.data["observables"].get("sensors") or []:
         nm = s.get("reference", "none")
         key = f"sensor_{s['name']}"
-        if nm == "none" or key not in series:
+        if nm == "none" or key not in series or expdata.is_file_reference(nm):
             continue
         ds = expdata.load(nm)
         col = expdata.series_column(ds, s.get("column") or s["name"])
@@ -234,18 +215,21 @@ def score(rec: dict, case: Case) -> dict:
     from harness.run.measure import measurement_config
     s = rec.get("series") or {}
     obs = rec.get("observables") or {}
+    from harness.studies.dataset_scores import score_files
     refs = named_references(case)
+    files = {k for k, v in refs.items() if any(expdata.is_file_reference(x)
+                                                 for x in (v if isinstance(v, list) else [v]))}
     g = math.sqrt(sum(x * x for x in case.data["physics"]["gravity"]))
     out = {"record": rec.get("id"), "impl": rec.get("impl", {}).get("name"),
            "threads": rec.get("impl", {}).get("threads"), "spacing": case.spacing,
            "t_end": (rec.get("steps") or 0) * case.dt, "references": refs}
-    if "front" in refs and s.get("front_Z"):
+    if "front" in refs and "front" not in files and s.get("front_Z"):
         out["front"] = front_error(s, obs.get("front_Zmax", float("inf")), refs["front"])
     meas_ok = measurement_current(rec, case)
     out["measurements_current"] = meas_ok
     out["warnings"] = list((obs.get("measurements") or {}).get("warnings") or [])
     if meas_ok:
-        if "column_height" in refs:
+        if "column_height" in refs and "column_height" not in files:
             out["column_height"] = column_height_error(s, obs["measurements"], refs["column_height"], g)
         if "gauges" in refs:
             out["gauges"] = gauge_errors(s, case)
@@ -260,10 +244,21 @@ def score(rec: dict, case: Case) -> dict:
                 out["sensors"] = sensor_errors(s, case, float(mc["filter_window"]))
     if "probes" in refs and "probes" in case.observables:
         out["probes"] = probe_error(s, case.data["observables"]["probes"])
+    if files:
+        window = float(measurement_config(case)["filter_window"])
+        out["datasets"] = score_files(rec, case, window, meas_ok)
+        if "sensors" in files and "sensors" not in out and out["datasets"]:
+            got = (obs.get("measurements") or {}).get("sampled_every_steps")
+            want = int(measurement_config(case)["sample_every"])
+            if got is not None and int(got) > want:
+                out["warnings"].append(f"sensors sampled every {got} steps, not every {want} as "
+                                       "the case asks: the peaks are of the coarser samples")
     return out
 
 
 def print_score(sc: dict, show_points: bool = True) -> None:
+    from harness.studies.dataset_scores import print_scores
+    print_scores(sc.get("datasets") or {})
     if "front" in sc:
         err = sc["front"]
         ts = err.get("time_shift", {})

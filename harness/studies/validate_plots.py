@@ -125,8 +125,9 @@ def plot_record(rec: dict, case: Case, folder: Path, label: str | None = None) -
     s = rec["series"]
     impl = rec["impl"]["name"]
     label = label or f"{impl} {rec['impl']['threads']}T, l0={case.spacing:g} m"
-    refs = named_references(case)
-    out = []
+    refs = {k: v for k, v in named_references(case).items()
+            if not any(expdata.is_file_reference(x) for x in (v if isinstance(v, list) else [v]))}
+    out = plot_datasets({label: rec}, case, folder, impl)
     if "front" in refs:
         out.append(plot_front({label: s}, folder / f"{case.name}__{impl}__front.png",
                               title=f"{case.name}: water front, {impl}", reference=refs["front"]))
@@ -141,4 +142,49 @@ def plot_record(rec: dict, case: Case, folder: Path, label: str | None = None) -
     for what in ("gauges", "sensors"):
         if what in refs and measurement_current(rec, case):
             out.append(plot_marin({label: s}, case, folder / f"{case.name}__{impl}__{what}.png", what))
+    return out
+
+
+def plot_datasets(recs_by_label: dict, case: Case, folder: Path, tag: str) -> list:
+    """One figure per data-set file the case names: each scored column against the runs, in
+    the data set's own units or scaling (harness/studies/dataset_scores.py)."""
+    from harness.studies.dataset_scores import block_extents, file_items, sim_series
+    items = file_items(case)
+    if not items:
+        return []
+    plt = pyplot()
+    blocks = block_extents(case)
+    g = math.sqrt(sum(x * x for x in case.data["physics"]["gravity"]))
+    rho = float(case.data["physics"]["fluid_density"])
+    by_file: dict = {}
+    for label, kind, name, path, col in items:
+        by_file.setdefault(path, []).append((label, kind, name, col))
+    out = []
+    for path, its in by_file.items():
+        ds = expdata.load(path)
+        scales = ds.scale_lengths(blocks)
+        n = len(its)
+        ncol = 1 if n == 1 else 2
+        nrow = -(-n // ncol)
+        fig, axes = plt.subplots(nrow, ncol, figsize=(6.4 * ncol, 4.2 * nrow + 0.6), squeeze=False)
+        for i, (label, kind, name, col) in enumerate(its):
+            ax = axes[i // ncol][i % ncol]
+            te, ve = ds.columns[ds.time_column], ds.columns[col]
+            ax.plot(te, ve, "ko", mfc="none", ms=5, label=f"{ds.label} ({ds.path.name})")
+            for k, (lab, rec) in enumerate(recs_by_label.items()):
+                t, v = sim_series(rec, kind, name)
+                if t is None:
+                    continue
+                _line(ax, k, ds.to_data_time(t, g, scales), ds.to_data_value(col, v, rho, g, scales), lab)
+            ax.set_xlim(0, float(np.nanmax(te)) * 1.1 if len(te) else None)
+            ax.set_xlabel(f"{ds.time_column} ({ds.unit_text(ds.time_column)})")
+            ax.set_ylabel(f"{col} ({ds.unit_text(col)})")
+            ax.set_title(f"{case.name}: {label}", fontsize=10)
+            ax.grid(alpha=0.3)
+            _legend(ax, len(recs_by_label) + 1)
+        for j in range(n, nrow * ncol):
+            axes[j // ncol][j % ncol].axis("off")
+        stem = ds.path.name.replace(".csv.gz", "").replace(".csv", "")
+        out.append(save_figure(fig, folder / f"{case.name}__{tag}__{stem}.png", dpi=100,
+                               bbox_inches="tight"))
     return out
