@@ -15,13 +15,18 @@ from harness.studies.validate import measurement_current
 
 
 def cases_with_references() -> list:
+    """The cases of cases/ and of examples/*/ that name reference data sets."""
+    from harness.core.paths import repo_root
     out = []
-    for name in list_cases():
+    names = list(list_cases()) + sorted(str(p) for p in (repo_root() / "examples").glob("*/*.toml"))
+    seen = set()
+    for name in names:
         try:
             c = load_case(name)
         except CaseError:
             continue
-        if named_references(c):
+        if named_references(c) and c.name not in seen:
+            seen.add(c.name)
             out.append(c)
     return out
 

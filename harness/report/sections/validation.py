@@ -77,6 +77,7 @@ class Validation:
         self._fronts(cases, scores)
         self._heights(cases, scores)
         self._marin(cases, scores)
+        self._datasets(cases, runs, scores)
         df = pd.DataFrame(self.rows, columns=["case", "dataset", "observable", "spacing", "impl", "threads",
                                               "precision", "machine", "rms", "max", "unit", "extra",
                                               "record_id"])
@@ -115,7 +116,7 @@ class Validation:
         by_ds: dict = {}
         for c in cases:
             ref = named_references(c).get("front")
-            if ref:
+            if ref and not expdata.is_file_reference(ref):
                 by_ds.setdefault(ref, []).append(c)
         for ref, cs in by_ds.items():
             ds = expdata.load(ref)
@@ -169,7 +170,7 @@ class Validation:
         by_ds: dict = {}
         for c in cases:
             ref = named_references(c).get("column_height")
-            if ref:
+            if ref and not expdata.is_file_reference(ref):
                 by_ds.setdefault(ref, []).append(c)
         for ref, cs in by_ds.items():
             ds = expdata.load(ref)
@@ -212,7 +213,8 @@ class Validation:
 
     def _marin(self, cases, scores):
         for c in cases:
-            refs = named_references(c)
+            refs = {k: v for k, v in named_references(c).items() if not any(
+                expdata.is_file_reference(x) for x in (v if isinstance(v, list) else [v]))}
             if "gauges" not in refs and "sensors" not in refs and "probes" not in refs:
                 continue
             runs = {}
@@ -241,3 +243,37 @@ class Validation:
             if not runs:
                 self.md += ["_No current full run with the gauges and sensors (run `emps validate "
                             f"{c.name} --impl openmp --threads 2`)._", ""]
+
+    def _datasets(self, cases, runs, scores):
+        """The cases' own data-set files (harness/studies/dataset_scores.py): one table, one
+        figure per case and file."""
+        from harness.studies.validate_plots import plot_datasets
+        first, md_at = len(self.rows), len(self.md)
+        for c in cases:
+            scored = [(r, sc) for r, sc in scores[c.name] if sc.get("datasets")]
+            if not scored:
+                continue
+            for r, sc in scored:
+                for label, e in sc["datasets"].items():
+                    if e.get("missing"):
+                        continue
+                    ts = e.get("time_shift") or {}
+                    extra = (f"{e['n_points']} points, {e['time_unit']} in {e['t_from']:.3g}-"
+                             f"{e['t_to']:.3g} ({e['t_from_s']:.3g}-{e['t_to_s']:.3g} s); best time "
+                             f"shift {ts.get('shift', float('nan')):+.3g} (diagnostic)")
+                    if "peak_sim" in e:
+                        extra += (f"; {e['filter']}; peak {e['peak_sim']:.3g} at {e['t_peak_sim_s']:.3f} s "
+                                  f"vs {e['peak_exp']:.3g} at {e['t_peak_exp_s']:.3f} s")
+                    self._row(c, r, e["dataset"], label, e["rms"], e["max"], e["unit"], extra)
+            recs = {run_label(r): r for r, _ in scored}
+            for p in plot_datasets(recs, c, self.out / "validation", "all"):
+                self.files.append(p)
+                self.md += [f"![{c.name}: {p.stem}]({p.relative_to(self.out)})", ""]
+        if len(self.rows) > first:
+            mine = self.rows[first:]
+            self.md[md_at:md_at] = [
+                "### The cases' own data sets", "",
+                "Data-set files named by a case (a CSV with a header block: citation, kind, each "
+                "column's unit or scaling, the scales; `harness/case/datafile.py`), scored in the "
+                "data set's own units at its points inside the simulated time range:", "",
+                fmt.md_table(self._md_rows(lambda x: any(x is y for y in mine)), self.HEAD), ""]
