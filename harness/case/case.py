@@ -77,6 +77,10 @@ def find_case_file(name_or_path: str) -> Path:
     cand = cases_dir() / f"{name_or_path}.toml"
     if cand.is_file():
         return cand
+    if re.fullmatch(NAME_PATTERN, name_or_path):     # an example case (examples/*/NAME.toml)
+        found = sorted((repo_root() / "examples").glob(f"*/{name_or_path}.toml"))
+        if found:
+            return found[0]
     raise CaseError(f"case: unknown case '{name_or_path}'; allowed: {', '.join(list_cases())} "
                     f"or a path to a .toml file")
 
