@@ -50,7 +50,7 @@ def test_a_record_of_another_implementation_version_is_never_reused(capsys):
 def test_bench_and_sweep_share_one_key():
     rec = {"case": {"hash": "h"}, "impl": {"name": "cpp", "precision": "f64", "threads": 1,
                                             "extra": {"b": 1, "a": 2}},
-           "steps_requested": 10, "machine": {"machine_id": "m"},
+           "steps_requested": 10, "machine": {"machine_id": "t", "host_id": "m"},
            "tags": {"impl_version": "v", "profile": "full"}, "status": "ok", "date": "1"}
     k = keys.record_key(rec)
     assert k == keys.run_key("h", "cpp", "f64", 1, 10, "m", "v", "full", {"a": 2, "b": 1})
@@ -75,5 +75,5 @@ def test_bench_runs_are_not_cut_by_pressure_sensors(capsys):
     assert bench.record["observables"]["measurements"]["sampled_every_steps"] == 10
     assert meas.record["timings"]["per_step_s"]["n"] > bench.record["timings"]["per_step_s"]["n"]
     # a short run is timed in MIN_CHUNKS chunks (2 steps each here), never one per step
-    from harness.run.runner import MIN_CHUNKS
+    from harness.run.timed import MIN_CHUNKS
     assert bench.record["timings"]["per_step_s"]["n"] == MIN_CHUNKS < 20
