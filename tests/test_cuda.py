@@ -18,11 +18,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import impls
-from harness.case.case import load_case
-from harness.case.params import derive_params
-from harness.case.scene import build_scene
-from harness.run.drive import states_at
+from emps_bench import impls
+from emps_bench.harness.case.case import load_case
+from emps_bench.harness.case.params import derive_params
+from emps_bench.harness.case.scene import build_scene
+from emps_bench.harness.run.drive import states_at
 
 SRC = Path(__file__).resolve().parent.parent / "impls" / "cuda" / "src"
 NVCC = shutil.which("nvcc")
@@ -97,15 +97,15 @@ def _project_installed() -> bool:
 def test_emps_cuda_built_when_nvcc_present():
     if not _project_installed():
         pytest.skip("the project is not pip-installed here (source checkout only)")
-    assert importlib.util.find_spec("emps_cuda") is not None, (
+    assert importlib.util.find_spec("emps_bench.emps_cuda") is not None, (
         "nvcc is on PATH and the project is installed, but emps_cuda was not built: see the "
         "'emps_cuda:' lines of the CMake output")
 
 
 def _module():
-    if importlib.util.find_spec("emps_cuda") is None:
+    if importlib.util.find_spec("emps_bench.emps_cuda") is None:
         pytest.skip("emps_cuda not built (no nvcc when the project was installed)")
-    import emps_cuda
+    from emps_bench import emps_cuda
     return emps_cuda
 
 

@@ -12,10 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from harness.case import datafile, expdata
-from harness.case.case import CaseError, load_case
-from harness.case.scene import build_scene, lattice_extents
-from harness.cli import main
+from emps_bench.harness.case import datafile, expdata
+from emps_bench.harness.case.case import CaseError, load_case
+from emps_bench.harness.case.scene import build_scene, lattice_extents
+from emps_bench.harness.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "user_experiment"
@@ -153,8 +153,8 @@ def test_cli_exit_2_names_the_file_and_field(tmp_path, capsys):
 
 # --------------------------------------------------------------------------- scores
 def test_sensor_scores_peaks_and_window(tmp_path):
-    from harness.run.measure import measurement_hash
-    from harness.studies.validate import score
+    from emps_bench.harness.run.measure import measurement_hash
+    from emps_bench.harness.studies.validate import score
     extra = """
 [observables.measurement]
 filter_window = 0.001
@@ -213,7 +213,7 @@ def test_published_counts_unchanged_and_marin_rounding_reported():
 
 # --------------------------------------------------------------------------- end to end
 def test_example_validates_end_to_end_with_cpp(tmp_path, capsys, monkeypatch):
-    import impls
+    from emps_bench import impls
     try:
         impls.solver_class("cpp")
     except Exception as exc:                     # pragma: no cover

@@ -26,8 +26,8 @@ except ModuleNotFoundError:  # pragma: no cover
 
 import jsonschema
 
-from harness.core.paths import cases_dir, repo_root  # noqa: F401 (the case folder)
-from harness.case.schema import (
+from emps_bench.harness.core.paths import cases_dir, repo_root  # noqa: F401 (the case folder)
+from emps_bench.harness.case.schema import (
     CASE_SCHEMA,
     INT_MAX_STEPS,
     NAME_PATTERN,
@@ -202,7 +202,7 @@ class Case:
 
 def case_hash(data: dict) -> str:
     """Hash of the resolved case (everything that can change a result)."""
-    from harness.case.schema import MEASUREMENT_KEYS
+    from emps_bench.harness.case.schema import MEASUREMENT_KEYS
     d = copy.deepcopy(data)
     d.get("case", {}).pop("description", None)
     d.get("case", {}).pop("source", None)
@@ -418,7 +418,7 @@ def validate_data(data: dict) -> None:
 
 def check_references(data: dict, path: str | None) -> None:
     """The data sets a case names exist, parse, and fit their observables (harness.case.expdata)."""
-    from harness.case import expdata
+    from emps_bench.harness.case import expdata
     try:
         expdata.check_case_references(data, path)
     except expdata.DatasetError as exc:

@@ -25,9 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.case import datafile
-from harness.case.datafile import KIND_OBSERVABLE, DatasetError  # noqa: F401 (callers catch it)
-from harness.core.paths import cases_dir
+from emps_bench.harness.case import datafile
+from emps_bench.harness.case.datafile import KIND_OBSERVABLE, DatasetError  # noqa: F401 (callers catch it)
+from emps_bench.harness.core.paths import cases_dir
 
 # name -> file, what it measures and how it is scaled. `time_factor` k: the data set's
 # time is t sqrt(k g / a) (a = column width); `sources`: the transcriptions scored (the

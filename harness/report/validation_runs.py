@@ -6,17 +6,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from harness.case.case import CaseError, list_cases, load_case
-from harness.core.present import short_machine
-from harness.store import rows as tables
-from harness.store.machine import where
-from harness.studies.references import named_references
-from harness.studies.validate import measurement_current
+from emps_bench.harness.case.case import CaseError, list_cases, load_case
+from emps_bench.harness.core.present import short_machine
+from emps_bench.harness.store import rows as tables
+from emps_bench.harness.store.machine import where
+from emps_bench.harness.studies.references import named_references
+from emps_bench.harness.studies.validate import measurement_current
 
 
 def cases_with_references() -> list:
     """The cases of cases/ and of examples/*/ that name reference data sets."""
-    from harness.core.paths import repo_root
+    from emps_bench.harness.core.paths import repo_root
     out = []
     names = list(list_cases()) + sorted(str(p) for p in (repo_root() / "examples").glob("*/*.toml"))
     seen = set()

@@ -17,10 +17,10 @@ import math
 
 import numpy as np
 
-from harness.case import expdata
-from harness.case.case import Case
-from harness.studies.references import resolve
-from harness.studies.time_shift import best_time_shift
+from emps_bench.harness.case import expdata
+from emps_bench.harness.case.case import Case
+from emps_bench.harness.studies.references import resolve
+from emps_bench.harness.studies.time_shift import best_time_shift
 
 SERIES_KEY = {"front": None, "column_height": "colh_m", "gauges": "gauge_{}", "sensors": "sensor_{}"}
 
@@ -45,7 +45,7 @@ def file_items(case: Case) -> list:
 
 
 def block_extents(case: Case) -> dict:
-    from harness.run.runner import build_scene_cached
+    from emps_bench.harness.run.runner import build_scene_cached
     return {n: {"width": b["width"], "height": b["height"]}
             for n, b in build_scene_cached(case).blocks.items()}
 
@@ -91,7 +91,7 @@ def score_item(rec: dict, case: Case, kind: str, name, path: str, col: str, bloc
     keep = np.isfinite(ve)
     te_s, ve = te_s[keep], ve[keep]
     if kind == "sensors":
-        from harness.run.measure import centred_moving_average
+        from emps_bench.harness.run.measure import centred_moving_average
         ve = np.asarray(centred_moving_average(te_s, ve, te_s, window), float)
         base["filter"] = f"centred moving average, {window * 1e3:g} ms, both sides"
     Tsim = ds.to_data_time(t, g, scales)

@@ -9,11 +9,11 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.case import expdata
-from harness.case.case import Case
-from harness.core.present import pyplot, save_figure, save_png
-from harness.studies.references import named_references
-from harness.studies.validate import experiment_filtered, measurement_current
+from emps_bench.harness.case import expdata
+from emps_bench.harness.case.case import Case
+from emps_bench.harness.core.present import pyplot, save_figure, save_png
+from emps_bench.harness.studies.references import named_references
+from emps_bench.harness.studies.validate import experiment_filtered, measurement_current
 
 
 STYLES = ["-", "--", "-.", ":"]
@@ -72,7 +72,7 @@ def plot_column_height(series_by_label: dict, path: Path, reference: str, title:
 def plot_marin(runs: dict, case: Case, path: Path, what: str) -> Path:
     """runs: label -> series. what: 'gauges' or 'sensors'."""
     plt = pyplot()
-    from harness.run.measure import measurement_config
+    from emps_bench.harness.run.measure import measurement_config
     window = float(measurement_config(case)["filter_window"])
     items = case.data["observables"].get(what) or []
     n = len(items)
@@ -148,7 +148,7 @@ def plot_record(rec: dict, case: Case, folder: Path, label: str | None = None) -
 def plot_datasets(recs_by_label: dict, case: Case, folder: Path, tag: str) -> list:
     """One figure per data-set file the case names: each scored column against the runs, in
     the data set's own units or scaling (harness/studies/dataset_scores.py)."""
-    from harness.studies.dataset_scores import block_extents, file_items, sim_series
+    from emps_bench.harness.studies.dataset_scores import block_extents, file_items, sim_series
     items = file_items(case)
     if not items:
         return []
