@@ -117,12 +117,13 @@ def cmd_info(args) -> int:
 
 
 def cmd_run(args) -> int:
+    from emps_bench.harness.run.measure import sampling_of_runs
     from emps_bench.harness.run.runner import RunConfig, run_case, validate_config
     case = load_case(args.case, args.overrides)
     cfg = RunConfig(impl=args.impl, steps=args.steps, threads=args.threads, precision=args.precision,
                     repeat=args.repeat, warmup_steps=args.warmup, strict=args.strict,
                     progress=not args.no_progress and sys.stderr.isatty() or args.progress,
-                    record=not args.no_record)
+                    record=not args.no_record, sample_sensors=sampling_of_runs(case))
     validate_config(case, cfg)          # before any folder is made from these names
     if args.snapshots:
         from emps_bench.harness.run.render import parse_snapshots, snapshot_run_dir

@@ -279,6 +279,11 @@ CASE_SCHEMA: dict = {
                 "measurement": {
                     "type": "object", "additionalProperties": False,
                     "properties": {
+                        "sample_in_runs": {"type": "boolean",
+                                           "description": "emps run and emps bench sample the sensors every "
+                                                          "sample_every steps too, in an untimed measurement "
+                                                          "pass before the timed repeats (emps validate "
+                                                          "always does)"},
                         "sample_every": {"type": "integer", "minimum": 1, "maximum": 100000,
                                          "description": "steps between pressure-sensor samples, >= 1"},
                         "filter_window": {"type": "number", "exclusiveMinimum": 0, "maximum": 10.0,

@@ -47,6 +47,7 @@ from emps_bench.harness.plan.bench_table import print_comparison
 from emps_bench.harness.plan.published import print_beside
 from emps_bench.harness.plan.distributed import add_cluster_args
 from emps_bench.harness.plan.profiles import PROFILES, default_profile
+from emps_bench.harness.run.measure import sampling_of_runs
 from emps_bench.harness.store import keys, machine
 from emps_bench.harness.store.results import load_records, results_dir
 
@@ -233,7 +234,7 @@ def _task(q: Planned, ctx: Ctx, versions: dict, horizons: Horizons, estimate_s) 
                 "extrapolated": steps < q.case.n_steps}
         return RunConfig(impl=q.job.impl, steps=steps, threads=q.job.threads, precision=q.precision,
                          repeat=repeat, warmup_steps=q.warmup(p), extra=dict(q.job.extra),
-                         tags=tags, sample_sensors=False), why
+                         tags=tags, sample_sensors=sampling_of_runs(q.case)), why
     return plan.Task(q.job.label(), q.case, q.keys, config, data)
 
 

@@ -26,8 +26,11 @@ class Part:
 
 
 def sampled_between_outputs(r: dict) -> bool:
-    """A run that sampled pressure sensors between outputs (stopping every few steps for
-    the harness): a validation run, not a benchmark."""
+    """A run that sampled pressure sensors between outputs inside its timed repeat (stopping
+    every few steps for the harness): a validation run, not a benchmark. A run that sampled
+    them in an untimed measurement pass (timings.measurement_pass_s) is timed as any other."""
+    if (r.get("timings") or {}).get("measurement_pass_s") is not None:
+        return False
     m = (r.get("observables") or {}).get("measurements") or {}
     every = m.get("sampled_every_steps", m.get("sample_every"))
     st = (r.get("series") or {}).get("step") or []

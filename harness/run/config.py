@@ -30,10 +30,11 @@ class RunConfig:
     strict: bool = False
     record: bool = True
     keep_state: bool = False             # return the final State in the result
-    # pressure sensors sampled every `sample_every` steps between outputs (a measurement
-    # run: emps validate); False: at the output steps only, so a benchmark is not cut into
-    # one-step chunks by its sensors
-    sample_sensors: bool = False
+    # pressure sensors sampled every `sample_every` steps between outputs: True, in the first
+    # repeat (a measurement run: emps validate); "pass", in an untimed measurement pass before
+    # the timed repeats (emps run and emps bench, where the case asks:
+    # observables.measurement.sample_in_runs); False, at the output steps only
+    sample_sensors: bool | str = False
     extra: dict = field(default_factory=dict)
     tags: dict = field(default_factory=dict)   # e.g. {"profile": "table1"}
     snapshot_every: int = 0              # > 0: write a VTK snapshot every N steps (first repeat)

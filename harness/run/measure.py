@@ -60,7 +60,17 @@ import numpy as np
 from emps_bench.harness.case.case import Case
 from emps_bench.impls.base import FLUID, WALL, State
 
-MEAS_DEFAULTS = {"sample_every": 1, "filter_window": 0.01, "kernel_support": 2.6}
+MEAS_DEFAULTS = {"sample_every": 1, "filter_window": 0.01, "kernel_support": 2.6,
+                 "sample_in_runs": False}
+
+
+def sampling_of_runs(case: Case):
+    """How `emps run` and `emps bench` sample the case's pressure sensors: "pass" (every
+    `sample_every` steps, in an untimed measurement pass before the timed repeats) where the
+    case asks (observables.measurement.sample_in_runs) and has sensors, else False (at the
+    outputs only). `emps validate` always samples at the case's rate."""
+    has_sensors = bool((case.data.get("observables") or {}).get("sensors"))
+    return "pass" if has_sensors and measurement_config(case)["sample_in_runs"] else False
 
 
 def measurement_config(case: Case) -> dict:

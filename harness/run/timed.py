@@ -3,7 +3,12 @@ scene, the solver's construction and copy-in, compile/JIT (`prepare`), warm-up, 
 repeats, each timed in chunks of steps between the outputs and checks (the solver clock is
 read after `synchronize()`, by harness.run.drive). Outputs, checks and snapshots are made in
 the first repeat and timed apart (output time); later repeats restart from the initial state
-and only time the solver. In this process, or in the child of harness.run.isolated."""
+and only time the solver. Pressure sensors sampled between outputs (RunConfig.sample_sensors):
+True samples them in the first repeat, whose chunks they cut (a measurement run: emps
+validate); "pass" samples them in an untimed measurement pass before the timed repeats, which
+then stop at the outputs and checks only (a case that asks for its sensors in every run:
+observables.measurement.sample_in_runs). In this process, or in the child of
+harness.run.isolated."""
 
 from __future__ import annotations
 
@@ -119,36 +124,58 @@ class _Execution:
             self.timings["warmup_steps"] = self.warm
             self.solver.load(self.state0)
 
-    def _events(self) -> list[int]:
+    def _events(self, samples: bool) -> list[int]:
         """The event steps: outputs, checks, snapshots, sensor samples, the last step."""
         n, snap = self.n_steps, self.snap
         events = (set(range(0, n + 1, self.out_every)) | set(range(0, n + 1, self.check_every))
                   | {n} | (set(range(0, n + 1, snap)) if snap else set())
-                  | (self.observer.sample_steps(n) if self.cfg.sample_sensors else set()))
+                  | (self.observer.sample_steps(n) if samples else set()))
         if snap:
             from emps_bench.harness.run.render import write_snapshot
             self.write_snapshot = write_snapshot
         return sorted(events)
 
     def _timed_repeats(self) -> None:
-        events = self._events()
+        sampling = self.cfg.sample_sensors
+        separate = sampling == "pass" and bool(self.observer.sample_every)
+        events = self._events(samples=bool(sampling) and not separate)
         # a short run is timed in at least MIN_CHUNKS chunks, so even it has per-step samples
         chunk_max = max(1, -(-self.n_steps // MIN_CHUNKS))
+        if separate:
+            self._measurement_pass(self._events(samples=True), chunk_max)
+            if self.status != "ok":
+                return
         self.probes["before"] = noise.probe()
         for rep in range(self.cfg.repeat):
-            if rep > 0:
+            if rep > 0 or separate:
                 self.solver.load(self.state0)
             self.rep_samples.append([])
-            self.solver_totals.append(self._repeat(rep, events, chunk_max))
+            self.solver_totals.append(self._repeat(rep, events, chunk_max, observe=rep == 0 and not separate))
             if self.status != "ok":
                 break
 
-    def _repeat(self, rep: int, events: list[int], chunk_max: int) -> float:
+    def _measurement_pass(self, events: list[int], chunk_max: int) -> None:
+        """The outputs, checks and sensor samples of the run, untimed (its solver seconds are
+        kept apart, as timings.measurement_pass_s); the timed repeats follow it."""
+        t0 = time.perf_counter()
+        self._initial_output()
+        cur = 0
+        for ev in events[1:]:
+            while cur < ev:
+                k = min(ev - cur, chunk_max)
+                self.solver.advance(k)
+                cur += k
+            if self._event(ev):
+                break
+        self.timings["measurement_pass_s"] = time.perf_counter() - t0
+
+    def _repeat(self, rep: int, events: list[int], chunk_max: int, observe: bool) -> float:
         """One repeat from the initial state; its solver seconds. The first makes the
-        outputs and checks, and stops at an instability."""
+        outputs and checks (unless a measurement pass made them), and stops at an
+        instability; its chunks are the per-step samples."""
         first = rep == 0
         total, cur = 0.0, 0
-        if first:
+        if observe:
             self._initial_output()
         for ev in events[1:]:
             while cur < ev:
@@ -159,7 +186,7 @@ class _Execution:
                 cur += k
                 if self.tick is not None:
                     self.tick(rep * self.n_steps + cur, self.cfg.repeat * self.n_steps)
-            if first and self._event(ev):
+            if observe and self._event(ev):
                 break
         return total
 
