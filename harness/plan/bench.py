@@ -321,9 +321,12 @@ def cmd_bench(args) -> int:
         if not (math.isfinite(args.budget) and 0 < args.budget <= 86400):
             raise ValueError(f"--budget: must be in (0, 86400] seconds, got {args.budget}")
         prof["budget_s"] = args.budget
+    if args.assume_available and not (args.dry_run and names):
+        raise ValueError("--assume-available: only with --dry-run and --impls (it plans runs "
+                         "this machine cannot make)")
     ctx = Ctx(name=args.name, profile=args.profile, p=prof, impls=names,
               threads=thr, force=args.force, case=args.case, steps=args.steps, repeat=args.repeat,
-              ncores=ncores)
+              ncores=ncores, assume_available=args.assume_available)
     res = run_bench(ctx, dry_run=args.dry_run)
     if not args.dry_run and ctx.name in ("default", "classic", "table1", "all"):
         print_comparison(ctx, [r for r in res["ran"] + res["done"]
@@ -361,5 +364,8 @@ def add_parser(sub) -> None:
                    help="time budget of one run (all repeats) before it is measured over the "
                         "profile's measure_steps and extrapolated (full profile: 600)")
     p.add_argument("--dry-run", action="store_true", help="list what would run")
+    p.add_argument("--assume-available", action="store_true",
+                   help="with --dry-run and --impls: plan those implementations as if they ran "
+                        "here (list the runs a GPU host would make, from any machine)")
     add_cluster_args(p)
     p.set_defaults(func=cmd_bench)

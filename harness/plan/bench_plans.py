@@ -51,11 +51,16 @@ class Ctx:
     repeat: Optional[int]
     ncores: int
     notrun: dict = field(default_factory=dict)
+    # a dry run that plans the named implementations as if they ran here (the plan of a
+    # machine this one is not, e.g. a GPU host's, listed before the card is had)
+    assume_available: bool = False
 
 
 # --- plans ---------------------------------------------------------------------
 
 def _avail(ctx: Ctx, name: str) -> bool:
+    if ctx.assume_available and ctx.impls is not None and name in ctx.impls:
+        return True
     ok, reason, _ = impls.availability(name)
     if not ok:
         ctx.notrun[name] = reason
