@@ -260,7 +260,12 @@ register(ImplSpec("cuda", "cuda", "CUDA tuned: sorted cells, fused kernels, resi
                            "cell_div": Opt("int", "cells per 1.1 re", min=1, max=2),
                            "chunk": Opt("int", "steps per captured graph", min=1, max=1024),
                            "graph": Opt("bool", "replay the step loop as a CUDA graph"),
-                           "conditional": Opt("bool", "rebuilds in conditional graph nodes")}))
+                           "conditional": Opt("bool", "rebuilds in conditional graph nodes"),
+                           "skin": Opt("float", "Verlet skin in l0 (0: walk the cells at every use)",
+                                       min=0.0, max=2.0),
+                           "list_cap": Opt("int", "candidate slots per particle (0: from the load)",
+                                           min=0, max=4096),
+                           "fluid_launch": Opt("bool", "viscosity and gradient kernels over the fluid list only")}))
 
 _AVAIL: dict[str, tuple] = {}
 

@@ -8,11 +8,19 @@
 // plain structs, so this header builds with g++ alone.
 // Scheme: docs/EMPS-SPEC.md section 2 (weights w = re/r - 1; neighbours: non-ghost j != i
 // with r < re, strict; p = rho A2 (n - n0) for n > n0; p_hat = min(p_i, p_j)). 2D runs as
-// 3D with y = 0 and one flat cell layer. Deviations: none in the arithmetic; the device
-// build may contract a*b+c into FMA (rounding only), the host build does not.
+// 3D with y = 0 and one flat cell layer. `cuda` with a skin (Verlet lists): at a rebuild
+// every non-ghost particle gets its candidates (non-ghost j != i within re + skin + a
+// rounding margin, found by the cell walk, in walk order), kept until a fluid particle has
+// moved more than skin / 2 since the rebuild (then every pair's separation has changed by
+// less than the skin, the bound of cpp's rule "two largest displacements summed > skin");
+// every use keeps the exact r < re test, so the neighbour set is the spec's; a particle
+// with more candidates than the list's capacity walks the cells instead (still exact).
+// Deviations: none in the arithmetic; the device build may contract a*b+c into FMA
+// (rounding only), the host build does not.
 #pragma once
 
 #include <cmath>
+#include <limits>
 #include <stdexcept>
 #include <type_traits>
 
@@ -62,14 +70,32 @@ template <class T> struct DP {
   T g[3], lo[3], hi[3];
   T h;             // cell width
   T margin2;       // squared displacement allowed since the last build
+  T rc2;           // lists: squared candidate radius (re + skin + rounding margin)
+  int lists;       // 1: Verlet candidate lists (skin > 0), 0: walk the cells at every use
   int nb[3];       // cells per axis (2D: nb[1] = 1)
   int reach[3];    // cells searched each side (2D: reach[1] = 0)
   int ncell;
   int visc, coll;
 };
 
-// DP from the double parameters: cells of `width`, searched +-reach (host code).
-template <class T> inline DP<T> make_dp(const SimParams& sp, double width, int reach) {
+// the rounding margin on the candidate radius: 16 ulp of the largest coordinate (as cpp)
+template <class T> inline double skin_tol(const SimParams& sp, double skin) {
+  double L = 0;
+  for (int a = 0; a < sp.dim; ++a) L = std::fmax(L, std::fmax(std::fabs(sp.dmin[a]), std::fabs(sp.dmax[a])));
+  return 16.0 * double(std::numeric_limits<T>::epsilon()) * (L + sp.re + skin);
+}
+
+// cell width of `cuda`: re (1 + pad) / div; with a skin at least (re + skin + tol) / div,
+// so that the rebuild's +-div walk reaches every candidate
+template <class T> inline double tuned_width(const SimParams& sp, double pad, double skin, int div) {
+  double w = sp.re * (1.0 + pad);
+  if (skin > 0) w = std::fmax(w, (sp.re + skin + skin_tol<T>(sp, skin)) * (1.0 + 1e-6));
+  return w / div;
+}
+
+// DP from the double parameters: cells of `width`, searched +-reach, Verlet lists when
+// skin (metres) > 0 (host code).
+template <class T> inline DP<T> make_dp(const SimParams& sp, double width, int reach, double skin = 0) {
   DP<T> P;
   P.re = T(sp.re); P.re2 = T(sp.re * sp.re); P.rlim2 = T(sp.rlim * sp.rlim);
   P.n0 = T(sp.n0); P.A1 = T(sp.A1); P.A2 = T(sp.A2); P.A3 = T(sp.A3);
@@ -105,8 +131,18 @@ template <class T> inline DP<T> make_dp(const SimParams& sp, double width, int r
   P.ncell = P.nb[0] * P.nb[1] * P.nb[2];
   // a neighbour within re of i sits, at build time, within re + margin of i's current
   // position: found by a +-reach stencil when re + margin <= reach * width.
-  const double margin = (reach * width - sp.re) * 0.999;
+  double margin = (reach * width - sp.re) * 0.999;
   if (!(margin > 0)) throw std::invalid_argument("emps_cuda: cell padding must be positive");
+  P.lists = skin > 0 ? 1 : 0;
+  P.rc2 = T(0);
+  if (skin > 0) {
+    // lists: the cells serve the rebuild only (and an overflowing particle's walk, whose
+    // neighbours moved at most skin / 2); a list holds every j within rc at the rebuild
+    const double rc = sp.re + skin + skin_tol<T>(sp, skin);
+    if (!(reach * width >= rc)) throw std::invalid_argument("emps_cuda: cells narrower than re + skin");
+    P.rc2 = T(rc * rc);
+    margin = 0.5 * skin;
+  }
   P.margin2 = T(margin * margin);
   P.visc = sp.viscosity ? 1 : 0;
   P.coll = sp.collision ? 1 : 0;
@@ -145,21 +181,34 @@ template <class T> EMPS_HD bool moved_past_margin(const DP<T>& P, const V4<T>& p
 }
 
 // ================================================================ tuned (cuda)
+// Verlet candidate lists (skin > 0): particle i's k-th candidate (sorted index) is
+// j[i * si + k * sk] (si = cap, sk = 1 when TPP lanes share a particle; si = 1, sk = n
+// for one thread a particle, so that a warp's loads coalesce); cnt[i] > cap: walk the cells.
+struct CL {
+  int* cnt = nullptr;
+  int* j = nullptr;
+  int cap = 0, si = 0, sk = 0;
+};
+
+// one candidate j of particle i: f(j, pj, dx, dy, dz, r2) when it is a neighbour
+// (non-ghost, j != i, r^2 < cut2; cut2 is re^2 at every use, rc^2 at the list build)
+template <class T, class F>
+EMPS_HD void visit_one(int i, T xi, T yi, T zi, T cut2, int j, const V4<T>& pj, F& f) {
+  if (j == i || is_ghost(pj.w)) return;
+  T dx, dy, dz;
+  const T r2 = diff2(pj.x, pj.y, pj.z, xi, yi, zi, dx, dy, dz);
+  if (r2 < cut2) f(j, pj, dx, dy, dz, r2);
+}
+
 // Walk the cells around (xi, yi, zi): each row of 2R+1 cells along x is one contiguous
 // range of the sorted arrays. Lane `lane` of the TPP threads of particle i takes every
-// TPP-th candidate. f(j, pj, dx, dy, dz, r2) is called for every neighbour.
+// TPP-th candidate. f(j, pj, dx, dy, dz, r2) is called for every j within cut2.
 template <class T, int TPP, class F>
 EMPS_HD void tuned_walk(const DP<T>& P, const int* __restrict__ cs, const V4<T>* __restrict__ pos,
-                        int i, T xi, T yi, T zi, int lane, F& f) {
+                        int i, T xi, T yi, T zi, int lane, T cut2, F& f) {
   const int cx = cell_axis(P, xi, 0), cy = cell_axis(P, yi, 1), cz = cell_axis(P, zi, 2);
   const int R = P.reach[0], Ry = P.reach[1], Rz = P.reach[2];
   const int ny = 2 * Ry + 1, nrows = ny * (2 * Rz + 1);
-  auto visit = [&](int j, const V4<T>& pj) {
-    if (j == i || is_ghost(pj.w)) return;
-    T dx, dy, dz;
-    const T r2 = diff2(pj.x, pj.y, pj.z, xi, yi, zi, dx, dy, dz);
-    if (r2 < P.re2) f(j, pj, dx, dy, dz, r2);
-  };
   auto row0 = [&](int k) {
     const int jy = cy - Ry + k % ny, jz = cz - Rz + k / ny;
     return (jz * P.nb[1] + jy) * P.nb[0] + cx - R;
@@ -175,17 +224,75 @@ EMPS_HD void tuned_walk(const DP<T>& P, const int* __restrict__ cs, const V4<T>*
     int j = s + lane;
     for (; j + TPP < e; j += 2 * TPP) {
       const V4<T> pa = pos[j], pb = pos[j + TPP];
-      visit(j, pa);
-      visit(j + TPP, pb);
+      visit_one(i, xi, yi, zi, cut2, j, pa, f);
+      visit_one(i, xi, yi, zi, cut2, j + TPP, pb, f);
     }
-    if (j < e) visit(j, pos[j]);
+    if (j < e) visit_one(i, xi, yi, zi, cut2, j, pos[j], f);
     s = sn; e = en;
   }
 }
 
+// The neighbours (r < re now) of particle i, lane's share: from its candidate list when
+// the skin is on and the list holds them all, else by the cell walk.
+template <class T, int TPP, class F>
+EMPS_HD void tuned_visit(const DP<T>& P, const int* __restrict__ cs, const CL& L,
+                         const V4<T>* __restrict__ pos, int i, T xi, T yi, T zi, int lane, F& f) {
+  if (P.lists) {
+    const int m = L.cnt[i];
+    if (m <= L.cap) {
+      const int* __restrict__ lj = L.j + (long)i * L.si;
+      const long sk = L.sk;
+      int k = lane;
+      for (; k + TPP < m; k += 2 * TPP) {
+        const int ja = lj[k * sk], jb = lj[(k + TPP) * sk];
+        const V4<T> pa = pos[ja], pb = pos[jb];
+        visit_one(i, xi, yi, zi, P.re2, ja, pa, f);
+        visit_one(i, xi, yi, zi, P.re2, jb, pb, f);
+      }
+      if (k < m) { const int ja = lj[k * sk]; visit_one(i, xi, yi, zi, P.re2, ja, pos[ja], f); }
+      return;
+    }
+  }
+  tuned_walk<T, TPP>(P, cs, pos, i, xi, yi, zi, lane, P.re2, f);
+}
+
+// The rebuild's candidate list of particle i (sorted index; positions of the rebuild):
+// every non-ghost j != i within rc, in the cell walk's order; the first cap are stored,
+// cnt[i] is the full count (0 for a ghost).
+template <class T>
+EMPS_HD void build_list(const DP<T>& P, const int* __restrict__ cs, const V4<T>* __restrict__ pos,
+                        int i, const CL& L) {
+  const V4<T> pi = pos[i];
+  int m = 0;
+  if (!is_ghost(pi.w)) {
+    int* lj = L.j + (long)i * L.si;
+    const long sk = L.sk;
+    const int cap = L.cap;
+    auto f = [&](int j, const V4<T>&, T, T, T, T) {
+      if (m < cap) lj[m * sk] = j;
+      ++m;
+    };
+    tuned_walk<T, 1>(P, cs, pos, i, pi.x, pi.y, pi.z, 0, P.rc2, f);
+  }
+  L.cnt[i] = m;
+}
+
+// how many particles the cell walk around (xi, yi, zi) visits (info: candidates per walk)
+template <class T> EMPS_HD int walk_candidates(const DP<T>& P, const int* cs, T xi, T yi, T zi) {
+  const int cx = cell_axis(P, xi, 0), cy = cell_axis(P, yi, 1), cz = cell_axis(P, zi, 2);
+  const int R = P.reach[0], Ry = P.reach[1], Rz = P.reach[2];
+  int tot = 0;
+  for (int jz = cz - Rz; jz <= cz + Rz; ++jz)
+    for (int jy = cy - Ry; jy <= cy + Ry; ++jy) {
+      const int c = (jz * P.nb[1] + jy) * P.nb[0] + cx - R;
+      tot += cs[c + 2 * R + 1] - cs[c];
+    }
+  return tot;
+}
+
 // K1 (viscosity + gravity, predictor): lane's share of fluid particle i's viscosity sum
 template <class T, int TPP>
-EMPS_HD void visc_lane(const DP<T>& P, const int* __restrict__ cs, const V4<T>* __restrict__ Pin,
+EMPS_HD void visc_lane(const DP<T>& P, const int* __restrict__ cs, const CL& L, const V4<T>* __restrict__ Pin,
                        const V4<T>* __restrict__ Vin, int i, const V4<T>& pi, const V4<T>& vi,
                        int lane, T& ax, T& ay, T& az) {
   auto f = [&](int j, const V4<T>&, T, T, T, T r2) {
@@ -195,7 +302,7 @@ EMPS_HD void visc_lane(const DP<T>& P, const int* __restrict__ cs, const V4<T>* 
     ay += (vj.y - vi.y) * w;
     az += (vj.z - vi.z) * w;
   };
-  tuned_walk<T, TPP>(P, cs, Pin, i, pi.x, pi.y, pi.z, lane, f);
+  tuned_visit<T, TPP>(P, cs, L, Pin, i, pi.x, pi.y, pi.z, lane, f);
 }
 
 // K1, lane 0 of a fluid particle, after the lane sum: acceleration, predictor, domain
@@ -218,7 +325,7 @@ EMPS_HD bool visc_pred_finish(const DP<T>& P, V4<T>& pi, V4<T>& vi, T ax, T ay, 
 // K2 (collision + number density): lane's share of particle i's number density and, for
 // a fluid particle with do_coll, of its collision impulse
 template <class T, int TPP, bool COLL>
-EMPS_HD void coll_pres_lane(const DP<T>& P, const int* __restrict__ cs, const V4<T>* __restrict__ Pin,
+EMPS_HD void coll_pres_lane(const DP<T>& P, const int* __restrict__ cs, const CL& L, const V4<T>* __restrict__ Pin,
                             const V4<T>* __restrict__ Vin, int i, const V4<T>& pi, const V4<T>& vi,
                             int lane, bool do_coll, T mi, T& ni, T& cx, T& cy, T& cz) {
   auto f = [&](int j, const V4<T>& pj, T dx, T dy, T dz, T r2) {
@@ -233,7 +340,7 @@ EMPS_HD void coll_pres_lane(const DP<T>& P, const int* __restrict__ cs, const V4
       }
     }
   };
-  tuned_walk<T, TPP>(P, cs, Pin, i, pi.x, pi.y, pi.z, lane, f);
+  tuned_visit<T, TPP>(P, cs, L, Pin, i, pi.x, pi.y, pi.z, lane, f);
 }
 
 // K2, lane 0: pressure from the number density (0 for a ghost or n <= n0)
@@ -243,25 +350,25 @@ template <class T> EMPS_HD T pressure_of(const DP<T>& P, bool active, T mi, T ni
 
 // K3 (gradient + corrector): lane's p_hat = min(p_i, p_j over its neighbours)
 template <class T, int TPP>
-EMPS_HD void phat_lane(const DP<T>& P, const int* __restrict__ cs, const V4<T>* __restrict__ Pin,
+EMPS_HD void phat_lane(const DP<T>& P, const int* __restrict__ cs, const CL& L, const V4<T>* __restrict__ Pin,
                        const T* __restrict__ prs, int i, const V4<T>& pi, int lane, T& phat) {
   auto fmin = [&](int j, const V4<T>&, T, T, T, T) {
     const T pj = prs[j];
     if (pj < phat) phat = pj;
   };
-  tuned_walk<T, TPP>(P, cs, Pin, i, pi.x, pi.y, pi.z, lane, fmin);
+  tuned_visit<T, TPP>(P, cs, L, Pin, i, pi.x, pi.y, pi.z, lane, fmin);
 }
 
 // K3: lane's share of the gradient sum, with the particle's p_hat (all lanes agree)
 template <class T, int TPP>
-EMPS_HD void grad_lane(const DP<T>& P, const int* __restrict__ cs, const V4<T>* __restrict__ Pin,
+EMPS_HD void grad_lane(const DP<T>& P, const int* __restrict__ cs, const CL& L, const V4<T>* __restrict__ Pin,
                        const T* __restrict__ prs, int i, const V4<T>& pi, int lane, T phat,
                        T& ax, T& ay, T& az) {
   auto fs = [&](int j, const V4<T>&, T dx, T dy, T dz, T r2) {
     const T fj = (prs[j] - phat) / r2 * weight(P, r2);
     ax += dx * fj; ay += dy * fj; az += dz * fj;
   };
-  tuned_walk<T, TPP>(P, cs, Pin, i, pi.x, pi.y, pi.z, lane, fs);
+  tuned_visit<T, TPP>(P, cs, L, Pin, i, pi.x, pi.y, pi.z, lane, fs);
 }
 
 // K3, lane 0 of a fluid particle: acceleration, corrector (u += a dt, x += a dt^2),
@@ -279,6 +386,34 @@ EMPS_HD bool grad_corr_finish(const DP<T>& P, V4<T>& pi, V4<T>& vi, T ax, T ay, 
   }
   return moved_past_margin(P, pi, Pbuild[i]);
 }
+
+// ---- info (host code): particles visited per walk, over the non-ghost particles and over
+// the fluid (the list's length, or the cell walk's rows), and lists over their capacity
+struct WalkStats { double mean = 0, fluid_mean = 0; int max = 0, overflow = 0; };
+template <class T>
+inline WalkStats walk_stats(const DP<T>& P, const int* cs, const V4<T>* pos, const int* cnt, int cap, int n) {
+  WalkStats w;
+  long tot = 0, ftot = 0, live = 0, nfl = 0;
+  for (int i = 0; i < n; ++i) {
+    const V4<T> p = pos[i];
+    if (is_ghost(p.w)) continue;
+    int c = walk_candidates(P, cs, p.x, p.y, p.z);
+    if (P.lists) {
+      if (cnt[i] <= cap) c = cnt[i];
+      else ++w.overflow;
+    }
+    tot += c; ++live;
+    if (is_fluid(p.w)) { ftot += c; ++nfl; }
+    if (c > w.max) w.max = c;
+  }
+  w.mean = live ? double(tot) / live : 0;
+  w.fluid_mean = nfl ? double(ftot) / nfl : 0;
+  return w;
+}
+
+// list capacity when the option leaves it open: the load's largest count, 25 % and 8
+// slots more, a multiple of 8 (32-byte rows)
+inline int auto_list_cap(int maxcount) { return ((maxcount + maxcount / 4 + 8) + 7) / 8 * 8; }
 
 // ---- rebuild (counting sort by cell): ghosts go to the extra cell P.ncell
 template <class T> EMPS_HD int sort_key(const DP<T>& P, const V4<T>& p) {

@@ -43,6 +43,9 @@ struct SimOptions {
   int chunk = 16;                   // cuda: steps per captured graph
   bool graph = true;                // cuda: capture the step loop in a CUDA graph
   bool conditional = true;          // cuda: rebuilds inside conditional graph nodes
+  double skin = 0.0;                // cuda: Verlet skin in l0 (0: walk the cells at every use)
+  int list_cap = 0;                 // cuda: candidate slots per particle (0: from the load)
+  bool fluid_launch = true;         // cuda: K1 / K3 over the fluid list only
   int block = 128;                  // threads per block
   int device = 0;
   bool always_rebuild = false;      // host launcher only: rebuild at every check (tests)
@@ -62,6 +65,8 @@ inline void check_options(const SimOptions& o) {
     throw std::invalid_argument("emps_cuda: cell_div must be 0 (automatic), 1, 2 or 3");
   if (o.chunk < 1) throw std::invalid_argument("emps_cuda: chunk must be >= 1");
   if (!(o.pad > 0.0 && o.pad < 1.0)) throw std::invalid_argument("emps_cuda: pad must be in (0, 1)");
+  if (!(o.skin >= 0.0 && o.skin <= 2.0)) throw std::invalid_argument("emps_cuda: skin must be in [0, 2] (l0)");
+  if (o.list_cap < 0 || o.list_cap > 4096) throw std::invalid_argument("emps_cuda: list_cap must be in [0, 4096]");
 }
 
 // Threads per particle when the option leaves it open (tpp 0): small cases are

@@ -2,21 +2,29 @@
 // Particles sorted by cell (counting sort: atomic histogram, one-block scan, scatter; in
 // deterministic mode each cell's run is then ordered by original index, so the layout is
 // a function of the positions alone), cell start array (end = next start); cells of
-// width re (1 + pad) / div searched +-div, each row of cells one contiguous range.
-// Stages fused where the data allow (kernels_tuned.cuh): viscosity + predictor (K1),
-// collision + pressure (K2, they read the same positions), gradient + corrector (K3); the
-// end-of-step pressure (K4) once at the end of advance(), since the next step's K2
-// recomputes it before any use (spec step 8 is an output). The padded-cell rebuild check
-// after K1 and K3; the rebuild runs inside a conditional graph node (CUDA >= 12.4) or, as
-// a fallback, as flag-gated kernels. TPP threads cooperate on one particle (fixed-order
-// shuffle reduction). State stays on the device; the step loop is captured in a CUDA
-// graph and replayed. Positions are returned in original order.
+// width re (1 + pad) / div searched +-div, each row of cells one contiguous range. With a
+// skin (option skin, in l0): Verlet candidate lists built at each rebuild from the cells
+// (cells then at least (re + skin) / div wide), read at every use with the exact r < re
+// test; rebuilt when a fluid particle moved more than skin / 2 (cuda_bodies.hpp says why
+// this bounds cpp's rule). Without: the padded-cell rule (rebuild when a particle moved
+// more than the padding). The fluid list (a scan at the rebuild) is what K1 and K3 launch
+// over (option fluid_launch). Stages fused where the data allow (kernels_tuned.cuh):
+// viscosity + predictor (K1), collision + pressure (K2, they read the same positions),
+// gradient + corrector (K3); the end-of-step pressure (K4) once at the end of advance(),
+// since the next step's K2 recomputes it before any use (spec step 8 is an output). K1
+// and K3 latch the rebuild themselves: it runs inside a conditional graph node (CUDA >=
+// 12.4) whose value they set, or, as a fallback, as flag-gated kernels. TPP threads
+// cooperate on one particle (fixed-order shuffle reduction). State stays on the device;
+// the step loop is captured in a CUDA graph and replayed. Positions are returned in
+// original order.
 // Scheme: docs/EMPS-SPEC.md section 2. Deviations: none in the arithmetic (IEEE sqrt and
 // division, no fast math; nvcc may contract a*b+c into FMA, rounding only); the
-// neighbour sums run in cell order, not the reference's (rounding-level differences);
-// step 8's pressure at the end of each advance() call (the same values at every output).
+// neighbour sums run in cell (or list) order, not the reference's (rounding-level
+// differences); step 8's pressure at the end of each advance() call (the same values at
+// every output).
 #include <cuda_runtime.h>
 
+#include <algorithm>
 #include <cstring>
 #include <type_traits>
 #include <vector>
@@ -65,6 +73,11 @@ template <class T> class TunedEngine : public Engine {
     orig_ = mem_.alloc<int>(n); to_ = mem_.alloc<int>(n); cell_ = mem_.alloc<int>(n); rank_ = mem_.alloc<int>(n);
     perm_ = mem_.alloc<int>(n); cnt_ = mem_.alloc<int>(P_.ncell + 1); cs_ = mem_.alloc<int>(P_.ncell + 2);
     flags_ = mem_.alloc<int>(3);
+    ff_ = mem_.alloc<int>(n); fst_ = mem_.alloc<int>(n + 1); fidx_ = mem_.alloc<int>(n);
+    nf0_ = 0;
+    for (int i = 0; i < n; ++i) nf0_ += types[i] == FLUID;
+    L_ = CL{};
+    if (P_.lists) L_.cnt = mem_.alloc<int>(n);
     std::vector<V4<T>> hp(n), hv(n);
     std::vector<T> hpr(n);
     std::vector<int> ho(n);
@@ -82,7 +95,30 @@ template <class T> class TunedEngine : public Engine {
     CK(cudaMemsetAsync(Vb_, 0, n * sizeof(V4<T>), s_));
     CK(cudaMemsetAsync(cnt_, 0, (P_.ncell + 1) * sizeof(int), s_));
     CK(cudaMemsetAsync(flags_, 0, 3 * sizeof(int), s_));
-    enqueue_rebuild(s_, Pa_, Va_, nullptr);  // initial sort
+    CK(cudaMemsetAsync(ff_, 0, n * sizeof(int), s_));
+    if (!op_.fluid_launch) {   // the "fluid list" is every particle
+      std::vector<int> all(n + 1);
+      for (int i = 0; i <= n; ++i) all[i] = i;
+      CK(cudaMemcpyAsync(fidx_, all.data(), n * sizeof(int), cudaMemcpyHostToDevice, s_));
+      CK(cudaMemcpyAsync(fst_ + n, all.data() + n, sizeof(int), cudaMemcpyHostToDevice, s_));
+    }
+    if (P_.lists) {   // capacity: given, or from the largest count of the first build
+      L_.cap = op_.list_cap;
+      if (L_.cap == 0) {
+        L_.j = nullptr;
+        enqueue_rebuild(s_, Pa_, Va_, Pb_, Vb_, nullptr, nullptr);   // counts only
+        std::vector<int> hc(n);
+        CK(cudaMemcpyAsync(hc.data(), L_.cnt, n * sizeof(int), cudaMemcpyDeviceToHost, s_));
+        CK(cudaStreamSynchronize(s_));
+        int mx = 0;
+        for (int c : hc) mx = std::max(mx, c);
+        L_.cap = auto_list_cap(mx);
+      }
+      L_.j = mem_.alloc<int>(size_t(n) * L_.cap);
+      L_.si = tpp_ == 1 ? 1 : L_.cap;
+      L_.sk = tpp_ == 1 ? n : 1;
+    }
+    enqueue_rebuild(s_, Pa_, Va_, Pb_, Vb_, nullptr, nullptr);  // initial sort (and lists)
     CK(cudaStreamSynchronize(s_));
   }
   void prepare() override {
@@ -133,7 +169,28 @@ template <class T> class TunedEngine : public Engine {
     m["variant"] = "cuda";
     m["precision"] = std::is_same<T, double>::value ? "f64" : "f32";
     m["compiler"] = compiler_string();
-    m["search"] = "particles sorted by cell (counting sort), cell start array, rows of cells as ranges";
+    m["search"] = P_.lists ? "Verlet lists within re + skin (built from the sorted cells), exact r < re at every use"
+                           : "particles sorted by cell (counting sort), cell start array, rows of cells as ranges";
+    m["skin_l0"] = std::to_string(op_.skin);
+    m["skin_m"] = std::to_string(op_.skin * sp_.l0);
+    m["rebuild_rule"] = P_.lists ? "a fluid particle moved more than skin / 2 since the rebuild"
+                                 : "a particle moved more than the cell padding since the rebuild";
+    m["fluid_launch"] = op_.fluid_launch ? "1" : "0";
+    if (n_ > 0) {
+      std::vector<V4<T>> hp(n_);
+      std::vector<int> hcs(P_.ncell + 2), hc(P_.lists ? n_ : 0);
+      CK(cudaStreamSynchronize(s_));
+      CK(cudaMemcpyAsync(hp.data(), Pa_, n_ * sizeof(V4<T>), cudaMemcpyDeviceToHost, s_));
+      CK(cudaMemcpyAsync(hcs.data(), cs_, hcs.size() * sizeof(int), cudaMemcpyDeviceToHost, s_));
+      if (P_.lists) CK(cudaMemcpyAsync(hc.data(), L_.cnt, n_ * sizeof(int), cudaMemcpyDeviceToHost, s_));
+      CK(cudaStreamSynchronize(s_));
+      const WalkStats w = walk_stats(P_, hcs.data(), hp.data(), hc.data(), L_.cap, n_);
+      m["candidates_mean"] = std::to_string(w.mean);
+      m["candidates_fluid_mean"] = std::to_string(w.fluid_mean);
+      m["candidates_max"] = std::to_string(w.max);
+      m["list_cap"] = std::to_string(L_.cap);
+      m["list_overflow"] = std::to_string(w.overflow);
+    }
     m["cell_width_m"] = std::to_string(double(P_.h));
     m["cell_div"] = std::to_string(div_);
     m["cells"] = std::to_string(P_.nb[0]) + "x" + std::to_string(P_.nb[1]) + "x" + std::to_string(P_.nb[2]);
@@ -152,28 +209,33 @@ template <class T> class TunedEngine : public Engine {
   int grid(long work) const { return nblocks(work, op_.block); }
   void set_div(int d) {
     div_ = d;
-    P_ = make_dp<T>(sp_, sp_.re * (1.0 + op_.pad) / div_, div_);
+    const double skin = op_.skin * sp_.l0;
+    P_ = make_dp<T>(sp_, tuned_width<T>(sp_, op_.pad, skin, div_), div_, skin);
   }
 
-  void enqueue_rebuild(cudaStream_t st, V4<T>* Pc, V4<T>* Vc, const int* act) {
+  // the rebuild on the current buffers Pc / Vc (copied into Po / Vo as well), prs, orig;
+  // the lists and the fluid list; gated by *act (null: unconditional); nreb counts
+  void enqueue_rebuild(cudaStream_t st, V4<T>* Pc, V4<T>* Vc, V4<T>* Po, V4<T>* Vo, const int* act,
+                       int* nreb) {
     const int B = op_.block;
-    k_cells<T><<<grid(n_), B, 0, st>>>(P_, Pc, cell_, rank_, cnt_, n_, act); CKL("k_cells");
+    k_cells<T><<<grid(n_), B, 0, st>>>(P_, Pc, cell_, rank_, cnt_, n_, act, nreb); CKL("k_cells");
     k_scan<<<1, 1024, 0, st>>>(cnt_, cs_, P_.ncell + 1, act); CKL("k_scan");
     k_scatter<<<grid(n_), B, 0, st>>>(cell_, rank_, cs_, perm_, n_, act); CKL("k_scatter");
     if (op_.deterministic) {
       k_segsort<<<grid(P_.ncell), B, 0, st>>>(cs_, perm_, orig_, P_.ncell, act); CKL("k_segsort");
     }
     k_gather<T><<<grid(n_), B, 0, st>>>(perm_, Pc, Vc, prs_, orig_, tP_, tV_, tp_, to_, n_, act); CKL("k_gather");
-    k_copyback<T><<<grid(n_), B, 0, st>>>(Pc, Vc, prs_, orig_, Pbuild_, tP_, tV_, tp_, to_, n_, act); CKL("k_copyback");
+    k_copyback<T><<<grid(n_), B, 0, st>>>(Pc, Po, Vc, Vo, prs_, orig_, Pbuild_, op_.fluid_launch ? ff_ : nullptr,
+                                          tP_, tV_, tp_, to_, n_, act); CKL("k_copyback");
+    if (P_.lists) { k_lists<T><<<grid(n_), B, 0, st>>>(P_, cs_, Pc, L_, n_, act); CKL("k_lists"); }
+    if (op_.fluid_launch) {
+      k_scan<<<1, 1024, 0, st>>>(ff_, fst_, n_, act); CKL("k_scan(fluid)");
+      k_fscatter<<<grid(n_), B, 0, st>>>(fst_, fidx_, n_, act); CKL("k_fscatter");
+    }
   }
 
-  // latch the displacement flag; rebuild (conditional node when capturing with cond)
-  void enqueue_check(cudaStream_t st, V4<T>* Pc, V4<T>* Vc, bool cond) {
-    if (!cond) {
-      k_latch<<<1, 1, 0, st>>>(flags_, flags_ + 1, flags_ + 2, 0, 0); CKL("k_latch");
-      enqueue_rebuild(st, Pc, Vc, flags_ + 1);
-      return;
-    }
+  // a conditional handle of the graph being captured on st (value 0 at each launch)
+  cudaGraphConditionalHandle new_handle(cudaStream_t st) {
     cudaStreamCaptureStatus status;
     cudaGraph_t g = nullptr;
     const cudaGraphNode_t* deps = nullptr;
@@ -181,7 +243,21 @@ template <class T> class TunedEngine : public Engine {
     CK(cudaStreamGetCaptureInfo(st, &status, nullptr, &g, &deps, nullptr, &nd));
     cudaGraphConditionalHandle h;
     CK(cudaGraphConditionalHandleCreate(&h, g, 0, cudaGraphCondAssignDefault));
-    k_latch<<<1, 1, 0, st>>>(flags_, nullptr, flags_ + 2, h, 1); CKL("k_latch(cond)");
+    return h;
+  }
+
+  // the rebuild after a position update: a conditional node on h (set by K1 / K3) when
+  // capturing with cond, else kernels gated by the flag the update set
+  void enqueue_check(cudaStream_t st, V4<T>* Pc, V4<T>* Vc, V4<T>* Po, V4<T>* Vo, bool cond,
+                     cudaGraphConditionalHandle h, const int* flag) {
+    if (!cond) {
+      enqueue_rebuild(st, Pc, Vc, Po, Vo, flag, flags_ + 2);
+      return;
+    }
+    cudaStreamCaptureStatus status;
+    cudaGraph_t g = nullptr;
+    const cudaGraphNode_t* deps = nullptr;
+    size_t nd = 0;
     CK(cudaStreamGetCaptureInfo(st, &status, nullptr, &g, &deps, nullptr, &nd));
     cudaGraphNodeParams cp = {};
     cp.type = cudaGraphNodeTypeConditional;
@@ -193,32 +269,40 @@ template <class T> class TunedEngine : public Engine {
     cudaGraph_t body = cp.conditional.phGraph_out[0];
     CK(cudaStreamUpdateCaptureDependencies(st, &node, nullptr, 1, cudaStreamSetCaptureDependencies));
     CK(cudaStreamBeginCaptureToGraph(s2_, body, nullptr, nullptr, 0, cudaStreamCaptureModeRelaxed));
-    enqueue_rebuild(s2_, Pc, Vc, nullptr);
+    enqueue_rebuild(s2_, Pc, Vc, Po, Vo, nullptr, flags_ + 2);
     cudaGraph_t b2 = nullptr;
     CK(cudaStreamEndCapture(s2_, &b2));
   }
 
+  // one step: K1, check, K2, K3, check. flags_[0] is K1's rebuild flag (cleared by K2),
+  // flags_[1] K3's (cleared by the next K1), flags_[2] the rebuild count
   void enqueue_step(cudaStream_t st, bool cond) {
     const int B = op_.block;
     const long W = (long)n_ * tpp_;
-    EMPS_TPP_DISPATCH(tpp_, (k_visc_pred<T, TP><<<grid(W), B, 0, st>>>(P_, cs_, Pa_, Va_, Pb_, Vb_, Pbuild_, flags_, n_)));
+    const long WF = std::max(1L, (long)(op_.fluid_launch ? nf0_ : n_) * tpp_);
+    const int* nfl = fst_ + n_;
+    cudaGraphConditionalHandle h1 = cond ? new_handle(st) : cudaGraphConditionalHandle(0);
+    EMPS_TPP_DISPATCH(tpp_, (k_visc_pred<T, TP><<<grid(WF), B, 0, st>>>(P_, cs_, L_, fidx_, nfl, Pa_, Va_, Pb_, Vb_,
+                                                                       Pbuild_, flags_, flags_ + 1, h1, cond ? 1 : 0)));
     CKL("k_visc_pred");
-    enqueue_check(st, Pb_, Vb_, cond);
+    enqueue_check(st, Pb_, Vb_, Pa_, Va_, cond, h1, flags_);
     if (sp_.collision) {
-      EMPS_TPP_DISPATCH(tpp_, (k_coll_pres<T, TP, true, true><<<grid(W), B, 0, st>>>(P_, cs_, Pb_, Vb_, Va_, prs_, n_)));
+      EMPS_TPP_DISPATCH(tpp_, (k_coll_pres<T, TP, true, true><<<grid(W), B, 0, st>>>(P_, cs_, L_, Pb_, Vb_, Va_, prs_, n_, flags_)));
     } else {
-      EMPS_TPP_DISPATCH(tpp_, (k_coll_pres<T, TP, false, true><<<grid(W), B, 0, st>>>(P_, cs_, Pb_, Vb_, Va_, prs_, n_)));
+      EMPS_TPP_DISPATCH(tpp_, (k_coll_pres<T, TP, false, true><<<grid(W), B, 0, st>>>(P_, cs_, L_, Pb_, Vb_, Va_, prs_, n_, flags_)));
     }
     CKL("k_coll_pres");
-    EMPS_TPP_DISPATCH(tpp_, (k_grad_corr<T, TP><<<grid(W), B, 0, st>>>(P_, cs_, Pb_, Va_, prs_, Pa_, Pbuild_, flags_, n_)));
+    cudaGraphConditionalHandle h3 = cond ? new_handle(st) : cudaGraphConditionalHandle(0);
+    EMPS_TPP_DISPATCH(tpp_, (k_grad_corr<T, TP><<<grid(WF), B, 0, st>>>(P_, cs_, L_, fidx_, nfl, Pb_, Va_, prs_, Pa_,
+                                                                       Pbuild_, flags_ + 1, h3, cond ? 1 : 0)));
     CKL("k_grad_corr");
-    enqueue_check(st, Pa_, Va_, cond);
+    enqueue_check(st, Pa_, Va_, Pb_, Vb_, cond, h3, flags_ + 1);
   }
 
   void enqueue_final_pressure(cudaStream_t st) {
     const int B = op_.block;
     const long W = (long)n_ * tpp_;
-    EMPS_TPP_DISPATCH(tpp_, (k_coll_pres<T, TP, false, false><<<grid(W), B, 0, st>>>(P_, cs_, Pa_, Va_, nullptr, prs_, n_)));
+    EMPS_TPP_DISPATCH(tpp_, (k_coll_pres<T, TP, false, false><<<grid(W), B, 0, st>>>(P_, cs_, L_, Pa_, Va_, nullptr, prs_, n_, nullptr)));
     CKL("k_pressure");
   }
 
@@ -274,10 +358,12 @@ template <class T> class TunedEngine : public Engine {
   cudaGraphExec_t gchunk_ = nullptr, gone_ = nullptr;
   std::string graph_mode_ = "not built", graph_note_;
   DevFree mem_;
-  int n_ = 0; long steps_ = 0;
+  int n_ = 0, nf0_ = 0; long steps_ = 0;
+  CL L_;
   V4<T> *Pa_ = nullptr, *Pb_ = nullptr, *Va_ = nullptr, *Vb_ = nullptr, *Pbuild_ = nullptr, *tP_ = nullptr, *tV_ = nullptr;
   T *prs_ = nullptr, *tp_ = nullptr;
   int *orig_ = nullptr, *to_ = nullptr, *cell_ = nullptr, *rank_ = nullptr, *perm_ = nullptr, *cnt_ = nullptr, *cs_ = nullptr, *flags_ = nullptr;
+  int *ff_ = nullptr, *fst_ = nullptr, *fidx_ = nullptr;
 };
 
 std::unique_ptr<Engine> make_tuned_engine(const SimParams& p, const SimOptions& o) {

@@ -3,10 +3,12 @@
 // CUDA kernels (cuda_bodies.hpp, the very functions the device kernels call) in plain
 // C++ loops over the particles, in the engines' stage order, so that the kernels' logic
 // is tested on a machine without a GPU: for `cuda`, the counting sort by cell (ranks in
-// index order where the device takes atomic order), the deterministic per-cell order,
-// the rebuild latch after each position update (padded-cell displacement rule), K1-K3
-// per step and K4 at the end of advance(), with the TPP lanes of a particle emulated one
-// after another and reduced in the device's xor-shuffle order; for `cuda-classic`, the
+// index order where the device takes atomic order), the deterministic per-cell order, the
+// copy into both buffers, the Verlet lists (skin) and the fluid list of a rebuild, the
+// rebuild latch as K1 and K3 set and clear it (sequentially: flag 0 set by K1 and cleared
+// by K2, flag 1 set by K3 and cleared by the next K1), K1 and K3 over the fluid list, K2
+// over every particle, K4 at the end of advance(), with the TPP lanes of a particle
+// emulated one after another and reduced in the device's xor-shuffle order; for `cuda-classic`, the
 // linked-list buckets (inserted in index order where the device's atomicExch order
 // varies) and its one-stage-per-kernel loop. Not a benchmarked implementation: it is a
 // check of the CUDA code, and it is slow.
@@ -66,26 +68,53 @@ template <class T> class HostTuned : public Engine {
     if (op_.cell_div == 0) set_div(auto_cell_div(n));
     Pa_.assign(n, V4<T>{0, 0, 0, 0}); Pb_ = Va_ = Vb_ = Pbuild_ = tP_ = tV_ = Pa_;
     prs_.assign(n, T(0)); tp_ = prs_;
-    orig_.assign(n, 0); to_ = cell_ = rank_ = perm_ = orig_;
+    orig_.assign(n, 0); to_ = cell_ = rank_ = perm_ = ff_ = fidx_ = orig_;
+    fst_.assign(n + 1, 0);
     cnt_.assign(P_.ncell + 1, 0); cs_.assign(P_.ncell + 2, 0);
+    nf0_ = 0;
     for (int i = 0; i < n; ++i) {
       Pa_[i] = V4<T>{T(pos[3 * i]), T(pos[3 * i + 1]), T(pos[3 * i + 2]), T(types[i])};
       Va_[i] = V4<T>{T(vel[3 * i]), T(vel[3 * i + 1]), T(vel[3 * i + 2]), T(0)};
       prs_[i] = T(prs[i]);
       orig_[i] = i;
+      nf0_ += types[i] == FLUID;
     }
-    flag_ = 0; nreb_ = 0;
-    rebuild(Pa_, Va_);   // initial sort
+    if (!op_.fluid_launch) {   // the "fluid list" is every particle
+      for (int i = 0; i < n; ++i) fidx_[i] = i;
+      fst_[n] = n;
+    }
+    flag_[0] = flag_[1] = 0; nreb_ = 0;
+    L_ = CL{};
+    lcnt_.assign(P_.lists ? n : 0, 0);
+    L_.cnt = lcnt_.data();
+    if (P_.lists) {   // capacity: given, or from the largest count of the first build
+      L_.cap = op_.list_cap;
+      if (L_.cap == 0) {
+        rebuild(Pa_, Va_, Pb_, Vb_);   // counts only
+        int mx = 0;
+        for (int c : lcnt_) mx = std::max(mx, c);
+        L_.cap = auto_list_cap(mx);
+      }
+      lj_.assign(size_t(n) * L_.cap, -1);
+      L_.j = lj_.data();
+      L_.si = tpp_ == 1 ? 1 : L_.cap;
+      L_.sk = tpp_ == 1 ? n : 1;
+    }
+    rebuild(Pa_, Va_, Pb_, Vb_);   // initial sort (and lists)
   }
   void prepare() override {}
+  // the device's step: K1 (clears flag 1, sets flag 0), check 0, K2 (clears flag 0), K3
+  // (sets flag 1), check 1; K4 at the end
   void advance(long nsteps) override {
     if (nsteps <= 0) return;
     for (long s = 0; s < nsteps; ++s) {
+      flag_[1] = 0;
       EMPS_HOST_TPP(tpp_, k1);
-      check(Pb_, Vb_);
+      check(0, Pb_, Vb_, Pa_, Va_);
+      flag_[0] = 0;
       if (sp_.collision) { EMPS_HOST_TPP(tpp_, k2_coll); } else { EMPS_HOST_TPP(tpp_, k2_nocoll); }
       EMPS_HOST_TPP(tpp_, k3);
-      check(Pa_, Va_);
+      check(1, Pa_, Va_, Pb_, Vb_);
     }
     EMPS_HOST_TPP(tpp_, k4);
     steps_ += nsteps;
@@ -107,7 +136,8 @@ template <class T> class HostTuned : public Engine {
     m["variant"] = "cuda";
     m["precision"] = prec_name<T>();
     m["launch"] = "host launcher: the cuda kernels' bodies in a C++ loop over the particles";
-    m["search"] = "particles sorted by cell (counting sort), cell start array, rows of cells as ranges";
+    m["search"] = P_.lists ? "Verlet lists within re + skin (built from the sorted cells), exact r < re at every use"
+                           : "particles sorted by cell (counting sort), cell start array, rows of cells as ranges";
     m["cell_width_m"] = std::to_string(double(P_.h));
     m["cell_div"] = std::to_string(div_);
     m["cells"] = std::to_string(P_.nb[0]) + "x" + std::to_string(P_.nb[1]) + "x" + std::to_string(P_.nb[2]);
@@ -116,9 +146,22 @@ template <class T> class HostTuned : public Engine {
     m["steps"] = std::to_string(steps_);
     m["deterministic"] = op_.deterministic ? "yes (cell runs ordered by original index)" : "no (rank order in cells)";
     m["rebuild_every_step"] = op_.always_rebuild ? "1" : "0";
+    m["skin_l0"] = std::to_string(op_.skin);
+    m["skin_m"] = std::to_string(op_.skin * sp_.l0);
+    m["rebuild_rule"] = P_.lists ? "a fluid particle moved more than skin / 2 since the rebuild"
+                                 : "a particle moved more than the cell padding since the rebuild";
+    m["fluid_launch"] = op_.fluid_launch ? "1" : "0";
+    m["fluid_list"] = std::to_string(fst_[n_]);
+    const WalkStats w = walk_stats(P_, cs_.data(), Pa_.data(), lcnt_.data(), L_.cap, n_);
+    m["candidates_mean"] = std::to_string(w.mean);
+    m["candidates_fluid_mean"] = std::to_string(w.fluid_mean);
+    m["candidates_max"] = std::to_string(w.max);
+    m["list_cap"] = std::to_string(L_.cap);
+    m["list_overflow"] = std::to_string(w.overflow);
     return m;
   }
-  // the neighbours the kernels' walk finds now, for every particle (original ids, CSR)
+  // the neighbours the kernels' walk (lists or cells) finds now, for every particle
+  // (original ids, CSR)
   bool neighbours(std::vector<int>* off, std::vector<int>* ids) override {
     off->assign(n_ + 1, 0);
     std::vector<std::vector<int>> by(n_);
@@ -127,7 +170,7 @@ template <class T> class HostTuned : public Engine {
       if (is_ghost(pi.w)) continue;
       std::vector<int>& out = by[orig_[i]];
       auto f = [&](int j, const V4<T>&, T, T, T, T) { out.push_back(orig_[j]); };
-      for (int lane = 0; lane < tpp_; ++lane) walk_any(i, pi, lane, f);
+      for (int lane = 0; lane < tpp_; ++lane) visit_any(i, pi, lane, f);
       std::sort(out.begin(), out.end());
     }
     ids->clear();
@@ -141,22 +184,27 @@ template <class T> class HostTuned : public Engine {
  private:
   void set_div(int d) {
     div_ = d;
-    P_ = make_dp<T>(sp_, sp_.re * (1.0 + op_.pad) / div_, div_);
+    const double skin = op_.skin * sp_.l0;
+    P_ = make_dp<T>(sp_, tuned_width<T>(sp_, op_.pad, skin, div_), div_, skin);
   }
-  template <class F> void walk_any(int i, const V4<T>& pi, int lane, F& f) {
+  template <class F> void visit_any(int i, const V4<T>& pi, int lane, F& f) {
+    const int* cs = cs_.data();
+    const V4<T>* pos = Pa_.data();
     switch (tpp_) {
-      case 1: tuned_walk<T, 1>(P_, cs_.data(), Pa_.data(), i, pi.x, pi.y, pi.z, lane, f); break;
-      case 2: tuned_walk<T, 2>(P_, cs_.data(), Pa_.data(), i, pi.x, pi.y, pi.z, lane, f); break;
-      case 4: tuned_walk<T, 4>(P_, cs_.data(), Pa_.data(), i, pi.x, pi.y, pi.z, lane, f); break;
-      case 8: tuned_walk<T, 8>(P_, cs_.data(), Pa_.data(), i, pi.x, pi.y, pi.z, lane, f); break;
-      case 16: tuned_walk<T, 16>(P_, cs_.data(), Pa_.data(), i, pi.x, pi.y, pi.z, lane, f); break;
-      default: tuned_walk<T, 32>(P_, cs_.data(), Pa_.data(), i, pi.x, pi.y, pi.z, lane, f); break;
+      case 1: tuned_visit<T, 1>(P_, cs, L_, pos, i, pi.x, pi.y, pi.z, lane, f); break;
+      case 2: tuned_visit<T, 2>(P_, cs, L_, pos, i, pi.x, pi.y, pi.z, lane, f); break;
+      case 4: tuned_visit<T, 4>(P_, cs, L_, pos, i, pi.x, pi.y, pi.z, lane, f); break;
+      case 8: tuned_visit<T, 8>(P_, cs, L_, pos, i, pi.x, pi.y, pi.z, lane, f); break;
+      case 16: tuned_visit<T, 16>(P_, cs, L_, pos, i, pi.x, pi.y, pi.z, lane, f); break;
+      default: tuned_visit<T, 32>(P_, cs, L_, pos, i, pi.x, pi.y, pi.z, lane, f); break;
     }
   }
 
   // the rebuild of engine_tuned.cu (k_cells, k_scan, k_scatter, k_segsort, k_gather,
-  // k_copyback) on Pc / Vc, prs and orig
-  void rebuild(std::vector<V4<T>>& Pc, std::vector<V4<T>>& Vc) {
+  // k_copyback, k_lists, k_scan of the fluid flags, k_fscatter) on Pc / Vc (copied into
+  // Po / Vo as well), prs and orig
+  void rebuild(std::vector<V4<T>>& Pc, std::vector<V4<T>>& Vc, std::vector<V4<T>>& Po,
+               std::vector<V4<T>>& Vo) {
     const int m = P_.ncell + 1;
     for (int i = 0; i < n_; ++i) {
       const int c = sort_key(P_, Pc[i]);
@@ -174,29 +222,40 @@ template <class T> class HostTuned : public Engine {
       tP_[d] = Pc[q]; tV_[d] = Vc[q]; tp_[d] = prs_[q]; to_[d] = orig_[q];
     }
     for (int d = 0; d < n_; ++d) {
-      Pc[d] = tP_[d]; Pbuild_[d] = tP_[d]; Vc[d] = tV_[d]; prs_[d] = tp_[d]; orig_[d] = to_[d];
+      Pc[d] = Po[d] = Pbuild_[d] = tP_[d]; Vc[d] = Vo[d] = tV_[d]; prs_[d] = tp_[d]; orig_[d] = to_[d];
+      ff_[d] = is_fluid(tP_[d].w) ? 1 : 0;
+    }
+    if (P_.lists)
+      for (int d = 0; d < n_; ++d) build_list(P_, cs_.data(), Pc.data(), d, L_);
+    if (op_.fluid_launch) {
+      int f = 0;
+      for (int d = 0; d < n_; ++d) { fst_[d] = f; f += ff_[d]; }
+      fst_[n_] = f;
+      for (int d = 0; d < n_; ++d)
+        if (fst_[d + 1] > fst_[d]) fidx_[fst_[d]] = d;
     }
   }
-  // k_latch + the gated rebuild
-  void check(std::vector<V4<T>>& Pc, std::vector<V4<T>>& Vc) {
-    const int f = op_.always_rebuild ? 1 : flag_;
-    flag_ = 0;
+  // the rebuild after a position update, gated by the update's flag k
+  void check(int k, std::vector<V4<T>>& Pc, std::vector<V4<T>>& Vc, std::vector<V4<T>>& Po,
+             std::vector<V4<T>>& Vo) {
+    const int f = op_.always_rebuild ? 1 : flag_[k];
     nreb_ += f;
-    if (f) rebuild(Pc, Vc);
+    if (f) rebuild(Pc, Vc, Po, Vo);
   }
 
-  // K1: Pa, Va -> Pb, Vb
+  // K1 over the fluid list: Pa, Va -> Pb, Vb
   template <int TPP> void k1() {
     const V4<T>* Pin = Pa_.data(); const V4<T>* Vin = Va_.data();
-    for (int i = 0; i < n_; ++i) {
+    for (int q = 0; q < fst_[n_]; ++q) {
+      const int i = fidx_[q];
       V4<T> pi = Pin[i], vi = Vin[i];
       const bool fluid = is_fluid(pi.w);
       T ax[TPP] = {}, ay[TPP] = {}, az[TPP] = {};
       if (fluid && P_.visc)
         for (int l = 0; l < TPP; ++l)
-          visc_lane<T, TPP>(P_, cs_.data(), Pin, Vin, i, pi, vi, l, ax[l], ay[l], az[l]);
+          visc_lane<T, TPP>(P_, cs_.data(), L_, Pin, Vin, i, pi, vi, l, ax[l], ay[l], az[l]);
       const T sx = lane_sum<TPP>(ax), sy = lane_sum<TPP>(ay), sz = lane_sum<TPP>(az);
-      if (fluid && visc_pred_finish(P_, pi, vi, sx, sy, sz, Pbuild_.data(), i)) flag_ = 1;
+      if (fluid && visc_pred_finish(P_, pi, vi, sx, sy, sz, Pbuild_.data(), i)) flag_[0] = 1;
       Pb_[i] = pi;
       Vb_[i] = vi;
     }
@@ -213,7 +272,7 @@ template <class T> class HostTuned : public Engine {
       T ni[TPP] = {}, cx[TPP] = {}, cy[TPP] = {}, cz[TPP] = {};
       if (active)
         for (int l = 0; l < TPP; ++l)
-          coll_pres_lane<T, TPP, COLL>(P_, cs_.data(), Pin, Vin, i, pi, vi, l, do_coll, mi, ni[l], cx[l], cy[l], cz[l]);
+          coll_pres_lane<T, TPP, COLL>(P_, cs_.data(), L_, Pin, Vin, i, pi, vi, l, do_coll, mi, ni[l], cx[l], cy[l], cz[l]);
       const T sn = lane_sum<TPP>(ni);
       prs_[i] = pressure_of(P_, active, mi, sn);
       if (WRITEV) {
@@ -227,26 +286,27 @@ template <class T> class HostTuned : public Engine {
   template <int TPP> void k2_coll() { k2<TPP, true, true>(Pb_.data(), Vb_.data(), Va_.data()); }
   template <int TPP> void k2_nocoll() { k2<TPP, false, true>(Pb_.data(), Vb_.data(), Va_.data()); }
   template <int TPP> void k4() { k2<TPP, false, false>(Pa_.data(), Va_.data(), nullptr); }
-  // K3: Pb, Va (in place), prs -> Pa
+  // K3 over the fluid list: Pb, Va (in place), prs -> Pa
   template <int TPP> void k3() {
     const V4<T>* Pin = Pb_.data();
-    for (int i = 0; i < n_; ++i) {
+    for (int q = 0; q < fst_[n_]; ++q) {
+      const int i = fidx_[q];
       V4<T> pi = Pin[i];
       const bool fluid = is_fluid(pi.w);
       T ph[TPP];
       for (int l = 0; l < TPP; ++l) ph[l] = prs_[i];
       if (fluid)
-        for (int l = 0; l < TPP; ++l) phat_lane<T, TPP>(P_, cs_.data(), Pin, prs_.data(), i, pi, l, ph[l]);
+        for (int l = 0; l < TPP; ++l) phat_lane<T, TPP>(P_, cs_.data(), L_, Pin, prs_.data(), i, pi, l, ph[l]);
       const T phat = lane_min<TPP>(ph);
       T ax[TPP] = {}, ay[TPP] = {}, az[TPP] = {};
       if (fluid)
         for (int l = 0; l < TPP; ++l)
-          grad_lane<T, TPP>(P_, cs_.data(), Pin, prs_.data(), i, pi, l, phat, ax[l], ay[l], az[l]);
+          grad_lane<T, TPP>(P_, cs_.data(), L_, Pin, prs_.data(), i, pi, l, phat, ax[l], ay[l], az[l]);
       if (fluid) {
         V4<T> vi = Va_[i];
         if (grad_corr_finish(P_, pi, vi, lane_sum<TPP>(ax), lane_sum<TPP>(ay), lane_sum<TPP>(az),
                              Pbuild_.data(), i))
-          flag_ = 1;
+          flag_[1] = 1;
         Va_[i] = vi;
       }
       Pa_[i] = pi;
@@ -254,11 +314,12 @@ template <class T> class HostTuned : public Engine {
   }
 
   SimParams sp_; SimOptions op_; DP<T> P_;
-  int div_ = 1, tpp_ = 1, n_ = 0, flag_ = 0;
+  int div_ = 1, tpp_ = 1, n_ = 0, nf0_ = 0, flag_[2] = {0, 0};
   long nreb_ = 0, steps_ = 0;
+  CL L_;
   std::vector<V4<T>> Pa_, Pb_, Va_, Vb_, Pbuild_, tP_, tV_;
   std::vector<T> prs_, tp_;
-  std::vector<int> orig_, to_, cell_, rank_, perm_, cnt_, cs_;
+  std::vector<int> orig_, to_, cell_, rank_, perm_, cnt_, cs_, ff_, fst_, fidx_, lcnt_, lj_;
 };
 
 // ---------------------------------------------------------------- classic (cuda-classic)

@@ -1,7 +1,9 @@
 // kernels_tuned.cuh: the device kernels of `cuda` (TunedEngine, engine_tuned.cu). Each
-// is a thin wrapper: it picks particle i = thread / TPP and lane = thread % TPP, calls
-// the per-particle body of cuda_bodies.hpp (the same code the host launcher runs),
-// reduces the lanes' partial sums with a fixed-order xor shuffle, and lane 0 finishes.
+// is a thin wrapper: it picks particle i (K1 and K3: the thread group's entry of the fluid
+// list) and lane = thread % TPP, calls the per-particle body of cuda_bodies.hpp (the same
+// code the host launcher runs), reduces the lanes' partial sums with a fixed-order xor
+// shuffle, and lane 0 finishes; K1 and K3 also latch the rebuild (no separate latch
+// kernel). The rebuild: counting sort by cell, copy-back, Verlet lists, fluid list.
 // Scheme: docs/EMPS-SPEC.md section 2 (see cuda_bodies.hpp). Deviations: FMA contraction
 // by nvcc (rounding only); the lane sums change the order of a particle's neighbour sum.
 #pragma once
@@ -27,34 +29,51 @@ template <int TPP, class T> __device__ __forceinline__ T gmin(T v) {
   return v;
 }
 
+// K1 and K3 run over the fluid list (thread group q < *nfl takes particle fidx[q]; the
+// list is rebuilt with the cells); K2 and K4 over every particle. The rebuild latch is
+// folded into K1 and K3: a warp with a particle past the margin sets the rebuild's
+// conditional node (use_h) or, for flag-gated rebuild kernels, the flag `set`; the flag
+// of the other check is cleared by the next kernel that cannot race with its readers
+// (K1 clears K3's flag, K2 clears K1's).
+
 // K1: viscosity + gravity, predictor, domain check, displacement check.
 template <class T, int TPP>
-__global__ void k_visc_pred(DP<T> P, const int* __restrict__ cs, const V4<T>* __restrict__ Pin,
+__global__ void k_visc_pred(DP<T> P, const int* __restrict__ cs, CL L, const int* __restrict__ fidx,
+                            const int* __restrict__ nfl, const V4<T>* __restrict__ Pin,
                             const V4<T>* __restrict__ Vin, V4<T>* __restrict__ Pout,
                             V4<T>* __restrict__ Vout, const V4<T>* __restrict__ Pbuild,
-                            int* flag, int n) {
+                            int* set, int* clear, cudaGraphConditionalHandle h, int use_h) {
   const int t = blockIdx.x * blockDim.x + threadIdx.x;
-  const int i = t / TPP, lane = t % TPP;
-  const bool valid = i < n;
+  if (t == 0 && clear) *clear = 0;
+  const int q = t / TPP, lane = t % TPP;
+  const bool valid = q < *nfl;
+  const int i = valid ? fidx[q] : 0;
   V4<T> pi = {0, 0, 0, 0}, vi = {0, 0, 0, 0};
   if (valid) { pi = Pin[i]; vi = Vin[i]; }
   const bool fluid = valid && is_fluid(pi.w);
   T ax = 0, ay = 0, az = 0;
-  if (fluid && P.visc) visc_lane<T, TPP>(P, cs, Pin, Vin, i, pi, vi, lane, ax, ay, az);
+  if (fluid && P.visc) visc_lane<T, TPP>(P, cs, L, Pin, Vin, i, pi, vi, lane, ax, ay, az);
   if (TPP > 1) { ax = gsum<TPP>(ax); ay = gsum<TPP>(ay); az = gsum<TPP>(az); }
-  if (!valid || lane != 0) return;
-  if (fluid && visc_pred_finish(P, pi, vi, ax, ay, az, Pbuild, i)) *flag = 1;
-  Pout[i] = pi;
-  Vout[i] = vi;
+  bool moved = false;
+  if (valid && lane == 0) {
+    if (fluid) moved = visc_pred_finish(P, pi, vi, ax, ay, az, Pbuild, i);
+    Pout[i] = pi;
+    Vout[i] = vi;
+  }
+  if (__any_sync(0xffffffffu, moved) && (threadIdx.x & 31) == 0) {
+    if (use_h) cudaGraphSetConditional(h, 1u);
+    else *set = 1;
+  }
 }
 
 // K2: collision (fluid; COLL) + number density and pressure (every non-ghost).
 // Vout gets the new velocities (WRITEV); K4 (end-of-step pressure) is <false, false>.
 template <class T, int TPP, bool COLL, bool WRITEV>
-__global__ void k_coll_pres(DP<T> P, const int* __restrict__ cs, const V4<T>* __restrict__ Pin,
+__global__ void k_coll_pres(DP<T> P, const int* __restrict__ cs, CL L, const V4<T>* __restrict__ Pin,
                             const V4<T>* __restrict__ Vin, V4<T>* __restrict__ Vout,
-                            T* __restrict__ prs, int n) {
+                            T* __restrict__ prs, int n, int* clear) {
   const int t = blockIdx.x * blockDim.x + threadIdx.x;
+  if (t == 0 && clear) *clear = 0;
   const int i = t / TPP, lane = t % TPP;
   const bool valid = i < n;
   V4<T> pi = {0, 0, 0, 0}, vi = {0, 0, 0, 0};
@@ -63,7 +82,7 @@ __global__ void k_coll_pres(DP<T> P, const int* __restrict__ cs, const V4<T>* __
   const bool do_coll = COLL && valid && is_fluid(pi.w);
   const T mi = valid ? rho_of(P, pi.w) : T(1);
   T ni = 0, cx = 0, cy = 0, cz = 0;
-  if (active) coll_pres_lane<T, TPP, COLL>(P, cs, Pin, Vin, i, pi, vi, lane, do_coll, mi, ni, cx, cy, cz);
+  if (active) coll_pres_lane<T, TPP, COLL>(P, cs, L, Pin, Vin, i, pi, vi, lane, do_coll, mi, ni, cx, cy, cz);
   if (TPP > 1) {
     ni = gsum<TPP>(ni);
     if (COLL) { cx = gsum<TPP>(cx); cy = gsum<TPP>(cy); cz = gsum<TPP>(cz); }
@@ -79,36 +98,46 @@ __global__ void k_coll_pres(DP<T> P, const int* __restrict__ cs, const V4<T>* __
 // K3: pressure gradient (p_hat pass, then the sum) + corrector + checks.
 // Reads and writes only its own velocity in V (in place); positions Pin -> Pout.
 template <class T, int TPP>
-__global__ void k_grad_corr(DP<T> P, const int* __restrict__ cs, const V4<T>* __restrict__ Pin,
+__global__ void k_grad_corr(DP<T> P, const int* __restrict__ cs, CL L, const int* __restrict__ fidx,
+                            const int* __restrict__ nfl, const V4<T>* __restrict__ Pin,
                             V4<T>* __restrict__ V, const T* __restrict__ prs,
-                            V4<T>* __restrict__ Pout, const V4<T>* __restrict__ Pbuild, int* flag,
-                            int n) {
+                            V4<T>* __restrict__ Pout, const V4<T>* __restrict__ Pbuild, int* set,
+                            cudaGraphConditionalHandle h, int use_h) {
   const int t = blockIdx.x * blockDim.x + threadIdx.x;
-  const int i = t / TPP, lane = t % TPP;
-  const bool valid = i < n;
+  const int q = t / TPP, lane = t % TPP;
+  const bool valid = q < *nfl;
+  const int i = valid ? fidx[q] : 0;
   V4<T> pi = {0, 0, 0, 0};
   T phat = 0;
   if (valid) { pi = Pin[i]; phat = prs[i]; }
   const bool fluid = valid && is_fluid(pi.w);
-  if (fluid) phat_lane<T, TPP>(P, cs, Pin, prs, i, pi, lane, phat);
+  if (fluid) phat_lane<T, TPP>(P, cs, L, Pin, prs, i, pi, lane, phat);
   if (TPP > 1) phat = gmin<TPP>(phat);
   T ax = 0, ay = 0, az = 0;
-  if (fluid) grad_lane<T, TPP>(P, cs, Pin, prs, i, pi, lane, phat, ax, ay, az);
+  if (fluid) grad_lane<T, TPP>(P, cs, L, Pin, prs, i, pi, lane, phat, ax, ay, az);
   if (TPP > 1) { ax = gsum<TPP>(ax); ay = gsum<TPP>(ay); az = gsum<TPP>(az); }
-  if (!valid || lane != 0) return;
-  if (fluid) {
-    V4<T> vi = V[i];
-    if (grad_corr_finish(P, pi, vi, ax, ay, az, Pbuild, i)) *flag = 1;
-    V[i] = vi;
+  bool moved = false;
+  if (valid && lane == 0) {
+    if (fluid) {
+      V4<T> vi = V[i];
+      moved = grad_corr_finish(P, pi, vi, ax, ay, az, Pbuild, i);
+      V[i] = vi;
+    }
+    Pout[i] = pi;
   }
-  Pout[i] = pi;
+  if (__any_sync(0xffffffffu, moved) && (threadIdx.x & 31) == 0) {
+    if (use_h) cudaGraphSetConditional(h, 1u);
+    else *set = 1;
+  }
 }
 
-// ---- rebuild (counting sort by cell); `active` null: unconditional
+// ---- rebuild (counting sort by cell); `active` null: unconditional; nreb (not null)
+// counts the rebuilds
 template <class T>
 __global__ void k_cells(DP<T> P, const V4<T>* __restrict__ pos, int* __restrict__ cell,
-                        int* __restrict__ rank, int* cnt, int n, const int* active) {
+                        int* __restrict__ rank, int* cnt, int n, const int* active, int* nreb) {
   if (active && !*active) return;
+  if (nreb && blockIdx.x == 0 && threadIdx.x == 0) ++*nreb;
   const int i = blockIdx.x * blockDim.x + threadIdx.x;
   if (i >= n) return;
   const int c = sort_key(P, pos[i]);
@@ -189,17 +218,40 @@ __global__ void k_gather(const int* __restrict__ perm, const V4<T>* __restrict__
   tP[d] = P[s]; tV[d] = V[s]; tp[d] = p[s]; to[d] = orig[s];
 }
 
+// the gathered arrays back into both position and velocity buffers (K1 and K3 write the
+// fluid only), the build positions; ff: 1 for a fluid particle (the fluid list's scan)
 template <class T>
-__global__ void k_copyback(V4<T>* __restrict__ P, V4<T>* __restrict__ V, T* __restrict__ p,
-                           int* __restrict__ orig, V4<T>* __restrict__ Pb,
+__global__ void k_copyback(V4<T>* __restrict__ P, V4<T>* __restrict__ P2, V4<T>* __restrict__ V,
+                           V4<T>* __restrict__ V2, T* __restrict__ p, int* __restrict__ orig,
+                           V4<T>* __restrict__ Pb, int* __restrict__ ff,
                            const V4<T>* __restrict__ tP, const V4<T>* __restrict__ tV,
                            const T* __restrict__ tp, const int* __restrict__ to, int n,
                            const int* active) {
   if (active && !*active) return;
   const int d = blockIdx.x * blockDim.x + threadIdx.x;
   if (d >= n) return;
-  const V4<T> q = tP[d];
-  P[d] = q; Pb[d] = q; V[d] = tV[d]; p[d] = tp[d]; orig[d] = to[d];
+  const V4<T> q = tP[d], v = tV[d];
+  P[d] = q; P2[d] = q; Pb[d] = q; V[d] = v; V2[d] = v; p[d] = tp[d]; orig[d] = to[d];
+  if (ff) ff[d] = is_fluid(q.w) ? 1 : 0;
+}
+
+// Verlet lists: every particle's candidates at the rebuild's positions
+template <class T>
+__global__ void k_lists(DP<T> P, const int* __restrict__ cs, const V4<T>* __restrict__ pos, CL L,
+                        int n, const int* active) {
+  if (active && !*active) return;
+  const int d = blockIdx.x * blockDim.x + threadIdx.x;
+  if (d >= n) return;
+  build_list(P, cs, pos, d, L);
+}
+
+// the fluid list from the scan of ff (fst[d] = fluid particles before d; fst[n] = count)
+static __global__ void k_fscatter(const int* __restrict__ fst, int* __restrict__ fidx, int n,
+                                  const int* active) {
+  if (active && !*active) return;
+  const int d = blockIdx.x * blockDim.x + threadIdx.x;
+  if (d >= n) return;
+  if (fst[d + 1] > fst[d]) fidx[fst[d]] = d;
 }
 
 }  // namespace emps

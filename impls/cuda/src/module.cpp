@@ -118,6 +118,9 @@ PYBIND11_MODULE(EMPS_PYMODULE, m) {
         so.graph = get<bool>(od, "graph", so.graph);
         so.conditional = get<bool>(od, "conditional", so.conditional);
         so.block = get<int>(od, "block", so.block);
+        so.skin = get<double>(od, "skin", so.skin);
+        so.list_cap = get<int>(od, "list_cap", so.list_cap);
+        so.fluid_launch = get<bool>(od, "fluid_launch", so.fluid_launch);
         so.device = get<int>(od, "device", so.device);
 #ifdef EMPS_CUDA_HOST
         so.always_rebuild = get<bool>(od, "rebuild_every_step", so.always_rebuild);
