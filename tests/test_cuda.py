@@ -1,7 +1,8 @@
 """cuda-specific tests of emps_cuda (cuda-classic, cuda). The generic agreement tests
 of every implementation are in test_agreement.py, the kernels' logic on the CPU (the host
 launcher emps_cuda_host) in test_cuda_host.py; here: that the CUDA sources compile
-for sm_90 with nvcc (no GPU needed; skipped only when nvcc is absent), that an installed
+for sm_90 with nvcc without spills in the hot kernels (no GPU needed; skipped only when
+nvcc is absent), that an installed
 project with nvcc has emps_cuda, the error path, and, on a GPU, agreement with the
 Python reference, determinism, original particle order and float32. GPU tests skip
 with the reason from impls.availability (CI has no GPU)."""
@@ -26,7 +27,8 @@ from harness.run.drive import states_at
 
 SRC = Path(__file__).resolve().parent.parent / "impls" / "cuda" / "src"
 NVCC = shutil.which("nvcc")
-HOT_KERNELS = ("k_visc_pred", "k_coll_pres", "k_grad_corr", "c_visc", "c_coll", "c_pres", "c_grad")
+HOT_KERNELS = ("k_visc_pred", "k_coll_pres", "k_grad_corr", "k_lists", "c_visc", "c_coll", "c_pres",
+               "c_grad")
 
 
 def _gpu(name):
@@ -42,14 +44,16 @@ CUDA_UNITS = ("emps_cuda.cu", "engine_classic.cu", "engine_tuned.cu")
 @pytest.mark.skipif(NVCC is None, reason="nvcc not found on PATH: the CUDA sources cannot be compiled here")
 def test_cuda_sources_compile_for_sm90(tmp_path):
     """nvcc compiles every CUDA unit of emps_cuda with the project's flags into sm_90 code;
-    every hot kernel is there in float64 and float32, with no stack frame or register spills."""
+    every hot kernel (the step kernels, the Verlet list build, the classic stages) is there
+    in float64 and float32, with no stack frame or register spills; the tuned unit has
+    every rebuild kernel and no separate latch kernel (K1 and K3 latch the rebuild)."""
     entries = []
     for unit in CUDA_UNITS:
         obj = tmp_path / (unit + ".o")
         cmd = [NVCC, "-std=c++17", "-O3", "-lineinfo", "--expt-relaxed-constexpr",
                "-gencode=arch=compute_90,code=[sm_90,compute_90]", "-Xptxas=-v", "-c",
                str(SRC / unit), "-o", str(obj)]
-        p = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+        p = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
         assert p.returncode == 0, (unit, p.stderr[-4000:])
         cur = None
         for line in p.stderr.splitlines():
@@ -59,15 +63,20 @@ def test_cuda_sources_compile_for_sm90(tmp_path):
                 continue
             m = re.search(r"(\d+) bytes stack frame, (\d+) bytes spill stores, (\d+) bytes spill loads", line)
             if m and cur:
-                entries.append((cur, *m.groups()))
+                entries.append((unit, cur, *m.groups()))
                 cur = None
-    names = [e[0] for e in entries]
+    names = [e[1] for e in entries]
     for k in HOT_KERNELS:
         for t in ("d", "f"):   # mangled template argument: double / float
             assert any(k in n and f"I{t}" in n for n in names), f"{k}<{t}> missing from the sm_90 build"
-    for name, stack, st, ld in entries:
+    for unit, name, stack, st, ld in entries:
         if any(k in name for k in HOT_KERNELS):
             assert (int(stack), int(st), int(ld)) == (0, 0, 0), f"{name}: stack/spills {stack}/{st}/{ld}"
+    tuned = [e[1] for e in entries if e[0] == "engine_tuned.cu"]
+    for k in ("k_cells", "k_scan", "k_scatter", "k_segsort", "k_gather", "k_copyback", "k_lists",
+              "k_fscatter"):
+        assert any(k in n for n in tuned), f"{k} missing from engine_tuned.cu"
+    assert not any("k_latch" in n for n in tuned), "the tuned engine should latch in K1 / K3"
 
 
 def test_kernel_bodies_compile_without_cuda(tmp_path):
@@ -128,7 +137,7 @@ def test_unavailable_reason_is_given():
 def test_bad_options_raise_value_error():
     mod = _module()
     for bad in ({"tpp": 3}, {"cell_div": 7}, {"chunk": 0}, {"pad": 0.0}, {"variant": "cuda-x"},
-                {"block": 100}):
+                {"block": 100}, {"skin": -1.0}, {"skin": 3.0}, {"list_cap": -1}):
         od = {"variant": "cuda", **bad}
         with pytest.raises(ValueError):
             mod.Engine(_params_dict(), od)
@@ -167,7 +176,13 @@ def python_ref_2d():
                                         ("cuda", {"deterministic": False}),
                                         ("cuda", {"tpp": 1, "cell_div": 2}),
                                         ("cuda", {"graph": False}),
-                                        ("cuda", {"conditional": False})])
+                                        ("cuda", {"conditional": False}),
+                                        ("cuda", {"fluid_launch": False}),
+                                        ("cuda", {"skin": 0.15}),
+                                        ("cuda", {"skin": 0.05, "tpp": 1}),
+                                        ("cuda", {"skin": 0.3, "graph": False}),
+                                        ("cuda", {"skin": 0.3, "conditional": False}),
+                                        ("cuda", {"skin": 0.15, "list_cap": 8})])
 def test_gpu_agrees_with_python_2d(python_ref_2d, name, extra):
     _gpu(name)
     case, ref = python_ref_2d
@@ -178,11 +193,12 @@ def test_gpu_agrees_with_python_2d(python_ref_2d, name, extra):
 
 
 @pytest.mark.gpu
-def test_gpu_deterministic_mode_is_bitwise_repeatable():
+@pytest.mark.parametrize("extra", [None, {"skin": 0.3}], ids=str)
+def test_gpu_deterministic_mode_is_bitwise_repeatable(extra):
     _gpu("cuda")
     case = load_case("dam_break_3d", ["geometry.spacing=0.04"])
-    a, info = _run("cuda", case, 200)
-    b, _ = _run("cuda", case, 200)
+    a, info = _run("cuda", case, 200, extra=extra)
+    b, _ = _run("cuda", case, 200, extra=extra)
     assert info["deterministic"].startswith("yes")
     assert np.array_equal(a.pos, b.pos) and np.array_equal(a.vel, b.vel) and np.array_equal(a.prs, b.prs)
 
@@ -210,3 +226,26 @@ def test_gpu_float32_runs(name):
     assert not np.isnan(st.pos).any()
     ref, _ = _run(name, case, 200)
     assert np.max(np.abs(st.pos - ref.pos)) < 0.1 * derive_params(case).l0
+
+
+@pytest.mark.gpu
+@pytest.mark.parametrize("extra", [{}, {"skin": 0.15}, {"skin": 0.3, "tpp": 1},
+                                   {"skin": 0.15, "conditional": False}], ids=str)
+def test_gpu_matches_the_host_launcher(extra):
+    """The device kernels and the host launcher (the same bodies on the CPU) agree to rounding
+    (FMA contraction on the device) over 100 steps, with about as many rebuilds."""
+    _gpu("cuda")
+    if importlib.util.find_spec("emps_cuda_host") is None:
+        pytest.skip("emps_cuda_host not built")
+    import emps_cuda_host
+    case = load_case("dam_break_2d")
+    p = derive_params(case)
+    st0 = build_scene(case).initial_state()
+    dev, info = _run("cuda", case, 100, extra=extra)
+    host = emps_cuda_host.Engine(_params_dict(), {"variant": "cuda", **extra})
+    host.load(st0.pos, st0.vel, st0.prs, st0.types)
+    host.advance(100)
+    pos, _, _, types = host.state()
+    assert np.array_equal(types, dev.types)
+    assert np.max(np.abs(pos - dev.pos)) < 1e-9 * max(1.0, p.l0)
+    assert abs(int(info["rebuilds"]) - int(host.info()["rebuilds"])) <= 1

@@ -1,7 +1,7 @@
 // cuda_util.cuh: the CUDA runtime helpers shared by the engines (engine_tuned.cu,
 // engine_classic.cu, emps_cuda.cu): error checks that raise CudaError with the CUDA
-// message, the engines' device allocations, the launch grid, the compiler string, and
-// the one-thread rebuild latch. Scheme: nothing numerical here. Deviations: none.
+// message, the engines' device allocations, the launch grid and the compiler string.
+// Scheme: nothing numerical here. Deviations: none.
 #pragma once
 
 #include <cuda_runtime.h>
@@ -49,16 +49,6 @@ inline std::string compiler_string() {
 }
 
 inline int nblocks(long work, int block) { return (int)((work + block - 1) / block); }
-
-// flag -> active (and the conditional node's value); counts rebuilds; clears the flag
-static __global__ void k_latch(int* flag, int* active, int* nreb, cudaGraphConditionalHandle h,
-                               int use_handle) {
-  const int f = *flag;
-  *flag = 0;
-  if (active) *active = f;
-  *nreb += f;
-  if (use_handle) cudaGraphSetConditional(h, f ? 1u : 0u);
-}
 
 // the engines, one translation unit each
 std::unique_ptr<Engine> make_classic_engine(const SimParams& p, const SimOptions& o);

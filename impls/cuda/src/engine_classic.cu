@@ -120,7 +120,7 @@ template <class T> class ClassicEngine : public Engine {
     c_insert<T><<<nblocks(n_, B), B, 0, s_>>>(P_, pos_, typ_, bfst_, nxt_, xb_, n_, act); CKL("c_insert");
   }
   void latch_and_rebuild() {
-    k_latch<<<1, 1, 0, s_>>>(flags_, flags_ + 1, flags_ + 2, 0, 0); CKL("k_latch");
+    k_latch<<<1, 1, 0, s_>>>(flags_, flags_ + 1, flags_ + 2); CKL("k_latch");
     rebuild();
   }
   SimParams sp_; SimOptions op_; DP<T> P_;

@@ -1,7 +1,8 @@
 // kernels_classic.cuh: the device kernels of `cuda-classic` (ClassicEngine,
 // engine_classic.cu): one thread per particle, one kernel per stage, each a thin wrapper
 // around its per-particle body in cuda_bodies.hpp (the code the host launcher runs), plus
-// the linked-list bucket build (atomicExch, so the order within a bucket is not fixed).
+// the linked-list bucket build (atomicExch, so the order within a bucket is not fixed) and
+// the one-thread rebuild latch.
 // Scheme: docs/EMPS-SPEC.md section 2 (see cuda_bodies.hpp). Deviations: FMA contraction
 // by nvcc (rounding only).
 #pragma once
@@ -82,6 +83,15 @@ __global__ void c_corr(DP<T> P, T* pos, T* vel, T* prs, int8_t* typ, const T* ac
   const int i = blockIdx.x * blockDim.x + threadIdx.x;
   if (i >= n || typ[i] != FLUID) return;
   if (classic_corr(P, pos, vel, prs, typ, acc, xb, i)) *flag = 1;
+}
+
+// the rebuild latch, one thread: flag -> active (the gate of the rebuild kernels); counts
+// rebuilds; clears the flag
+static __global__ void k_latch(int* flag, int* active, int* nreb) {
+  const int f = *flag;
+  *flag = 0;
+  *active = f;
+  *nreb += f;
 }
 
 }  // namespace emps
