@@ -5,7 +5,8 @@ per-particle bodies in src/cuda_bodies.hpp.
 `cuda-classic`: one thread per particle, one kernel per stage, linked-list buckets
 (atomicExch) of width 1.1 re, rebuilt when a particle moved more than 0.1 re since the
 build. `cuda`: particles sorted by cell, fused kernels, state resident on the GPU, the
-step loop replayed as a CUDA graph. Both keep the harness's particle order in state().
+step loop replayed as a CUDA graph; optionally Verlet (skin) lists. Both keep the
+harness's particle order in state().
 
 Options (options.extra) for `cuda`: deterministic (default True: the order inside each
 cell is by original index, so results never depend on atomic ordering; False keeps the
@@ -13,11 +14,16 @@ atomic order of the counting sort), tpp (threads per particle, 1/2/4/8/16/32; de
 doubled until about 250k threads, so 16 for dam_break_3d, 2 for MARIN 0.02, 1 at 1M),
 cell_div (1 or 2 cells per 1.1 re; default 2 from 500k particles, else 1), pad (0.1),
 chunk (steps per graph, 16), graph (True), conditional (True: rebuilds in conditional
-graph nodes, falling back to flag-gated kernels if the driver refuses), block (128).
-`cuda-classic` takes pad, block and device. The option list and its ranges are the
-registry's (ImplSpec.options in impls/__init__.py); emps_cuda keeps its own guard for
-direct calls. The kernels' logic is tested without a GPU through the host launcher
-emps_cuda_host (the same kernel bodies in a C++ loop; tests/test_cuda_host.py).
+graph nodes, falling back to flag-gated kernels if the driver refuses), block (128),
+skin (Verlet skin in l0, 0 .. 2, default 0: walk the cells at every use; > 0: candidate
+lists within re + skin, rebuilt when a fluid particle moved more than skin / 2),
+list_cap (candidate slots per particle; 0: from the load's largest count; a particle
+with more walks the cells), fluid_launch (True: the viscosity and gradient kernels run
+over the fluid list only). `cuda-classic` takes pad, block and device. The option list
+and its ranges are the registry's (ImplSpec.options in impls/__init__.py); emps_cuda
+keeps its own guard for direct calls. The kernels' logic is tested without a GPU through
+the host launcher emps_cuda_host (the same kernel bodies in a C++ loop;
+tests/test_cuda_host.py).
 
 Deviations from the spec: none in the arithmetic; neighbour sums are taken in a different
 order than the Python reference (rounding-level differences). The end-of-step pressure
