@@ -252,3 +252,36 @@ def test_bad_options_are_refused():
     for bad in ({"skin": 3.0}, {"list_cap": -2}, {"fluid_launch": 3}):
         with pytest.raises(ValueError):
             spec.check_options(bad)
+
+
+@pytest.mark.parametrize("opts", [{}, {"skin": 0.15}, {"skin": 0.15, "tpp": 1}, {"fluid_launch": False},
+                                  {"rebuild_every_step": True}, {"skin": 0.15, "rebuild_every_step": True}],
+                         ids=str)
+def test_particle_leaving_the_domain(ref2d, opts):
+    """A fluid particle shot out of the domain turns ghost in the predictor (velocity zeroed);
+    both position buffers keep it a ghost while K1 and K3 run over the fluid list (a ghost
+    forces no rebuild), and a rebuild drops it from that list: three steps against the
+    python reference."""
+    p, st0, _ = ref2d
+    st = st0.copy()
+    fluid = np.nonzero(st.types == 0)[0]
+    st.vel[fluid[len(fluid) // 3]] = [0.0, 200.0 * p.l0 / p.dt]
+    ref, _, _ = states_at(impls.role_of("reference"), p, st.copy(), [1, 3])
+    e = _engine(p, st, **opts)
+    done = 0
+    for steps in (1, 3):
+        e.advance(steps - done)
+        done = steps
+        pos, vel, _, types = e.state()
+        assert int((types == -1).sum()) == 1
+        assert np.array_equal(types, ref[steps].types), (opts, steps)
+        live = types != -1
+        assert float(np.abs(pos[live] - ref[steps].pos[live]).max()) < 1e-12, (opts, steps)
+        assert not np.any(vel[~live])
+    info = e.info()
+    if info["fluid_launch"] == "0":
+        assert int(info["fluid_list"]) == len(st.types)
+    elif int(info["rebuilds"]) == 0:
+        assert int(info["fluid_list"]) == len(fluid)
+    else:
+        assert int(info["fluid_list"]) == len(fluid) - 1
