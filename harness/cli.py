@@ -26,14 +26,14 @@ import json
 import os
 import sys
 
-import impls
-from harness.case.case import CaseError, load_case, option_type
-from harness.plan import bench
-from harness.report import matrix, report
-from harness.run import render
-from harness.store import compare
-from harness.studies import stability_map, still_tank, sweep_command, tradeoff
-from impls.base import Unavailable
+from emps_bench import impls
+from emps_bench.harness.case.case import CaseError, load_case, option_type
+from emps_bench.harness.plan import bench
+from emps_bench.harness.report import matrix, report
+from emps_bench.harness.run import render
+from emps_bench.harness.store import compare
+from emps_bench.harness.studies import stability_map, still_tank, sweep_command, tradeoff
+from emps_bench.impls.base import Unavailable
 
 # every module that adds a subcommand (its add_parser(sub)), in `emps --help` order
 COMMANDS = (bench, report, sweep_command, tradeoff, stability_map, still_tank, render, matrix, compare)
@@ -77,10 +77,10 @@ def cmd_list(args) -> int:
 
 
 def case_info(case) -> dict:
-    from harness.case.params import derive_params, lattice_constants
-    from harness.run import memory
-    from harness.run.runner import build_scene_cached
-    from harness.run.stability import courant
+    from emps_bench.harness.case.params import derive_params, lattice_constants
+    from emps_bench.harness.run import memory
+    from emps_bench.harness.run.runner import build_scene_cached
+    from emps_bench.harness.run.stability import courant
     est = memory.check(case)
     scene = build_scene_cached(case)
     p = derive_params(case)
@@ -115,7 +115,7 @@ def cmd_info(args) -> int:
 
 
 def cmd_run(args) -> int:
-    from harness.run.runner import RunConfig, run_case, validate_config
+    from emps_bench.harness.run.runner import RunConfig, run_case, validate_config
     case = load_case(args.case, args.overrides)
     cfg = RunConfig(impl=args.impl, steps=args.steps, threads=args.threads, precision=args.precision,
                     repeat=args.repeat, warmup_steps=args.warmup, strict=args.strict,
@@ -123,14 +123,14 @@ def cmd_run(args) -> int:
                     record=not args.no_record)
     validate_config(case, cfg)          # before any folder is made from these names
     if args.snapshots:
-        from harness.run.render import parse_snapshots, snapshot_run_dir
+        from emps_bench.harness.run.render import parse_snapshots, snapshot_run_dir
         cfg.snapshot_every = parse_snapshots(args.snapshots)
         cfg.snapshot_dir = str(snapshot_run_dir(case.name, args.impl))
         cfg.tags = {**cfg.tags, "snapshots": cfg.snapshot_dir}
     res = run_case(case, cfg)
     rec = res.record
     if cfg.snapshot_dir:
-        from harness.run.render import finish_snapshots
+        from emps_bench.harness.run.render import finish_snapshots
         print(f"  snapshots -> {finish_snapshots(cfg.snapshot_dir, rec)}")
     t = rec["timings"]
     ps = t.get("per_step_s", {})
@@ -155,7 +155,7 @@ def cmd_run(args) -> int:
 def cmd_check(args) -> int:
     if args.contract:
         return cmd_contract(args)
-    from harness.run.check import check
+    from emps_bench.harness.run.check import check
     if not args.case or not args.impls:
         raise ValueError("emps check: give CASE --impls a,b,... (agreement) or --contract NAME")
     case = load_case(args.case, args.overrides)
@@ -170,7 +170,7 @@ def cmd_check(args) -> int:
 
 def cmd_contract(args) -> int:
     """The implementation contract on one implementation: a table, exit 0 / 1 / 2."""
-    from harness.run.contract import run_contract, table
+    from emps_bench.harness.run.contract import run_contract, table
     name = args.contract
     impls.get(name)
     ok, reason, _ = impls.availability(name)
@@ -183,7 +183,7 @@ def cmd_contract(args) -> int:
 
 def cmd_validate(args) -> int:
     """Scores against the reference data sets the case names (harness/studies/validate_run.py)."""
-    from harness.studies.validate_run import cmd_validate as run_validate
+    from emps_bench.harness.studies.validate_run import cmd_validate as run_validate
     return run_validate(args)
 
 
@@ -201,7 +201,7 @@ def version() -> str:
 
 def cmd_machine(args) -> int:
     """This host and its machine type; --name gives the host a name (kept in its machine file)."""
-    from harness.store import machine
+    from emps_bench.harness.store import machine
     m = machine.name_host(args.name) if args.name else machine.machine_info()
     h = machine.host(m)
     out = {"host_id": m["host_id"], "host_name": m.get("host_name"), "machine_file": h["machine_file"],
@@ -312,7 +312,7 @@ def set_verbose(on: bool) -> None:
 
 
 def main(argv=None) -> int:
-    from harness.run import runner
+    from emps_bench.harness.run import runner
     ap = build_parser()
     args = ap.parse_args(argv)
     set_verbose(bool(getattr(args, "verbose", False)) or os.environ.get("EMPS_VERBOSE") == "1")
@@ -322,7 +322,7 @@ def main(argv=None) -> int:
     runner.ISOLATE = os.environ.get("EMPS_IN_PROCESS", "0") in ("", "0")
     try:
         if getattr(args, "cluster", None) or getattr(args, "scheduler", None):
-            from harness.plan.distributed import using  # the plan's runs on a Dask cluster
+            from emps_bench.harness.plan.distributed import using  # the plan's runs on a Dask cluster
             with using(args.cluster, args.scheduler):
                 return int(args.func(args) or 0)
         return int(args.func(args) or 0)

@@ -76,7 +76,7 @@ class ImplSpec:
     def load(self):
         if self.error:
             raise Unavailable(self.error)
-        mod = importlib.import_module(self.module or f"impls.{self.family.replace('-', '_')}")
+        mod = importlib.import_module(self.module or f"emps_bench.impls.{self.family.replace('-', '_')}")
         return getattr(mod, self.loader)(**self.loader_kwargs)
 
 

@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-import impls  # noqa: E402
+from emps_bench import impls  # noqa: E402
 
 # the test session is one host of its own: its machine file in a temporary folder, never the
 # user's (~/.config/emps-bench/machine.json); child processes inherit it
@@ -74,7 +74,7 @@ def drive(name: str, params, state, precision: str = "f64", threads: int = 1,
           extra=None, prepare: bool = True):
     """A Driver (the one run loop) of `name`, loaded with `state` and prepared; skips the
     test with the reason when `name` cannot run here. The caller closes it."""
-    from harness.run.drive import Driver
+    from emps_bench.harness.run.drive import Driver
     require(name)
     d = Driver(name, params, precision, threads, extra)
     d.load(state)

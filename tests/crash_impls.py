@@ -5,8 +5,8 @@ the child process of an isolated run sees them too. Scheme: none (they never com
 import ctypes
 import os
 
-import impls
-from impls.base import Solver, State
+from emps_bench import impls
+from emps_bench.impls.base import Solver, State
 
 
 class _Crash(Solver):

@@ -33,11 +33,11 @@ if os.environ.get("NUMBA_ENABLE_CUDASIM") != "1":
 from oracle import jittered_state  # noqa: E402
 from oracle import step as oracle_step
 
-import impls  # noqa: E402
-from harness.case.case import load_case  # noqa: E402
-from harness.case.params import derive_params  # noqa: E402
-from harness.case.scene import build_scene  # noqa: E402
-from impls.base import FLUID, GHOST, Options  # noqa: E402
+from emps_bench import impls  # noqa: E402
+from emps_bench.harness.case.case import load_case  # noqa: E402
+from emps_bench.harness.case.params import derive_params  # noqa: E402
+from emps_bench.harness.case.scene import build_scene  # noqa: E402
+from emps_bench.impls.base import FLUID, GHOST, Options  # noqa: E402
 
 
 def scene(dim: int, spacing: float, seed: int = 5):

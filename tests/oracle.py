@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from impls.base import FLUID, GHOST, WALL, Params, State
+from emps_bench.impls.base import FLUID, GHOST, WALL, Params, State
 
 
 def _pairs(pos: np.ndarray, live: np.ndarray, re: float):

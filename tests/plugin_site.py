@@ -10,8 +10,8 @@ import shutil
 import sys
 from pathlib import Path
 
-import impls
-from harness.store import machine
+from emps_bench import impls
+from emps_bench.harness.store import machine
 
 GROUP = "emps_bench.implementations"
 

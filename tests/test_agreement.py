@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 from conftest import require, threads_for
 
-from harness.case.case import load_case
-from harness.case.params import derive_params
-from harness.case.scene import build_scene
-from harness.run.check import check
-from harness.run.drive import states_at
+from emps_bench.harness.case.case import load_case
+from emps_bench.harness.case.params import derive_params
+from emps_bench.harness.case.scene import build_scene
+from emps_bench.harness.run.check import check
+from emps_bench.harness.run.drive import states_at
 
 
 def _run(name, case, steps):
@@ -41,8 +41,8 @@ def test_dam_break_3d_two_steps(other_impl):
 
 def test_check_command_detects_disagreement(monkeypatch):
     """The check machinery must fail when an implementation is wrong."""
-    import impls
-    from impls.python.solver import PythonSolver
+    from emps_bench import impls
+    from emps_bench.impls.python.solver import PythonSolver
 
     class Broken(PythonSolver):
         def pressure(self):

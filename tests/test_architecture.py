@@ -127,20 +127,20 @@ def test_native_files_do_one_job():
 
 
 @pytest.mark.parametrize("bad, expect", [
-    ("from harness.report import report\n", "upward"),
-    ("from harness.store.results import _validator\n", "private"),
+    ("from emps_bench.harness.report import report\n", "upward"),
+    ("from emps_bench.harness.store.results import _validator\n", "private"),
 ])
 def test_the_checks_can_fail(tmp_path, monkeypatch, bad, expect):
     """A planted upward import and a planted private import are found."""
     f = HARNESS / "core" / "__init__.py"
     text = f.read_text()
-    monkeypatch.setitem(MODULES, "harness.core.planted", (tmp_path / "planted.py", False))
+    monkeypatch.setitem(MODULES, "emps_bench.harness.core.planted", (tmp_path / "planted.py", False))
     (tmp_path / "planted.py").write_text(bad)
     graph, private = import_graph()
     if expect == "upward":
-        assert any(layer(d) > layer("harness.core.planted") for d in graph["harness.core.planted"])
+        assert any(layer(d) > layer("emps_bench.harness.core.planted") for d in graph["emps_bench.harness.core.planted"])
     else:
-        assert ("harness.core.planted", "harness.store.results", "_validator") in private
+        assert ("emps_bench.harness.core.planted", "emps_bench.harness.store.results", "_validator") in private
     assert f.read_text() == text
 
 
@@ -149,12 +149,12 @@ def test_every_report_section_and_command_is_listed():
     with its own place); a subcommand module (a top-level add_parser) is in cli's COMMANDS."""
     import pkgutil
 
-    from harness import cli
-    from harness.report import sections
+    from emps_bench.harness import cli
+    from emps_bench.harness.report import sections
     mods = {m.name for m in pkgutil.iter_modules(sections.__path__)}
     assert {s.__module__.rsplit(".", 1)[1] for s in sections.SECTIONS} == mods
     orders = [s.order for s in sections.SECTIONS]
     assert len(set(orders)) == len(orders), orders
-    declares = {mod for mod, (f, _) in MODULES.items() if mod != "harness.cli" and any(
+    declares = {mod for mod, (f, _) in MODULES.items() if mod != "emps_bench.harness.cli" and any(
         isinstance(n, ast.FunctionDef) and n.name == "add_parser" for n in ast.parse(f.read_text()).body)}
     assert declares == {m.__name__ for m in cli.COMMANDS}

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from harness.cli import main
+from emps_bench.harness.cli import main
 
 BAD = [
     (["--set", "physics.colour=1"], "colour"),

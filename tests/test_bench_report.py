@@ -14,12 +14,12 @@ from pathlib import Path
 
 import pytest
 
-import impls
-from harness.case.case import load_case
-from harness.cli import main
-from harness.report.sections import SECTIONS
-from harness.run.runner import RunConfig, run_case
-from harness.store.results import append_record, load_records
+from emps_bench import impls
+from emps_bench.harness.case.case import load_case
+from emps_bench.harness.cli import main
+from emps_bench.harness.report.sections import SECTIONS
+from emps_bench.harness.run.runner import RunConfig, run_case
+from emps_bench.harness.store.results import append_record, load_records
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -33,7 +33,7 @@ def _csv(path):
 
 
 def _bench_cmd(*args):
-    return [sys.executable, "-m", "harness.cli", "bench", *args]
+    return [sys.executable, "-m", "emps_bench.harness.cli", "bench", *args]
 
 
 def _count(res_dir: Path) -> int:
@@ -172,7 +172,7 @@ def test_interrupted_bench_runs_only_what_is_missing(tmp_path):
 
 def test_snapshots_and_render(tmp_path, monkeypatch):
     pytest.importorskip("meshio")
-    from harness.run.render import finish_snapshots, render, snapshot_run_dir
+    from emps_bench.harness.run.render import finish_snapshots, render, snapshot_run_dir
     case = load_case("dam_break_2d", {"geometry.spacing": 0.05})
     d = snapshot_run_dir(case.name, "python", root=tmp_path)
     res = run_case(case, RunConfig(impl="python", steps=20, warmup_steps=0, snapshot_every=10,
@@ -192,7 +192,7 @@ def test_snapshots_and_render(tmp_path, monkeypatch):
 def test_neighbour_share_counts_an_impls_own_total_once():
     """Amdahl P from phases = 1 - neighbour-build share; a reported "total" is the denominator,
     never added to the parts (that halved the serial share in an earlier report)."""
-    from harness.store.rows import row
+    from emps_bench.harness.store.rows import row
     base = {"impl": {"name": "openmp", "threads": 1}, "timings": {}}
     parts = {"neighbour_build": 1.0, "pressure": 5.0, "viscosity": 4.0}
     rec = copy.deepcopy(base)
@@ -206,8 +206,8 @@ def test_impl_versions_follow_their_own_sources():
     """Every implementation has a version; implementations that share a folder but name
     their own `sources` (numba / numba-cuda) get different versions, and the files named
     exist (a registry typo raises instead of hashing nothing)."""
-    import impls
-    from harness.store.keys import impl_version
+    from emps_bench import impls
+    from emps_bench.harness.store.keys import impl_version
     vers = {n: impl_version(n) for n in impls.REGISTRY}
     assert all(len(v) == 12 for v in vers.values())
     assert vers["numba"] != vers["numba-cuda"]
@@ -220,8 +220,8 @@ def test_gpu_table_ratio_from_committed_gpu_records(tmp_path):
     """Table 2's GPU sub-table on the committed records: every tuned / paper-style ratio
     equals the ratio of the two records' median ms/step, read from the JSON lines
     directly, and both records come from the same card."""
-    from harness.report.report import Report
-    from harness.report.sections.table2_gpu import PAPER_STYLE
+    from emps_bench.harness.report.report import Report
+    from emps_bench.harness.report.sections.table2_gpu import PAPER_STYLE
     Report(ROOT / "results", tmp_path).build()
     rows = [r for r in _csv(tmp_path / "table2_gpu.csv") if r["x_paper_style"]]
     # the committed H100 records hold taichi-gpu-tuned and taichi-gpu on all three spacings
@@ -243,7 +243,7 @@ def test_gpu_table_ratio_from_committed_gpu_records(tmp_path):
 def test_thread_speedup_only_between_equal_horizons():
     """x 1T, parallel efficiency and openmp 1T / NT compare runs of the same step count
     only: a 500-step 2T run beside a whole-run 1T one (cheaper early steps) is no speedup."""
-    from harness.store import rows as tables
+    from emps_bench.harness.store import rows as tables
     recs = [r for r in load_records(ROOT / "results")
             if r.get("status") == "ok" and r["impl"]["name"] == "openmp"
             and r["case"]["name"] == "dam_break_3d" and r.get("steps") == 10000
@@ -268,8 +268,8 @@ def test_thread_speedup_only_between_equal_horizons():
 def test_cross_horizon_speedups_are_marked(tmp_path):
     """x cpp / x python between runs over different steps keep their value but carry the
     horizon mark in both tables and a flag in table1.csv; a same-horizon ratio is unmarked."""
-    from harness.report.report import Report
-    from harness.store import rows as tables
+    from emps_bench.harness.report.report import Report
+    from emps_bench.harness.store import rows as tables
     recs = [r for r in load_records(ROOT / "results")
             if r.get("status") == "ok" and r["impl"]["name"] in ("cpp", "openmp")
             and r["case"]["name"] == "dam_break_3d" and r.get("steps") == 10000
@@ -302,7 +302,7 @@ def test_one_horizon_for_every_thread_count(monkeypatch):
     """In the full profile the step count of an implementation's runs is chosen once, by its
     fewest-thread run: when the 1T estimate exceeds the budget, the 2T run measures the same
     short horizon even though its own estimate would fit (else its speedup is no speedup)."""
-    from harness.plan import bench
+    from emps_bench.harness.plan import bench
     name = next((n for n in ("numba", "taichi-cpu-tuned", "taichi-cpu", "openmp")
                  if impls.availability(n)[0]), None)
     if name is None:
@@ -334,7 +334,7 @@ def test_superseded_version_rows_are_marked():
     """A row whose record was made with an earlier implementation version than the newest
     record of that implementation on the machine keeps its value but carries the version
     mark (tables pick a whole run of an earlier version over a short run of the newest)."""
-    from harness.store import rows as tables
+    from emps_bench.harness.store import rows as tables
     recs = [r for r in load_records(ROOT / "results")
             if r.get("status") == "ok" and r["impl"]["name"] == "cpp"
             and r["case"]["name"] == "dam_break_3d" and r.get("steps") == 10000
@@ -361,8 +361,8 @@ def test_quick_profile_runs_stay_out_of_the_timing_tables(tmp_path):
     """A quick-profile (smoke) run is a record but not a benchmark: Table 1 takes the
     full-profile run even when the quick one claims a faster step, and a machine with only a
     quick run gets no timed row; the report says how many were left out."""
-    from harness.report.report import Report
-    from harness.store import rows as tables
+    from emps_bench.harness.report.report import Report
+    from emps_bench.harness.store import rows as tables
     full = next(r for r in load_records(ROOT / "results")
                 if r.get("status") == "ok" and r["impl"]["name"] == "cpp"
                 and r["case"]["name"] == "dam_break_3d" and tables.is_current(r)
@@ -394,9 +394,9 @@ def test_a_quick_record_does_not_set_a_full_runs_horizon(monkeypatch):
     """The budget rule estimates a full-profile run from earlier records of the same profile
     and solver options only: a slow-looking quick-profile or phase-timing record of the same
     case and implementation leaves the full run's horizon alone (a pilot decides instead)."""
-    from harness.plan import bench
-    from harness.store import machine
-    from harness.store.results import records_file, results_dir
+    from emps_bench.harness.plan import bench
+    from emps_bench.harness.store import machine
+    from emps_bench.harness.store.results import records_file, results_dir
     from tests.conftest import minimal_record
     name = "cpp"
     if not impls.availability(name)[0]:

@@ -5,9 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from harness.cli import main
-from harness.store import compare as cmp
-from harness.store.results import append_record, check_record, read_records, records_file, results_dir
+from emps_bench.harness.cli import main
+from emps_bench.harness.store import compare as cmp
+from emps_bench.harness.store.results import append_record, check_record, read_records, records_file, results_dir
 from tests.conftest import minimal_record
 
 A_COMMIT = "a" * 40
@@ -164,7 +164,7 @@ def test_unstable_runs_are_named_in_the_notes(capsys):
 def test_two_real_runs_compared_by_record_id(capsys):
     """Two small real runs (dam_break_2d, cpp): records with samples and noise fields the
     reader accepts, compared by their ids."""
-    import impls
+    from emps_bench import impls
     if not impls.availability("cpp")[0]:
         pytest.skip("cpp unavailable: " + str(impls.availability("cpp")[1]))
     for _ in range(2):

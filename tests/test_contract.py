@@ -10,8 +10,8 @@ from __future__ import annotations
 import pytest
 from conftest import ALL_IMPLS
 
-import impls
-from harness.run import contract
+from emps_bench import impls
+from emps_bench.harness.run import contract
 
 
 @pytest.fixture(scope="module")

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 from conftest import drive, require
 
-import impls
-from harness.case.case import load_case
-from harness.case.params import derive_params
-from harness.case.scene import build_scene
-from impls.base import GHOST, Options
+from emps_bench import impls
+from emps_bench.harness.case.case import load_case
+from emps_bench.harness.case.params import derive_params
+from emps_bench.harness.case.scene import build_scene
+from emps_bench.impls.base import GHOST, Options
 
 REF = impls.role_of("reference")
 
@@ -41,7 +41,7 @@ def _front(st, l0):
 
 def test_module_info():
     require("cpp")
-    import emps_cpp
+    from emps_bench import emps_cpp
     case = load_case("dam_break_2d")
     info = _solver("cpp", case).info()
     for key in ("compiler", "flags", "variant", "precision", "threads", "openmp_version",
@@ -207,8 +207,8 @@ def test_native_guard_agrees_with_the_registry():
     """emps_cpp.Sim's own range checks (for direct calls) accept every numeric option of
     the registry's schema at its bounds and refuse it just outside: one list of ranges."""
     require("cpp")
-    import emps_cpp
-    from impls.cpp.solver import params_dict
+    from emps_bench import emps_cpp
+    from emps_bench.impls.cpp.solver import params_dict
     p = params_dict(derive_params(load_case("dam_break_2d")))
     numeric = {k: o for k, o in impls.get("cpp").options.items() if o.kind in ("int", "float")}
     assert set(numeric) == {"skin", "cells_per_re", "list_cap"}

@@ -19,11 +19,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import impls
-from harness.case.case import load_case
-from harness.case.params import derive_params
-from harness.case.scene import build_scene
-from harness.run.drive import states_at
+from emps_bench import impls
+from emps_bench.harness.case.case import load_case
+from emps_bench.harness.case.params import derive_params
+from emps_bench.harness.case.scene import build_scene
+from emps_bench.harness.run.drive import states_at
 
 SRC = Path(__file__).resolve().parent.parent / "impls" / "cuda" / "src"
 NVCC = shutil.which("nvcc")
@@ -106,15 +106,15 @@ def _project_installed() -> bool:
 def test_emps_cuda_built_when_nvcc_present():
     if not _project_installed():
         pytest.skip("the project is not pip-installed here (source checkout only)")
-    assert importlib.util.find_spec("emps_cuda") is not None, (
+    assert importlib.util.find_spec("emps_bench.emps_cuda") is not None, (
         "nvcc is on PATH and the project is installed, but emps_cuda was not built: see the "
         "'emps_cuda:' lines of the CMake output")
 
 
 def _module():
-    if importlib.util.find_spec("emps_cuda") is None:
+    if importlib.util.find_spec("emps_bench.emps_cuda") is None:
         pytest.skip("emps_cuda not built (no nvcc when the project was installed)")
-    import emps_cuda
+    from emps_bench import emps_cuda
     return emps_cuda
 
 
@@ -235,9 +235,9 @@ def test_gpu_matches_the_host_launcher(extra):
     """The device kernels and the host launcher (the same bodies on the CPU) agree to rounding
     (FMA contraction on the device) over 100 steps, with about as many rebuilds."""
     _gpu("cuda")
-    if importlib.util.find_spec("emps_cuda_host") is None:
+    if importlib.util.find_spec("emps_bench.emps_cuda_host") is None:
         pytest.skip("emps_cuda_host not built")
-    import emps_cuda_host
+    from emps_bench import emps_cuda_host
     case = load_case("dam_break_2d")
     p = derive_params(case)
     st0 = build_scene(case).initial_state()

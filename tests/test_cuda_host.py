@@ -16,22 +16,22 @@ import importlib.util
 import numpy as np
 import pytest
 
-import impls
-from harness.case.case import load_case
-from harness.run.drive import states_at
-from harness.case.params import derive_params
-from harness.case.scene import build_scene
+from emps_bench import impls
+from emps_bench.harness.case.case import load_case
+from emps_bench.harness.run.drive import states_at
+from emps_bench.harness.case.params import derive_params
+from emps_bench.harness.case.scene import build_scene
 
 CASE_3D = ["geometry.spacing=0.06"]
 
 
 def _host():
-    if importlib.util.find_spec("emps_cuda_host") is None:
-        if importlib.util.find_spec("emps_cpp") is not None:
+    if importlib.util.find_spec("emps_bench.emps_cuda_host") is None:
+        if importlib.util.find_spec("emps_bench.emps_cpp") is not None:
             pytest.fail("emps_cpp is built but emps_cuda_host is not: the C++ compiler that "
                         "built one builds the other (see the CMake output)")
         pytest.skip("no native modules built here (no C++ compiler at install time)")
-    import emps_cuda_host
+    from emps_bench import emps_cuda_host
     return emps_cuda_host
 
 

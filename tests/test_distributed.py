@@ -18,13 +18,13 @@ distributed = pytest.importorskip(
 
 import dask  # noqa: E402
 
-import impls  # noqa: E402
-from harness.cli import main  # noqa: E402
-from harness.plan import distributed as hd  # noqa: E402
-from harness.plan import plan  # noqa: E402
-from harness.store import keys  # noqa: E402
-from harness.store.results import read_records, results_dir  # noqa: E402
-from harness.studies.sweep import Sweep, parse_vary, run_sweep  # noqa: E402
+from emps_bench import impls  # noqa: E402
+from emps_bench.harness.cli import main  # noqa: E402
+from emps_bench.harness.plan import distributed as hd  # noqa: E402
+from emps_bench.harness.plan import plan  # noqa: E402
+from emps_bench.harness.store import keys  # noqa: E402
+from emps_bench.harness.store.results import read_records, results_dir  # noqa: E402
+from emps_bench.harness.studies.sweep import Sweep, parse_vary, run_sweep  # noqa: E402
 
 TESTS = Path(__file__).resolve().parent
 TINY = {"run.end_time": 0.01, "geometry.spacing": 0.02}
@@ -323,7 +323,7 @@ class _Deferred(_Queued):
 
 
 def test_the_same_run_twice_in_one_distributed_plan_runs_once():
-    from harness.studies.sweep import sweep_tasks
+    from emps_bench.harness.studies.sweep import sweep_tasks
     tasks = sweep_tasks(_sweep("dask_dup"))
     ex = _Deferred()
     out = plan.execute(tasks + tasks[:2], keys.RecordIndex([]), executor=ex)

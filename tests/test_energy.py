@@ -8,7 +8,7 @@ import types
 
 import pytest
 
-from harness.run import energy
+from emps_bench.harness.run import energy
 
 
 def _zone(root, name, uj, rng):

@@ -15,10 +15,10 @@ from pathlib import Path
 
 import pytest
 
-import impls
-from harness import cli
-from harness.case.case import load_case
-from harness.run.runner import RunConfig, run_case
+from emps_bench import impls
+from emps_bench.harness import cli
+from emps_bench.harness.case.case import load_case
+from emps_bench.harness.run.runner import RunConfig, run_case
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLE = ROOT / "examples" / "external"
@@ -117,7 +117,7 @@ def test_a_hang_is_a_timeout_through_the_command_line(tmp_path, external):
     """The command line's own path: the run isolated in a child process, exit status 1."""
     spec = double(tmp_path, "hangs", "sleep 30\n", timeout_s=1)
     env = {**os.environ, "EMPS_EXTERNAL_IMPLS": str(spec), "EMPS_IN_PROCESS": "0"}
-    p = subprocess.run([sys.executable, "-m", "harness.cli", "run", "dam_break_2d", "--impl", "hangs",
+    p = subprocess.run([sys.executable, "-m", "emps_bench.harness.cli", "run", "dam_break_2d", "--impl", "hangs",
                         "--steps", "2", "--warmup", "0"], env=env, capture_output=True, text=True, timeout=120)
     assert p.returncode == 1, p.stdout + p.stderr
     assert "status error (timeout" in p.stdout, p.stdout

@@ -14,13 +14,13 @@ from pathlib import Path
 
 import pytest
 
-import impls
-from harness.cli import main
-from harness.core.progress import PlanProgress
-from harness.plan import bench, bench_table
-from harness.plan.profiles import PROFILES, default_profile
-from harness.store import rows as tables
-from harness.store.results import load_records, results_dir
+from emps_bench import impls
+from emps_bench.harness.cli import main
+from emps_bench.harness.core.progress import PlanProgress
+from emps_bench.harness.plan import bench, bench_table
+from emps_bench.harness.plan.profiles import PROFILES, default_profile
+from emps_bench.harness.store import rows as tables
+from emps_bench.harness.store.results import load_records, results_dir
 
 ROOT = Path(__file__).resolve().parent.parent
 SHORT_2D = ["--set", "run.end_time=0.002", "--set", "run.output_every=1"]
@@ -42,7 +42,7 @@ def test_default_profile_plans_equal_steps_for_every_implementation():
     # the quick first result: no speed-device or phase runs
     assert {j.group for j in jobs} == {"default"}
     assert all(not j.extra for j in jobs)
-    from harness.case.case import load_case
+    from emps_bench.harness.case.case import load_case
     full = load_case("dam_break_3d").n_steps
     for j in jobs:
         spec = impls.get(j.impl)
@@ -148,12 +148,12 @@ def test_taichi_start_up_output_is_silenced_unless_verbose():
         pytest.skip(f"taichi-cpu unavailable: {impls.availability('taichi-cpu')[1]}")
     env = {k: v for k, v in os.environ.items()
            if k not in ("EMPS_VERBOSE", "TI_LOG_LEVEL", "ENABLE_TAICHI_HEADER_PRINT", "TI_ENABLE_PYBUF")}
-    cmd = [sys.executable, "-m", "harness.cli", "list"]
+    cmd = [sys.executable, "-m", "emps_bench.harness.cli", "list"]
     quiet = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
     assert quiet.returncode == 0
     for noise in ("[Taichi]", "libcuda", "Graphical python shell", "falling back"):
         assert noise not in quiet.stdout and noise not in quiet.stderr, noise
-    loud = subprocess.run([sys.executable, "-m", "harness.cli", "--verbose", "list"], cwd=ROOT,
+    loud = subprocess.run([sys.executable, "-m", "emps_bench.harness.cli", "--verbose", "list"], cwd=ROOT,
                           env=env, capture_output=True, text=True, timeout=300)
     assert "[Taichi]" in loud.stdout + loud.stderr
 
@@ -191,7 +191,7 @@ def _synthetic_results(tmp: Path) -> Path:
 
 def test_report_headline_names_the_fastest_cpu_implementation(tmp_path):
     pytest.importorskip("pandas")
-    from harness.report.report import Report
+    from emps_bench.harness.report.report import Report
     res = _synthetic_results(tmp_path)
     Report(res, tmp_path / "out").build()
     md = (tmp_path / "out" / "README.md").read_text()
@@ -209,7 +209,7 @@ def test_report_headline_names_the_fastest_cpu_implementation(tmp_path):
 
 def test_report_is_identical_across_regenerations(tmp_path):
     pytest.importorskip("pandas")
-    from harness.report.report import Report
+    from emps_bench.harness.report.report import Report
     res = _synthetic_results(tmp_path)
     Report(res, tmp_path / "a").build()
     Report(res, tmp_path / "b").build()

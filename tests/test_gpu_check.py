@@ -8,8 +8,8 @@ import json
 
 import pytest
 
-import impls
-from harness.store.results import read_records
+from emps_bench import impls
+from emps_bench.harness.store.results import read_records
 from tools import gpu_check
 
 

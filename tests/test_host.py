@@ -10,9 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from harness.cli import main
-from harness.store import compare, machine
-from harness.store.results import load_records
+from emps_bench.harness.cli import main
+from emps_bench.harness.store import compare, machine
+from emps_bench.harness.store.results import load_records
 from tests.conftest import minimal_record
 
 BENCH = ["bench", "resolution", "--profile", "quick", "--impls", "python", "--case", "dam_break_2d",
@@ -154,7 +154,7 @@ def test_compare_commits_marks_a_version_change_and_the_older_side():
 def test_compare_on_the_published_records_never_pairs_different_versions():
     """On the committed records: every pair across the two 2-core machine types is of equal
     implementation versions, and the numba rows of different versions are not paired."""
-    from harness.store.results import read_records
+    from emps_bench.harness.store.results import read_records
     root = Path(__file__).resolve().parents[1] / "results"
     recs = read_records(root, warn=False).records
     slugs = sorted({r["machine"].get("machine_slug") for r in recs if (r["machine"].get("machine_slug") or "").startswith("cpu2-")})

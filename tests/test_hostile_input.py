@@ -196,7 +196,7 @@ def run_cli(argv: list, tmp: Path, extra: dict | None = None, timeout: float = 3
     fixtures = {tmp / n for n in ("afile", "garbage.toml", "broken.toml")}
     argv = [a.format(tmp=tmp) if "{tmp}" in a else a for a in argv]
     t0 = time.perf_counter()
-    p = subprocess.run([sys.executable, "-m", "harness.cli", *argv], cwd=work, env=_env(tmp, extra),
+    p = subprocess.run([sys.executable, "-m", "emps_bench.harness.cli", *argv], cwd=work, env=_env(tmp, extra),
                        capture_output=True, text=True, timeout=timeout, stdin=subprocess.DEVNULL)
     files = [f for f in tmp.rglob("*") if f.is_file() and f not in fixtures]
     return {"rc": p.returncode, "out": p.stdout, "err": p.stderr, "files": files, "work": work,
@@ -338,13 +338,13 @@ def test_refused_impl_options_write_no_record(tmp_path):
 
 # --- full disk: found before the run, not after --------------------------------------------
 def test_full_disk_is_found_before_the_run(monkeypatch, capsys):
-    from harness.cli import main
-    from harness.core import paths
+    from emps_bench.harness.cli import main
+    from emps_bench.harness.core import paths
     real = shutil.disk_usage
     monkeypatch.setattr(paths.shutil, "disk_usage",
                         lambda p: real(p)._replace(free=1024))
     called = []
-    import harness.run.runner as runner
+    import emps_bench.harness.run.runner as runner
     monkeypatch.setattr(runner, "execute", lambda *a, **k: called.append(1))
     rc = main(["run", "dam_break_2d", "--impl", "python", "--steps", "1"])
     err = capsys.readouterr().err
@@ -353,8 +353,8 @@ def test_full_disk_is_found_before_the_run(monkeypatch, capsys):
 
 
 def test_write_failure_after_the_run_saves_the_record(monkeypatch, capsys, tmp_path):
-    import harness.run.runner as runner
-    from harness.cli import main
+    import emps_bench.harness.run.runner as runner
+    from emps_bench.harness.cli import main
 
     def boom(record, path):
         raise OSError(28, "No space left on device")
@@ -401,9 +401,9 @@ def test_fuzz_clean_error_or_clean_run(monkeypatch, capsys, tmp_path):
     """A few hundred random cases through the command line in-process: each must either be
     refused cleanly (exit 2, `emps: error:` naming what) or run and be recorded ok/unstable;
     never an exception, never a record for a refused case, never a bad record."""
-    import impls
-    from harness.cli import main
-    from harness.store.results import read_records
+    from emps_bench import impls
+    from emps_bench.harness.cli import main
+    from emps_bench.harness.store.results import read_records
     ok, reason, _ = impls.availability("cpp")
     if not ok:
         pytest.skip(f"cpp unavailable: {reason}")

@@ -4,9 +4,9 @@ import math
 
 import pytest
 
-from harness.case.case import load_case
-from harness.case.params import derive_params, lattice_constants
-from harness.case.scene import FLUID, WALL, build_scene, lattice_count
+from emps_bench.harness.case.case import load_case
+from emps_bench.harness.case.params import derive_params, lattice_constants
+from emps_bench.harness.case.scene import FLUID, WALL, build_scene, lattice_count
 
 
 def test_n0_lambda_3d():

@@ -5,10 +5,10 @@ import os
 
 import pytest
 
-import impls
-from harness.cli import main
-from harness.store import noise
-from harness.store.results import check_record, load_records
+from emps_bench import impls
+from emps_bench.harness.cli import main
+from emps_bench.harness.store import noise
+from emps_bench.harness.store.results import check_record, load_records
 from tests.conftest import minimal_record
 
 

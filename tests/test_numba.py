@@ -9,12 +9,12 @@ import pytest
 
 pytest.importorskip("numba")
 
-import impls  # noqa: E402
-from harness.case.case import load_case  # noqa: E402
-from harness.case.params import derive_params  # noqa: E402
-from harness.case.scene import build_scene  # noqa: E402
-from harness.run.drive import Driver, states_at  # noqa: E402
-from impls.base import Options  # noqa: E402
+from emps_bench import impls  # noqa: E402
+from emps_bench.harness.case.case import load_case  # noqa: E402
+from emps_bench.harness.case.params import derive_params  # noqa: E402
+from emps_bench.harness.case.scene import build_scene  # noqa: E402
+from emps_bench.harness.run.drive import Driver, states_at  # noqa: E402
+from emps_bench.impls.base import Options  # noqa: E402
 
 REF = impls.role_of("reference")
 
@@ -67,7 +67,7 @@ def test_cells_per_re_same_flow(m, case2d, ref2d):
 def test_neighbour_list_grows(case2d, ref2d, monkeypatch):
     """A list stride too small for the neighbourhood (2 slots) is grown, the step redone,
     and the result is unchanged."""
-    import impls.numba.solver as ns
+    import emps_bench.impls.numba.solver as ns
     monkeypatch.setitem(ns.CAP0, 2, 2)
     p, s = case2d
     info, st = _run(p, s, 20)

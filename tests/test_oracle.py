@@ -5,11 +5,11 @@ import pytest
 from conftest import require, threads_for
 from oracle import jittered_state, neighbour_sets, step
 
-from harness.case.case import load_case
-from harness.case.params import derive_params
-from harness.case.scene import build_scene
-from harness.run.drive import states_at
-from impls.base import GHOST, Options
+from emps_bench.harness.case.case import load_case
+from emps_bench.harness.case.params import derive_params
+from emps_bench.harness.case.scene import build_scene
+from emps_bench.harness.run.drive import states_at
+from emps_bench.impls.base import GHOST, Options
 
 
 def random_scene(dim: int, seed: int):

@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 from conftest import require, threads_for
 
-from harness.case.case import load_case
-from harness.case.scene import build_scene
-from harness.run.runner import RunConfig, run_case
-from harness.studies.validate import front_error
+from emps_bench.harness.case.case import load_case
+from emps_bench.harness.case.scene import build_scene
+from emps_bench.harness.run.runner import RunConfig, run_case
+from emps_bench.harness.studies.validate import front_error
 
 # Measured (python reference, still_tank_2d, 2 s at dt = 5e-4, averaged over
 # t >= 1 s): the layer-averaged pressure lies within 9% of rho g h over the lower

@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import json
 
-from harness.cli import main
-from harness.store import keys
-from harness.store.results import load_records, results_dir
+from emps_bench.harness.cli import main
+from emps_bench.harness.store import keys
+from emps_bench.harness.store.results import load_records, results_dir
 
 SHORT = ["run.end_time=0.002", "run.output_every=1"]
 
@@ -65,8 +65,8 @@ def test_bench_and_sweep_share_one_key():
 def test_bench_runs_are_not_cut_by_pressure_sensors(capsys):
     """MARIN has sensors sampled every step in a measurement run; a benchmark run samples
     them at its outputs only, so its timed chunks span whole output intervals."""
-    from harness.case.case import load_case
-    from harness.run.runner import RunConfig, run_case
+    from emps_bench.harness.case.case import load_case
+    from emps_bench.harness.run.runner import RunConfig, run_case
     case = load_case("marin_obstacle_3d", {"geometry.spacing": 0.1, "run.output_every": 10})
     meas = run_case(case, RunConfig(impl="cpp", steps=20, warmup_steps=0, record=False,
                                     sample_sensors=True))
@@ -75,5 +75,5 @@ def test_bench_runs_are_not_cut_by_pressure_sensors(capsys):
     assert bench.record["observables"]["measurements"]["sampled_every_steps"] == 10
     assert meas.record["timings"]["per_step_s"]["n"] > bench.record["timings"]["per_step_s"]["n"]
     # a short run is timed in MIN_CHUNKS chunks (2 steps each here), never one per step
-    from harness.run.timed import MIN_CHUNKS
+    from emps_bench.harness.run.timed import MIN_CHUNKS
     assert bench.record["timings"]["per_step_s"]["n"] == MIN_CHUNKS < 20

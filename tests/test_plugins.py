@@ -12,13 +12,13 @@ from pathlib import Path
 import pytest
 from plugin_site import installed, make_dist
 
-import impls
-from harness import cli
-from harness.case.case import load_case
-from harness.run import contract
-from harness.run.runner import RunConfig, run_case
-from harness.store import machine
-from harness.store.keys import impl_version
+from emps_bench import impls
+from emps_bench.harness import cli
+from emps_bench.harness.case.case import load_case
+from emps_bench.harness.run import contract
+from emps_bench.harness.run.runner import RunConfig, run_case
+from emps_bench.harness.store import machine
+from emps_bench.harness.store.keys import impl_version
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLE = ROOT / "examples" / "plugin" / "emps_numpy_plugin"
@@ -33,7 +33,7 @@ def example_plugin(tmp_path):
 
 
 def _spec_module(body: str) -> str:
-    return "from impls import ImplSpec\n" + body
+    return "from emps_bench.impls import ImplSpec\n" + body
 
 
 def test_example_plugin_is_a_registry_entry(example_plugin, capsys):
@@ -171,10 +171,10 @@ def test_built_ins_are_declared_in_one_place():
 
 def test_contract_table_reports_a_failure(monkeypatch):
     """run_contract turns a broken implementation into FAIL rows, never an exception."""
-    from impls import ImplSpec
+    from emps_bench.impls import ImplSpec
     spec = ImplSpec("bad-physics", "python", "the reference with gravity doubled",
-                    module="impls.python")
-    import impls.python as py
+                    module="emps_bench.impls.python")
+    import emps_bench.impls.python as py
 
     class Heavy(py.load()):
         def __init__(self, params, options):

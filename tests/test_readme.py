@@ -2,7 +2,7 @@
 
 from pathlib import Path
 
-from harness.report.matrix import matrix_markdown, readme_block
+from emps_bench.harness.report.matrix import matrix_markdown, readme_block
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -15,9 +15,9 @@ from pathlib import Path
 import pytest
 from conftest import minimal_record
 
-from harness.case.case import load_case
-from harness.run.runner import RunConfig, run_case
-from harness.store.results import append_record, read_records
+from emps_bench.harness.case.case import load_case
+from emps_bench.harness.run.runner import RunConfig, run_case
+from emps_bench.harness.store.results import append_record, read_records
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -119,7 +119,7 @@ def test_stale_tmp_of_a_live_writer_is_kept(tmp_path):
 
 
 def test_every_written_record_passes_the_schema():
-    from harness.store.results import check_record
+    from emps_bench.harness.store.results import check_record
     assert check_record(_real_record()) is None
     rs = read_records(ROOT / "results", warn=False)
     assert rs.records and rs.n_skipped == 0, rs.skipped[:5]
@@ -133,7 +133,7 @@ def test_report_survives_a_corrupted_store(tmp_path):
     st = _write_store(res)
     out = tmp_path / "reports"
     env = {**os.environ, "ENABLE_TAICHI_HEADER_PRINT": "0", "PYTHONPATH": str(ROOT)}
-    p = subprocess.run([sys.executable, "-m", "harness.cli", "report", "--results", str(res),
+    p = subprocess.run([sys.executable, "-m", "emps_bench.harness.cli", "report", "--results", str(res),
                         "--out", str(out)], cwd=ROOT, env=env, capture_output=True, text=True,
                        timeout=600)
     assert p.returncode == 0, p.stderr[-3000:]

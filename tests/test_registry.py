@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
-import impls
-from harness import cli
-from impls import ImplSpec
+from emps_bench import impls
+from emps_bench.harness import cli
+from emps_bench.impls import ImplSpec
 
 ROOT = Path(__file__).resolve().parent.parent
 # package names that happen to equal implementation names (the versions block of a record)
@@ -34,11 +34,11 @@ def test_no_import_from_impls_subpackages_in_harness():
     for f in sorted((ROOT / "harness").glob("*.py")):
         for node in ast.walk(ast.parse(f.read_text())):
             if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("impls."):
-                if node.module not in ("impls.base", "impls.options"):
+                if node.module not in ("emps_bench.impls.base", "emps_bench.impls.options"):
                     bad.append(f"{f.name}: from {node.module}")
             if isinstance(node, ast.Import):
                 bad += [f"{f.name}: import {a.name}" for a in node.names
-                        if a.name.startswith("impls.") and a.name not in ("impls.base", "impls.options")]
+                        if a.name.startswith("impls.") and a.name not in ("emps_bench.impls.base", "emps_bench.impls.options")]
     assert not bad, bad
 
 
@@ -97,8 +97,8 @@ def test_new_entry_is_planned_reported_and_listed(toy, capsys, tmp_path):
     ({"phase_timing": "maybe"}, "allowed: true or false"),
 ])
 def test_bad_option_refused_before_the_run(extra, msg):
-    from harness.case.case import load_case
-    from harness.run.runner import RunConfig, RunError, run_case
+    from emps_bench.harness.case.case import load_case
+    from emps_bench.harness.run.runner import RunConfig, RunError, run_case
     with pytest.raises(RunError, match="option '") as ei:
         run_case(load_case("dam_break_2d"), RunConfig(impl=impls.role_of("baseline"), steps=1,
                                                       extra=extra, record=False))

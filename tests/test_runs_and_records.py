@@ -10,10 +10,10 @@ from pathlib import Path
 
 from conftest import minimal_record
 
-from harness.case.case import load_case
-from harness.cli import main
-from harness.run.runner import RunConfig, run_case
-from harness.store.results import append_record, load_records, select
+from emps_bench.harness.case.case import load_case
+from emps_bench.harness.cli import main
+from emps_bench.harness.run.runner import RunConfig, run_case
+from emps_bench.harness.store.results import append_record, load_records, select
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -73,7 +73,7 @@ def test_sigkill_leaves_earlier_records_intact(tmp_path):
     writer = (
         "import sys; sys.path.insert(0, %r)\n"
         "from pathlib import Path\n"
-        "from harness.store.results import append_record\n"
+        "from emps_bench.harness.store.results import append_record\n"
         "i = 0\n"
         "while True:\n"
         "    append_record({**%r, 'id': f'late{i}', 'payload': 'y' * 200000}, Path(%r)); i += 1\n"
@@ -89,7 +89,7 @@ def test_sigkill_leaves_earlier_records_intact(tmp_path):
         for line in lines:
             json.loads(line)           # every line is a whole record
     # an emps run killed midway: earlier records still intact and readable
-    proc = subprocess.Popen([sys.executable, "-m", "harness.cli", "run", "dam_break_2d", "--impl",
+    proc = subprocess.Popen([sys.executable, "-m", "emps_bench.harness.cli", "run", "dam_break_2d", "--impl",
                              "python", "--no-progress"], cwd=ROOT, env=dict(os.environ))
     time.sleep(2.0)
     proc.send_signal(signal.SIGKILL)
@@ -111,7 +111,7 @@ def test_info_prints_counts(capsys):
 def test_list_names_every_implementation(capsys):
     assert main(["list", "--json"]) == 0
     rows = json.loads(capsys.readouterr().out)
-    import impls
+    from emps_bench import impls
     assert [r["name"] for r in rows] == list(impls.REGISTRY)
     assert rows[0]["name"] == "python" and rows[0]["available"]
     for r in rows:
@@ -130,7 +130,7 @@ def test_validate_prints_front_error(capsys, tmp_path):
 def test_dirty_flag_ignores_harness_output_but_not_source(tmp_path):
     """A record written by the harness (results/, reports/) must not flag the next run of
     the same checkout dirty; a changed source file must."""
-    from harness.store.machine import git_source
+    from emps_bench.harness.store.machine import git_source
 
     def git(*a):
         subprocess.run(["git", "-C", str(tmp_path), *a], check=True, capture_output=True)

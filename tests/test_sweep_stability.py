@@ -13,24 +13,24 @@ import pytest
 from conftest import require, threads_for
 from oracle import jittered_state
 
-import impls
-from harness.case.case import CaseError, load_case
-from harness.case.params import derive_params
-from harness.case.scene import build_scene, estimate_particles
-from harness.cli import main
-from harness.run.drive import states_at
-from harness.run.runner import RunConfig, check_memory, run_case
-from harness.store import machine
-from harness.store.results import load_records, results_dir
-from harness.studies.sweep import Entry, Sweep, SweepResult, parse_vary, run_sweep
-from harness.studies.sweep_metrics import (
+from emps_bench import impls
+from emps_bench.harness.case.case import CaseError, load_case
+from emps_bench.harness.case.params import derive_params
+from emps_bench.harness.case.scene import build_scene, estimate_particles
+from emps_bench.harness.cli import main
+from emps_bench.harness.run.drive import states_at
+from emps_bench.harness.run.runner import RunConfig, check_memory, run_case
+from emps_bench.harness.store import machine
+from emps_bench.harness.store.results import load_records, results_dir
+from emps_bench.harness.studies.sweep import Entry, Sweep, SweepResult, parse_vary, run_sweep
+from emps_bench.harness.studies.sweep_metrics import (
     INACCURATE_FRONT_RMS,
     classify,
     compute_metrics,
     pareto,
     series_difference,
 )
-from impls.base import FLUID, GHOST
+from emps_bench.impls.base import FLUID, GHOST
 
 SHORT = ["run.end_time=0.002", "run.output_every=5"]          # 20 steps at dt = 1e-4
 
@@ -213,7 +213,7 @@ def test_millions_of_particles_refused_before_building(monkeypatch, capsys):
     spec = impls.get("python")
     # with 1 GiB free, millions of particles do not fit: a clear refusal, no scene built
     monkeypatch.setattr(machine, "available_memory_bytes", lambda: 2**30)
-    import harness.run.runner as runner
+    import emps_bench.harness.run.runner as runner
     monkeypatch.setattr(runner, "build_scene_cached",
                         lambda c: pytest.fail("the scene must not be built before the memory check"))
     with pytest.raises(CaseError) as ei:
@@ -270,7 +270,7 @@ def test_physics_switches_honoured(other_impl, term):
 def test_stability_map_and_reports_from_python_runs(tmp_path):
     import argparse
 
-    from harness.studies.stability_map import measured_boundary, stability_sweep, write_stability_report
+    from emps_bench.harness.studies.stability_map import measured_boundary, stability_sweep, write_stability_report
     sw = stability_sweep("dam_break_2d", "python", 1, [1e-3, 1e-2], [22.0], [1e-6], 0.02, 1)
     sw.base_overrides["geometry.spacing"] = 0.04
     res = run_sweep(sw)
@@ -296,7 +296,7 @@ def test_tradeoff_report_collects_without_running(tmp_path, capsys):
 
 
 def test_still_tank_driver_and_report(tmp_path):
-    from harness.studies.still_tank import still_tank_long, write_still_tank_report
+    from emps_bench.harness.studies.still_tank import still_tank_long, write_still_tank_report
     r = still_tank_long("still_tank_2d", "python", end_time=0.1, window=0.05)
     assert r["status"] == "ok" and r["steps"] == 200 and len(r["windows"]) == 2
     w = r["windows"][-1]
@@ -308,7 +308,7 @@ def test_still_tank_driver_and_report(tmp_path):
 
 def test_marin_probe_metrics_from_a_record():
     """H2/H4 error against the MARIN measurements and against the finest run (synthetic series)."""
-    from harness.studies.sweep import Point
+    from emps_bench.harness.studies.sweep import Point
     case = load_case("marin_obstacle_3d", ["run.end_time=2.0"])
     t = np.arange(0, 2.0001, 0.01)
     def rec(spacing, h2, status="ok"):

@@ -10,12 +10,12 @@ import pytest
 
 ti = pytest.importorskip("taichi")
 
-import impls  # noqa: E402
-from harness.case.case import load_case  # noqa: E402
-from harness.case.params import derive_params  # noqa: E402
-from harness.case.scene import build_scene  # noqa: E402
-from harness.run.drive import Driver, states_at  # noqa: E402
-from impls.base import Options  # noqa: E402
+from emps_bench import impls  # noqa: E402
+from emps_bench.harness.case.case import load_case  # noqa: E402
+from emps_bench.harness.case.params import derive_params  # noqa: E402
+from emps_bench.harness.case.scene import build_scene  # noqa: E402
+from emps_bench.harness.run.drive import Driver, states_at  # noqa: E402
+from emps_bench.impls.base import Options  # noqa: E402
 
 REF = impls.role_of("reference")
 
@@ -128,7 +128,7 @@ def test_fast_particle_triggers_rebuild(case2d):
 def test_list_stride_grows(case2d, ref2d, monkeypatch):
     """A list stride too small (2 slots) is detected after advance(), the steps are redone
     from the snapshot with a longer stride, and the result is unchanged."""
-    import impls.taichi.solver as ts
+    import emps_bench.impls.taichi.solver as ts
     monkeypatch.setitem(ts.CAP0, 2, 2)
     p, s = case2d
     sv, st = _run("taichi-cpu-tuned", p, s, 20, threads=2)
@@ -161,10 +161,10 @@ def test_info_fields(case2d):
 
 _IR_SCRIPT = r"""
 import numpy as np, impls
-from harness.case.case import load_case
-from harness.case.params import derive_params
-from harness.case.scene import build_scene
-from impls.base import Options
+from emps_bench.harness.case.case import load_case
+from emps_bench.harness.case.params import derive_params
+from emps_bench.harness.case.scene import build_scene
+from emps_bench.impls.base import Options
 c = load_case("dam_break_2d"); p = derive_params(c); s = build_scene(c).initial_state()
 # every kernel of both variants (the CPU's, the per-phase ones and the GPU's fused step)
 for name, extras in (("taichi-cpu", ({}, {"phase_timing": True})),

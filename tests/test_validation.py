@@ -11,15 +11,15 @@ import numpy as np
 import pytest
 from conftest import require
 
-from harness.case import expdata
-from harness.case.case import load_case
-from harness.case.scene import build_scene
-from harness.cli import main
-from harness.run.measure import Measurer, centred_moving_average, measurement_hash
-from harness.studies.convergence import fixed_pad_overrides, observed_order, richardson, study
-from harness.studies.references import ReferenceMismatch, check_references
-from harness.studies.validate import best_time_shift
-from impls.base import FLUID, State
+from emps_bench.harness.case import expdata
+from emps_bench.harness.case.case import load_case
+from emps_bench.harness.case.scene import build_scene
+from emps_bench.harness.cli import main
+from emps_bench.harness.run.measure import Measurer, centred_moving_average, measurement_hash
+from emps_bench.harness.studies.convergence import fixed_pad_overrides, observed_order, richardson, study
+from emps_bench.harness.studies.references import ReferenceMismatch, check_references
+from emps_bench.harness.studies.validate import best_time_shift
+from emps_bench.impls.base import FLUID, State
 
 G = 9.8
 RHO = 1000.0
@@ -103,7 +103,7 @@ def test_sensor_in_a_still_tank_run_reads_rho_g_h():
     """EMPS pressure, time-averaged over 1-2 s, at a side-wall sensor: rho g h within 10 %
     (measured: 2125 Pa raw mean / 2161 Pa filtered against 2156 Pa at 0.1 m)."""
     require("cpp")
-    from harness.run.runner import RunConfig, run_case
+    from emps_bench.harness.run.runner import RunConfig, run_case
     ov = {"observables.sensors": [{"name": "S", "at": [0.3, 0.1], "normal": [-1.0, 0.0]}],
           "observables.gauges": [{"name": "G", "at": [0.14]}]}
     case = load_case("still_tank_2d", ov)
@@ -240,9 +240,9 @@ def test_convergence_pads_fixed_in_metres():
 def test_marin_scores_of_the_experiment_itself_are_zero(tmp_path):
     """The experiment's own record, sampled as a run would be, scores RMS ~ 0 and a peak
     ratio of 1 (gauges, sensors, peak time), and draws its figures."""
-    from harness.run.measure import measurement_hash
-    from harness.studies.validate import score
-    from harness.studies.validate_plots import plot_marin
+    from emps_bench.harness.run.measure import measurement_hash
+    from emps_bench.harness.studies.validate import score
+    from emps_bench.harness.studies.validate_plots import plot_marin
     case = load_case("marin_obstacle_3d")
     ds = expdata.load("marin_spheric2")
     t = np.round(np.arange(0, 7.0, 0.01), 10)

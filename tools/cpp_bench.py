@@ -22,10 +22,10 @@ import os
 import statistics
 import time
 
-from harness.case.case import load_case
-from harness.case.params import derive_params
-from harness.case.scene import build_scene
-from harness.run.drive import Driver
+from emps_bench.harness.case.case import load_case
+from emps_bench.harness.case.params import derive_params
+from emps_bench.harness.case.scene import build_scene
+from emps_bench.harness.run.drive import Driver
 
 DEFAULT_CONFIGS = ["cpp-classic", "cpp", "openmp:1", "openmp:2"]
 

@@ -18,7 +18,7 @@ import numpy as np
 
 def parse_entry(text: str) -> tuple[str, dict]:
     """`name` or `name[key=value;key=value]` -> (name, extra options)."""
-    from harness.case.case import parse_override
+    from emps_bench.harness.case.case import parse_override
     text = text.strip()
     if "[" not in text:
         return text, {}
@@ -37,11 +37,11 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 def main():
-    import impls
-    from harness.case.case import load_case
-    from harness.case.params import derive_params
-    from harness.case.scene import build_scene
-    from harness.run.drive import Driver
+    from emps_bench import impls
+    from emps_bench.harness.case.case import load_case
+    from emps_bench.harness.case.params import derive_params
+    from emps_bench.harness.case.scene import build_scene
+    from emps_bench.harness.run.drive import Driver
     ap = argparse.ArgumentParser()
     ap.add_argument("--case", default="dam_break_3d")
     ap.add_argument("--set", action="append", default=[])

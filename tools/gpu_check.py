@@ -41,15 +41,15 @@ import traceback
 
 import numpy as np
 
-import impls
-from harness.case.case import Case, load_case
-from harness.case.params import derive_params
-from harness.run.check import observable_agreement as agreement_of_series
-from harness.run.check import state_agreement
-from harness.run.drive import states_at
-from harness.run.runner import RunConfig, run_case
-from harness.store.keys import impl_version
-from harness.store.results import read_records
+from emps_bench import impls
+from emps_bench.harness.case.case import Case, load_case
+from emps_bench.harness.case.params import derive_params
+from emps_bench.harness.run.check import observable_agreement as agreement_of_series
+from emps_bench.harness.run.check import state_agreement
+from emps_bench.harness.run.drive import states_at
+from emps_bench.harness.run.runner import RunConfig, run_case
+from emps_bench.harness.store.keys import impl_version
+from emps_bench.harness.store.results import read_records
 
 from . import gpu_profile
 from .gpu_common import Session, avail, diff, initial, sh
@@ -59,7 +59,7 @@ BENCH_CASES = ("dam_break_3d", "marin_0.02", "marin_0.01")
 
 
 def stage_device(s: Session) -> None:
-    import emps_cuda
+    from emps_bench import emps_cuda
     smi = sh("nvidia-smi --query-gpu=name,driver_version,memory.total,clocks.sm,clocks.max.sm,"
              "clocks.mem,power.limit,temperature.gpu --format=csv")
     with open(s.path("nvidia-smi.txt"), "w") as f:

@@ -17,11 +17,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-import impls
-from harness.case.case import load_case
-from harness.case.params import derive_params
-from harness.case.scene import build_scene
-from impls.base import State
+from emps_bench import impls
+from emps_bench.harness.case.case import load_case
+from emps_bench.harness.case.params import derive_params
+from emps_bench.harness.case.scene import build_scene
+from emps_bench.impls.base import State
 
 
 @dataclass

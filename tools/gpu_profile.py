@@ -21,8 +21,8 @@ import sys
 
 import numpy as np
 
-from harness.run.drive import Driver
-from harness.run.runner import RunConfig, run_case
+from emps_bench.harness.run.drive import Driver
+from emps_bench.harness.run.runner import RunConfig, run_case
 
 from .gpu_common import Session, initial, run_tool
 

@@ -34,7 +34,7 @@ t0=$(date +%s)
 say() { echo "== [$(( $(date +%s) - t0 )) s] $*"; }
 filt() { grep -v '^\[W\|^\[I\|Starting on arch\|SyntaxWarning\|Save a field\|^$' | tail -"${1:-14}"; }
 pack() { tar czf "$OUT/gpu_records.tgz" results/records/h* results/availability/h* 2>/dev/null; }
-cli() { say "emps $*"; timeout "$T" python3 -m harness.cli "$@" 2>&1 | filt 16; pack; }
+cli() { say "emps $*"; timeout "$T" python3 -m emps_bench.harness.cli "$@" 2>&1 | filt 16; pack; }
 registry() { python3 -c "import impls; print(' '.join(n for n, s in impls.REGISTRY.items() if $1))"; }
 
 for st in $STAGES; do

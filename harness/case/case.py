@@ -26,7 +26,7 @@ except ModuleNotFoundError:  # pragma: no cover
 
 import jsonschema
 
-from harness.case.schema import (
+from emps_bench.harness.case.schema import (
     CASE_SCHEMA,
     INT_MAX_STEPS,
     NAME_PATTERN,
@@ -211,7 +211,7 @@ class Case:
 
 def case_hash(data: dict) -> str:
     """Hash of the resolved case (everything that can change a result)."""
-    from harness.case.schema import MEASUREMENT_KEYS
+    from emps_bench.harness.case.schema import MEASUREMENT_KEYS
     d = copy.deepcopy(data)
     d.get("case", {}).pop("description", None)
     d.get("case", {}).pop("source", None)

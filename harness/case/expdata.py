@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.case.case import cases_dir
+from emps_bench.harness.case.case import cases_dir
 
 # name -> file, what it measures and how it is scaled. `time_factor` k: the data set's
 # time is t sqrt(k g / a) (a = column width); `sources`: the transcriptions scored (the

@@ -5,8 +5,8 @@ from __future__ import annotations
 import itertools
 import math
 
-from harness.case.case import Case
-from impls.base import Params
+from emps_bench.harness.case.case import Case
+from emps_bench.impls.base import Params
 
 
 def lattice_constants(dim: int, re_ratio: float) -> tuple[float, float, int]:

@@ -18,8 +18,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from harness.case.case import SITE_TOL, Case, CaseError
-from impls.base import FLUID, GHOST, WALL
+from emps_bench.harness.case.case import SITE_TOL, Case, CaseError
+from emps_bench.impls.base import FLUID, GHOST, WALL
 
 TYPE_NAMES = {FLUID: "fluid", WALL: "wall", GHOST: "ghost"}
 
@@ -53,7 +53,7 @@ class Scene:
 
     def initial_state(self):
         """The state a run starts from: copies of the positions, velocities and types, p = 0."""
-        from impls.base import State
+        from emps_bench.impls.base import State
         return State(pos=self.pos.copy(), vel=self.vel.copy(), prs=np.zeros(self.n),
                      types=self.types.copy())
 

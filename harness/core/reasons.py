@@ -7,7 +7,7 @@ from __future__ import annotations
 import re
 from typing import Iterable, Optional
 
-import impls
+from emps_bench import impls
 
 MAX_LEN = 70
 _GPU = re.compile(r"\b(cuda|gpu|nvidia|nvml|driver)\b", re.I)

@@ -38,17 +38,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
-import impls
-from harness.case.case import Case, check_option, load_case, option_type
-from harness.core import reasons
-from harness.plan import plan
-from harness.plan.bench_plans import NAMES, Ctx, Job, make_plan
-from harness.plan.bench_table import print_comparison
-from harness.plan.published import print_beside
-from harness.plan.distributed import add_cluster_args
-from harness.plan.profiles import PROFILES, default_profile
-from harness.store import keys, machine
-from harness.store.results import load_records, results_dir
+from emps_bench import impls
+from emps_bench.harness.case.case import Case, check_option, load_case, option_type
+from emps_bench.harness.core import reasons
+from emps_bench.harness.plan import plan
+from emps_bench.harness.plan.bench_plans import NAMES, Ctx, Job, make_plan
+from emps_bench.harness.plan.bench_table import print_comparison
+from emps_bench.harness.plan.published import print_beside
+from emps_bench.harness.plan.distributed import add_cluster_args
+from emps_bench.harness.plan.profiles import PROFILES, default_profile
+from emps_bench.harness.store import keys, machine
+from emps_bench.harness.store.results import load_records, results_dir
 
 # the plans whose runs make Table 1 and the side-by-side table
 TABLE1_GROUPS = ("default", "classic", "table1")
@@ -124,7 +124,7 @@ def _estimate_step_s(job: Job, case, precision: str, records: list[dict], mid: s
     for r in _earlier(records, job, case, precision, mid, profile):
         if r.get("status") == "ok":
             return r["timings"]["per_step_s"]["median"], f"record {r['id']}"
-    from harness.run.runner import RunConfig, run_case
+    from emps_bench.harness.run.runner import RunConfig, run_case
     res = run_case(case, RunConfig(impl=job.impl, steps=min(PILOT_STEPS, case.n_steps),
                                    threads=job.threads, precision=precision, record=False,
                                    extra=dict(job.extra)))
@@ -219,7 +219,7 @@ class Horizons:
 
 def _task(q: Planned, ctx: Ctx, versions: dict, horizons: Horizons, estimate_s) -> plan.Task:
     """The plan engine's task of a resolved job; its RunConfig made when it must run."""
-    from harness.run.runner import RunConfig
+    from emps_bench.harness.run.runner import RunConfig
     p, repeat = ctx.p, ctx.repeat or ctx.p["repeat"]
     data = {"job": q.job, "estimate_s": estimate_s}
 
@@ -275,7 +275,7 @@ def run_bench(ctx: Ctx, dry_run: bool = False, out=None) -> dict:
     todo = [t for t in tasks if ctx.force or index.get(t.keys) is None]
     known = [t.data["estimate_s"] for t in todo if t.data["estimate_s"] is not None]
     if todo and known:
-        from harness.core.progress import fmt_s
+        from emps_bench.harness.core.progress import fmt_s
         print(f"  estimated {fmt_s(sum(known))} for {len(known)} of the {len(todo)} runs to do "
               f"(from earlier records of this machine)", file=out, flush=True)
     outcomes = plan.execute(tasks, index, force=ctx.force, dry_run=dry_run,

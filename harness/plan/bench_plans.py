@@ -7,8 +7,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Optional
 
-import impls
-from harness.plan.profiles import scaling_threads, weak_points
+from emps_bench import impls
+from emps_bench.harness.plan.profiles import scaling_threads, weak_points
 
 NAMES = ("default", "classic", "table1", "table2", "scaling", "resolution", "marin", "all")
 

@@ -7,13 +7,13 @@ from __future__ import annotations
 
 import sys
 
-import impls
-from harness.core import present as fmt
-from harness.core import reasons
-from harness.store import machine
-from harness.store import rows as tables
-from harness.store import side_by_side
-from harness.store.noise import unstable_reason
+from emps_bench import impls
+from emps_bench.harness.core import present as fmt
+from emps_bench.harness.core import reasons
+from emps_bench.harness.store import machine
+from emps_bench.harness.store import rows as tables
+from emps_bench.harness.store import side_by_side
+from emps_bench.harness.store.noise import unstable_reason
 
 
 def _unstable_lines(recs: list[dict], out) -> None:

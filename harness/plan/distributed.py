@@ -43,9 +43,9 @@ import time
 import uuid
 from typing import Callable, Optional
 
-import impls
-from harness.plan import plan
-from harness.store import keys
+from emps_bench import impls
+from emps_bench.harness.plan import plan
+from emps_bench.harness.store import keys
 
 EXTRA_HINT = "pip install 'emps-bench[distributed]'"
 ALLOWED_FAILURES = 2            # a LocalCluster's retries of a run whose worker died
@@ -126,8 +126,8 @@ def _worker_address() -> Optional[str]:
 
 def run_on_worker(case, cfg, version: Optional[str]) -> dict:
     """One run, on a worker: the record, built here and written nowhere, and when it ran."""
-    from harness.run.record import version_or_none
-    from harness.run.runner import RunError, produce_record
+    from emps_bench.harness.run.record import version_or_none
+    from emps_bench.harness.run.runner import RunError, produce_record
     start = time.time()
     here = version_or_none(cfg.impl)
     if version is not None and here != version:
@@ -141,14 +141,14 @@ def run_on_worker(case, cfg, version: Optional[str]) -> dict:
 
 
 def _survey(names: list) -> dict:
-    from harness.store import machine
+    from emps_bench.harness.store import machine
     return {"machine": machine.machine_info(), "pid": os.getpid(),
             "versions": {n: keys.impl_version(n) for n in names}}
 
 
 # --------------------------------------------------------------------------- executor
 class DaskExecutor:
-    """harness.plan.plan's executor on a Dask cluster (see the module's docstring)."""
+    """emps_bench.harness.plan.plan's executor on a Dask cluster (see the module's docstring)."""
     verb = "submitted,"
     parallel = True
 
@@ -198,8 +198,8 @@ class DaskExecutor:
                    for w in self.workers.values())
 
     def submit(self, task, cfg, done: Callable) -> None:
-        from harness.run.runner import RunError, check_record_store
-        from impls.base import Unavailable
+        from emps_bench.harness.run.runner import RunError, check_record_store
+        from emps_bench.impls.base import Unavailable
         need = task_resources(cfg.impl, cfg.threads, task.timed)
         if not self._fits(need):
             what = ", ".join(f"{k}={v}" for k, v in need.items())
@@ -250,8 +250,8 @@ class DaskExecutor:
 
     def _lost(self, task, cfg, exc):
         """The record of a run whose workers all died under it: error, worker-lost."""
-        from harness.run.record import build_record, failure_result
-        from harness.run.runner import RunResult
+        from emps_bench.harness.run.record import build_record, failure_result
+        from emps_bench.harness.run.runner import RunResult
         case = task.case
         addr = _addr(exc)
         minfo = (self.workers.get(addr) or {}).get("machine")

@@ -30,10 +30,10 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Optional
 
-from harness.case.case import Case, CaseError
-from harness.store.keys import RecordIndex
-from harness.store.noise import unstable_reason
-from impls.base import Unavailable
+from emps_bench.harness.case.case import Case, CaseError
+from emps_bench.harness.store.keys import RecordIndex
+from emps_bench.harness.store.noise import unstable_reason
+from emps_bench.impls.base import Unavailable
 
 
 @dataclass
@@ -73,7 +73,7 @@ class InProcess:
         return None
 
     def submit(self, task: Task, cfg, done: Callable) -> None:
-        from harness.run.runner import produce_record
+        from emps_bench.harness.run.runner import produce_record
         try:
             res = produce_record(task.case, cfg)
         except Exception as exc:  # noqa: BLE001 - classified by the loop
@@ -123,8 +123,8 @@ def execute(tasks: list[Task], index: RecordIndex, *, force: bool = False, dry_r
     `estimate(task)` (seconds, None when unknown) and the current run's steps, drawn on
     stderr when it is a terminal (`progress` None) or as asked; the log lines are printed
     above it. A parallel executor (Dask) shows its own progress instead."""
-    from harness.core.progress import PlanProgress
-    from harness.run.runner import RunError, store_record
+    from emps_bench.harness.core.progress import PlanProgress
+    from emps_bench.harness.run.runner import RunError, store_record
     log = log or (lambda s: None)
     ex = executor if executor is not None else active_executor()
     ex.begin(tasks)

@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 from typing import Optional
 
-from harness.case.case import load_case
+from emps_bench.harness.case.case import load_case
 
 PROFILES = {
     "default": {"steps": 500, "slow_steps": 3, "repeat": 1, "warmup": 10, "budget_s": None,
@@ -65,7 +65,7 @@ def scaling_threads(ncores: int, threads: Optional[list] = None) -> list[int]:
 def weak_points(p: dict, threads: list[int]) -> list[tuple[float, int]]:
     """(spacing, threads) of the weak-scaling plan: per thread count, the spacing whose
     particle count is nearest (in log) to threads x the coarsest one's."""
-    from harness.case.scene import estimate_particles
+    from emps_bench.harness.case.scene import estimate_particles
     cands = []
     for sp in p["weak_spacings"]:
         c = load_case(p["weak_case"], {"geometry.spacing": sp})

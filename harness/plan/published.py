@@ -13,8 +13,8 @@ from __future__ import annotations
 
 from typing import Optional
 
-from harness.core import present as fmt
-from harness.store import keys, machine
+from emps_bench.harness.core import present as fmt
+from emps_bench.harness.store import keys, machine
 
 VERSION_MARK = "§"
 

@@ -6,8 +6,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import impls
-from harness.store.machine import where
+from emps_bench import impls
+from emps_bench.harness.store.machine import where
 
 BASE, REF = impls.role_of("baseline"), impls.role_of("reference")
 # Table 2's serial row on a machine: the baseline, its paper-style twin, then the other

@@ -10,11 +10,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-import impls
-from harness.report.common import load_availability
-from harness.store import rows as tables
-from harness.store.machine import where
-from harness.store.results import read_records
+from emps_bench import impls
+from emps_bench.harness.report.common import load_availability
+from emps_bench.harness.store import rows as tables
+from emps_bench.harness.store.machine import where
+from emps_bench.harness.store.results import read_records
 
 
 @dataclass
@@ -129,7 +129,7 @@ class Context:
 
     def front_rms(self, rec: dict, r) -> dict:
         """One run's front error against Martin & Moyce (a front_rms.csv row)."""
-        from harness.studies.validate import front_error
+        from emps_bench.harness.studies.validate import front_error
         zmax = rec.get("observables", {}).get("front_Zmax", float("inf"))
         e = front_error(rec["series"], zmax)
         return {"record_id": rec["id"], "machine": r["machine"], "machine_title": r["machine_title"],

@@ -6,8 +6,8 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-import impls
-from harness.case.case import list_cases, load_case
+from emps_bench import impls
+from emps_bench.harness.case.case import list_cases, load_case
 
 BEGIN, END = "<!-- support-matrix:begin -->", "<!-- support-matrix:end -->"
 

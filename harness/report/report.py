@@ -37,9 +37,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from harness.report.context import Context
-from harness.report.sections import SECTIONS
-from harness.store.results import results_dir
+from emps_bench.harness.report.context import Context
+from emps_bench.harness.report.sections import SECTIONS
+from emps_bench.harness.store.results import results_dir
 
 
 class Report:

@@ -6,12 +6,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from harness.case.case import CaseError, list_cases, load_case
-from harness.core.present import short_machine
-from harness.store import rows as tables
-from harness.store.machine import where
-from harness.studies.references import named_references
-from harness.studies.validate import measurement_current
+from emps_bench.harness.case.case import CaseError, list_cases, load_case
+from emps_bench.harness.core.present import short_machine
+from emps_bench.harness.store import rows as tables
+from emps_bench.harness.store.machine import where
+from emps_bench.harness.studies.references import named_references
+from emps_bench.harness.studies.validate import measurement_current
 
 
 def cases_with_references() -> list:

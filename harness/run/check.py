@@ -13,12 +13,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-import impls
-from harness.case.case import Case
-from harness.case.params import derive_params
-from harness.run.drive import states_at
-from harness.run.runner import RunConfig, build_scene_cached, check_memory, run_case, validate_config
-from impls.base import State
+from emps_bench import impls
+from emps_bench.harness.case.case import Case
+from emps_bench.harness.case.params import derive_params
+from emps_bench.harness.run.drive import states_at
+from emps_bench.harness.run.runner import RunConfig, build_scene_cached, check_memory, run_case, validate_config
+from emps_bench.impls.base import State
 
 STATE_STEPS_MAX = 100
 

@@ -10,8 +10,8 @@ import os
 from dataclasses import dataclass, field
 from typing import Callable, Optional
 
-import impls
-from harness.case.case import Case, check_option
+from emps_bench import impls
+from emps_bench.harness.case.case import Case, check_option
 
 
 class RunError(ValueError):
@@ -86,5 +86,5 @@ def oversubscribed(threads: int) -> Optional[str]:
 def check_memory(case: Case, spec, precision: str, steps: Optional[int] = None,
                  extra: Optional[dict] = None) -> int:
     """The whole run's memory estimate (harness.run.memory) against the budget; the particle bound."""
-    from harness.run import memory
+    from emps_bench.harness.run import memory
     return memory.check(case, spec, precision, steps, extra)["particles_max"]

@@ -18,13 +18,13 @@ from typing import Callable, Optional
 
 import numpy as np
 
-import impls
-from harness.case.case import load_case
-from harness.case.params import derive_params
-from harness.case.scene import build_scene
-from harness.run.drive import Driver, states_at
-from harness.run.runner import RunConfig, RunError, run_case
-from impls.base import Unavailable
+from emps_bench import impls
+from emps_bench.harness.case.case import load_case
+from emps_bench.harness.case.params import derive_params
+from emps_bench.harness.case.scene import build_scene
+from emps_bench.harness.run.drive import Driver, states_at
+from emps_bench.harness.run.runner import RunConfig, RunError, run_case
+from emps_bench.impls.base import Unavailable
 
 CASE = "dam_break_2d"
 STEPS = 20          # short enough for python, long enough for the front to move

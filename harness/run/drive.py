@@ -13,8 +13,8 @@ from __future__ import annotations
 import time
 from typing import Iterable, Optional
 
-import impls
-from impls.base import Options, Params, State
+from emps_bench import impls
+from emps_bench.impls.base import Options, Params, State
 
 
 class Driver:

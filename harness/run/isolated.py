@@ -9,12 +9,12 @@ from __future__ import annotations
 import os
 import signal
 
-import impls
-from harness.case.case import CaseError
-from harness.run.config import RunError
-from harness.run.record import failure_result
-from harness.run.timed import execute
-from impls.base import Unavailable
+from emps_bench import impls
+from emps_bench.harness.case.case import CaseError
+from emps_bench.harness.run.config import RunError
+from emps_bench.harness.run.record import failure_result
+from emps_bench.harness.run.timed import execute
+from emps_bench.impls.base import Unavailable
 
 _REFUSALS = {"CaseError": CaseError, "Unavailable": Unavailable}
 
@@ -100,7 +100,7 @@ def _stop(proc) -> None:
 
 
 def execute_isolated(job: dict, tick=None) -> dict:
-    """harness.run.timed.execute in a spawned child process; the child's progress is passed to
+    """emps_bench.harness.run.timed.execute in a spawned child process; the child's progress is passed to
     tick(done, total)."""
     import multiprocessing as mp
     ctx = mp.get_context("spawn")

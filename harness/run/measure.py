@@ -57,8 +57,8 @@ import math
 
 import numpy as np
 
-from harness.case.case import Case
-from impls.base import FLUID, WALL, State
+from emps_bench.harness.case.case import Case
+from emps_bench.impls.base import FLUID, WALL, State
 
 MEAS_DEFAULTS = {"sample_every": 1, "filter_window": 0.01, "kernel_support": 2.6}
 
@@ -74,7 +74,7 @@ def measurement_hash(data: dict) -> str:
     """Hash of the measurement definitions (gauges, sensors, column height, sampling):
     they change what is recorded, never the flow, so they are not in the case hash; a
     record keeps this hash and a series is used only while it matches the case's."""
-    from harness.case.schema import MEASUREMENT_KEYS
+    from emps_bench.harness.case.schema import MEASUREMENT_KEYS
     obs = data.get("observables", {})
     d = {k: obs.get(k) for k in MEASUREMENT_KEYS if obs.get(k) is not None}
     d["spacing"] = data.get("geometry", {}).get("spacing")
@@ -315,5 +315,5 @@ def centred_moving_average(ts: np.ndarray, v: np.ndarray, t_at: np.ndarray, wind
 
 def lattice_top(case: Case, l0: float) -> float:
     """Top of the scan for gauges: the side walls' top row + l0/2."""
-    from harness.case.scene import lattice_count
+    from emps_bench.harness.case.scene import lattice_count
     return lattice_count(case.data["geometry"]["wall_top"], l0) * l0 + l0 / 2.0

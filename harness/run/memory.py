@@ -24,8 +24,8 @@ import os
 import resource
 from typing import Optional
 
-from harness.case.case import Case, CaseError
-from harness.store import machine
+from emps_bench.harness.case.case import Case, CaseError
+from emps_bench.harness.store import machine
 
 FRACTION = 0.8
 BASE_BYTES = 48 * 2**20          # interpreter, numpy, the implementation's code
@@ -72,7 +72,7 @@ def host_budget() -> tuple[Optional[int], str]:
 
 def _grid_sites(case: Case) -> tuple[int, int]:
     """(lattice sites of the builder's box, upper bound on particles)."""
-    from harness.case.scene import estimate_particles, grid
+    from emps_bench.harness.case.scene import estimate_particles, grid
     n_inner, k_top, lo, hi = grid(case)
     sites = 1
     for a in range(case.dim):
@@ -95,7 +95,7 @@ def estimate(case: Case, spec=None, precision: str = "f64", steps: Optional[int]
              extra: Optional[dict] = None) -> dict:
     """Bytes per part (see the module docstring); spec None: the harness's own parts plus
     a reference implementation's (ImplSpec defaults)."""
-    import impls
+    from emps_bench import impls
     spec = spec or impls.ImplSpec("estimate", "none", "ImplSpec defaults, for the harness's own parts")
     dim = case.dim
     sites, n = _grid_sites(case)
@@ -107,7 +107,7 @@ def estimate(case: Case, spec=None, precision: str = "f64", steps: Optional[int]
     except (TypeError, ValueError, OverflowError):
         m = spec.cells_per_re
     m = min(max(m, 1), 4)
-    from harness.case.params import lattice_constants
+    from emps_bench.harness.case.params import lattice_constants
     _, _, nn = lattice_constants(dim, float(case.data["physics"]["influence_radius"]))
     out_every = case.output_every
     check_every = int(case.data["run"]["stability"]["check_every"])

@@ -14,10 +14,10 @@ import math
 
 import numpy as np
 
-from harness.case.case import Case
-from harness.case.scene import Scene
-from harness.run.measure import Measurer
-from impls.base import FLUID, GHOST, Params, State
+from emps_bench.harness.case.case import Case
+from emps_bench.harness.case.scene import Scene
+from emps_bench.harness.run.measure import Measurer
+from emps_bench.impls.base import FLUID, GHOST, Params, State
 
 
 class Observer:

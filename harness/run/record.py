@@ -11,15 +11,15 @@ import uuid
 from pathlib import Path
 from typing import Optional
 
-import impls
-from harness.case.case import Case
-from harness.case.params import derive_params
-from harness.case.scene import build_scene_cached
-from harness.core.paths import OutputError
-from harness.run.observables import Observer
-from harness.run.stability import courant
-from harness.store import machine
-from harness.store.results import RECORD_VERSION, records_file, results_dir
+from emps_bench import impls
+from emps_bench.harness.case.case import Case
+from emps_bench.harness.case.params import derive_params
+from emps_bench.harness.case.scene import build_scene_cached
+from emps_bench.harness.core.paths import OutputError
+from emps_bench.harness.run.observables import Observer
+from emps_bench.harness.run.stability import courant
+from emps_bench.harness.store import machine
+from emps_bench.harness.store.results import RECORD_VERSION, records_file, results_dir
 
 
 def rounded(x, sig=7):
@@ -52,7 +52,7 @@ def record_path(case: Case, cfg, minfo: Optional[dict] = None) -> Path:
 
 
 def version_or_none(name: str) -> Optional[str]:
-    from harness.store.keys import impl_version
+    from emps_bench.harness.store.keys import impl_version
     try:
         return impl_version(name)
     except (OSError, KeyError):       # an implementation outside the registry's folders

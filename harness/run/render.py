@@ -31,7 +31,7 @@ def parse_snapshots(text: str) -> int:
 
 
 def snapshot_run_dir(case: str, impl: str, root: Path | None = None) -> Path:
-    from harness.core.paths import confined, safe_name
+    from emps_bench.harness.core.paths import confined, safe_name
     stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
     safe_name("case.name", case)
     safe_name("--impl", impl)

@@ -23,19 +23,19 @@ import sys
 from dataclasses import dataclass
 from typing import Optional
 
-import impls
-from harness.case.case import Case, CaseError
-from harness.case.scene import build_scene_cached
-from harness.core.paths import check_output
-from harness.run.config import (RunConfig, RunError, check_memory,  # noqa: F401 (the run API)
+from emps_bench import impls
+from emps_bench.harness.case.case import Case, CaseError
+from emps_bench.harness.case.scene import build_scene_cached
+from emps_bench.harness.core.paths import check_output
+from emps_bench.harness.run.config import (RunConfig, RunError, check_memory,  # noqa: F401 (the run API)
                                 oversubscribed, validate_config)
-from harness.run.isolated import execute_isolated
-from harness.run.record import (RecordWriteError, build_record, record_bytes_estimate,
+from emps_bench.harness.run.isolated import execute_isolated
+from emps_bench.harness.run.record import (RecordWriteError, build_record, record_bytes_estimate,
                                 record_path, rescue)
-from harness.run.stability import courant
-from harness.run.timed import execute
-from harness.store.results import append_record
-from impls.base import State, Unavailable
+from emps_bench.harness.run.stability import courant
+from emps_bench.harness.run.timed import execute
+from emps_bench.harness.store.results import append_record
+from emps_bench.impls.base import State, Unavailable
 
 # Whether run_case runs the implementation in a child process when RunConfig.isolate is None.
 # The command line (harness.cli.main) turns it on; EMPS_IN_PROCESS=1 turns it off there.
@@ -100,7 +100,7 @@ def _execute_with_progress(job: dict, cfg: RunConfig, isolate: bool) -> dict:
     to a bar of its own (emps run --progress)."""
     hook, bar = cfg.on_progress, None
     if hook is None and cfg.progress:
-        from harness.core.progress import PlanProgress
+        from emps_bench.harness.core.progress import PlanProgress
         bar = PlanProgress([None], enabled=True, plan=False, force_terminal=True)
         bar.__enter__()
         bar.begin(f"{cfg.impl} {cfg.threads}T")

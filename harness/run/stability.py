@@ -16,8 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from harness.case.case import Case
-from impls.base import FLUID, GHOST, Params, State
+from emps_bench.harness.case.case import Case
+from emps_bench.impls.base import FLUID, GHOST, Params, State
 
 
 @dataclass

@@ -13,18 +13,18 @@ import time
 
 import numpy as np
 
-import impls
-from harness.case.case import CaseError
-from harness.case.params import derive_params
-from harness.case.scene import build_scene_cached
-from harness.run import energy
-from harness.run.config import RunError
-from harness.run.drive import Driver
-from harness.run.observables import Observer
-from harness.run.record import rounded
-from harness.run.stability import Monitor
-from harness.store import noise
-from impls.base import Unavailable
+from emps_bench import impls
+from emps_bench.harness.case.case import CaseError
+from emps_bench.harness.case.params import derive_params
+from emps_bench.harness.case.scene import build_scene_cached
+from emps_bench.harness.run import energy
+from emps_bench.harness.run.config import RunError
+from emps_bench.harness.run.drive import Driver
+from emps_bench.harness.run.observables import Observer
+from emps_bench.harness.run.record import rounded
+from emps_bench.harness.run.stability import Monitor
+from emps_bench.harness.store import noise
+from emps_bench.impls.base import Unavailable
 
 # The fewest chunks a repeat is timed in (a chunk: the steps between two outputs or checks,
 # or n_steps / MIN_CHUNKS steps when those are fewer): the per-step samples of a short run.
@@ -126,7 +126,7 @@ class _Execution:
                   | {n} | (set(range(0, n + 1, snap)) if snap else set())
                   | (self.observer.sample_steps(n) if self.cfg.sample_sensors else set()))
         if snap:
-            from harness.run.render import write_snapshot
+            from emps_bench.harness.run.render import write_snapshot
             self.write_snapshot = write_snapshot
         return sorted(events)
 

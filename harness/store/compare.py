@@ -41,11 +41,11 @@ from typing import Optional
 
 import numpy as np
 
-from harness.core import present as fmt
-from harness.store import keys, machine
-from harness.store import rows as tables
-from harness.store.noise import unstable_reason
-from harness.store.results import read_records, results_dir
+from emps_bench.harness.core import present as fmt
+from emps_bench.harness.store import keys, machine
+from emps_bench.harness.store import rows as tables
+from emps_bench.harness.store.noise import unstable_reason
+from emps_bench.harness.store.results import read_records, results_dir
 
 DEFAULT_THRESHOLD = 0.05       # a change smaller than 5 % is never flagged
 CONFIDENCE = 0.95

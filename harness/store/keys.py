@@ -16,7 +16,7 @@ import json
 from pathlib import Path
 from typing import Optional
 
-import impls
+from emps_bench import impls
 
 _SRC_EXT = (".py", ".cpp", ".hpp", ".h", ".cu", ".cuh", ".txt", ".toml")
 

@@ -253,7 +253,7 @@ def _first_line(cmd: list[str]) -> str | None:
 @functools.lru_cache(maxsize=1)
 def versions() -> dict:
     v = {"python": sys.version.split()[0], "python_impl": platform.python_implementation()}
-    import impls
+    from emps_bench import impls
     for pkg in dict.fromkeys(["numpy", "pandas", "matplotlib", "emps-bench"] + impls.packages()):
         try:
             v[pkg] = metadata.version(pkg)

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable
 
-from harness.core.paths import confined, safe_name
+from emps_bench.harness.core.paths import confined, safe_name
 
 RECORD_VERSION = 1
 SUPPORTED_VERSIONS = (1,)

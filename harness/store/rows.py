@@ -13,12 +13,12 @@ import functools
 import json
 from typing import Iterable, Optional
 
-import impls
-from harness.core.present import fnum
-from harness.store.machine import where
-from harness.store.noise import unstable_reason
+from emps_bench import impls
+from emps_bench.harness.core.present import fnum
+from emps_bench.harness.store.machine import where
+from emps_bench.harness.store.noise import unstable_reason
 # the side-by-side table, written once over rows (re-exported: the reports' names)
-from harness.store.side_by_side import (amdahl, amdahl_fit, best, comparison,  # noqa: F401
+from emps_bench.harness.store.side_by_side import (amdahl, amdahl_fit, best, comparison,  # noqa: F401
                                         devices, gustafson, gustafson_fit, impl_rank, ratios)
 
 # The paper's figures (EMPS-SPEC section 7).
@@ -45,7 +45,7 @@ def paper_label(impl: str, threads: int) -> Optional[str]:
 
 @functools.lru_cache(maxsize=256)
 def _current_hash(name: str, overrides_json: str) -> Optional[str]:
-    from harness.case.case import CaseError, load_case
+    from emps_bench.harness.case.case import CaseError, load_case
     try:
         return load_case(name, json.loads(overrides_json)).hash
     except (CaseError, OSError, ValueError):

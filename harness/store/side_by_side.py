@@ -13,7 +13,7 @@ from typing import Optional
 
 import numpy as np
 
-import impls
+from emps_bench import impls
 
 
 def amdahl(n, P):

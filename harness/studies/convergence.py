@@ -76,7 +76,7 @@ def richardson(f_f: np.ndarray, f_2: np.ndarray, h_f: float, h_2: float, p: floa
 def study(curves: list, exp_x: np.ndarray, exp_y: np.ndarray, n_grid: int = 200) -> dict:
     """curves: [(h, x, y)] (x: dimensionless time, increasing; y: the observable), any
     order; exp_x/exp_y: the experiment's points. Returns the table and the curves."""
-    from harness.studies.validate import best_time_shift
+    from emps_bench.harness.studies.validate import best_time_shift
     curves = sorted(curves, key=lambda c: -c[0])          # coarse -> fine
     exp_x, exp_y = np.asarray(exp_x, float), np.asarray(exp_y, float)
     lo = max(float(np.min(c[1])) for c in curves)

@@ -12,8 +12,8 @@ import math
 
 import numpy as np
 
-from harness.case import expdata
-from harness.case.case import Case, CaseError
+from emps_bench.harness.case import expdata
+from emps_bench.harness.case.case import Case, CaseError
 
 ASPECT_TOL = 0.05                   # relative tolerance on the column aspect ratio
 MARIN_TOL = 0.02                    # m, tolerance on MARIN tank / column / box / gauge positions
@@ -54,7 +54,7 @@ def _block_geometry(case: Case, scene, block: str) -> dict:
 def check_references(case: Case, scene=None) -> list:
     """Raise ReferenceMismatch when the case's geometry does not match a data set it
     names; return notes (what was checked)."""
-    from harness.run.runner import build_scene_cached
+    from emps_bench.harness.run.runner import build_scene_cached
     scene = scene or build_scene_cached(case)
     refs = named_references(case)
     notes = []

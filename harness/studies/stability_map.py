@@ -10,15 +10,15 @@ from pathlib import Path
 
 import numpy as np
 
-import impls
-from harness.case.case import check_number, option_type, parse_override
-from harness.core.paths import confined, safe_name
-from harness.core.present import fmt_value, md_table, pyplot, save_png
-from harness.plan.distributed import add_cluster_args
-from harness.store import machine
-from harness.studies.sweep import Axis, Sweep, SweepResult, run_sweep, study_default
-from harness.studies.sweep_command import result_table
-from harness.studies.sweep_metrics import INACCURATE_FRONT_RMS
+from emps_bench import impls
+from emps_bench.harness.case.case import check_number, option_type, parse_override
+from emps_bench.harness.core.paths import confined, safe_name
+from emps_bench.harness.core.present import fmt_value, md_table, pyplot, save_png
+from emps_bench.harness.plan.distributed import add_cluster_args
+from emps_bench.harness.store import machine
+from emps_bench.harness.studies.sweep import Axis, Sweep, SweepResult, run_sweep, study_default
+from emps_bench.harness.studies.sweep_command import result_table
+from emps_bench.harness.studies.sweep_metrics import INACCURATE_FRONT_RMS
 
 
 def stability_sweep(case: str, impl: str, threads: int, dts: list, cs: list, nus: list,

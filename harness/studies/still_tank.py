@@ -11,14 +11,14 @@ from typing import Callable, Optional
 
 import numpy as np
 
-import impls
-from harness.case.case import load_case, option_type
-from harness.core.paths import confined, safe_name
-from harness.core.present import fmt_value, md_table, pyplot, save_png
-from harness.run.drive import Driver
-from harness.store import machine
-from harness.studies.sweep import study_default
-from impls.base import FLUID, GHOST, State, Unavailable
+from emps_bench import impls
+from emps_bench.harness.case.case import load_case, option_type
+from emps_bench.harness.core.paths import confined, safe_name
+from emps_bench.harness.core.present import fmt_value, md_table, pyplot, save_png
+from emps_bench.harness.run.drive import Driver
+from emps_bench.harness.store import machine
+from emps_bench.harness.studies.sweep import study_default
+from emps_bench.impls.base import FLUID, GHOST, State, Unavailable
 
 
 def leak_report(state: State, inner_hi: list, l0: float) -> dict:
@@ -43,9 +43,9 @@ def still_tank_long(case_name: str, impl: str, end_time: float, threads: int = 1
     """Run a closed still tank for end_time seconds and measure, per window of
     `window` seconds, the layer-averaged pressure against rho g (z_s - z), the
     surface and centre-of-mass heights, the kinetic energy and leaks."""
-    from harness.case.params import derive_params
-    from harness.case.scene import build_scene
-    from harness.run.runner import check_memory
+    from emps_bench.harness.case.params import derive_params
+    from emps_bench.harness.case.scene import build_scene
+    from emps_bench.harness.run.runner import check_memory
     log = log or (lambda s: None)
     case = load_case(case_name, {"run.end_time": end_time})
     spec = impls.get(impl)

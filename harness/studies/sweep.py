@@ -37,13 +37,13 @@ import json
 from dataclasses import dataclass, field
 from typing import Any, Callable, Optional
 
-import impls
-from harness.case.case import Case, CaseError, check_option, load_case, parse_override
-from harness.core.paths import safe_name
-from harness.plan import plan
-from harness.store import keys, machine
-from harness.store.results import load_records
-from harness.studies.sweep_metrics import INACCURATE_FRONT_RMS, compute_metrics, fmt_labels
+from emps_bench import impls
+from emps_bench.harness.case.case import Case, CaseError, check_option, load_case, parse_override
+from emps_bench.harness.core.paths import safe_name
+from emps_bench.harness.plan import plan
+from emps_bench.harness.store import keys, machine
+from emps_bench.harness.store.results import load_records
+from emps_bench.harness.studies.sweep_metrics import INACCURATE_FRONT_RMS, compute_metrics, fmt_labels
 
 RUN_AXES = {"run.precision": "precision", "precision": "precision", "threads": "threads",
             "run.threads": "threads", "impl": "impl"}
@@ -243,7 +243,7 @@ def run_sweep(sw: Sweep, *, dry_run: bool = False, repeat: Optional[int] = None,
 
 def sweep_tasks(sw: Sweep, repeat: Optional[int] = None) -> list:
     """The plan of a sweep: one task per point (harness.plan.plan)."""
-    from harness.run.runner import RunConfig
+    from emps_bench.harness.run.runner import RunConfig
     repeat = sw.repeat if repeat is None else repeat
     if sw.name is not None:
         safe_name("--name", sw.name)      # a study name (tags, record file): checked before any run

@@ -8,13 +8,13 @@ import json
 import sys
 from pathlib import Path
 
-import impls
-from harness.case.case import CaseError, option_type, parse_override
-from harness.core.paths import safe_name
-from harness.core.present import fmt_value, pyplot, save_figure
-from harness.plan.distributed import add_cluster_args
-from harness.studies.sweep import Sweep, SweepResult, parse_vary, run_sweep
-from harness.studies.sweep_metrics import INACCURATE_FRONT_RMS, fmt_labels, pareto
+from emps_bench import impls
+from emps_bench.harness.case.case import CaseError, option_type, parse_override
+from emps_bench.harness.core.paths import safe_name
+from emps_bench.harness.core.present import fmt_value, pyplot, save_figure
+from emps_bench.harness.plan.distributed import add_cluster_args
+from emps_bench.harness.studies.sweep import Sweep, SweepResult, parse_vary, run_sweep
+from emps_bench.harness.studies.sweep_metrics import INACCURATE_FRONT_RMS, fmt_labels, pareto
 
 
 def plot_tradeoff(results: dict, path: Path, title: str = "", key: str = "front_rms",

@@ -19,7 +19,7 @@ from typing import Optional
 
 import numpy as np
 
-from harness.case.case import Case
+from emps_bench.harness.case.case import Case
 
 # A finished run whose front RMS error against Martin & Moyce exceeds this is
 # "inaccurate". The classic explicit-MPS code stands at about 0.1 on dam_break_3d
@@ -35,7 +35,7 @@ def fmt_labels(labels: dict) -> str:
 
 
 def front_vs_experiment(rec: dict) -> Optional[dict]:
-    from harness.studies.validate import front_error
+    from emps_bench.harness.studies.validate import front_error
     s = rec.get("series") or {}
     if "front_Z" not in s or not s["front_Z"]:
         return None
@@ -47,7 +47,7 @@ def front_vs_experiment(rec: dict) -> Optional[dict]:
 
 
 def probes_vs_experiment(rec: dict, case: Case) -> Optional[dict]:
-    from harness.studies.validate import probe_error
+    from emps_bench.harness.studies.validate import probe_error
     s = rec.get("series") or {}
     if "probes" not in case.observables:
         return None

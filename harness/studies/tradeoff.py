@@ -11,16 +11,16 @@ from typing import Optional
 
 import numpy as np
 
-import impls
-from harness.case.case import option_type
-from harness.core.present import fmt_value, md_table, pyplot, save_png
-from harness.plan import plan
-from harness.plan.distributed import add_cluster_args
-from harness.store import keys, machine
-from harness.store.results import load_records
-from harness.studies.sweep import Axis, Sweep, parse_vary, record_key, run_sweep, study_default, sweep_tasks
-from harness.studies.sweep_command import plot_tradeoff
-from harness.studies.sweep_metrics import (
+from emps_bench import impls
+from emps_bench.harness.case.case import option_type
+from emps_bench.harness.core.present import fmt_value, md_table, pyplot, save_png
+from emps_bench.harness.plan import plan
+from emps_bench.harness.plan.distributed import add_cluster_args
+from emps_bench.harness.store import keys, machine
+from emps_bench.harness.store.results import load_records
+from emps_bench.harness.studies.sweep import Axis, Sweep, parse_vary, record_key, run_sweep, study_default, sweep_tasks
+from emps_bench.harness.studies.sweep_command import plot_tradeoff
+from emps_bench.harness.studies.sweep_metrics import (
     INACCURATE_FRONT_RMS,
     finest_key,
     fmt_labels,
@@ -158,7 +158,7 @@ def scene_needs_section(sw_res: dict, sl_res: dict, out: Path, tag: str = "",
             ps3 = {"median": recs[3].metrics.get("per_step_s") or 0}
             plt = pyplot()
             fig, ax = plt.subplots(figsize=(6, 4))
-            from harness.case import expdata
+            from emps_bench.harness.case import expdata
             ds = expdata.load("martin_moyce_1952_n2eq2")
             ax.plot(ds.columns["T"], ds.columns["Z"], "ko", mfc="none", label="Martin & Moyce (1952)")
             ax.plot(T2, Z2, "-", label="dam_break_2d")

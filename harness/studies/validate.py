@@ -31,9 +31,9 @@ import math
 
 import numpy as np
 
-from harness.case import expdata
-from harness.case.case import Case
-from harness.studies.references import named_references
+from emps_bench.harness.case import expdata
+from emps_bench.harness.case.case import Case
+from emps_bench.harness.studies.references import named_references
 
 T_RANGE_MARIN = (0.0, 6.0)          # s, the scored window of the MARIN record
 PEAK_WINDOW = T_RANGE_MARIN        # s, where the impact peak (the largest filtered pressure) is sought
@@ -118,7 +118,7 @@ def column_height_error(series: dict, meas: dict, reference: str, g: float) -> d
 
 # --------------------------------------------------------------------------- MARIN
 def _moving_average_uniform(t: np.ndarray, v: np.ndarray, window: float) -> np.ndarray:
-    from harness.run.measure import centred_moving_average
+    from emps_bench.harness.run.measure import centred_moving_average
     return np.asarray(centred_moving_average(t, v, t, window), float)
 
 
@@ -224,14 +224,14 @@ def probe_error(series: dict, probes: list) -> dict:
 
 # --------------------------------------------------------------------------- one record
 def measurement_current(rec: dict, case: Case) -> bool:
-    from harness.run.measure import measurement_hash
+    from emps_bench.harness.run.measure import measurement_hash
     m = (rec.get("observables") or {}).get("measurements") or {}
     return m.get("hash") == measurement_hash(case.data)
 
 
 def score(rec: dict, case: Case) -> dict:
     """Every score of one record against the references its case names."""
-    from harness.run.measure import measurement_config
+    from emps_bench.harness.run.measure import measurement_config
     s = rec.get("series") or {}
     obs = rec.get("observables") or {}
     refs = named_references(case)

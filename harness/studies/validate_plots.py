@@ -9,11 +9,11 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.case import expdata
-from harness.case.case import Case
-from harness.core.present import pyplot, save_figure, save_png
-from harness.studies.references import named_references
-from harness.studies.validate import experiment_filtered, measurement_current
+from emps_bench.harness.case import expdata
+from emps_bench.harness.case.case import Case
+from emps_bench.harness.core.present import pyplot, save_figure, save_png
+from emps_bench.harness.studies.references import named_references
+from emps_bench.harness.studies.validate import experiment_filtered, measurement_current
 
 
 STYLES = ["-", "--", "-.", ":"]
@@ -72,7 +72,7 @@ def plot_column_height(series_by_label: dict, path: Path, reference: str, title:
 def plot_marin(runs: dict, case: Case, path: Path, what: str) -> Path:
     """runs: label -> series. what: 'gauges' or 'sensors'."""
     plt = pyplot()
-    from harness.run.measure import measurement_config
+    from emps_bench.harness.run.measure import measurement_config
     window = float(measurement_config(case)["filter_window"])
     items = case.data["observables"].get(what) or []
     n = len(items)

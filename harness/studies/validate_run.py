@@ -23,13 +23,13 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.case import expdata
-from harness.case.case import CaseError, load_case
-from harness.core.paths import confined
-from harness.core.present import pyplot, save_figure
-from harness.studies.references import check_references, named_references
-from harness.studies.validate import measurement_current, print_score, score
-from harness.studies.validate_plots import plot_record
+from emps_bench.harness.case import expdata
+from emps_bench.harness.case.case import CaseError, load_case
+from emps_bench.harness.core.paths import confined
+from emps_bench.harness.core.present import pyplot, save_figure
+from emps_bench.harness.studies.references import check_references, named_references
+from emps_bench.harness.studies.validate import measurement_current, print_score, score
+from emps_bench.harness.studies.validate_plots import plot_record
 
 
 def cmd_validate(args) -> int:
@@ -62,7 +62,7 @@ def _validate(args) -> int:
         raise CaseError("--impl: name the implementation to run (or --record ID to score a record)")
     if getattr(args, "convergence", None):
         return _convergence(case, args)
-    from harness.run.runner import RunConfig, run_case
+    from emps_bench.harness.run.runner import RunConfig, run_case
     cfg = RunConfig(impl=args.impl, steps=args.steps, threads=args.threads, precision=args.precision,
                     progress=sys.stderr.isatty(), record=not args.no_record,
                     tags={"bench": "validation"}, sample_sensors=True)
@@ -89,7 +89,7 @@ def _validate(args) -> int:
 
 def _score_record(case, args) -> int:
     """Score an existing record of this case (same case hash) without running."""
-    from harness.store.results import load_records, results_dir
+    from emps_bench.harness.store.results import load_records, results_dir
     recs = [r for r in load_records(results_dir()) if r.get("id") == args.record]
     if not recs:
         raise CaseError(f"--record: no record '{args.record}' under {results_dir()}/records")
@@ -121,7 +121,7 @@ def parse_spacings(text: str) -> list:
 
 
 def convergence_cases(case, hs: list) -> list:
-    from harness.studies.convergence import fixed_pad_overrides
+    from emps_bench.harness.studies.convergence import fixed_pad_overrides
     out = []
     for h in hs:
         ov = dict(case.overrides)
@@ -131,8 +131,8 @@ def convergence_cases(case, hs: list) -> list:
 
 
 def _existing(case_h, impl: str, threads: int):
-    from harness.store import machine
-    from harness.store.results import load_records, results_dir
+    from emps_bench.harness.store import machine
+    from emps_bench.harness.store.results import load_records, results_dir
     slug = machine.machine_info()["machine_slug"]
     best = None
     for r in load_records(results_dir()):
@@ -147,7 +147,7 @@ def _existing(case_h, impl: str, threads: int):
 
 
 def _convergence(case, args) -> int:
-    from harness.run.runner import RunConfig, run_case
+    from emps_bench.harness.run.runner import RunConfig, run_case
     hs = parse_spacings(args.convergence)
     cases = convergence_cases(case, hs)
     recs = []
@@ -181,7 +181,7 @@ def _convergence(case, args) -> int:
 
 def convergence_from_records(recs: list) -> dict:
     """recs: [(case, record)] of one case at several spacings."""
-    from harness.studies.convergence import study
+    from emps_bench.harness.studies.convergence import study
     case0 = recs[0][0]
     refs = named_references(case0)
     g = math.sqrt(sum(x * x for x in case0.data["physics"]["gravity"]))
@@ -271,7 +271,7 @@ def print_convergence(res: dict) -> None:
 
 
 def plot_convergence(res: dict, path: Path) -> Path:
-    from harness.studies.validate_plots import STYLES
+    from emps_bench.harness.studies.validate_plots import STYLES
     plt = pyplot()
     studies = res["studies"]
     n = max(1, len(studies))

@@ -14,7 +14,7 @@ import importlib
 import os
 import sys
 
-from impls.base import Unavailable
+from emps_bench.impls.base import Unavailable
 
 VARIANTS = ("cpp-classic", "openmp-classic", "cpp", "openmp")
 
@@ -23,7 +23,7 @@ def import_module():
     extra = os.environ.get("EMPS_CPP_MODULE_DIR")
     if extra and extra not in sys.path:
         sys.path.insert(0, extra)
-    return importlib.import_module("emps_cpp")
+    return importlib.import_module("emps_bench.emps_cpp")
 
 
 def load(variant: str = "cpp"):

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from impls.base import Options, Params, Solver, State
+from emps_bench.impls.base import Options, Params, Solver, State
 
 from . import import_module
 
@@ -51,7 +51,7 @@ def params_dict(p: Params) -> dict:
 def native_options(variant: str, extra: dict | None) -> dict:
     """`extra` checked against the registry's schema of `variant` (ValueError naming the
     option), as the strings emps_cpp.Sim parses: booleans "1" / "0", numbers as written."""
-    import impls
+    from emps_bench import impls
     checked = impls.get(variant).check_options(extra)
     opts = {} if variant.endswith("classic") else {"schedule": DEFAULT_SCHEDULE}
     for key, value in checked.items():
@@ -66,7 +66,7 @@ class CppSolver(Solver):
 
     def __init__(self, params: Params, options: Options):
         super().__init__(params, options)
-        import impls
+        from emps_bench import impls
         mod = import_module()
         opts = native_options(self.variant, options.extra)
         self._sim = mod.Sim(self.variant, options.precision, params_dict(params),

@@ -9,14 +9,14 @@ usable CUDA device, with the cudaGetDeviceCount message). Deviations: see solver
 
 from __future__ import annotations
 
-from impls.base import Unavailable
+from emps_bench.impls.base import Unavailable
 
 VARIANTS = ("cuda-classic", "cuda")
 
 
 def _module():
     try:
-        import emps_cuda  # top-level native module installed by the project's CMake build
+        from emps_bench import emps_cuda  # top-level native module installed by the project's CMake build
     except ImportError as exc:
         raise ImportError(f"emps_cuda is not built (nvcc missing when the project was "
                           f"installed, or the build failed): {exc}") from exc

@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from impls.base import Options, Params, Solver, State
+from emps_bench.impls.base import Options, Params, Solver, State
 
 
 class CudaSolver(Solver):
@@ -43,7 +43,7 @@ class CudaSolver(Solver):
 
     def __init__(self, params: Params, options: Options):
         super().__init__(params, options)
-        import emps_cuda
+        from emps_bench import emps_cuda
         if options.precision not in ("f64", "f32"):
             raise ValueError(f"precision: '{options.precision}'; allowed: f64, f32")
         p = params
@@ -52,7 +52,7 @@ class CudaSolver(Solver):
               "restitution": p.restitution, "rlim": p.rlim, "viscosity": bool(p.viscosity),
               "collision": bool(p.collision), "g": list(p.g),
               "domain_min": list(p.domain_min), "domain_max": list(p.domain_max)}
-        import impls
+        from emps_bench import impls
         # the registry's schema (impls/__init__.py) is the option list: checked values only
         od = {"variant": self.VARIANT, "precision": options.precision,
               **impls.get(self.VARIANT).check_options(options.extra)}
@@ -80,7 +80,7 @@ class CudaSolver(Solver):
         return State(pos=pos, vel=vel, prs=prs, types=types)
 
     def info(self) -> dict:
-        import emps_cuda
+        from emps_bench import emps_cuda
         d = dict(self._engine.info())
         try:
             d["device"] = emps_cuda.device_info().get("name")

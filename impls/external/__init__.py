@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from impls.base import Unavailable
+from emps_bench.impls.base import Unavailable
 
 from .solver import ExternalFailure, ExternalSolver  # noqa: F401
 from .spec import PROTOCOL, SpecError, missing_program, read, spec_from_file  # noqa: F401

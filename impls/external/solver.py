@@ -30,7 +30,7 @@ from typing import Optional
 
 import numpy as np
 
-from impls.base import Options, Params, Solver, State
+from emps_bench.impls.base import Options, Params, Solver, State
 
 from .spec import PROTOCOL, resolve
 

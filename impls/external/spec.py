@@ -9,8 +9,8 @@ import json
 import shutil
 from pathlib import Path
 
-from impls import ROLES, ImplSpec
-from impls.options import PHASE_TIMING, Opt
+from emps_bench.impls import ROLES, ImplSpec
+from emps_bench.impls.options import PHASE_TIMING, Opt
 
 PROTOCOL = 1
 KEYS = {"protocol", "name", "description", "command", "program", "build", "dims", "precisions",
@@ -100,7 +100,7 @@ def spec_from_file(path) -> ImplSpec:
         str(data.get("description", f"external program {Path(prog).name}")),
         device=data.get("device", "cpu"), dims=tuple(data.get("dims", (2, 3))),
         precisions=tuple(data.get("precisions", ("f64",))), threads=bool(data.get("threads", False)),
-        slow=bool(data.get("slow", False)), module="impls.external", loader="load",
+        slow=bool(data.get("slow", False)), module="emps_bench.impls.external", loader="load",
         loader_kwargs={"spec_file": str(path)}, roles=roles,
         speed_rank=int(data.get("speed_rank", 99)), phases=phases, options=options,
         bytes_per_particle=int(data.get("bytes_per_particle", 400)),

@@ -15,7 +15,7 @@ def load():
 
 
 def load_cuda():
-    from impls.base import Unavailable
+    from emps_bench.impls.base import Unavailable
 
     from .compat import restore_numpy_aliases
     restore_numpy_aliases()             # numba-cuda 0.30 with numpy >= 2.5 (see compat.py)

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from impls.base import FLUID, GHOST, WALL, BucketGrid  # noqa: F401 (the kernels' particle types)
+from emps_bench.impls.base import FLUID, GHOST, WALL, BucketGrid  # noqa: F401 (the kernels' particle types)
 
 # float parameter slots (cf) and integer slots (ci)
 (F_RE, F_RE2, F_RLIM2, F_A1, F_A2, F_A3, F_N0, F_DT, F_DT2, F_E1, F_RHOF, F_RHOW,

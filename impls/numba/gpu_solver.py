@@ -32,7 +32,7 @@ from .compat import restore_numpy_aliases
 restore_numpy_aliases()                 # before numba.cuda: numba-cuda 0.30 with numpy >= 2.5
 from numba import cuda  # noqa: E402
 
-from impls.base import Options, Params, Solver, State  # noqa: E402
+from emps_bench.impls.base import Options, Params, Solver, State  # noqa: E402
 
 from .common import GHOST, Geometry, from3, param_vectors, to3  # noqa: E402
 from .gpu_kernels import (KERNELS, SCAN_T, TPB, k_cell, k_coll, k_coll_back, k_corr,  # noqa: E402

@@ -64,7 +64,7 @@ import time
 import numba
 import numpy as np
 
-from impls.base import Options, Params, Solver, State
+from emps_bench.impls.base import Options, Params, Solver, State
 
 from .common import (FLUID, GHOST, Geometry, I_COLL, I_NB, I_NBX, I_NBY, I_NBZ, I_VISC,
                      I_YD, WALL, from3, param_vectors, to3)

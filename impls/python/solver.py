@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from impls.base import FLUID, GHOST, WALL, BucketGrid, Options, Params, Solver, State
+from emps_bench.impls.base import FLUID, GHOST, WALL, BucketGrid, Options, Params, Solver, State
 
 
 class PythonSolver(Solver):

@@ -27,7 +27,7 @@ def quiet_environment() -> None:
 
 
 def load(arch: str = "cpu", tuned: bool = False):
-    from impls.base import Unavailable
+    from emps_bench.impls.base import Unavailable
     quiet_environment()
     try:
         import taichi  # noqa: F401

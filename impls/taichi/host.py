@@ -12,7 +12,7 @@ with y = 0 and one cell layer in y, exactly as the reference.
 
 import numpy as np
 
-from impls.base import FLUID, GHOST, WALL
+from emps_bench.impls.base import FLUID, GHOST, WALL
 
 from .slots import (CHUNK, F_A1, F_A2, F_A3, F_DB, F_DT, F_DT2, F_E1, F_GX, F_GZ, F_HSKIN2,
                     F_MAXX, F_MAXZ, F_MINX, F_MINZ, F_N0, F_RE, F_RE2, F_RHOF, F_RHOW,

@@ -16,7 +16,7 @@ cell layer in y, exactly as the reference.
 
 import taichi as ti
 
-from impls.base import FLUID, GHOST, WALL
+from emps_bench.impls.base import FLUID, GHOST, WALL
 
 from .slots import (F_A1, F_A2, F_A3, F_DB, F_DT, F_DT2, F_E1, F_GX, F_GY, F_GZ, F_MINX,
                     F_MINY, F_MINZ, F_N0, F_RE, F_RE2, F_RHOF, F_RHOW, F_RLIM2, I_COLL,

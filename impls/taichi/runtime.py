@@ -14,7 +14,7 @@ import weakref
 
 import taichi as ti
 
-from impls.base import Unavailable
+from emps_bench.impls.base import Unavailable
 
 
 def cache_dir() -> str:

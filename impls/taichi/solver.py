@@ -75,7 +75,7 @@ import time
 import numpy as np
 import taichi as ti
 
-from impls.base import BucketGrid, Options, Params, Solver, State
+from emps_bench.impls.base import BucketGrid, Options, Params, Solver, State
 
 from .host import _HostState
 from .kernels_paper import _Kernels

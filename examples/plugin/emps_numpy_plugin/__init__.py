@@ -4,7 +4,7 @@ registered by installing it (entry point `emps_bench.implementations`, see pypro
 This module is what the registry imports to list the implementation, so it stays cheap:
 it declares the spec; the solver (solver.py) is imported only when it runs."""
 
-from impls import ImplSpec
+from emps_bench.impls import ImplSpec
 
 
 def implementations():

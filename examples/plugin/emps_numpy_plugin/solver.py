@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from impls.base import FLUID, GHOST, WALL, BucketGrid, Options, Params, Solver, State, Unavailable
+from emps_bench.impls.base import FLUID, GHOST, WALL, BucketGrid, Options, Params, Solver, State, Unavailable
 
 
 class NumpySolver(Solver):

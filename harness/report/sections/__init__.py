@@ -7,7 +7,7 @@
 SECTIONS is the one list `emps report` walks: a new table is a new module here and its
 entry below."""
 
-from harness.report.sections import (
+from emps_bench.harness.report.sections import (
     comparison,
     convergence,
     figure4,

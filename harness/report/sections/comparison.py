@@ -3,10 +3,10 @@ Amdahl P); comparison.csv."""
 
 from __future__ import annotations
 
-from harness.core import present as fmt
-from harness.core.present import short_machine
-from harness.report.context import Context, Part
-from harness.store import rows as tables
+from emps_bench.harness.core import present as fmt
+from emps_bench.harness.core.present import short_machine
+from emps_bench.harness.report.context import Context, Part
+from emps_bench.harness.store import rows as tables
 
 
 class Comparison:

@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import math
 
-from harness.case.case import CaseError, load_case
-from harness.core import present as fmt
-from harness.core.present import short_machine
-from harness.report.context import Context, Part
-from harness.report.validation_runs import same_domain_in_metres
-from harness.store import rows as tables
-from harness.store.machine import where
+from emps_bench.harness.case.case import CaseError, load_case
+from emps_bench.harness.core import present as fmt
+from emps_bench.harness.core.present import short_machine
+from emps_bench.harness.report.context import Context, Part
+from emps_bench.harness.report.validation_runs import same_domain_in_metres
+from emps_bench.harness.store import rows as tables
+from emps_bench.harness.store.machine import where
 
 
 class Convergence:
@@ -24,7 +24,7 @@ class Convergence:
     def build(self, ctx: Context) -> Part:
         import pandas as pd
 
-        from harness.studies.validate_run import convergence_from_records, plot_convergence
+        from emps_bench.harness.studies.validate_run import convergence_from_records, plot_convergence
         groups: dict = {}
         studied = {(r["case"]["name"], where(r["machine"]), r["impl"]["name"], r["impl"]["threads"])
                    for r in ctx.records if (r.get("tags") or {}).get("bench") == "convergence"}

@@ -3,11 +3,11 @@ implementation family (their fronts agree; front_rms.csv has every run)."""
 
 from __future__ import annotations
 
-import impls
-from harness.core.present import no_data, pyplot, save_figure
-from harness.report.common import DPI
-from harness.report.context import Context, Part
-from harness.store import rows as tables
+from emps_bench import impls
+from emps_bench.harness.core.present import no_data, pyplot, save_figure
+from emps_bench.harness.report.common import DPI
+from emps_bench.harness.report.context import Context, Part
+from emps_bench.harness.store import rows as tables
 
 
 def front_runs(ctx: Context) -> list:
@@ -35,7 +35,7 @@ class Figure4:
     writes = ("figure4_front.png",)
 
     def build(self, ctx: Context) -> Part:
-        from harness.case import expdata
+        from emps_bench.harness.case import expdata
         plt = pyplot()
         fig, ax = plt.subplots(figsize=(6.4, 4.2))
         mm = expdata.load("martin_moyce_1952_n2eq2")

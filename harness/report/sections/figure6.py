@@ -3,9 +3,9 @@ newest run at it), against Kleefsman et al. 2005."""
 
 from __future__ import annotations
 
-from harness.core.present import no_data, pyplot, save_png, short_machine
-from harness.report.common import DPI
-from harness.report.context import Context, Part
+from emps_bench.harness.core.present import no_data, pyplot, save_png, short_machine
+from emps_bench.harness.report.common import DPI
+from emps_bench.harness.report.context import Context, Part
 
 
 class Figure6:
@@ -13,7 +13,7 @@ class Figure6:
     writes = ("figure6_probes.png",)
 
     def build(self, ctx: Context) -> Part:
-        from harness.case import expdata
+        from emps_bench.harness.case import expdata
         plt = pyplot()
         d = ctx.df
         d = d[(d["case"] == "marin_obstacle_3d") & (~d["phase_timing"])] if not d.empty else d

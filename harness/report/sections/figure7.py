@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from harness.core.present import no_data, pyplot, save_figure, short_machine
-from harness.report.common import DPI
-from harness.report.context import Context, Part
-from harness.report.sections.table2 import table2_frame
-from harness.store import rows as tables
+from emps_bench.harness.core.present import no_data, pyplot, save_figure, short_machine
+from emps_bench.harness.report.common import DPI
+from emps_bench.harness.report.context import Context, Part
+from emps_bench.harness.report.sections.table2 import table2_frame
+from emps_bench.harness.store import rows as tables
 
 
 def speedup_err(ctx: Context, g, what: str) -> tuple:

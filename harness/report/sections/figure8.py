@@ -5,19 +5,19 @@ from __future__ import annotations
 
 import numpy as np
 
-from harness.core import present as fmt
-from harness.core.present import no_data, pyplot, save_figure, short_machine
-from harness.report.common import DPI
-from harness.report.context import Context, Part
-from harness.store import rows as tables
+from emps_bench.harness.core import present as fmt
+from emps_bench.harness.core.present import no_data, pyplot, save_figure, short_machine
+from emps_bench.harness.report.common import DPI
+from emps_bench.harness.report.context import Context, Part
+from emps_bench.harness.store import rows as tables
 
 
 def scaling_keys(ctx: Context) -> tuple:
     """The strong-scaling case hashes and the weak-scaling (machine, case hash, threads)
     points of the bench plans (a plan's run may be satisfied by a record of another
     plan with the same key, e.g. default's 1T/NT runs, so the tags alone do not say)."""
-    from harness.case.case import load_case
-    from harness.plan.profiles import PROFILES, scaling_threads, weak_points
+    from emps_bench.harness.case.case import load_case
+    from emps_bench.harness.plan.profiles import PROFILES, scaling_threads, weak_points
     strong, weak = set(), {}
     for prof, p in PROFILES.items():
         for case, ov in p["strong"]:

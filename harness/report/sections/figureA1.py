@@ -3,9 +3,9 @@ recorded, against Martin & Moyce."""
 
 from __future__ import annotations
 
-from harness.core.present import no_data, pyplot, save_figure
-from harness.report.common import DPI
-from harness.report.context import Context, Part
+from emps_bench.harness.core.present import no_data, pyplot, save_figure
+from emps_bench.harness.report.common import DPI
+from emps_bench.harness.report.context import Context, Part
 
 CASES = ("dam_break_2d", "dam_break_3d")
 
@@ -34,7 +34,7 @@ class FigureA1:
     writes = ("figureA1_resolution.png",)
 
     def build(self, ctx: Context) -> Part:
-        from harness.case import expdata
+        from emps_bench.harness.case import expdata
         plt = pyplot()
         fig, axes = plt.subplots(1, 2, figsize=(10, 4.2))
         mm = expdata.load("martin_moyce_1952_n2eq2")

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from harness.core import present as fmt
-from harness.core.present import short_machine
-from harness.report.context import Context, Part
-from harness.report.sections.figure4 import front_runs
-from harness.report.sections.figureA1 import CASES, resolution_runs
+from emps_bench.harness.core import present as fmt
+from emps_bench.harness.core.present import short_machine
+from emps_bench.harness.report.context import Context, Part
+from emps_bench.harness.report.sections.figure4 import front_runs
+from emps_bench.harness.report.sections.figureA1 import CASES, resolution_runs
 
 COLUMNS = ["record_id", "machine", "machine_title", "case", "spacing", "impl", "threads",
            "t_end_s", "n_points", "rms_Z", "max_Z", "mean_Z"]

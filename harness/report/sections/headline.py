@@ -7,13 +7,13 @@ from __future__ import annotations
 
 import numpy as np
 
-import impls
-from harness.core import present as fmt
-from harness.core import reasons
-from harness.core.present import short_machine
-from harness.report.common import BASE, DAGGER
-from harness.report.context import Context, Part
-from harness.store import rows as tables
+from emps_bench import impls
+from emps_bench.harness.core import present as fmt
+from emps_bench.harness.core import reasons
+from emps_bench.harness.core.present import short_machine
+from emps_bench.harness.report.common import BASE, DAGGER
+from emps_bench.harness.report.context import Context, Part
+from emps_bench.harness.store import rows as tables
 
 AGREE_STEPS_MIN = 100       # a run with fewer steps has no front curve to compare
 

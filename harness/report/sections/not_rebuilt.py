@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from harness.report.context import Context, Part
+from emps_bench.harness.report.context import Context, Part
 
 
 class NotRebuilt:

@@ -3,8 +3,8 @@ machines they ran on."""
 
 from __future__ import annotations
 
-from harness.core.present import rel_path
-from harness.report.context import Context, Part
+from emps_bench.harness.core.present import rel_path
+from emps_bench.harness.report.context import Context, Part
 
 
 class Preamble:

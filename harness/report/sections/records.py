@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from harness.report.context import Context, Part
+from emps_bench.harness.report.context import Context, Part
 
 COLUMNS = ["record_id", "source", "date", "machine_id", "machine", "impl", "threads",
            "precision", "case", "spacing", "particles", "steps", "steps_full",

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from harness.core import present as fmt
-from harness.report.context import Context, Part
+from emps_bench.harness.core import present as fmt
+from emps_bench.harness.report.context import Context, Part
 
 
 class Stale:

@@ -4,13 +4,13 @@ table1.csv."""
 
 from __future__ import annotations
 
-from harness.core import present as fmt
-from harness.core import reasons
-from harness.core.present import short_machine
-from harness.report.common import BASE, DAGGER, REF
-from harness.report.context import Context, Part
-from harness.store import rows as tables
-from harness.store.machine import host_label
+from emps_bench.harness.core import present as fmt
+from emps_bench.harness.core import reasons
+from emps_bench.harness.core.present import short_machine
+from emps_bench.harness.report.common import BASE, DAGGER, REF
+from emps_bench.harness.report.context import Context, Part
+from emps_bench.harness.store import rows as tables
+from emps_bench.harness.store.machine import host_label
 
 
 def _table1_row(r, mid: str, implementation: str, **more) -> dict:

@@ -3,11 +3,11 @@ figures with their speed-ups, the paper's beside them; table2.csv (Figure 7 draw
 
 from __future__ import annotations
 
-from harness.core import present as fmt
-from harness.core.present import short_machine
-from harness.report.common import DAGGER, SERIAL_PREF
-from harness.report.context import Context, Part
-from harness.store import rows as tables
+from emps_bench.harness.core import present as fmt
+from emps_bench.harness.core.present import short_machine
+from emps_bench.harness.report.common import DAGGER, SERIAL_PREF
+from emps_bench.harness.report.context import Context, Part
+from emps_bench.harness.store import rows as tables
 
 COLUMNS = ["machine_id", "cpu", "spacing", "particles", "paper_particles", "serial_impl",
            "serial_s", "serial_extrapolated", "serial_record", "parallel_impl",

@@ -3,11 +3,11 @@ each tuned variant's speed-up over its paper-style twin on the same card; table2
 
 from __future__ import annotations
 
-import impls
-from harness.core import present as fmt
-from harness.report.common import DAGGER
-from harness.report.context import Context, Part
-from harness.store import rows as tables
+from emps_bench import impls
+from emps_bench.harness.core import present as fmt
+from emps_bench.harness.report.common import DAGGER
+from emps_bench.harness.report.context import Context, Part
+from emps_bench.harness.store import rows as tables
 
 # tuned GPU variant -> the paper-style one it is measured against (registry twins)
 PAPER_STYLE = {n: s.twin for n, s in impls.REGISTRY.items() if s.device == "gpu" and s.twin}

@@ -12,20 +12,20 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.case import expdata
-from harness.core import present as fmt
-from harness.core.present import pyplot, save_png
-from harness.report.context import Context, Part
-from harness.report.validation_runs import (
+from emps_bench.harness.case import expdata
+from emps_bench.harness.core import present as fmt
+from emps_bench.harness.core.present import pyplot, save_png
+from emps_bench.harness.report.context import Context, Part
+from emps_bench.harness.report.validation_runs import (
     agreeing_groups,
     cases_with_references,
     full_runs,
     group_label,
     run_label,
 )
-from harness.studies.references import named_references
-from harness.studies.validate import score
-from harness.studies.validate_plots import MARKERS, STYLES, plot_marin
+from emps_bench.harness.studies.references import named_references
+from emps_bench.harness.studies.validate import score
+from emps_bench.harness.studies.validate_plots import MARKERS, STYLES, plot_marin
 
 
 class Validation:

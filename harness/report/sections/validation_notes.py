@@ -3,7 +3,7 @@ conventions need a word), closing the validation part of the report."""
 
 from __future__ import annotations
 
-from harness.report.context import Context, Part
+from emps_bench.harness.report.context import Context, Part
 
 
 class ValidationNotes:

@@ -45,4 +45,4 @@ string(STRIP "${CMAKE_CXX_FLAGS} ${CMAKE_CXX_FLAGS_${_bt}} ${_opts} -std=c++17" 
 configure_file(build_info.hpp.in ${CMAKE_CURRENT_BINARY_DIR}/build_info.hpp @ONLY)
 target_include_directories(emps_cpp PRIVATE ${CMAKE_CURRENT_BINARY_DIR} ${CMAKE_CURRENT_SOURCE_DIR})
 
-install(TARGETS emps_cpp LIBRARY DESTINATION .)
+install(TARGETS emps_cpp LIBRARY DESTINATION emps_bench)

@@ -14,7 +14,7 @@ if(EMPS_BUILD_CUDA_HOST)
     # no FMA contraction, no fast math: the host build rounds as the spec's arithmetic
     target_compile_options(emps_cuda_host PRIVATE -O2 -ffp-contract=off)
   endif()
-  install(TARGETS emps_cuda_host LIBRARY DESTINATION .)
+  install(TARGETS emps_cuda_host LIBRARY DESTINATION emps_bench)
 endif()
 if(NOT EMPS_BUILD_CUDA)
   return()
@@ -47,4 +47,4 @@ target_compile_options(emps_cuda PRIVATE
 target_link_libraries(emps_cuda PRIVATE CUDA::cudart_static)
 message(STATUS "emps_cuda: CUDA ${CMAKE_CUDA_COMPILER_VERSION}, architectures ${CMAKE_CUDA_ARCHITECTURES}")
 
-install(TARGETS emps_cuda LIBRARY DESTINATION .)
+install(TARGETS emps_cuda LIBRARY DESTINATION emps_bench)
