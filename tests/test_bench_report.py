@@ -405,7 +405,7 @@ def test_a_quick_record_does_not_set_a_full_runs_horizon(monkeypatch):
     monkeypatch.setitem(bench.PROFILES["full"], "warmup", 0)
     case = load_case("dam_break_2d", {})
     m = machine.machine_info()
-    shard = records_file(m["machine_slug"], results_dir(), "dam_break_2d__earlier")
+    shard = records_file(m["machine_slug"], results_dir(), "dam_break_2d__earlier", m["host_id"])
 
     def earlier(rec_id, profile, extra=None):
         # 1 s per step: 10,000 steps x 1 repeat far beyond the 600 s budget
@@ -413,7 +413,7 @@ def test_a_quick_record_does_not_set_a_full_runs_horizon(monkeypatch):
             rec_id, impl={"name": name, "precision": case.data["run"]["precision"], "threads": 1,
                           "extra": extra or {}},
             case={"name": case.name, "hash": case.hash}, steps=20, steps_requested=20,
-            timings={"per_step_s": {"median": 1.0}}, machine={"machine_id": m["machine_id"]},
+            timings={"per_step_s": {"median": 1.0}}, machine={"machine_id": m["machine_id"], "host_id": m["host_id"]},
             tags={"profile": profile, "impl_version": "old"}), shard)
 
     earlier("quick0000001", "quick")
@@ -421,7 +421,7 @@ def test_a_quick_record_does_not_set_a_full_runs_horizon(monkeypatch):
     job = bench.Job("table1", "dam_break_2d", {}, name, 1)
     recs = load_records()
     _, src = bench._estimate_step_s(job, case, case.data["run"]["precision"], recs,
-                                    m["machine_id"], profile="full")
+                                    m["host_id"], profile="full")
     assert src.startswith("pilot")
     args = ["bench", "table1", "--impls", name, "--case", "dam_break_2d", "--threads", "1",
             "--repeat", "1"]
@@ -432,4 +432,4 @@ def test_a_quick_record_does_not_set_a_full_runs_horizon(monkeypatch):
     earlier("fullslow0001", "full")
     recs = [r for r in load_records() if r["id"] != full["id"]]
     assert bench._estimate_step_s(job, case, case.data["run"]["precision"], recs,
-                                  m["machine_id"], profile="full")[1] == "record fullslow0001"
+                                  m["host_id"], profile="full")[1] == "record fullslow0001"
