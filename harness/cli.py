@@ -26,6 +26,7 @@ import json
 import os
 import sys
 
+from emps_bench.harness.core.errors import BadInput, RunFailed
 from emps_bench import impls
 from emps_bench.harness.case.case import CaseError, load_case, option_type
 from emps_bench.harness.plan import bench
@@ -159,7 +160,7 @@ def cmd_check(args) -> int:
         return cmd_contract(args)
     from emps_bench.harness.run.check import check
     if not args.case or not args.impls:
-        raise ValueError("emps check: give CASE --impls a,b,... (agreement) or --contract NAME")
+        raise BadInput("emps check: give CASE --impls a,b,... (agreement) or --contract NAME")
     case = load_case(args.case, args.overrides)
     names = impls.select(args.impls)
     for n in names:
@@ -333,9 +334,20 @@ def main(argv=None) -> int:
             with using(args.cluster, args.scheduler):
                 return int(args.func(args) or 0)
         return int(args.func(args) or 0)
-    except (CaseError, Unavailable, impls.UnknownImplementation, ValueError) as exc:
+    except (CaseError, BadInput, Unavailable, impls.UnknownImplementation) as exc:
         print(f"emps: error: {exc}", file=sys.stderr)
         return 2
+    except RunFailed as exc:
+        print(f"emps: error: {exc}", file=sys.stderr)
+        return 1
+    except (ArithmeticError, ValueError, RuntimeError, OSError, RecursionError) as exc:
+        # the input was accepted, the work failed: a failed run (1), never "bad input"
+        if os.environ.get("EMPS_VERBOSE") == "1":
+            import traceback
+            traceback.print_exc()
+        print(f"emps: error: the {getattr(args, 'command', 'command')} failed: "
+              f"{type(exc).__name__}: {str(exc)[:500]}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("emps: interrupted", file=sys.stderr)
         return 130

@@ -39,6 +39,8 @@ from pathlib import Path
 
 import numpy as np
 
+from emps_bench.harness.core.errors import BadInput
+
 MAX_BYTES = 32 * 2**20          # on disk
 MAX_TEXT_BYTES = 128 * 2**20    # once decompressed
 MAX_ROWS = 2_000_000
@@ -63,7 +65,7 @@ _BLOCK_SCALE = re.compile(r"^(width|height) of block ([a-z0-9_]{1,64})$")
 _METRES = re.compile(r"^([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*m$")
 
 
-class DatasetError(ValueError):
+class DatasetError(BadInput):
     """A data-set file is missing, too large, or malformed; the message names the file and
     the line (or the header field)."""
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Optional
 
+from emps_bench.harness.core.errors import BadInput
 from emps_bench import impls
 from emps_bench.harness.plan.profiles import scaling_threads, weak_points
 
@@ -196,4 +197,4 @@ def make_plan(ctx: Ctx) -> list[Job]:
         for sub in ("default", "table2", "scaling", "resolution", "marin"):
             jobs += make_plan(Ctx(**{**ctx.__dict__, "name": sub, "notrun": ctx.notrun}))
         return jobs
-    raise ValueError(f"emps bench: unknown benchmark '{n}'; allowed: {', '.join(NAMES)}")
+    raise BadInput(f"emps bench: unknown benchmark '{n}'; allowed: {', '.join(NAMES)}")

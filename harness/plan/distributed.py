@@ -43,6 +43,7 @@ import time
 import uuid
 from typing import Callable, Optional
 
+from emps_bench.harness.core.errors import BadInput
 from emps_bench import impls
 from emps_bench.harness.plan import plan
 from emps_bench.harness.store import keys
@@ -53,7 +54,7 @@ CONNECT_TIMEOUT_S = 10
 SCHEMES = ("tcp://", "tls://", "ucx://", "inproc://", "ws://", "wss://")
 
 
-class DistributedError(ValueError):
+class DistributedError(BadInput):
     """A cluster that cannot be used: the message is the whole story (one line)."""
 
 

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from emps_bench.harness.core.errors import BadInput
 from emps_bench import impls
 from emps_bench.harness.case.case import Case
 from emps_bench.harness.case.params import derive_params
@@ -118,7 +119,7 @@ def check(case: Case, names: list[str], steps: int, threads: int = 1,
         else:
             raise impls.Unavailable(f"{n} is not available here: {reason}")
     if len(run_names) < 2:
-        raise ValueError(f"--impls: need at least two available implementations, got {run_names}")
+        raise BadInput(f"--impls: need at least two available implementations, got {run_names}")
     for n in run_names:       # bounded options and the whole run's memory, before any allocation
         spec, _ = validate_config(case, RunConfig(impl=n, steps=steps,
                                                   threads=impls.get(n).clamp_threads(threads),

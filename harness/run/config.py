@@ -10,11 +10,12 @@ import os
 from dataclasses import dataclass, field
 from typing import Callable, Optional
 
+from emps_bench.harness.core.errors import BadInput
 from emps_bench import impls
 from emps_bench.harness.case.case import Case, check_option
 
 
-class RunError(ValueError):
+class RunError(BadInput):
     """Bad run options (implementation, precision, threads...). No record is written."""
 
 

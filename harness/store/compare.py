@@ -41,6 +41,7 @@ from typing import Optional
 
 import numpy as np
 
+from emps_bench.harness.core.errors import BadInput
 from emps_bench.harness.core import present as fmt
 from emps_bench.harness.store import keys, machine
 from emps_bench.harness.store import rows as tables
@@ -55,7 +56,7 @@ MIN_SAMPLES = 5                # per side; fewer: significance unknown
 KINDS = ("commit", "machine", "record")
 
 
-class SelectorError(ValueError):
+class SelectorError(BadInput):
     """A selector matches no usable record (exit status 2)."""
 
 
@@ -424,7 +425,7 @@ def _names(text: Optional[str]) -> Optional[set]:
 def cmd_compare(args) -> int:
     th = args.threshold
     if not (isinstance(th, float) and math.isfinite(th) and 0.0 <= th <= 10.0):
-        raise ValueError(f"--threshold: must be a fraction in [0, 10], got {th}")
+        raise BadInput(f"--threshold: must be a fraction in [0, 10], got {th}")
     root = Path(args.results) if args.results else results_dir()
     recs = read_records(root).records
     try:

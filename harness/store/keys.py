@@ -16,6 +16,7 @@ import json
 from pathlib import Path
 from typing import Optional
 
+from emps_bench.harness.core.errors import BadInput
 from emps_bench import impls
 
 _SRC_EXT = (".py", ".cpp", ".hpp", ".h", ".cu", ".cuh", ".txt", ".toml")
@@ -87,7 +88,7 @@ def matches(rec: dict, key: tuple, ignore: tuple = ()) -> bool:
     (FIELDS): e.g. the same run whatever its steps and code version."""
     unknown = set(ignore) - set(FIELDS)
     if unknown:
-        raise ValueError(f"run key fields {sorted(unknown)}: not among {FIELDS}")
+        raise BadInput(f"run key fields {sorted(unknown)}: not among {FIELDS}")
     return all(a == b for f, a, b in zip(FIELDS, record_key(rec), key) if f not in ignore)
 
 

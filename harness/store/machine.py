@@ -29,6 +29,8 @@ import uuid
 from importlib import metadata
 from pathlib import Path
 
+from emps_bench.harness.core.errors import BadInput
+
 
 def _run(cmd: list[str], timeout: float = 10.0) -> str:
     try:
@@ -122,7 +124,7 @@ MACHINE_FILE_MAX = 64 * 1024
 TYPE_FACTS = ("cpu_model", "logical_cores", "physical_cores", "ram_bytes", "gpus", "arch", "os")
 
 
-class MachineFileError(ValueError):
+class MachineFileError(BadInput):
     """A machine file that exists but cannot be used (bad input: exit 2 where a command
     depends on it; plans measure anyway with a host id of this process)."""
 
