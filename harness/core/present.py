@@ -18,28 +18,36 @@ def pyplot():
     return plt
 
 
-def compact_png(path) -> None:
-    """Rewrite a PNG in place with a 256-colour palette (adaptive), optimised."""
+def compact_png(data: bytes) -> bytes:
+    """A PNG with a 256-colour palette (adaptive), optimised."""
+    import io
     from PIL import Image
-    with Image.open(path) as im:
+    with Image.open(io.BytesIO(data)) as im:
         q = im.convert("RGB").quantize(colors=256, method=Image.Quantize.MEDIANCUT)
-    q.save(path, optimize=True)
+    buf = io.BytesIO()
+    q.save(buf, format="PNG", optimize=True)
+    return buf.getvalue()
 
 
-def save_png(fig, path, **kwargs) -> Path:
-    """fig.savefig(path, **kwargs), then compacted."""
-    fig.savefig(path, **kwargs)
-    compact_png(path)
-    return Path(path)
+def save_png(fig, path, root=None, **kwargs) -> Path:
+    """fig.savefig to memory, compacted, then written through the one confinement (under root,
+    default its folder: atomically, never through a link)."""
+    import io
+    from emps_bench.harness.core.paths import write_output
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", **kwargs)
+    return write_output(path, compact_png(buf.getvalue()), root=root)
 
 
-def save_figure(fig, path, *, dpi: int, **kwargs) -> Path:
-    """Lay out, save (compacted) and close a figure; the parent folder is made if missing."""
+def save_figure(fig, path, *, dpi: int, root=None, **kwargs) -> Path:
+    """Lay out, save (compacted) and close a figure; the folders are made (under root, default
+    its folder) without following links."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
-    save_png(fig, path, dpi=dpi, **kwargs)
-    pyplot().close(fig)
+    try:
+        save_png(fig, path, root=root, dpi=dpi, **kwargs)
+    finally:
+        pyplot().close(fig)
     return path
 
 
@@ -50,6 +58,12 @@ def no_data(ax, text: str) -> None:
 
 
 # --------------------------------------------------------------------------- text
+def write_csv(df, path, root=None, **kwargs) -> Path:
+    """A data frame as CSV through the one confinement (atomically, never through a link)."""
+    from emps_bench.harness.core.paths import write_output
+    return write_output(path, df.to_csv(None, **kwargs), root=root)
+
+
 def short_machine(name: str) -> str:
     """A CPU or GPU model name without trade marks and filler, at most 40 characters."""
     s = (name or "?").replace("(R)", "").replace("(TM)", "").replace("CPU ", "").replace("Processor", "")

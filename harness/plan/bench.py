@@ -38,6 +38,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
+from emps_bench.harness.core.errors import BadInput
 from emps_bench import impls
 from emps_bench.harness.case.case import Case, check_option, load_case, option_type
 from emps_bench.harness.core import reasons
@@ -48,6 +49,8 @@ from emps_bench.harness.plan.published import print_beside
 from emps_bench.harness.plan.distributed import add_cluster_args
 from emps_bench.harness.plan.profiles import PROFILES, default_profile
 from emps_bench.harness.store import keys, machine
+from emps_bench.harness.core.paths import OutputError, confined, write_output
+from emps_bench.harness.store.availability import read_availability
 from emps_bench.harness.store.results import load_records, results_dir
 
 # the plans whose runs make Table 1 and the side-by-side table
@@ -63,22 +66,21 @@ def write_availability(checked: dict, root: Path | None = None) -> Path:
     """results/availability/<machine_slug>/<host_id>.json: which implementations can run on
     this host and why not (the published files of other hosts are never rewritten)."""
     m = machine.machine_info()
-    path = (root or results_dir()) / "availability" / m["machine_slug"] / f"{m['host_id']}.json"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    data = {}
-    if path.exists():
-        try:
-            data = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError):
-            data = {}
+    base = root or results_dir()
+    path = confined(base, "availability", m["machine_slug"], f"{m['host_id']}.json")
+    data, why = read_availability(path) if os.path.lexists(path) else ({}, None)
+    if why:
+        print(f"emps: warning: {path}: {why}; rewritten", file=sys.stderr)
+        data = {}
     data.setdefault("impls", {}).update(checked)
     data["machine"] = {k: m.get(k) for k in ("machine_id", "machine_slug", "host_id", "host_name", "cpu_model",
                                              "logical_cores", "gpus")}
     data["updated"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
-    os.replace(tmp, path)
-    return path
+    try:                                 # before any run: a folder that refuses it is bad input
+        return write_output(path, json.dumps(data, indent=1, sort_keys=True) + "\n", root=base)
+    except OSError as exc:
+        raise OutputError(f"availability file {path}: cannot be written ({exc.strerror or exc}); "
+                          "allowed: a writable results folder (EMPS_RESULTS_DIR)") from None
 
 
 # --- step counts, estimates, running --------------------------------------------
@@ -318,7 +320,7 @@ def cmd_bench(args) -> int:
     prof = dict(PROFILES[args.profile])
     if args.budget is not None:
         if not (math.isfinite(args.budget) and 0 < args.budget <= 86400):
-            raise ValueError(f"--budget: must be in (0, 86400] seconds, got {args.budget}")
+            raise BadInput(f"--budget: must be in (0, 86400] seconds, got {args.budget}")
         prof["budget_s"] = args.budget
     ctx = Ctx(name=args.name, profile=args.profile, p=prof, impls=names,
               threads=thr, force=args.force, case=args.case, steps=args.steps, repeat=args.repeat,

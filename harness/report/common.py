@@ -3,10 +3,11 @@ figure helpers, the availability files."""
 
 from __future__ import annotations
 
-import json
+import sys
 from pathlib import Path
 
 from emps_bench import impls
+from emps_bench.harness.store.availability import read_availability
 from emps_bench.harness.store.machine import where
 
 BASE, REF = impls.role_of("baseline"), impls.role_of("reference")
@@ -24,12 +25,11 @@ def load_availability(root: Path) -> dict:
     results/availability/ (<machine_slug>.json, and <machine_slug>/<host_id>.json per host)."""
     out = {}
     for p in sorted((root / "availability").glob("*.json")) + sorted((root / "availability").glob("*/*.json")):
-        try:
-            d = json.loads(p.read_text())
-        except (OSError, json.JSONDecodeError):
+        d, why = read_availability(p)
+        if why:
+            print(f"emps: warning: {p}: skipped: {why}", file=sys.stderr)
             continue
-        mid = where(d.get("machine") or {}) if isinstance(d.get("machine"), dict) else None
+        mid = where(d["machine"])
         if mid:
-            out.setdefault(mid, {}).update(d.get("impls", {}))
+            out.setdefault(mid, {}).update(d["impls"])
     return out
-

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Callable
 
 from emps_bench import impls
+from emps_bench.harness.core.present import write_csv
 from emps_bench.harness.report.common import load_availability
 from emps_bench.harness.store import rows as tables
 from emps_bench.harness.store.machine import where
@@ -75,9 +76,7 @@ class Context:
         return self._memo[key]
 
     def csv(self, df, name: str, float_format: str = "%.8g") -> Path:
-        p = self.out / name
-        df.to_csv(p, index=False, float_format=float_format)
-        return p
+        return write_csv(df, self.out / name, root=self.out, index=False, float_format=float_format)
 
     def not_run(self, mid: str, present: set) -> list[tuple[str, str]]:
         """(implementation, reason) for every registered implementation without a row on

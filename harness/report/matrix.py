@@ -8,6 +8,8 @@ from pathlib import Path
 
 from emps_bench import impls
 from emps_bench.harness.case.case import list_cases, load_case
+from emps_bench.harness.core.errors import BadInput
+from emps_bench.harness.core.paths import read_text_bounded, write_output
 
 BEGIN, END = "<!-- support-matrix:begin -->", "<!-- support-matrix:end -->"
 
@@ -34,18 +36,28 @@ def matrix_markdown(installed: bool = False) -> str:
     return "\n".join(lines)
 
 
+# a README is text of a few hundred kB at most; anything larger is not one
+README_MAX_BYTES = 4 * 2**20
+
+
 def update_readme(path: Path) -> bool:
-    text = path.read_text()
+    """Rewrite the block between the markers of a README (read bounded, written atomically,
+    never through a link); a file without the markers is bad input."""
+    text = read_text_bounded(path, "--update-readme", README_MAX_BYTES)
+    if BEGIN not in text or END not in text:
+        raise BadInput(f"--update-readme {path}: no {BEGIN} ... {END} block; allowed: a README "
+                       "with the support-matrix markers")
     block = f"{BEGIN}\n{matrix_markdown()}\n{END}"
     new = re.sub(re.escape(BEGIN) + r".*?" + re.escape(END), lambda m: block, text, flags=re.S)
     if new != text:
-        path.write_text(new)
+        write_output(path, new)
         return True
     return False
 
 
 def readme_block(path: Path) -> str | None:
-    m = re.search(re.escape(BEGIN) + r"\n(.*?)\n" + re.escape(END), path.read_text(), flags=re.S)
+    text = read_text_bounded(path, "README", README_MAX_BYTES)
+    m = re.search(re.escape(BEGIN) + r"\n(.*?)\n" + re.escape(END), text, flags=re.S)
     return m.group(1) if m else None
 
 

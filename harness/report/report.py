@@ -35,11 +35,14 @@ section in its `order` and joins their Markdown.
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
+from emps_bench.harness.core.errors import BadInput
+from emps_bench.harness.core.paths import check_outputs, write_output
 from emps_bench.harness.report.context import Context
 from emps_bench.harness.report.sections import SECTIONS
-from emps_bench.harness.store.results import results_dir
+from emps_bench.harness.store.results import records_folder_problem, results_dir
 
 
 class Report:
@@ -51,23 +54,30 @@ class Report:
         self.read, self.records, self.stale = self.ctx.read, self.ctx.records, self.ctx.stale
 
     def build(self) -> list[Path]:
-        self.out.mkdir(parents=True, exist_ok=True)
+        check_outputs((self.out / "README.md", self.out), what="report output")
         md: list[str] = []
         files: list[Path] = []
         for section in sorted(SECTIONS, key=lambda s: s.order):
             part = section().build(self.ctx)
             md += part.markdown
             files += part.files
-        p = self.out / "README.md"
-        p.write_text("\n".join(md) + "\n")
+        p = write_output(self.out / "README.md", "\n".join(md) + "\n", root=self.out)
         return [p] + files
 
 
 def cmd_report(args) -> int:
     results = Path(args.results) if args.results else results_dir()
     args.out = args.out or str(results.parent / "reports")      # beside the results folder
+    problem = records_folder_problem(results)
+    if problem:
+        raise BadInput(f"emps report: {problem}; allowed: a results folder with a records/ "
+                         "folder (emps run / emps bench write one)")
+    check_outputs((Path(args.out) / "README.md", Path(args.out)), what="report output")
     rep = Report(results, Path(args.out), include_quick=args.include_quick)
     files = rep.build()
+    if not rep.read.records:
+        print(f"emps report: no records in {results / 'records'}: the report is empty",
+              file=sys.stderr)
     print(f"emps report: {len(rep.records)} current records ({len(rep.stale)} stale ignored, "
           f"{rep.read.n_skipped} bad lines skipped, {rep.read.duplicates} duplicates counted once) -> "
           f"{len(files)} files in {args.out}/")

@@ -14,11 +14,16 @@ projected along y), as a PNG sequence under RUN_DIR/png/ and optionally a GIF.
 from __future__ import annotations
 
 import datetime as _dt
+import io
 import json
+import os
 import re
 from pathlib import Path
 
 import numpy as np
+
+from emps_bench.harness.core.errors import BadInput
+from emps_bench.harness.core.paths import ensure_dir, read_text_bounded, write_output
 
 TYPE_LABEL = {0: "fluid", 1: "wall", -1: "ghost"}
 
@@ -26,24 +31,24 @@ TYPE_LABEL = {0: "fluid", 1: "wall", -1: "ghost"}
 def parse_snapshots(text: str) -> int:
     m = re.fullmatch(r"\s*(?:every\s*=\s*)?(\d+)\s*", text or "")
     if not m or int(m.group(1)) < 1:
-        raise ValueError(f"--snapshots: expected every=N with N >= 1, got '{text}'")
+        raise BadInput(f"--snapshots: expected every=N with N >= 1, got '{text}'")
     return int(m.group(1))
 
 
 def snapshot_run_dir(case: str, impl: str, root: Path | None = None) -> Path:
-    from emps_bench.harness.core.paths import confined, safe_name
+    from emps_bench.harness.core.paths import ensure_dir, safe_name
     stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
     safe_name("case.name", case)
     safe_name("--impl", impl)
-    d = confined(root or Path("reports") / "snapshots", f"{case}__{impl}__{stamp}")
-    d.mkdir(parents=True, exist_ok=True)
-    return d
+    if root is None:
+        return ensure_dir("reports", "snapshots", f"{case}__{impl}__{stamp}")
+    return ensure_dir(root, f"{case}__{impl}__{stamp}")
 
 
 def write_snapshot(run_dir: str | Path, step: int, t: float, state, dim: int) -> Path:
     import meshio
-    run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
+    from emps_bench.harness.core.paths import ensure_dir, open_lock
+    run_dir = ensure_dir(run_dir)
     n = len(state.types)
     pts = np.zeros((n, 3))
     vel = np.zeros((n, 3))
@@ -59,18 +64,26 @@ def write_snapshot(run_dir: str | Path, step: int, t: float, state, dim: int) ->
                                    "type": np.asarray(state.types, np.int32)})
     path = run_dir / f"step_{step:07d}.vtu"
     meshio.write(str(path), mesh, binary=True)
-    with open(run_dir / "times.jsonl", "a") as f:
+    with os.fdopen(open_lock(run_dir / "times.jsonl"), "a") as f:
         f.write(json.dumps({"step": step, "t": t, "file": path.name}) + "\n")
     return path
 
 
 def _frames(run_dir: Path) -> list[dict]:
     tfile = run_dir / "times.jsonl"
-    if tfile.exists():
+    if os.path.lexists(tfile):
         seen = {}
-        for line in tfile.read_text().splitlines():
+        for n, line in enumerate(read_text_bounded(tfile, "snapshot times", 64 * 2**20).splitlines(), 1):
             if line.strip():
-                d = json.loads(line)
+                try:
+                    d = json.loads(line)
+                    ok = isinstance(d, dict) and isinstance(d.get("step"), int) \
+                        and isinstance(d.get("file"), str) and re.fullmatch(r"step_[0-9]{1,12}\.vtu", d["file"])
+                except (json.JSONDecodeError, RecursionError):
+                    ok = False
+                if not ok:
+                    raise BadInput(f"emps render: {tfile}:{n}: not a snapshot line "
+                                   '({"step": N, "t": T, "file": "step_N.vtu"})')
                 seen[d["step"]] = d
         return [seen[k] for k in sorted(seen)]
     return [{"step": int(p.stem.split("_")[-1]), "t": None, "file": p.name}
@@ -82,13 +95,13 @@ def finish_snapshots(run_dir: str | Path, record: dict) -> Path:
     run_dir = Path(run_dir)
     frames = _frames(run_dir)
     items = "\n".join(f'    <DataSet timestep="{f["t"]}" part="0" file="{f["file"]}"/>' for f in frames)
-    (run_dir / "run.pvd").write_text(
+    write_output(run_dir / "run.pvd",
         '<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1">\n  <Collection>\n'
         f"{items}\n  </Collection>\n</VTKFile>\n")
     meta = {"record_id": record.get("id"), "case": record.get("case", {}).get("name"),
             "impl": record.get("impl", {}).get("name"), "dim": record.get("case", {}).get("dim"),
             "spacing": record.get("case", {}).get("spacing"), "snapshots": len(frames)}
-    (run_dir / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
+    write_output(run_dir / "meta.json", json.dumps(meta, indent=1) + "\n")
     return run_dir
 
 
@@ -101,10 +114,17 @@ def render(run_dir: str | Path, every: int = 1, color: str = "pressure", gif: bo
     run_dir = Path(run_dir)
     frames = _frames(run_dir)[::max(1, every)]
     if not frames:
-        raise ValueError(f"emps render: no snapshots (step_*.vtu) in {run_dir}")
+        raise BadInput(f"emps render: no snapshots (step_*.vtu) in {run_dir}")
     meta = {}
-    if (run_dir / "meta.json").exists():
-        meta = json.loads((run_dir / "meta.json").read_text())
+    if os.path.lexists(run_dir / "meta.json"):
+        from emps_bench.harness.core.paths import InputError, read_bounded
+        try:
+            meta = json.loads(read_bounded(run_dir / "meta.json", "snapshot meta", 1 * 2**20))
+        except (InputError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+            raise BadInput(f"emps render: {run_dir / 'meta.json'}: {str(exc)[:200]}; allowed: "
+                           "the meta.json `emps run --snapshots` wrote") from None
+        if not isinstance(meta, dict):
+            raise BadInput(f"emps render: {run_dir / 'meta.json'}: not a JSON object")
     meshes = [meshio.read(str(run_dir / f["file"])) for f in frames]
     allp = np.concatenate([m.points for m in meshes])
     x0, x1 = allp[:, 0].min(), allp[:, 0].max()
@@ -116,8 +136,7 @@ def render(run_dir: str | Path, every: int = 1, color: str = "pressure", gif: bo
                    for m in meshes) or 1.0
     else:
         vmax = 1.0
-    out_dir = run_dir / "png"
-    out_dir.mkdir(exist_ok=True)
+    out_dir = ensure_dir(run_dir, "png")
     pngs = []
     for f, m in zip(frames, meshes):
         typ = m.point_data["type"].ravel()
@@ -144,14 +163,18 @@ def render(run_dir: str | Path, every: int = 1, color: str = "pressure", gif: bo
         ax.set_ylabel("z [m]")
         p = out_dir / f"frame_{f['step']:07d}.png"
         fig.tight_layout()
-        fig.savefig(p, dpi=dpi)
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=dpi)
         plt.close(fig)
+        write_output(p, buf.getvalue(), root=run_dir)
         pngs.append(p)
     if gif:
         from PIL import Image
         ims = [Image.open(p).convert("P", palette=Image.ADAPTIVE) for p in pngs]
-        g = run_dir / "run.gif"
-        ims[0].save(g, save_all=True, append_images=ims[1:], duration=int(1000 / fps), loop=0)
+        buf = io.BytesIO()
+        ims[0].save(buf, format="GIF", save_all=True, append_images=ims[1:],
+                    duration=int(1000 / fps), loop=0)
+        g = write_output(run_dir / "run.gif", buf.getvalue(), root=run_dir)
         pngs.append(g)
     return pngs
 

@@ -26,7 +26,7 @@ from typing import Optional
 from emps_bench import impls
 from emps_bench.harness.case.case import Case, CaseError
 from emps_bench.harness.case.scene import build_scene_cached
-from emps_bench.harness.core.paths import check_output
+from emps_bench.harness.core.paths import OutputError, check_output
 from emps_bench.harness.run.config import (RunConfig, RunError, check_memory,  # noqa: F401 (the run API)
                                 oversubscribed, validate_config)
 from emps_bench.harness.run.isolated import execute_isolated
@@ -34,7 +34,7 @@ from emps_bench.harness.run.record import (RecordWriteError, build_record, recor
                                 record_path, rescue)
 from emps_bench.harness.run.stability import courant
 from emps_bench.harness.run.timed import execute
-from emps_bench.harness.store.results import append_record
+from emps_bench.harness.store.results import append_record, results_dir
 from emps_bench.impls.base import State, Unavailable
 
 # Whether run_case runs the implementation in a child process when RunConfig.isolate is None.
@@ -116,7 +116,7 @@ def _execute_with_progress(job: dict, cfg: RunConfig, isolate: bool) -> dict:
 def check_record_store(case: Case, cfg: RunConfig) -> None:
     """The results folder is writable and has room for this run's record (before it runs)."""
     n_steps = case.n_steps if cfg.steps is None else cfg.steps
-    check_output(record_path(case, cfg), record_bytes_estimate(case, n_steps))
+    check_output(record_path(case, cfg), record_bytes_estimate(case, n_steps), root=results_dir())
 
 
 def store_record(case: Case, cfg: RunConfig, res: RunResult) -> RunResult:
@@ -126,8 +126,8 @@ def store_record(case: Case, cfg: RunConfig, res: RunResult) -> RunResult:
         return res
     path = record_path(case, cfg, res.record.get("machine") or None)
     try:
-        append_record(res.record, path)
-    except OSError as exc:
+        append_record(res.record, path, results_dir())
+    except (OSError, OutputError) as exc:
         raise RecordWriteError(rescue(res.record, path, exc)) from None
     res.path = str(path)
     return res

@@ -12,7 +12,7 @@ import numpy as np
 
 from emps_bench import impls
 from emps_bench.harness.case.case import check_number, option_type, parse_override
-from emps_bench.harness.core.paths import confined, safe_name
+from emps_bench.harness.core.paths import check_outputs, confined, read_text_bounded, safe_name, write_output
 from emps_bench.harness.core.present import fmt_value, md_table, pyplot, save_png
 from emps_bench.harness.plan.distributed import add_cluster_args
 from emps_bench.harness.store import machine
@@ -115,7 +115,6 @@ def plot_stability(res: SweepResult, path: Path, title: str) -> Path:
     fig.legend(h, lab, fontsize=7, loc="lower center", ncol=5, frameon=False)
     fig.suptitle(title, fontsize=9)
     fig.tight_layout(rect=(0, 0.1, 1, 1))
-    path.parent.mkdir(parents=True, exist_ok=True)
     save_png(fig, path, dpi=110)
     plt.close(fig)
     return path
@@ -164,9 +163,7 @@ def write_stability_report(res: SweepResult, out: Path, args) -> Path:
                      fmt_value(m.get("front_rms"), ".3f"), fmt_value(m.get("solver_s"), ".3g")])
     lines += [md_table(headers=["nu", "c", "dt", "Cc", "Cu est", "max Cu", "class", "detector", "step",
                          "front RMS", "solver s"], rows=rows), ""]
-    path = confined(out, f"stability_{case}.md")
-    path.write_text("\n".join(lines) + "\n")
-    return path
+    return write_output(confined(out, f"stability_{case}.md"), "\n".join(lines) + "\n", root=out)
 
 
 def stability_findings(res: SweepResult, bnd: list) -> list[str]:
@@ -229,10 +226,11 @@ def cmd_stability_map(args) -> int:
                          _floats(args.c, "--c"), _floats(args.nu, "--nu"), args.end_time,
                          args.check_every)
     sw.base_overrides.update(base)
+    if args.discussion_file:             # read (bounded) and outputs checked before any run
+        args.discussion = read_text_bounded(args.discussion_file, "--discussion-file", 1 * 2**20)
+    check_outputs((Path(args.reports) / "stability.md", Path(args.reports)), what="--reports")
     log(f"== stability map {sw.id}: {len(sw.points())} points on {sw.impl}")
     res = run_sweep(sw, log=log, threshold=args.threshold)
-    if args.discussion_file and Path(args.discussion_file).exists():
-        args.discussion = Path(args.discussion_file).read_text()
     path = write_stability_report(res, Path(args.reports), args)
     print(result_table(res))
     print(f"wrote {path}")

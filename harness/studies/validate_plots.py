@@ -114,9 +114,10 @@ def plot_marin(runs: dict, case: Case, path: Path, what: str) -> Path:
     fig.suptitle(f"{case.name}: {'water height at H1-H4' if what == 'gauges' else 'pressure at P1-P8'}"
                  " against MARIN / SPHERIC Test 2", fontsize=10)
     fig.tight_layout(rect=(0, 0.06, 1, 0.96))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    save_png(fig, path, dpi=90)
-    plt.close(fig)
+    try:
+        save_png(fig, path, dpi=90)
+    finally:
+        plt.close(fig)
     return path
 
 

@@ -10,7 +10,7 @@ import math
 
 from emps_bench.harness.case.case import CaseError, load_case
 from emps_bench.harness.core import present as fmt
-from emps_bench.harness.core.present import short_machine
+from emps_bench.harness.core.present import short_machine, write_csv
 from emps_bench.harness.report.context import Context, Part
 from emps_bench.harness.report.validation_runs import same_domain_in_metres
 from emps_bench.harness.store import rows as tables
@@ -123,7 +123,7 @@ class Convergence:
                                          "spacing", "rms_vs_exp", "max_vs_exp", "rms_vs_finest",
                                          "time_shift", "order_p"])
         p = ctx.out / "convergence.csv"
-        df.to_csv(p, index=False, float_format="%.6g")
+        write_csv(df, p, root=ctx.out, index=False, float_format="%.6g")
         files.append(p)
         return Part(md, files)
 

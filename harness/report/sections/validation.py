@@ -14,7 +14,7 @@ import numpy as np
 
 from emps_bench.harness.case import expdata
 from emps_bench.harness.core import present as fmt
-from emps_bench.harness.core.present import pyplot, save_png
+from emps_bench.harness.core.present import pyplot, save_png, write_csv
 from emps_bench.harness.report.context import Context, Part
 from emps_bench.harness.report.validation_runs import (
     agreeing_groups,
@@ -82,7 +82,7 @@ class Validation:
                                               "precision", "machine", "rms", "max", "unit", "extra",
                                               "record_id"])
         p = self.out / "validation.csv"
-        df.to_csv(p, index=False, float_format="%.6g")
+        write_csv(df, p, root=self.out, index=False, float_format="%.6g")
         self.files.append(p)
         return Part(self.md, self.files)
 
