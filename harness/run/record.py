@@ -15,7 +15,7 @@ from emps_bench import impls
 from emps_bench.harness.case.case import Case
 from emps_bench.harness.case.params import derive_params
 from emps_bench.harness.case.scene import build_scene_cached
-from emps_bench.harness.core.paths import OutputError
+from emps_bench.harness.core.paths import OutputError, safe_name, save_elsewhere
 from emps_bench.harness.run.observables import Observer
 from emps_bench.harness.run.stability import courant
 from emps_bench.harness.store import machine
@@ -126,17 +126,24 @@ class RecordWriteError(OutputError):
     the record is saved elsewhere and the message says where."""
 
 
-def rescue(record: dict, path: Path, exc: OSError) -> str:
-    """Save a record the store could not take (a temporary folder, else the home folder);
-    the message says where it went."""
+def rescue(record: dict, path: Path, exc: Exception) -> str:
+    """Save a record the store could not take: beside the records (results/unsaved/), else
+    the temporary folder, else the home folder, each written whole or not at all (a temporary
+    file renamed into place); the message says where it went."""
     import json
     import tempfile
-    msg = f"record {record['id']}: could not be written to {path} ({exc.strerror or exc})"
-    for folder in (tempfile.gettempdir(), str(Path.home())):
-        try:
-            p = Path(folder) / f"emps-unsaved-{record['id']}.json"
-            p.write_text(json.dumps(record, sort_keys=True, allow_nan=True) + "\n")
-            return msg + f"; saved to {p} instead (append it to {path.name} once there is room)"
-        except OSError:
-            continue
-    return msg + "; it could not be saved anywhere"
+    why = getattr(exc, "strerror", None) or exc
+    msg = f"record {record['id']}: could not be written to {path} ({why})"
+    text = json.dumps(record, sort_keys=True, allow_nan=True) + "\n"
+    name = f"emps-unsaved-{safe_name('record id', record['id'])}.json"
+    p, tried = save_elsewhere(name, text, unsaved_folders())
+    if p:
+        return msg + f"; saved to {p} instead (append it to {path.name} once there is room)"
+    return msg + "; it could not be saved anywhere (tried " + ", ".join(tried) + ")"
+
+
+def unsaved_folders() -> list:
+    """Where finished work goes when its own place refuses it: results/unsaved/ beside the
+    records, else the temporary folder, else the home folder (README, "Where files go")."""
+    import tempfile
+    return [results_dir() / "unsaved", Path(tempfile.gettempdir()), Path.home()]

@@ -4,6 +4,7 @@ drift, the kinetic energy and leaks through the walls; reports/stability_still_t
 
 from __future__ import annotations
 
+import json
 import math
 import sys
 from pathlib import Path
@@ -13,9 +14,11 @@ import numpy as np
 
 from emps_bench import impls
 from emps_bench.harness.case.case import load_case, option_type
-from emps_bench.harness.core.paths import confined, safe_name
+from emps_bench.harness.core.errors import RunFailed
+from emps_bench.harness.core.paths import OutputError, check_outputs, confined, safe_name, save_elsewhere, write_output
 from emps_bench.harness.core.present import fmt_value, md_table, pyplot, save_png
 from emps_bench.harness.run.drive import Driver
+from emps_bench.harness.run.record import unsaved_folders
 from emps_bench.harness.store import machine
 from emps_bench.harness.studies.sweep import study_default
 from emps_bench.impls.base import FLUID, GHOST, State, Unavailable
@@ -138,7 +141,6 @@ def still_tank_long(case_name: str, impl: str, end_time: float, threads: int = 1
 
 def write_still_tank_report(r: dict, out: Path) -> Path:
     plt = pyplot()
-    out.mkdir(parents=True, exist_ok=True)
     fig, axs = plt.subplots(1, 3, figsize=(13, 4))
     s = r["series"]
     axs[0].semilogy(s["t"], np.maximum(s["ke"], 1e-30))
@@ -158,8 +160,7 @@ def write_still_tank_report(r: dict, out: Path) -> Path:
     fig.suptitle(f"{r['case']} on {r['impl']} ({r['precision']}), {r['end_time']} s", fontsize=9)
     fig.tight_layout()
     png = confined(out, f"stability_{safe_name('case.name', r['case'])}.png")
-    save_png(fig, png, dpi=110)
-    plt.close(fig)
+    save_png(fig, png, root=out, dpi=110)
     ws = [w for w in r["windows"] if "layers" in w]
     first, last = (ws[0], ws[-1]) if ws else ({}, {})
     lines = [f"# {r['case']}: long run at rest", "",
@@ -201,14 +202,24 @@ def write_still_tank_report(r: dict, out: Path) -> Path:
                   f"ghosts {last['leaks']['n_ghost']}; max penetration {last['leaks']['max_penetration_l0']:.3f} l0",
                   ""]
     path = confined(out, f"stability_{safe_name('case.name', r['case'])}.md")
-    path.write_text("\n".join(lines) + "\n")
-    return path
+    return write_output(path, "\n".join(lines) + "\n", root=out)
 
 
 def cmd_still_tank(args) -> int:
     log = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
+    out = Path(args.reports)
+    name = safe_name("case.name", load_case(args.case).name)
+    check_outputs((out / f"stability_{name}.md", out), (out / f"stability_{name}.png", out),
+                  what="--reports")          # before the long run, not after it
     r = still_tank_long(args.case, args.impl, args.end_time, args.threads, args.precision, log=log)
-    path = write_still_tank_report(r, Path(args.reports))
+    try:
+        path = write_still_tank_report(r, out)
+    except (OSError, OutputError) as exc:    # the run is not lost: its result is saved
+        text = json.dumps(r, default=str, allow_nan=True) + "\n"
+        saved, tried = save_elsewhere(f"emps-unsaved-still-tank-{name}.json", text, unsaved_folders())
+        where = f"the result is saved to {saved}" if saved else f"the result could not be saved ({tried})"
+        raise RunFailed(f"emps still-tank: report not written to {out} "
+                        f"({getattr(exc, 'strerror', None) or exc}); {where}") from None
     print(f"wrote {path}")
     return 0 if r["status"] == "ok" else 1
 

@@ -10,7 +10,8 @@ from pathlib import Path
 
 from emps_bench import impls
 from emps_bench.harness.case.case import CaseError, option_type, parse_override
-from emps_bench.harness.core.paths import safe_name
+from emps_bench.harness.core.errors import RunFailed
+from emps_bench.harness.core.paths import check_outputs, safe_name, write_output
 from emps_bench.harness.core.present import fmt_value, pyplot, save_figure
 from emps_bench.harness.plan.distributed import add_cluster_args
 from emps_bench.harness.studies.sweep import Sweep, SweepResult, parse_vary, run_sweep
@@ -83,6 +84,7 @@ def cmd_sweep(args) -> int:
                threads=args.threads, precision=args.precision, steps=args.steps, name=args.name,
                repeat=args.repeat)
     impls.get(sw.impl)
+    check_outputs(args.json, args.plot, what="output")     # before any run, not after
     n = len(sw.points())
     print(f"sweep {sw.id} ({sw.name or sw.case}): {n} points on {sw.impl}", file=sys.stderr)
     res = run_sweep(sw, dry_run=args.dry_run, threshold=args.threshold, force=args.force,
@@ -92,12 +94,17 @@ def cmd_sweep(args) -> int:
           f"refused {sum(e.action == 'refused' for e in res.entries)}, "
           f"unavailable {sum(e.action == 'unavailable' for e in res.entries)}")
     if args.json:
-        Path(args.json).write_text(json.dumps(
+        write_output(args.json, json.dumps(
             {"sweep": sw.id, "definition": sw.definition(),
              "points": [{"labels": e.point.labels, "action": e.action, "metrics": e.metrics}
                         for e in res.entries]}, indent=1, default=str) + "\n")
     if args.plot:
         plot_tradeoff({sw.name or sw.case: res}, Path(args.plot), title=f"sweep {sw.id}")
+    done = [e for e in res.entries if e.record and e.record.get("status") in ("ok", "unstable")]
+    if not args.dry_run and not done:
+        raise RunFailed(f"emps sweep: no point ran to a result ({len(res.entries)} points: "
+                        + ", ".join(sorted({e.record['status'] if e.record else e.action
+                                            for e in res.entries})) + ")")
     return 0
 
 

@@ -13,6 +13,8 @@ import numpy as np
 
 from emps_bench import impls
 from emps_bench.harness.case.case import option_type
+from emps_bench.harness.core.errors import BadInput
+from emps_bench.harness.core.paths import check_outputs, ensure_dir, write_output
 from emps_bench.harness.core.present import fmt_value, md_table, pyplot, save_png
 from emps_bench.harness.plan import plan
 from emps_bench.harness.plan.distributed import add_cluster_args
@@ -30,6 +32,8 @@ from emps_bench.harness.studies.sweep_metrics import (
 )
 
 TRADEOFF_BASE = {"run.end_time": 0.4}
+# the parts of `emps tradeoff --run`
+PARTS = ("tradeoff", "switches", "slice")
 
 
 def tradeoff_sweeps(case: str, impl: str, threads: int, fast_math_impl: Optional[str]) -> list[Sweep]:
@@ -80,7 +84,7 @@ def _per_step(rec: dict) -> dict:
 
 def scene_needs_section(sw_res: dict, sl_res: dict, out: Path, tag: str = "",
                         header: bool = True) -> list[str]:
-    out.mkdir(parents=True, exist_ok=True)
+    ensure_dir(out)
     lines = ["## Computing only what the scene needs", ""] if header else []
     if sw_res:
         base = None
@@ -205,7 +209,12 @@ def cmd_tradeoff(args) -> int:
         ok, reason, _ = impls.availability(args.fast_math_impl)
         fm = args.fast_math_impl if ok else None
         fm_reason = None if ok else reason
-    run_parts = set(args.run.split(",")) if args.run else set()
+    run_parts = {x.strip() for x in args.run.split(",") if x.strip()} if args.run else set()
+    bad = sorted(run_parts - set(PARTS))
+    if bad:
+        raise BadInput(f"--run: {', '.join(repr(b[:40]) for b in bad)}; allowed: a comma-separated "
+                       f"list of {', '.join(PARTS)}, or '' (the report from the records only)")
+    check_outputs((Path(args.reports) / "tradeoff.md", Path(args.reports)), what="--reports")
     impls3d = [x for x in args.impl3d.split(",") if x]
     groups = {"tradeoff": tradeoff_sweeps(args.case, args.impl, args.threads, fm)}
     if args.compare_impls:
@@ -252,7 +261,7 @@ def cmd_tradeoff(args) -> int:
 
 def write_tradeoff_report(results: dict, out: Path, args, fm: Optional[str], fm_reason,
                           extra_lines: Optional[list] = None) -> None:
-    out.mkdir(parents=True, exist_ok=True)
+    ensure_dir(out)
     # the finest run over all sweeps: the reference for the convergence error of every point
     ok = [(res.sweep, e) for res in results.values() for e in res.entries
           if e.record and e.record.get("status") == "ok"]
@@ -351,7 +360,7 @@ def write_tradeoff_report(results: dict, out: Path, args, fm: Optional[str], fm_
                   f"Not run: {args.fast_math_impl or 'no implementation'} is not available here "
                   f"({fm_reason}).", ""]
     lines += extra_lines or []
-    (out / "tradeoff.md").write_text("\n".join(lines) + "\n")
+    write_output(out / "tradeoff.md", "\n".join(lines) + "\n", root=out)
 
 
 # --------------------------------------------------------------------------- emps tradeoff

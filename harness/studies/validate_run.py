@@ -25,7 +25,8 @@ import numpy as np
 
 from emps_bench.harness.case import expdata
 from emps_bench.harness.case.case import CaseError, load_case
-from emps_bench.harness.core.paths import confined
+from emps_bench.harness.core.errors import RunFailed
+from emps_bench.harness.core.paths import OutputError, check_outputs, confined
 from emps_bench.harness.core.present import pyplot, save_figure
 from emps_bench.harness.studies.references import check_references, named_references
 from emps_bench.harness.studies.validate import measurement_current, print_score, score
@@ -53,6 +54,9 @@ def _validate(args) -> int:
     if not refs:
         raise CaseError(f"observables: case '{case.name}' names no reference data set (front, "
                         "column_height, gauges, sensors or probes with a reference); nothing to validate")
+    # the plots' folder, checked before any run (a run never finishes only to lose its plots)
+    check_outputs((Path(args.reports) / "validation" / "plot.png", Path(args.reports)),
+                  what="--reports")
     notes = check_references(case)
     for n in notes:
         print(f"reference {n}")
@@ -73,7 +77,12 @@ def _validate(args) -> int:
     sc = score(rec, case)
     print_score(sc)
     reports = confined(args.reports, "validation")
-    pngs = plot_record(rec, case, reports)
+    try:
+        pngs = plot_record(rec, case, reports)
+    except (OSError, OutputError) as exc:    # the record is kept: say where it is
+        raise RunFailed(f"emps validate: plots not written to {reports} "
+                        f"({getattr(exc, 'strerror', None) or exc}); the run's record is "
+                        + (f"in {res.path}" if res.path else "not kept (--no-record)")) from None
     out = {"impl": args.impl, "case": case.name, "status": rec["status"], "record": rec["id"],
            "plots": [str(p) for p in pngs], **{k: v for k, v in sc.items() if k != "record"}}
     if "front" in out:
