@@ -20,6 +20,7 @@ from __future__ import annotations
 import fcntl
 import glob
 import json
+import math
 import os
 import sys
 import tempfile
@@ -28,12 +29,21 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable
 
-from emps_bench.harness.core.paths import confined, safe_name
+from emps_bench.harness.core.paths import (InputError, OutputError, confined, ensure_dir, open_lock,
+                                          read_bounded, safe_name)
 
 RECORD_VERSION = 1
 SUPPORTED_VERSIONS = (1,)
 
 _numq = {"type": ["number", "null"]}
+_strq = {"type": ["string", "null"], "maxLength": 4096}
+# integers the code does arithmetic on: bounded (a 5000-digit integer is not a step count)
+_count = {"type": "integer", "minimum": 0, "maximum": 2**53}
+# the tags the code reads (rows, keys, the plan's reuse): their types; others are free
+_TAGS = {"type": ["object", "null"],
+         "properties": {"impl_version": _strq, "profile": _strq, "bench": _strq, "study": _strq,
+                        "group": _strq, "sweep": _strq, "snapshots": _strq, "worker": _strq,
+                        "extrapolated": {"type": "boolean"}}}
 _stats = {"type": "object", "additionalProperties": _numq}
 _str = {"type": "string", "maxLength": 4096}
 
@@ -63,31 +73,36 @@ RECORD_SCHEMA: dict = {
     "properties": {
         "record_version": {"type": "integer"},
         "id": {"type": "string", "pattern": "^[A-Za-z0-9_.-]{1,64}$"},
-        "date": _str,
+        "date": {"type": "string", "maxLength": 64,
+                 "pattern": r"^[0-9]{4}-[0-9]{2}-[0-9]{2}T[0-9]{2}:[0-9]{2}:[0-9]{2}"},
         "status": {"enum": ["ok", "unstable", "error"]},
         "failure": {"type": ["object", "null"],
                     "properties": {"detector": _str, "detail": {"type": ["string", "null"]},
-                                   "step": {"type": ["integer", "null"]}, "t": _numq}},
+                                   "step": {"type": ["integer", "null"], "maximum": 2**53},
+                                   "t": _numq}},
         "impl": {"type": "object", "required": ["name", "precision", "threads"],
                  "properties": {"name": _str, "family": _str, "device": {"enum": ["cpu", "gpu"]},
-                                "precision": _str, "threads": {"type": "integer", "minimum": 0},
+                                "precision": _str, "threads": {**_count, "maximum": 1 << 20},
                                 "extra": {"type": ["object", "null"]},
                                 "info": {"type": ["object", "null"]},
                                 "oversubscribed": {"type": "boolean"}}},
         "case": {"type": "object", "required": ["name", "hash"],
-                 "properties": {"name": _str, "hash": _str,
+                 "properties": {"name": {"type": "string",
+                                         "pattern": r"^[A-Za-z0-9_][A-Za-z0-9_.\-]{0,63}$"},
+                                "hash": _str,
                                 "overrides": {"type": ["object", "null"]},
                                 "dim": {"enum": [2, 3]}, "spacing": {"type": "number"},
-                                "dt": {"type": "number"}, "steps_full": {"type": "integer"},
+                                "dt": {"type": "number"}, "steps_full": _count,
                                 "Cc": _numq, "Cu_est": _numq,
                                 "observables": {"type": "array", "items": _str}}},
-        "particles": {"type": "object", "additionalProperties": {"type": "integer"}},
-        "steps": {"type": "integer", "minimum": 0},
-        "steps_requested": {"type": "integer", "minimum": 0},
-        "repeat": {"type": "integer", "minimum": 0},
+        "particles": {"type": "object", "additionalProperties": _count},
+        "steps": _count,
+        "steps_requested": _count,
+        "repeat": _count,
         "timings": {"type": "object",
                     "properties": {"solver_s": _stats, "per_step_s": _stats,
-                                   "phases_s": {"type": ["object", "null"]},
+                                   "phases_s": {"type": ["object", "null"],
+                                                "additionalProperties": _numq},
                                    "full_run_extrapolated": {"type": "boolean"},
                                    "samples": _SAMPLES, "noise": _NOISE},
                     "additionalProperties": {"type": ["number", "boolean", "object", "null"]}},
@@ -101,10 +116,11 @@ RECORD_SCHEMA: dict = {
                                    "logical_cores": {"type": ["integer", "null"]},
                                    "gpus": {"type": ["array", "null"],
                                             "items": {"type": "object",
-                                                      "properties": {"name": _str}}}}},
+                                                      "required": ["name"],
+                                   "properties": {"name": _str, "driver": _strq}}}}},
         "versions": {"type": ["object", "null"]},
         "source": {"type": ["object", "null"]},
-        "tags": {"type": ["object", "null"]},
+        "tags": _TAGS,
         "warnings": {"type": "array", "items": _str},
     },
 }
@@ -125,10 +141,12 @@ def records_file(machine_slug: str, root: Path | None = None, case_name: str = "
     root = root or results_dir()
     safe_name("machine slug", machine_slug)
     safe_name("record shard", case_name, r"[A-Za-z0-9_][A-Za-z0-9_.\-]{0,159}")
-    if host_id is None:
-        return confined(root / "records", machine_slug, f"{case_name}.jsonl")
-    safe_name("host id", host_id, r"[0-9a-f]{12}")
-    return confined(root / "records", machine_slug, host_id, f"{case_name}.jsonl")
+    parts = (machine_slug, f"{case_name}.jsonl") if host_id is None else \
+        (machine_slug, safe_name("host id", host_id, r"[0-9a-f]{12}"), f"{case_name}.jsonl")
+    try:
+        return confined(root, "records", *parts)
+    except OutputError as exc:
+        raise OutputError(f"results folder {root}: {exc} (EMPS_RESULTS_DIR)") from None
 
 
 def _clean_stale_tmp(path: Path) -> int:
@@ -146,14 +164,33 @@ def _clean_stale_tmp(path: Path) -> int:
     return n
 
 
-def append_record(record: dict, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
+def _folder_under(path: Path, root: Path | None) -> tuple:
+    """(base, *parts) of a shard's folder: under root, else under the results folder that
+    holds its records/ folder, else the folder itself."""
+    path = Path(os.path.abspath(path))
+    if root is None:
+        root = next((p.parent for p in path.parents if p.name == "records"), path.parent)
+    root = Path(os.path.abspath(root))
+    try:
+        return (root, *path.parent.relative_to(root).parts)
+    except ValueError:
+        return (path.parent,)
+
+
+def append_record(record: dict, path: Path, root: Path | None = None) -> None:
+    """Append one record to its shard: the folders made without following links (under root,
+    the results folder, when given), the shard's lock opened with O_NOFOLLOW, the shard
+    rewritten to a temporary file in its folder and renamed over it (a link is never followed)."""
+    ensure_dir(*_folder_under(path, root))
     line = json.dumps(record, sort_keys=True, separators=(",", ":"), allow_nan=True) + "\n"
     lock_path = path.with_suffix(path.suffix + ".lock")
-    with open(lock_path, "a") as lock:
+    with os.fdopen(open_lock(lock_path), "a") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         try:
             _clean_stale_tmp(path)
+            if path.is_symlink():
+                raise OutputError(f"record shard {path} is a symbolic link (not followed); "
+                                  "allowed: a regular file")
             old = path.read_bytes() if path.exists() else b""
             if old and not old.endswith(b"\n"):
                 old += b"\n"
@@ -213,11 +250,62 @@ def check_record(rec) -> str | None:
     if v not in SUPPORTED_VERSIONS:
         return (f"record_version {v} is not supported (this harness reads "
                 f"{', '.join(map(str, SUPPORTED_VERSIONS))}); refused")
+    shape = _shape(rec)
+    if shape:
+        return shape
     err = next(iter(sorted(_validator().iter_errors(rec), key=lambda e: len(e.absolute_path))), None)
     if err is not None:
         where = ".".join(str(p) for p in err.absolute_path) or "(top level)"
         msg = err.message if len(err.message) <= 160 else err.message[:160] + "..."
         return f"{where}: {msg}"
+    return _beyond_schema(rec)
+
+
+# what JSON Schema cannot say but the code relies on: nesting depth, integer size, finite
+# timings, a date that is not in the future (it would win every "newest record" choice)
+MAX_DEPTH = 24
+MAX_LINE_BYTES = 32 * 2**20
+MAX_SHARD_BYTES = 2**30
+MAX_INT = 2**63
+DATE_SLACK_S = 300
+
+
+def _shape(rec: dict) -> str | None:
+    """Nesting depth and integer sizes over the whole record (iterative: no recursion)."""
+    stack = [(rec, 1, "")]
+    while stack:
+        x, d, where = stack.pop()
+        if d > MAX_DEPTH:
+            return f"{where or '(top level)'}: nested deeper than {MAX_DEPTH} levels"
+        if isinstance(x, dict):
+            stack.extend((v, d + 1, f"{where}.{k}" if where else str(k)) for k, v in x.items())
+        elif isinstance(x, list):
+            stack.extend((v, d + 1, f"{where}.{i}") for i, v in enumerate(x))
+        elif isinstance(x, int) and not isinstance(x, bool) and abs(x) > MAX_INT:
+            return f"{where}: integer beyond +-2**63"
+    return None
+
+
+def _beyond_schema(rec: dict) -> str | None:
+    stack = [(rec["timings"], "timings")]
+    while stack:
+        x, where = stack.pop()
+        if isinstance(x, dict):
+            stack.extend((v, f"{where}.{k}") for k, v in x.items())
+        elif isinstance(x, list):
+            stack.extend((v, f"{where}.{i}") for i, v in enumerate(x))
+        elif isinstance(x, float) and not math.isfinite(x):
+            return f"{where}: {x} is not a finite number"
+    import datetime as dt
+    try:
+        when = dt.datetime.fromisoformat(rec["date"])
+    except ValueError:
+        return f"date: {rec['date'][:40]!r} is not an ISO date"
+    if when.tzinfo is None:
+        when = when.replace(tzinfo=dt.timezone.utc)
+    now = dt.datetime.now(dt.timezone.utc)
+    if when > now + dt.timedelta(seconds=DATE_SLACK_S):
+        return f"date: {rec['date']} is in the future (now {now.isoformat(timespec='seconds')})"
     return None
 
 
@@ -227,7 +315,7 @@ def _try_clean(path: Path) -> int:
     if not any(path.parent.glob(glob.escape(path.name) + ".*.tmp")):
         return 0
     try:
-        with open(lock_path, "a") as lock:
+        with os.fdopen(open_lock(lock_path), "a") as lock:
             try:
                 fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError:
@@ -236,7 +324,7 @@ def _try_clean(path: Path) -> int:
                 return _clean_stale_tmp(path)
             finally:
                 fcntl.flock(lock, fcntl.LOCK_UN)
-    except OSError as exc:               # read-only results: say so, keep reading
+    except (OSError, OutputError) as exc:    # read-only results, a linked lock: say so, keep reading
         warnings.warn(f"{path}: stale temporary files not removed: {exc}", stacklevel=2)
         return 0
 
@@ -265,15 +353,17 @@ def read_records(root: Path | None = None, warn: bool = True) -> RecordSet:
             continue
         out.stale_tmp_removed += _try_clean(path)
         try:
-            with open(path, "rb") as f:
-                data = f.read()
-        except OSError as exc:
-            skip(rel, f"cannot be read: {exc.strerror or exc}")
+            data = read_bounded(path, "record shard", MAX_SHARD_BYTES)
+        except InputError as exc:
+            skip(rel, str(exc))
             continue
         lines = data.split(b"\n")
         for n, raw in enumerate(lines, 1):
             where = f"{rel}:{n}"
             if not raw.strip():
+                continue
+            if len(raw) > MAX_LINE_BYTES:
+                skip(where, f"{len(raw):,} bytes; allowed: a record of at most {MAX_LINE_BYTES:,}")
                 continue
             try:
                 text = raw.decode("utf-8")
@@ -285,6 +375,9 @@ def read_records(root: Path | None = None, warn: bool = True) -> RecordSet:
             except (json.JSONDecodeError, RecursionError) as exc:
                 why = "truncated line" if n == len(lines) and not data.endswith(b"\n") else "not JSON"
                 skip(where, f"{why} ({getattr(exc, 'msg', type(exc).__name__)})")
+                continue
+            except ValueError as exc:    # e.g. an integer of more digits than Python converts
+                skip(where, f"not usable JSON ({str(exc)[:120]})")
                 continue
             reason = check_record(rec)
             if reason:
@@ -300,6 +393,23 @@ def read_records(root: Path | None = None, warn: bool = True) -> RecordSet:
             rec.setdefault("_source", where)
             out.records.append(rec)
     return out
+
+
+def records_folder_problem(root: Path) -> str | None:
+    """Why root/records cannot be read as a record store (missing, not a folder, a link that
+    loops or dangles), or None."""
+    base = Path(root) / "records"
+    try:
+        base.stat()
+    except FileNotFoundError:
+        if os.path.islink(base):
+            return f"{base} is a symbolic link to nothing"
+        return f"{base}: no such folder"
+    except OSError as exc:
+        return f"{base}: {exc.strerror or exc} (a link loop?)"
+    if not base.is_dir():
+        return f"{base}: not a folder"
+    return None
 
 
 def load_records(root: Path | None = None, warn: bool = True) -> list[dict]:
