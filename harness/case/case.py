@@ -25,6 +25,9 @@ except ModuleNotFoundError:  # pragma: no cover
 
 import jsonschema
 
+from emps_bench.harness.core.errors import BadInput
+from emps_bench.harness.core.nesting import nesting_depth
+from emps_bench.harness.core.paths import InputError, read_bounded
 from emps_bench.harness.core.paths import cases_dir, repo_root  # noqa: F401 (the case folder)
 from emps_bench.harness.case.schema import (
     CASE_SCHEMA,
@@ -61,7 +64,7 @@ DEFAULTS: dict = {
 SITE_TOL = 1e-9
 
 
-class CaseError(ValueError):
+class CaseError(BadInput):
     """A case (or an override) is invalid. The message names the field."""
 
 
@@ -427,15 +430,34 @@ def check_references(data: dict, path: str | None) -> None:
 def load_case(name_or_path: str, overrides: list[str] | dict | None = None) -> Case:
     path = find_case_file(name_or_path)
     try:
-        with open(path, "rb") as f:
-            data = tomllib.load(f)
-    except tomllib.TOMLDecodeError as exc:
-        raise CaseError(f"{path}: not valid TOML: {exc}") from None
+        raw = read_bounded(path, "case file", CASE_FILE_MAX_BYTES)
+    except InputError as exc:
+        raise CaseError(str(exc)) from None
+    try:
+        text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise CaseError(f"{path}: not UTF-8 text (byte {exc.start}); allowed: a TOML case file") from None
-    except OSError as exc:
-        raise CaseError(f"{path}: cannot be read: {exc.strerror or exc}") from None
-    return resolve_case(data, str(path), overrides)
+    if nesting_depth(text) > MAX_NESTING:
+        raise CaseError(f"{path}: nested deeper than {MAX_NESTING} levels of [ or {{; allowed: a "
+                        "TOML case file (its arrays and tables a few levels deep)")
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise CaseError(f"{path}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise CaseError(f"{path}: nested too deeply for the TOML parser; allowed: a TOML case "
+                        "file (its arrays and tables a few levels deep)") from None
+    try:
+        return resolve_case(data, str(path), overrides)
+    except RecursionError:
+        raise CaseError(f"{path}: nested too deeply; allowed: a case file a few levels deep") from None
+
+
+# a case file is a few kB; its arrays and tables a few levels deep
+CASE_FILE_MAX_BYTES = 4 * 2**20
+MAX_NESTING = 32
+
+
 
 
 def resolve_case(data: dict, path: str = "<memory>", overrides: list[str] | dict | None = None) -> Case:
