@@ -15,3 +15,10 @@ if (_os.path.isfile(_os.path.join(_checkout, "pyproject.toml"))
         and _os.path.isfile(_os.path.join(_checkout, "harness", "__init__.py"))
         and _checkout not in __path__):
     __path__.append(_checkout)
+
+# Caches go under the user's cache folder, never into the source tree or the installed package:
+# Numba's cache (@njit(cache=True)) is written beside the source files unless NUMBA_CACHE_DIR
+# names a folder, so it is set here, before anything can import numba (a value the user set
+# is kept). README, "Where files go".
+_cache = _os.environ.get("XDG_CACHE_HOME") or _os.path.join(_os.path.expanduser("~"), ".cache")
+_os.environ.setdefault("NUMBA_CACHE_DIR", _os.path.join(_cache, "emps-bench", "numba"))
