@@ -172,6 +172,40 @@ TABLE = [
     ("results-in-proc", R2, "results folder", {"EMPS_RESULTS_DIR": "/proc/emps-results"}),
     ("results-dev-full", R2, "results folder", {"EMPS_RESULTS_DIR": "/dev/full/results"}),
     ("memory-limit-text", R2, "EMPS_MEMORY_LIMIT", {"EMPS_MEMORY_LIMIT": "lots"}),
+    # --- user-named files are read bounded: regular files only, a size bound
+    ("matrix-readme-dev-zero", ["matrix", "--update-readme", "/dev/zero"], "not a regular file", None),
+    ("matrix-readme-fifo", ["matrix", "--update-readme", "{tmp}/fifo"], "not a regular file", None),
+    ("matrix-readme-huge", ["matrix", "--update-readme", "{tmp}/huge.md"], "allowed: a regular file", None),
+    ("stability-discussion-dev-zero", ["stability-map", "dam_break_2d", "--impl", "cpp", "--dt", "1e-4",
+                                       "--c", "20", "--nu", "1e-6", "--discussion-file", "/dev/zero"],
+     "--discussion-file", None),
+    ("render-meta-dev-zero", ["render", "{tmp}/snap"], "meta.json", None),
+    # --- no link at or below an output folder is followed
+    ("results-folder-a-link", R2, "symbolic link", {"EMPS_RESULTS_DIR": "{tmp}/linkdir"}),
+    ("report-out-a-link", ["report", "--results", "{tmp}/store", "--out", "{tmp}/linkdir"],
+     "symbolic link", None),
+    # --- outputs checked before the work
+    ("sweep-json-under-a-file", SW + ["--vary", "run.dt=1e-4", "--json", "{tmp}/afile/x.json"],
+     "not a folder", None),
+    ("sweep-plot-a-folder", SW + ["--vary", "run.dt=1e-4", "--plot", "{tmp}"], "not a regular file", None),
+    ("validate-reports-dev-full", ["validate", "dam_break_2d", "--impl", "cpp", "--steps", "1",
+                                   "--reports", "/dev/full/r"], "--reports", None),
+    ("still-tank-reports-a-file", ["still-tank", "still_tank_2d", "--impl", "cpp", "--end-time", "0.01",
+                                   "--reports", "{tmp}/afile"], "--reports", None),
+    ("report-out-dev-full", ["report", "--results", "{tmp}/store", "--out", "/dev/full/r"],
+     "report output", None),
+    ("bench-availability-a-file", ["bench", "default", "--impls", "cpp", "--steps", "1", "--repeat", "1"],
+     "not a folder", {"EMPS_RESULTS_DIR": "{tmp}/store_avail"}),
+    # --- records checked as strictly as they are used: bad lines skipped, the report made (exit 0)
+    ("report-hostile-records", ["report", "--results", "{tmp}/store", "--out", "reports"],
+     "x__runs.jsonl:2: skipped", None, 0),
+    # --- exit status: bad input 2, a failed study 1
+    ("tradeoff-run-bogus", ["tradeoff", "--run", "bogus"], "--run", None),
+    ("report-no-records-folder", ["report"], "records", None),
+    ("report-records-a-file", ["report", "--results", "{tmp}/afile_store"], "not a folder", None),
+    ("sweep-every-point-refused", SW + ["--vary", "impl.no_such_option=1,2"], "no point ran", None, 1),
+    # --- deep nesting: a message, not a RecursionError
+    ("case-file-deep", ["info", "{tmp}/deep.toml"], "nested", None),
 ]
 
 
@@ -193,7 +227,34 @@ def run_cli(argv: list, tmp: Path, extra: dict | None = None, timeout: float = 3
     (tmp / "afile").write_text("a file, not a folder\n")
     (tmp / "garbage.toml").write_bytes(b"\xff\xfe\x00 not text")
     (tmp / "broken.toml").write_text("schema_version = 1\n[case\nname = 'x'\n")
-    fixtures = {tmp / n for n in ("afile", "garbage.toml", "broken.toml")}
+    (tmp / "deep.toml").write_text("x = " + "[" * 50000 + "]" * 50000 + "\n")
+    with open(tmp / "huge.md", "wb") as f:
+        f.truncate(64 * 2**20)                       # sparse
+    if not os.path.lexists(tmp / "fifo"):
+        os.mkfifo(tmp / "fifo")
+    (tmp / "snap").mkdir(exist_ok=True)
+    (tmp / "snap" / "step_0000000.vtu").write_text("")
+    if not os.path.lexists(tmp / "snap" / "meta.json"):
+        os.symlink("/dev/zero", tmp / "snap" / "meta.json")
+    (tmp / "linktarget").mkdir(exist_ok=True)
+    if not os.path.lexists(tmp / "linkdir"):
+        os.symlink(tmp / "linktarget", tmp / "linkdir")
+    shard = tmp / "store" / "records" / "m" / "x__runs.jsonl"
+    shard.parent.mkdir(parents=True, exist_ok=True)
+    sys.path.insert(0, str(TESTS))
+    from conftest import minimal_record
+    bad = minimal_record("bad1")
+    bad["tags"] = {"impl_version": ["x"]}
+    shard.write_text(json.dumps(minimal_record("good1")) + "\n" + json.dumps(bad) + "\n"
+                     + '{"steps": ' + "9" * 5000 + "}\n")
+    (tmp / "store_avail").mkdir(exist_ok=True)
+    (tmp / "store_avail" / "availability").write_text("a file\n")
+    (tmp / "afile_store").mkdir(exist_ok=True)
+    (tmp / "afile_store" / "records").write_text("a file\n")
+    fixtures = {tmp / n for n in ("afile", "garbage.toml", "broken.toml", "deep.toml", "huge.md",
+                                  "fifo", "snap/step_0000000.vtu", "snap/meta.json",
+                                  "store/records/m/x__runs.jsonl", "store_avail/availability",
+                                  "afile_store/records")}
     argv = [a.format(tmp=tmp) if "{tmp}" in a else a for a in argv]
     t0 = time.perf_counter()
     p = subprocess.run([sys.executable, "-m", "emps_bench.harness.cli", *argv], cwd=work, env=_env(tmp, extra),
@@ -203,7 +264,7 @@ def run_cli(argv: list, tmp: Path, extra: dict | None = None, timeout: float = 3
             "wall_s": time.perf_counter() - t0}
 
 
-def classify(res: dict, needle: str) -> str:
+def classify(res: dict, needle: str, rc: int = 2) -> str:
     """clean | traceback | crash | unclean (wrong exit status, field not named, a record or a
     file outside results/ and reports/)."""
     text = res["out"] + res["err"]
@@ -215,7 +276,7 @@ def classify(res: dict, needle: str) -> str:
     outside = [f for f in res["files"] if not (work / "results" in f.parents
                                                or work / "reports" in f.parents)]
     records = [f for f in res["files"] if f.suffix == ".jsonl"]
-    if res["rc"] != 2 or needle not in res["err"] or outside or records:
+    if res["rc"] != rc or needle not in res["err"] or outside or records:
         return "unclean"
     return "clean"
 
@@ -228,9 +289,9 @@ def table_results(tmp_path_factory):
     """Every row of TABLE, two at a time (each its own sandbox)."""
     if not _RESULTS:
         def one(row):
-            rid, argv, needle, extra = row
+            rid, argv, needle, extra, *rc = row
             res = run_cli(argv, tmp_path_factory.mktemp(rid), extra)
-            return rid, res, classify(res, needle)
+            return rid, res, classify(res, needle, *rc)
         with concurrent.futures.ThreadPoolExecutor(max_workers=2) as ex:
             for rid, res, kind in ex.map(one, TABLE):
                 _RESULTS[rid] = (res, kind)
@@ -245,11 +306,12 @@ def test_table_is_large_enough():
 @pytest.mark.slow
 @pytest.mark.parametrize("row", TABLE, ids=[r[0] for r in TABLE])
 def test_bad_input_is_a_clean_error(row, table_results):
-    rid, argv, needle, _ = row
+    rid, argv, needle, _, *_rc = row
     res, kind = table_results[rid]
     assert kind == "clean", (f"{rid}: {kind}, exit {res['rc']}\nstderr: {res['err'][-2000:]}\n"
                              f"files: {res['files']}")
-    assert "emps" in res["err"] and "error" in res["err"]
+    if (row[4:] or [2])[0] != 0:
+        assert "emps" in res["err"] and "error" in res["err"]
 
 
 @pytest.mark.slow
@@ -356,7 +418,7 @@ def test_write_failure_after_the_run_saves_the_record(monkeypatch, capsys, tmp_p
     import emps_bench.harness.run.runner as runner
     from emps_bench.harness.cli import main
 
-    def boom(record, path):
+    def boom(record, path, root=None):
         raise OSError(28, "No space left on device")
     monkeypatch.setattr(runner, "append_record", boom)
     monkeypatch.setenv("TMPDIR", str(tmp_path))
@@ -365,7 +427,10 @@ def test_write_failure_after_the_run_saves_the_record(monkeypatch, capsys, tmp_p
     rc = main(["run", "dam_break_2d", "--impl", "python", "--steps", "1"])
     err = capsys.readouterr().err
     assert rc == 2 and "No space left" in err and "saved to" in err, err
-    (saved,) = list(tmp_path.glob("emps-unsaved-*.json"))
+    # beside the records first (results/unsaved/), never a truncated file in the temp folder
+    from emps_bench.harness.store.results import results_dir
+    assert not list(tmp_path.glob("emps-unsaved-*.json"))
+    (saved,) = list((results_dir() / "unsaved").glob("emps-unsaved-*.json"))
     assert json.loads(saved.read_text())["status"] == "ok"
 
 
