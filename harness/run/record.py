@@ -131,7 +131,6 @@ def rescue(record: dict, path: Path, exc: Exception) -> str:
     the temporary folder, else the home folder, each written whole or not at all (a temporary
     file renamed into place); the message says where it went."""
     import json
-    import tempfile
     why = getattr(exc, "strerror", None) or exc
     msg = f"record {record['id']}: could not be written to {path} ({why})"
     text = json.dumps(record, sort_keys=True, allow_nan=True) + "\n"
