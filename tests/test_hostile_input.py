@@ -206,6 +206,30 @@ TABLE = [
     ("sweep-every-point-refused", SW + ["--vary", "impl.no_such_option=1,2"], "no point ran", None, 1),
     # --- deep nesting: a message, not a RecursionError
     ("case-file-deep", ["info", "{tmp}/deep.toml"], "nested", None),
+    # --- observables the schema alone lets through: the semantic pass names the field
+    ("gauge-at-count", M3 + S("observables.gauges.0.at=[0.5]"), "observables.gauges.0.at", None),
+    ("gauge-2d-at-count", R2 + S("observables.gauges=[{name='g', at=[0.5, 0.1]}]"),
+     "observables.gauges.0.at", None),
+    ("sensor-at-count", M3 + S("observables.sensors.0.at=[0.8, 0.02]"),
+     "observables.sensors.0.at", None),
+    ("sensor-normal-count", M3 + S("observables.sensors.0.normal=[1.0, 0.0]"),
+     "observables.sensors.0.normal", None),
+    ("sensor-normal-zero", M3 + S("observables.sensors.0.normal=[0.0, 0.0, 0.0]"),
+     "observables.sensors.0.normal", None),
+    ("column-height-missing-block", R2 + S("observables.column_height={fluid_block='nosuch'}"),
+     "observables.column_height.fluid_block", None),
+    ("gauge-duplicate-name", M3 + S("observables.gauges.1.name='H1'"),
+     "observables.gauges.1.name", None),
+    ("sensor-duplicate-name", M3 + S("observables.sensors.1.name='P1'"),
+     "observables.sensors.1.name", None),
+    ("probe-duplicate-name", M3 + S("observables.probes.1.name='H2'"),
+     "observables.probes.1.name", None),
+    ("gauge-far-outside", M3 + S("observables.gauges.0.at=[50.0, 0.5]"),
+     "observables.gauges.0.at.0", None),
+    ("sensor-far-above", M3 + S("observables.sensors.0.at=[0.8245, 0.471, 40.0]"),
+     "observables.sensors.0.at.2", None),
+    ("filter-window-longer-than-run", M3 + S("observables.measurement.filter_window=9.0"),
+     "observables.measurement.filter_window", None),
 ]
 
 

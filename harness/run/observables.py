@@ -20,6 +20,14 @@ from emps_bench.harness.run.measure import Measurer
 from emps_bench.impls.base import FLUID, GHOST, Params, State
 
 
+ALWAYS_ON = ("step", "t", "n_fluid", "n_ghost", "ke", "u_max", "p_max", "Cu")
+
+
+def empty_series() -> dict:
+    """The always-on series, empty: what a run that observed nothing records."""
+    return {k: [] for k in ALWAYS_ON}
+
+
 class Observer:
     """Collects the time series of one run."""
 
@@ -33,8 +41,7 @@ class Observer:
         g = case.data["physics"]["gravity"]
         self.g_mag = math.sqrt(sum(x * x for x in g))
         obs = case.data["observables"]
-        self.series: dict = {k: [] for k in ("step", "t", "n_fluid", "n_ghost", "ke",
-                                             "u_max", "p_max", "Cu")}
+        self.series: dict = empty_series()
         if "front" in self.wanted:
             blk = scene.blocks[obs["front"]["fluid_block"]]
             self.front_L = blk["width"]

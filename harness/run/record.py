@@ -16,7 +16,7 @@ from emps_bench.harness.case.case import Case
 from emps_bench.harness.case.params import derive_params
 from emps_bench.harness.case.scene import build_scene_cached
 from emps_bench.harness.core.paths import OutputError, safe_name, save_elsewhere
-from emps_bench.harness.run.observables import Observer
+from emps_bench.harness.run.observables import Observer, empty_series
 from emps_bench.harness.run.stability import courant
 from emps_bench.harness.store import machine
 from emps_bench.harness.store.results import RECORD_VERSION, records_file, results_dir
@@ -113,11 +113,15 @@ def build_record(case: Case, cfg, out: dict, *, precision: str, n_steps: int,
 def failure_result(case: Case, detector: str, detail: str, step: int = 0, **more) -> dict:
     """The result of a run that died without reporting one (its process killed, its worker
     lost): status error, the classified failure, empty observables."""
-    empty = Observer(case, build_scene_cached(case), derive_params(case))
+    try:
+        empty = Observer(case, build_scene_cached(case), derive_params(case))
+        summary, series = empty.summary(), empty.series
+    except Exception:  # noqa: BLE001 - the observers themselves failed: the always-on series
+        summary, series = {"outputs": 0}, empty_series()
     return {"status": "error", "failure": {"detector": detector, "detail": detail, "step": step,
                                            "t": step * case.dt, **more},
             "timings": {"solver_s": {}, "per_step_s": {}, "output_s": 0.0, "phases_s": {}},
-            "info": {}, "summary": empty.summary(), "series": empty.series, "steps_done": step,
+            "info": {}, "summary": summary, "series": series, "steps_done": step,
             "final_state": None}
 
 

@@ -25,7 +25,7 @@ from emps_bench.harness.case.scene import build_scene_cached
 from emps_bench.harness.run import energy
 from emps_bench.harness.run.config import RunError
 from emps_bench.harness.run.drive import Driver
-from emps_bench.harness.run.observables import Observer
+from emps_bench.harness.run.observables import Observer, empty_series
 from emps_bench.harness.run.record import rounded
 from emps_bench.harness.run.stability import Monitor
 from emps_bench.harness.store import noise
@@ -67,8 +67,8 @@ class _Execution:
         self.state0 = self.scene.initial_state()
         self.timings: dict = {"scene_s": time.perf_counter() - self.t_wall0}
         self.status, self.failure = "ok", None
-        self.observer = Observer(self.case, self.scene, self.params)
-        self.monitor = Monitor(self.case, self.params, self.state0)
+        self.observer: Observer | None = None      # built in run(): a failure is classified
+        self.monitor: Monitor | None = None
         self.check_every = int(self.case.data["run"]["stability"]["check_every"])
         self.out_every = self.case.output_every
         self.solver = None
@@ -90,6 +90,15 @@ class _Execution:
         self.write_snapshot = None
 
     def run(self) -> dict:
+        try:
+            self.observer = Observer(self.case, self.scene, self.params)
+            self.monitor = Monitor(self.case, self.params, self.state0)
+        except Exception as exc:  # the observers of an accepted case: a classified failure
+            self.status = "error"
+            self.failure = {"detector": "observers", "detail": f"{type(exc).__name__}: {exc}",
+                            "step": 0, "t": 0.0}
+            self._close()
+            return self._result()
         try:
             self._open()
             self._timed_repeats()
@@ -259,6 +268,7 @@ class _Execution:
             t["noise"] = noise.summarize(self.probes["before"], self.probes["after"],
                                          self.rep_samples, self.solver_totals, self.cfg.threads)
         return {"status": self.status, "failure": self.failure, "timings": t, "info": self.info,
-                "summary": self.observer.summary(), "series": self.observer.series,
+                "summary": self.observer.summary() if self.observer else {"outputs": 0},
+                "series": self.observer.series if self.observer else empty_series(),
                 "steps_done": self.steps_done,
                 "final_state": self.final_state if self.cfg.keep_state else None}
