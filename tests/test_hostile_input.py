@@ -27,6 +27,8 @@ TESTS = Path(__file__).resolve().parent
 R2 = ["run", "dam_break_2d", "--impl", "cpp", "--steps", "1"]
 M3 = ["run", "marin_obstacle_3d", "--impl", "cpp", "--steps", "1"]
 SW = ["sweep", "dam_break_2d", "--impl", "cpp", "--steps", "1"]
+BENCH1 = ["bench", "default", "--profile", "quick", "--impls", "cpp", "--threads", "1",
+          "--case", "dam_break_2d", "--steps", "1"]
 
 
 def S(*kv):
@@ -230,6 +232,11 @@ TABLE = [
      "observables.sensors.0.at.2", None),
     ("filter-window-longer-than-run", M3 + S("observables.measurement.filter_window=9.0"),
      "observables.measurement.filter_window", None),
+    # --- one plan per results folder: its claim file is never followed through a link
+    ("bench-wait-timeout-negative", BENCH1 + ["--wait-timeout", "-1"], "--wait-timeout", None),
+    ("bench-wait-timeout-nan", BENCH1 + ["--wait-timeout", "nan"], "--wait-timeout", None),
+    ("bench-claim-file-a-link", BENCH1 + ["--no-wait"], "symbolic link",
+     {"EMPS_RESULTS_DIR": "{tmp}/lockstore"}),
 ]
 
 
@@ -273,12 +280,15 @@ def run_cli(argv: list, tmp: Path, extra: dict | None = None, timeout: float = 3
                      + '{"steps": ' + "9" * 5000 + "}\n")
     (tmp / "store_avail").mkdir(exist_ok=True)
     (tmp / "store_avail" / "availability").write_text("a file\n")
+    (tmp / "lockstore").mkdir(exist_ok=True)
+    if not os.path.lexists(tmp / "lockstore" / ".plan.lock"):
+        os.symlink(tmp / "afile", tmp / "lockstore" / ".plan.lock")
     (tmp / "afile_store").mkdir(exist_ok=True)
     (tmp / "afile_store" / "records").write_text("a file\n")
     fixtures = {tmp / n for n in ("afile", "garbage.toml", "broken.toml", "deep.toml", "huge.md",
                                   "fifo", "snap/step_0000000.vtu", "snap/meta.json",
                                   "store/records/m/x__runs.jsonl", "store_avail/availability",
-                                  "afile_store/records")}
+                                  "afile_store/records", "lockstore/.plan.lock")}
     argv = [a.format(tmp=tmp) if "{tmp}" in a else a for a in argv]
     t0 = time.perf_counter()
     p = subprocess.run([sys.executable, "-m", "emps_bench.harness.cli", *argv], cwd=work, env=_env(tmp, extra),

@@ -56,6 +56,7 @@ OPTION_LIMITS: dict = {
     "--steps": (0, INT_MAX_STEPS, True),
     "--threads": (1, THREADS_MAX, True),
     "--repeat": (1, 1000, True),
+    "--wait-timeout": (0, 7 * 86400, False),     # s a plan waits for a results folder in use
     "--warmup": (0, 10**6, True),
     "--threshold": (0.0, 1.0e6, False),
     "--end-time": (1.0e-9, END_TIME_MAX_S, False),

@@ -256,7 +256,18 @@ def _check_impls(ctx: Ctx, jobs: list[Job], dry_run: bool) -> dict:
 
 
 def run_bench(ctx: Ctx, dry_run: bool = False, out=None) -> dict:
+    """The plan, with the results folder claimed for it before its records are read (a
+    second bench on the folder waits for this one and then reuses its records, or with
+    --no-wait skips); a dry run claims nothing."""
     out = out or sys.stdout    # looked up per call: a default bound at import outlives its stream
+    if dry_run:
+        return _run_bench(ctx, dry_run, out)
+    with plan.claim_results(ctx.wait_s, ctx.no_wait, what=f"emps bench {ctx.name}",
+                            say=lambda m: print(m, file=out, flush=True)):
+        return _run_bench(ctx, dry_run, out)
+
+
+def _run_bench(ctx: Ctx, dry_run: bool, out) -> dict:
     jobs = make_plan(ctx)
     # run keys, earlier records for the horizon and the ETA: this host's only (harness.store.machine)
     mid = machine.machine_info()["host_id"]
@@ -328,7 +339,8 @@ def cmd_bench(args) -> int:
                          "this machine cannot make)")
     ctx = Ctx(name=args.name, profile=args.profile, p=prof, impls=names,
               threads=thr, force=args.force, case=args.case, steps=args.steps, repeat=args.repeat,
-              ncores=ncores, assume_available=args.assume_available)
+              ncores=ncores, assume_available=args.assume_available,
+              wait_s=args.wait_timeout, no_wait=args.no_wait)
     res = run_bench(ctx, dry_run=args.dry_run)
     if not args.dry_run and ctx.name in ("default", "classic", "table1", "all"):
         print_comparison(ctx, [r for r in res["ran"] + res["done"]
@@ -369,5 +381,11 @@ def add_parser(sub) -> None:
     p.add_argument("--assume-available", action="store_true",
                    help="with --dry-run and --impls: plan those implementations as if they ran "
                         "here (list the runs a GPU host would make, from any machine)")
+    p.add_argument("--wait-timeout", type=option_type("--wait-timeout"), default=None,
+                   metavar="SECONDS",
+                   help="a results folder in use by another plan: wait at most this long for it "
+                        f"(default {plan.DEFAULT_WAIT_S:g} s), then give up (exit 1)")
+    p.add_argument("--no-wait", action="store_true",
+                   help="a results folder in use by another plan: skip at once, say so (exit 1)")
     add_cluster_args(p)
     p.set_defaults(func=cmd_bench)

@@ -55,6 +55,10 @@ class Ctx:
     # a dry run that plans the named implementations as if they ran here (the plan of a
     # machine this one is not, e.g. a GPU host's, listed before the card is had)
     assume_available: bool = False
+    # a results folder in use by another plan: wait at most wait_s (None: the default), or
+    # with no_wait skip at once
+    wait_s: Optional[float] = None
+    no_wait: bool = False
 
 
 # --- plans ---------------------------------------------------------------------

@@ -31,9 +31,119 @@ from dataclasses import dataclass, field
 from typing import Callable, Optional
 
 from emps_bench.harness.case.case import Case, CaseError
+from emps_bench.harness.core.errors import RunFailed
 from emps_bench.harness.store.keys import RecordIndex
 from emps_bench.harness.store.noise import unstable_reason
 from emps_bench.impls.base import Unavailable
+
+
+# --- one plan per results folder ------------------------------------------------------
+LOCK_NAME = ".plan.lock"
+DEFAULT_WAIT_S = 6 * 3600.0      # how long a second plan waits for the folder by default
+_HELD: dict = {}                 # results folder -> [descriptor, depth] held by this process
+
+
+class FolderBusy(RunFailed):
+    """Another plan holds the results folder (--no-wait, or the wait ran out): exit 1."""
+
+
+def _holder(fd: int) -> str:
+    import os
+    try:
+        os.lseek(fd, 0, os.SEEK_SET)
+        text = os.read(fd, 400).decode("utf-8", "replace").strip()
+    except OSError:
+        text = ""
+    return text or "another plan"
+
+
+def _open_claim(path) -> int:
+    """The claim file, read-write, created if missing: never through a link, never a fifo or
+    a device (OutputError)."""
+    import os
+    import stat
+    from emps_bench.harness.core.paths import OutputError
+    flags = (os.O_RDWR | os.O_CREAT | os.O_NONBLOCK | getattr(os, "O_NOFOLLOW", 0)
+             | getattr(os, "O_CLOEXEC", 0))
+    try:
+        fd = os.open(path, flags, 0o644)
+    except OSError as exc:
+        why = "a symbolic link (not followed)" if exc.errno == getattr(__import__("errno"), "ELOOP", -1) \
+            else (exc.strerror or str(exc))
+        raise OutputError(f"plan lock file {path}: {why}; allowed: a regular file") from None
+    if not stat.S_ISREG(os.fstat(fd).st_mode):
+        os.close(fd)
+        raise OutputError(f"plan lock file {path}: not a regular file; allowed: a regular file")
+    return fd
+
+
+@contextlib.contextmanager
+def claim_results(wait_s: Optional[float] = None, no_wait: bool = False,
+                  say: Optional[Callable[[str], None]] = None, what: str = "plan"):
+    """Hold the results folder for one plan at a time: an fcntl lock on results/.plan.lock
+    (made under the folder without following a link, opened O_NOFOLLOW). A second plan on
+    the same folder waits for it (saying so, at most `wait_s` seconds, then FolderBusy), or
+    with `no_wait` gives up at once (FolderBusy: the caller says it skipped). Re-entrant in
+    one process (a bench's plans share the claim); released when the plan ends, or when
+    its process dies. Where the file system has no locks (ENOLCK) the plan runs unclaimed."""
+    import errno
+    import fcntl
+    import os
+    import sys
+    from emps_bench.harness.core.paths import ensure_dir
+    from emps_bench.harness.store.results import results_dir
+    folder = ensure_dir(results_dir())
+    key = str(folder)
+    if key in _HELD:
+        _HELD[key][1] += 1
+        try:
+            yield
+        finally:
+            _HELD[key][1] -= 1
+        return
+    say = say or (lambda m: print(m, file=sys.stderr, flush=True))
+    wait_s = DEFAULT_WAIT_S if wait_s is None else float(wait_s)
+    fd = _open_claim(folder / LOCK_NAME)
+    try:
+        t0 = time.monotonic()
+        told = False
+        while True:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except OSError as exc:
+                if exc.errno == errno.ENOLCK:
+                    break
+                if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                    raise
+            who = _holder(fd)
+            if no_wait:
+                raise FolderBusy(f"{what} skipped: the results folder {folder} is in use by "
+                                 f"{who} (--no-wait); nothing was run")
+            waited = time.monotonic() - t0
+            if waited >= wait_s:
+                raise FolderBusy(f"{what}: the results folder {folder} is still in use by {who} "
+                                 f"after {waited:.0f} s (--wait-timeout {wait_s:g}); nothing "
+                                 "was run")
+            if not told:
+                say(f"{what}: the results folder {folder} is in use by {who}; waiting for it "
+                    f"(at most {wait_s:g} s, --wait-timeout; --no-wait skips)")
+                told = True
+            time.sleep(min(0.5, max(0.05, wait_s - waited)))
+        os.ftruncate(fd, 0)
+        os.write(fd, f"pid {os.getpid()} ({' '.join(sys.argv[:3])[:120]}), since "
+                     f"{time.strftime('%Y-%m-%d %H:%M:%S')}\n".encode())
+        _HELD[key] = [fd, 1]
+        try:
+            yield
+        finally:
+            del _HELD[key]
+            try:
+                os.ftruncate(fd, 0)
+            except OSError:
+                pass
+    finally:
+        os.close(fd)
 
 
 @dataclass
@@ -111,6 +221,19 @@ def execute(tasks: list[Task], index: RecordIndex, *, force: bool = False, dry_r
             forced: Optional[set] = None, executor=None,
             estimate: Optional[Callable[[Task], Optional[float]]] = None,
             progress: Optional[bool] = None) -> list[Outcome]:
+    """The resume loop (_execute) with the results folder claimed for this plan
+    (claim_results; a caller that claimed it already, as `emps bench` does before it reads
+    the records, shares its claim); a dry run claims nothing."""
+    with (contextlib.nullcontext() if dry_run else claim_results(say=log)):
+        return _execute(tasks, index, force=force, dry_run=dry_run, log=log, forced=forced,
+                        executor=executor, estimate=estimate, progress=progress)
+
+
+def _execute(tasks: list[Task], index: RecordIndex, *, force: bool = False, dry_run: bool = False,
+             log: Optional[Callable[[str], None]] = None,
+             forced: Optional[set] = None, executor=None,
+             estimate: Optional[Callable[[Task], Optional[float]]] = None,
+             progress: Optional[bool] = None) -> list[Outcome]:
     """The resume loop. A task with a record under one of its keys is reused (unless
     `force`; `forced` collects keys already run again in this invocation, so a point shared
     by several plans is forced once); the others go to the executor (default: the active

@@ -19,26 +19,75 @@ from emps_bench.impls.base import Unavailable
 _REFUSALS = {"CaseError": CaseError, "Unavailable": Unavailable}
 
 
-def _child(conn, job: dict) -> None:
+PR_SET_PDEATHSIG = 1          # linux/prctl.h
+
+
+def _parent_gone() -> None:
+    """The parent is gone: end now, quietly (nobody is left to read a result or a trace)."""
+    os._exit(0)
+
+
+def _bind_to_parent(parent_pid: int, lifeline, main_thread: bool) -> None:
+    """End this child with the process that spawned it. On Linux the kernel kills it
+    (prctl PR_SET_PDEATHSIG, SIGKILL) the moment its parent dies; the death signal follows
+    the spawning thread, so it is asked only where the parent spawned from its main thread.
+    Everywhere a watchdog thread reads the lifeline pipe (whose only writer the parent
+    holds): end of file means the parent is gone. A parent already gone before either was
+    set (the child reparented) ends the child at once."""
+    import sys
+    import threading
+    if sys.platform.startswith("linux") and main_thread:
+        try:
+            import ctypes
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+        except (OSError, AttributeError):
+            pass                         # the watchdog below still watches
+    if os.getppid() != parent_pid:
+        _parent_gone()
+
+    def watch() -> None:
+        try:
+            while True:
+                lifeline.recv()
+        except (EOFError, OSError):
+            _parent_gone()
+    threading.Thread(target=watch, name="emps-parent-watchdog", daemon=True).start()
+
+
+def _child(conn, job: dict, parent_pid: int | None = None, lifeline=None,
+           main_thread: bool = True) -> None:
     """Entry point of the child process: availability, then execute; the result goes back
-    through conn. A signal that kills it leaves the parent to record the failure."""
+    through conn. A signal that kills it leaves the parent to record the failure; the
+    parent's death ends it (quietly, _bind_to_parent)."""
+    if parent_pid is not None:
+        _bind_to_parent(parent_pid, lifeline, main_thread)
+
+    def say(msg) -> None:
+        try:
+            conn.send(msg)
+        except (BrokenPipeError, EOFError, ConnectionError):
+            _parent_gone()
     try:
         ok, reason, _ = impls.availability(job["cfg"].impl)
         if not ok:
-            conn.send(("unavailable", reason))
+            say(("unavailable", reason))
             return
-        conn.send(("started", os.getpid()))
-        out = execute(job, report=lambda step: conn.send(("step", step)),
-                      tick=lambda done, total: conn.send(("tick", (done, total))))
-        conn.send(("done", out))
+        say(("started", os.getpid()))
+        out = execute(job, report=lambda step: say(("step", step)),
+                      tick=lambda done, total: say(("tick", (done, total))))
+        say(("done", out))
     except (Unavailable, RunError, CaseError) as exc:
-        conn.send(("refused", (type(exc).__name__, str(exc))))
+        say(("refused", (type(exc).__name__, str(exc))))
     except KeyboardInterrupt:
         pass
     except Exception as exc:       # outside the solver's run (scene, observers): still classified
-        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+        say(("error", f"{type(exc).__name__}: {exc}"))
     finally:
-        conn.close()
+        try:
+            conn.close()
+        except OSError:
+            pass
 
 
 def signal_name(code: int) -> str:
@@ -104,10 +153,15 @@ def execute_isolated(job: dict, tick=None) -> dict:
     tick(done, total)."""
     import multiprocessing as mp
     ctx = mp.get_context("spawn")
+    import threading
     parent, child = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=_child, args=(child, job), name=f"emps-{job['cfg'].impl}")
+    life_r, life_w = ctx.Pipe(duplex=False)     # the child's watchdog: EOF when we are gone
+    proc = ctx.Process(target=_child, name=f"emps-{job['cfg'].impl}",
+                       args=(child, job, os.getpid(), life_r,
+                             threading.current_thread() is threading.main_thread()))
     proc.start()
     child.close()
+    life_r.close()
     heard = _Listener(job, tick)
     try:
         heard.listen(parent, proc)
@@ -117,6 +171,7 @@ def execute_isolated(job: dict, tick=None) -> dict:
         raise
     finally:
         parent.close()
+        life_w.close()
     if heard.result is not None:
         return heard.result
     return _lost(job, heard, proc.exitcode)
