@@ -260,20 +260,22 @@ def run_bench(ctx: Ctx, dry_run: bool = False, out=None) -> dict:
     second bench on the folder waits for this one and then reuses its records, or with
     --no-wait skips); a dry run claims nothing."""
     out = out or sys.stdout    # looked up per call: a default bound at import outlives its stream
+    jobs = make_plan(ctx)
+    if not dry_run:
+        plan.check_claim_file()
+    versions = _check_impls(ctx, jobs, dry_run)     # its availability file checked and written first
     if dry_run:
-        return _run_bench(ctx, dry_run, out)
+        return _run_bench(ctx, jobs, versions, dry_run, out)
     with plan.claim_results(ctx.wait_s, ctx.no_wait, what=f"emps bench {ctx.name}",
                             say=lambda m: print(m, file=out, flush=True)):
-        return _run_bench(ctx, dry_run, out)
+        return _run_bench(ctx, jobs, versions, dry_run, out)
 
 
-def _run_bench(ctx: Ctx, dry_run: bool, out) -> dict:
-    jobs = make_plan(ctx)
+def _run_bench(ctx: Ctx, jobs: list, versions: dict, dry_run: bool, out) -> dict:
     # run keys, earlier records for the horizon and the ETA: this host's only (harness.store.machine)
     mid = machine.machine_info()["host_id"]
     records = load_records()
     index = keys.RecordIndex(records)
-    versions = _check_impls(ctx, jobs, dry_run)
     print(f"emps bench {ctx.name} --profile {ctx.profile}: {len(jobs)} runs planned on "
           f"{machine.machine_info()['cpu_model']} ({ctx.ncores} cores"
           + (f", {', '.join(g['name'] for g in machine.gpus())}" if machine.gpus() else "") + ")",

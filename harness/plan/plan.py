@@ -77,6 +77,29 @@ def _open_claim(path) -> int:
     return fd
 
 
+def check_claim_file() -> None:
+    """Before the work: the results folder's claim file, where it exists, is a regular file
+    (never a link, followed or not, a fifo or a device): OutputError otherwise. The claim
+    itself opens it without following a link (claim_results)."""
+    import os
+    import stat
+    from emps_bench.harness.core.paths import OutputError, confined
+    from emps_bench.harness.store.results import results_dir
+    path = confined(results_dir()) / LOCK_NAME
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        return
+    except OSError as exc:
+        raise OutputError(f"plan lock file {path}: {exc.strerror or exc}; allowed: a regular "
+                          "file") from None
+    if stat.S_ISLNK(st.st_mode):
+        raise OutputError(f"plan lock file {path}: a symbolic link (not followed); allowed: a "
+                          "regular file (remove the link)")
+    if not stat.S_ISREG(st.st_mode):
+        raise OutputError(f"plan lock file {path}: not a regular file; allowed: a regular file")
+
+
 @contextlib.contextmanager
 def claim_results(wait_s: Optional[float] = None, no_wait: bool = False,
                   say: Optional[Callable[[str], None]] = None, what: str = "plan"):
