@@ -168,8 +168,11 @@ def cmd_check(args) -> int:
         impls.get(n)
     res = check(case, names, args.steps, threads=args.threads, skip_unavailable=args.skip_unavailable)
     print(res.table())
-    print("AGREE" if res.ok else "DISAGREE")
-    return 0 if res.ok else 1
+    print(res.verdict)
+    if res.unstable:      # as `emps run` classifies these runs: not a clean agreement
+        print(f"emps: error: check: {res.verdict} (the runs were classified as `emps run` "
+              "classifies them: harness/run/stability.py)", file=sys.stderr)
+    return res.exit_status
 
 
 def cmd_contract(args) -> int:

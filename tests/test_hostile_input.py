@@ -38,6 +38,11 @@ def S(*kv):
     return out
 
 
+# the column thrown upwards out of an open domain ending at its top (every fluid particle gone)
+DESTROYED = S("physics.gravity=[0.0,1000.0]", "geometry.domain.pad_max=[3.0,0.0]",
+              "geometry.domain.max=[1.0,0.5]")
+
+
 # (id, argv, text the error must contain, extra environment)
 TABLE = [
     # --- non-finite and extreme numbers in case fields
@@ -237,6 +242,13 @@ TABLE = [
     ("bench-wait-timeout-nan", BENCH1 + ["--wait-timeout", "nan"], "--wait-timeout", None),
     ("bench-claim-file-a-link", BENCH1 + ["--no-wait"], "symbolic link",
      {"EMPS_RESULTS_DIR": "{tmp}/lockstore"}),
+    # --- agreement on a destroyed flow: classified as `emps run` classifies it (exit 1)
+    ("check-destroyed-flow-state", ["check", "dam_break_2d", "--impls", "cpp,openmp", "--steps", "100"]
+     + DESTROYED, "agree, but unstable", None, 1),
+    ("check-destroyed-flow-observables", ["check", "dam_break_2d", "--impls", "cpp,openmp",
+                                          "--steps", "300"] + DESTROYED, "agree, but unstable", None, 1),
+    ("check-healthy-flow", ["check", "dam_break_2d", "--impls", "cpp,openmp", "--steps", "2"],
+     "", None, 0),
 ]
 
 

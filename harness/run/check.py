@@ -17,8 +17,9 @@ from emps_bench.harness.core.errors import BadInput
 from emps_bench import impls
 from emps_bench.harness.case.case import Case
 from emps_bench.harness.case.params import derive_params
-from emps_bench.harness.run.drive import states_at
+from emps_bench.harness.run.drive import Driver
 from emps_bench.harness.run.runner import RunConfig, build_scene_cached, check_memory, run_case, validate_config
+from emps_bench.harness.run.stability import Monitor
 from emps_bench.impls.base import State
 
 STATE_STEPS_MAX = 100
@@ -75,6 +76,21 @@ class CheckResult:
     rows: list = field(default_factory=list)      # per implementation summary
     worst: list = field(default_factory=list)     # largest differences
     skipped: dict = field(default_factory=dict)   # impl -> reason
+    unstable: dict = field(default_factory=dict)  # impl -> (detector, detail), as `emps run` classifies it
+
+    @property
+    def verdict(self) -> str:
+        """AGREE, DISAGREE, or where a run went unstable (as `emps run` would classify it)
+        'agree, but unstable: <impl>: <detector>' / 'DISAGREE, and unstable: ...'."""
+        if not self.unstable:
+            return "AGREE" if self.ok else "DISAGREE"
+        what = "; ".join(f"{n}: {d[0]}" for n, d in self.unstable.items())
+        return (f"agree, but unstable: {what}" if self.ok else f"DISAGREE, and unstable: {what}")
+
+    @property
+    def exit_status(self) -> int:
+        """0 only where every implementation agrees and no run went unstable."""
+        return 0 if self.ok and not self.unstable else 1
 
     def table(self) -> str:
         lines = [f"agreement check ({self.mode}), {self.steps} steps, reference {self.reference}"]
@@ -95,13 +111,31 @@ class CheckResult:
                              f"{'ok' if r['ok'] else 'FAIL':>7s}")
         for name, why in self.skipped.items():
             lines.append(f"{name:18s} skipped: {why}")
+        for name, (det, detail) in self.unstable.items():
+            lines.append(f"{name:18s} unstable: {det}: {detail}")
         return "\n".join(lines)
 
 
-def _run_state(case: Case, name: str, steps: int, threads: int, state0: State) -> State:
+def _run_state(case: Case, name: str, steps: int, threads: int, state0: State):
+    """(state after `steps` steps, None or (detector, detail)): the run watched as `emps run`
+    watches it (harness.run.stability.Monitor at every run.stability.check_every steps and
+    at the last); an unstable run stops where its detector fired."""
     validate_config(case, RunConfig(impl=name, threads=threads, precision="f64"))
-    states, _, _ = states_at(name, derive_params(case), state0, [steps], "f64", threads)
-    return states[steps]
+    params = derive_params(case)
+    monitor = Monitor(case, params, state0)
+    every = int(case.data["run"]["stability"]["check_every"])
+    checks = sorted(set(range(every, steps, every)) | {steps})
+    with Driver(name, params, "f64", threads) as d:
+        d.load(state0)
+        d.prepare()
+        st, bad = state0, None
+        for k in checks:
+            d.advance_to(k)
+            st = d.state()
+            bad = monitor.check(k, st)
+            if bad:
+                return st, (bad[0], f"{bad[1]} (step {k})")
+        return st, None
 
 
 def check(case: Case, names: list[str], steps: int, threads: int = 1,
@@ -133,11 +167,15 @@ def check(case: Case, names: list[str], steps: int, threads: int = 1,
 def _check_state(case, names, steps, threads, worst_n, skipped) -> CheckResult:
     scene = build_scene_cached(case)
     state0 = scene.initial_state()
-    states = {n: _run_state(case, n, steps, impls.get(n).clamp_threads(threads), state0)
-              for n in names}
+    states, unstable = {}, {}
+    for n in names:
+        states[n], bad = _run_state(case, n, steps, impls.get(n).clamp_threads(threads), state0)
+        if bad:
+            unstable[n] = bad
     ref = names[0]
     rs = states[ref]
-    res = CheckResult(ok=True, mode="state", steps=steps, reference=ref, skipped=skipped)
+    res = CheckResult(ok=True, mode="state", steps=steps, reference=ref, skipped=skipped,
+                      unstable=unstable)
     worst = []
     for n in names[1:]:
         agree = state_agreement(rs, states[n], steps)
@@ -152,15 +190,21 @@ def _check_state(case, names, steps, threads, worst_n, skipped) -> CheckResult:
 
 
 def _check_observables(case, names, steps, threads, skipped) -> CheckResult:
-    series = {}
+    series, unstable = {}, {}
     for n in names:
         cfg = RunConfig(impl=n, steps=steps, threads=impls.get(n).clamp_threads(threads),
                         precision="f64", record=False, warmup_steps=0)
-        series[n] = run_case(case, cfg).series
+        rec = run_case(case, cfg)
+        series[n] = rec.series
+        if rec.record.get("status") != "ok":
+            fail = rec.record.get("failure") or {}
+            unstable[n] = (fail.get("detector") or rec.record.get("status"),
+                           f"{fail.get('detail', '')} (step {fail.get('step')})")
     ref = names[0]
     l0 = case.spacing
     n_part = build_scene_cached(case).n
-    res = CheckResult(ok=True, mode="observables", steps=steps, reference=ref, skipped=skipped)
+    res = CheckResult(ok=True, mode="observables", steps=steps, reference=ref, skipped=skipped,
+                      unstable=unstable)
     for n in names[1:]:
         a, b = series[ref], series[n]
         agree = observable_agreement(a, b, l0, n_part)
