@@ -27,6 +27,8 @@ TESTS = Path(__file__).resolve().parent
 R2 = ["run", "dam_break_2d", "--impl", "cpp", "--steps", "1"]
 M3 = ["run", "marin_obstacle_3d", "--impl", "cpp", "--steps", "1"]
 SW = ["sweep", "dam_break_2d", "--impl", "cpp", "--steps", "1"]
+BENCH1 = ["bench", "default", "--profile", "quick", "--impls", "cpp", "--threads", "1",
+          "--case", "dam_break_2d", "--steps", "1"]
 
 
 def S(*kv):
@@ -34,6 +36,11 @@ def S(*kv):
     for x in kv:
         out += ["--set", x]
     return out
+
+
+# the column thrown upwards out of an open domain ending at its top (every fluid particle gone)
+DESTROYED = S("physics.gravity=[0.0,1000.0]", "geometry.domain.pad_max=[3.0,0.0]",
+              "geometry.domain.max=[1.0,0.5]")
 
 
 # (id, argv, text the error must contain, extra environment)
@@ -206,6 +213,42 @@ TABLE = [
     ("sweep-every-point-refused", SW + ["--vary", "impl.no_such_option=1,2"], "no point ran", None, 1),
     # --- deep nesting: a message, not a RecursionError
     ("case-file-deep", ["info", "{tmp}/deep.toml"], "nested", None),
+    # --- observables the schema alone lets through: the semantic pass names the field
+    ("gauge-at-count", M3 + S("observables.gauges.0.at=[0.5]"), "observables.gauges.0.at", None),
+    ("gauge-2d-at-count", R2 + S("observables.gauges=[{name='g', at=[0.5, 0.1]}]"),
+     "observables.gauges.0.at", None),
+    ("sensor-at-count", M3 + S("observables.sensors.0.at=[0.8, 0.02]"),
+     "observables.sensors.0.at", None),
+    ("sensor-normal-count", M3 + S("observables.sensors.0.normal=[1.0, 0.0]"),
+     "observables.sensors.0.normal", None),
+    ("sensor-normal-zero", M3 + S("observables.sensors.0.normal=[0.0, 0.0, 0.0]"),
+     "observables.sensors.0.normal", None),
+    ("column-height-missing-block", R2 + S("observables.column_height={fluid_block='nosuch'}"),
+     "observables.column_height.fluid_block", None),
+    ("gauge-duplicate-name", M3 + S("observables.gauges.1.name='H1'"),
+     "observables.gauges.1.name", None),
+    ("sensor-duplicate-name", M3 + S("observables.sensors.1.name='P1'"),
+     "observables.sensors.1.name", None),
+    ("probe-duplicate-name", M3 + S("observables.probes.1.name='H2'"),
+     "observables.probes.1.name", None),
+    ("gauge-far-outside", M3 + S("observables.gauges.0.at=[50.0, 0.5]"),
+     "observables.gauges.0.at.0", None),
+    ("sensor-far-above", M3 + S("observables.sensors.0.at=[0.8245, 0.471, 40.0]"),
+     "observables.sensors.0.at.2", None),
+    ("filter-window-longer-than-run", M3 + S("observables.measurement.filter_window=9.0"),
+     "observables.measurement.filter_window", None),
+    # --- one plan per results folder: its claim file is never followed through a link
+    ("bench-wait-timeout-negative", BENCH1 + ["--wait-timeout", "-1"], "--wait-timeout", None),
+    ("bench-wait-timeout-nan", BENCH1 + ["--wait-timeout", "nan"], "--wait-timeout", None),
+    ("bench-claim-file-a-link", BENCH1 + ["--no-wait"], "symbolic link",
+     {"EMPS_RESULTS_DIR": "{tmp}/lockstore"}),
+    # --- agreement on a destroyed flow: classified as `emps run` classifies it (exit 1)
+    ("check-destroyed-flow-state", ["check", "dam_break_2d", "--impls", "cpp,openmp", "--steps", "100"]
+     + DESTROYED, "agree, but unstable", None, 1),
+    ("check-destroyed-flow-observables", ["check", "dam_break_2d", "--impls", "cpp,openmp",
+                                          "--steps", "300"] + DESTROYED, "agree, but unstable", None, 1),
+    ("check-healthy-flow", ["check", "dam_break_2d", "--impls", "cpp,openmp", "--steps", "2"],
+     "", None, 0),
 ]
 
 
@@ -249,12 +292,15 @@ def run_cli(argv: list, tmp: Path, extra: dict | None = None, timeout: float = 3
                      + '{"steps": ' + "9" * 5000 + "}\n")
     (tmp / "store_avail").mkdir(exist_ok=True)
     (tmp / "store_avail" / "availability").write_text("a file\n")
+    (tmp / "lockstore").mkdir(exist_ok=True)
+    if not os.path.lexists(tmp / "lockstore" / ".plan.lock"):
+        os.symlink(tmp / "afile", tmp / "lockstore" / ".plan.lock")
     (tmp / "afile_store").mkdir(exist_ok=True)
     (tmp / "afile_store" / "records").write_text("a file\n")
     fixtures = {tmp / n for n in ("afile", "garbage.toml", "broken.toml", "deep.toml", "huge.md",
                                   "fifo", "snap/step_0000000.vtu", "snap/meta.json",
                                   "store/records/m/x__runs.jsonl", "store_avail/availability",
-                                  "afile_store/records")}
+                                  "afile_store/records", "lockstore/.plan.lock")}
     argv = [a.format(tmp=tmp) if "{tmp}" in a else a for a in argv]
     t0 = time.perf_counter()
     p = subprocess.run([sys.executable, "-m", "emps_bench.harness.cli", *argv], cwd=work, env=_env(tmp, extra),

@@ -29,6 +29,7 @@ from emps_bench.harness.core.errors import BadInput
 from emps_bench.harness.core.nesting import nesting_depth
 from emps_bench.harness.core.paths import InputError, read_bounded
 from emps_bench.harness.core.paths import cases_dir, repo_root  # noqa: F401 (the case folder)
+from emps_bench.harness.case.observer_checks import check_observables
 from emps_bench.harness.case.schema import (
     CASE_SCHEMA,
     INT_MAX_STEPS,
@@ -396,11 +397,9 @@ def _check_semantics(data: dict) -> None:
         if obs["front"]["fluid_block"] not in names:
             raise CaseError(f"observables.front.fluid_block = '{obs['front']['fluid_block']}': "
                             f"allowed: {names}")
-    if "probes" in obs["record"]:
-        if not obs["probes"]:
-            raise CaseError("observables.probes: 'probes' is recorded but no probe is defined")
-        for p, pr in enumerate(obs["probes"]):
-            need_len(f"observables.probes.{p}.at", pr["at"], dim - 1, "horizontal position")
+    if "probes" in obs["record"] and not obs["probes"]:
+        raise CaseError("observables.probes: 'probes' is recorded but no probe is defined")
+    check_observables(data, names, need_len, CaseError)
 
 
 def validate_data(data: dict) -> None:
