@@ -85,3 +85,35 @@ def drive(name: str, params, state, precision: str = "f64", threads: int = 1,
 
 def threads_for(name: str) -> int:
     return min(2, os.cpu_count() or 1) if impls.REGISTRY[name].threads else 1
+
+
+# --- scenes shared by the generic tests (test_contract.py) and the backend files ------------
+
+@pytest.fixture(scope="session")
+def case2d():
+    """(params, initial state) of dam_break_2d."""
+    from emps_bench.harness.case.case import load_case
+    from emps_bench.harness.case.params import derive_params
+    from emps_bench.harness.case.scene import build_scene
+    c = load_case("dam_break_2d")
+    return derive_params(c), build_scene(c).initial_state()
+
+
+@pytest.fixture(scope="session")
+def ref2d(case2d):
+    """The reference's dam_break_2d states after 1 and 20 steps."""
+    from emps_bench.harness.run.drive import states_at
+    p, s = case2d
+    return states_at(impls.role_of("reference"), p, s, [1, 20])[0]
+
+
+@pytest.fixture(scope="session")
+def jittered2d():
+    """dam_break_2d jittered, random velocities, a few ghosts: every particle moves."""
+    from oracle import jittered_state
+
+    from emps_bench.harness.case.case import load_case
+    from emps_bench.harness.case.params import derive_params
+    from emps_bench.harness.case.scene import build_scene
+    c = load_case("dam_break_2d")
+    return derive_params(c), jittered_state(build_scene(c), 3)

@@ -37,7 +37,8 @@ from emps_bench import impls  # noqa: E402
 from emps_bench.harness.case.case import load_case  # noqa: E402
 from emps_bench.harness.case.params import derive_params  # noqa: E402
 from emps_bench.harness.case.scene import build_scene  # noqa: E402
-from emps_bench.impls.base import FLUID, GHOST, Options  # noqa: E402
+from emps_bench.harness.run.drive import Driver, states_at  # noqa: E402
+from emps_bench.impls.base import FLUID, GHOST  # noqa: E402
 
 
 def scene(dim: int, spacing: float, seed: int = 5):
@@ -65,29 +66,23 @@ def min_fluid_pair_distance(pos, types) -> float:
 
 def main(argv):
     dim, spacing, steps, precision = int(argv[0]), float(argv[1]), int(argv[2]), argv[3]
-    ok, reason, cls = impls.availability("numba-cuda")
+    ok, reason, _ = impls.availability("numba-cuda")
     if not ok:
         print(json.dumps({"error": f"numba-cuda unavailable in the simulator: {reason}"}))
         return 1
     p, st, top = scene(dim, spacing)
-    ref_cls = impls.solver_class("python")
     want1 = oracle_step(p, st.copy())
-    ref = ref_cls(p, Options())
-    ref.load(st.copy())
-    ref.advance(steps)
-    want = ref.state()
+    want = states_at("python", p, st, [steps])[0][steps]
 
     t0 = time.perf_counter()
-    sv = cls(p, Options(precision=precision))
-    sv.load(st.copy())
-    sv.prepare()
-    untouched = bool(np.array_equal(sv.state().pos, st.pos) and np.array_equal(sv.state().vel, st.vel))
-    sv.advance(1)
-    got1 = sv.state()
-    sv.advance(steps - 1)
-    sv.synchronize()
-    got = sv.state()
-    sv.close()
+    with Driver("numba-cuda", p, precision) as d:      # advance() synchronizes
+        d.load(st)
+        d.prepare()
+        untouched = bool(np.array_equal(d.state().pos, st.pos) and np.array_equal(d.state().vel, st.vel))
+        d.advance(1)
+        got1 = d.state()
+        d.advance(steps - 1)
+        got = d.state()
     scale = max(1.0, float(np.abs(want.prs).max()))
     out = {
         "dim": dim, "spacing": spacing, "n": int(st.pos.shape[0]), "steps": steps,

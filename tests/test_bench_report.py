@@ -18,6 +18,9 @@ from emps_bench import impls
 from emps_bench.harness.case.case import load_case
 from emps_bench.harness.cli import main
 from emps_bench.harness.report.sections import SECTIONS
+
+# one worker runs the module: the report_dir fixture (real records, then `emps report`) once
+pytestmark = pytest.mark.xdist_group("bench_report")
 from emps_bench.harness.run.runner import RunConfig, run_case
 from emps_bench.harness.store.results import append_record, load_records
 

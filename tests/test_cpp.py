@@ -1,8 +1,10 @@
-"""cpp-specific tests of emps_cpp (cpp-classic, cpp, openmp). The generic agreement
-tests of every implementation are in test_agreement.py; here: what only the C++
-family has (one source for cpp and openmp, thread-count independence, the classic
-bucket padding check, float32, info / phase times) and the long runs
-(the classic code's particle-count log on dam_break_3d; cpp vs openmp fronts)."""
+"""cpp-specific tests of emps_cpp (cpp-classic, cpp, openmp). The generic tests of every
+implementation are in test_agreement.py and test_contract.py (the contract, and what every
+implementation declaring it must do: phase names, the skin, cells_per_re, option values);
+here: what only the C++ family has (one source for cpp and openmp bit for bit, the cell
+subdivision against the classic port, cpp's exact rebuild accounting, the classic bucket
+padding check, float32, info, the solver's and the native module's own option guards) and
+the long runs (the classic code's particle-count log on dam_break_3d; cpp vs openmp fronts)."""
 
 from __future__ import annotations
 
@@ -52,22 +54,8 @@ def test_module_info():
     if emps_cpp.has_openmp:
         assert isinstance(emps_cpp.openmp_version, int)
     else:
-        ok, reason, _ = __import__("impls").availability("openmp")
+        ok, reason, _ = impls.availability("openmp")
         assert not ok and "OpenMP" in reason
-
-
-@pytest.mark.parametrize("name", ["cpp-classic", "openmp-classic", "cpp", "openmp"])
-def test_phase_times(name):
-    case = load_case("dam_break_2d")
-    s = _solver(name, case, threads=2 if name.startswith("openmp") else 1)
-    s.advance(5)
-    t = s.phase_times()
-    for key in ("neighbour_build", "viscosity", "collision", "pressure", "gradient", "move", "total"):
-        assert key in t and t[key] >= 0, key
-    if name in ("cpp", "openmp"):   # the Verlet rebuild and the exact-list passes
-        assert t["verlet_build"] > 0 and t["neighbour_list"] > 0
-    assert t["total"] > 0
-    assert sum(v for k, v in t.items() if k != "total") <= t["total"] * 1.01 + 1e-4
 
 
 def test_openmp_is_cpp_bit_for_bit():
@@ -136,32 +124,20 @@ def _same_within(a, b, tol):
 
 
 @pytest.mark.parametrize("name,threads", [("cpp", 1), ("openmp", 2)])
-@pytest.mark.parametrize("dim", [2, 3])
-def test_skin_equals_skin0(name, threads, dim):
-    """Verlet lists kept across steps (the default skin, and a wide one) give the state of
-    candidate lists rebuilt at every position update (skin=0) within the spec's
-    tolerances: the neighbour sets are the same, only the summation order differs."""
-    case = load_case(f"dam_break_{dim}d", ["geometry.spacing=0.04"] if dim == 3 else [])
-    ref = _solver("cpp", case, extra={"skin": 0})
-    runs = [_solver(name, case, threads=threads), _solver(name, case, threads=threads,
-                                                          extra={"skin": 1.0})]
-    done = 0
-    for n, tol in ((1, 1e-12), (100, 1e-9)):
-        ref.advance(n - done)
-        for s in runs:
-            s.advance(n - done)
-            _same_within(ref.state(), s.state(), tol)
-        done = n
-    steps = ref.info()["rebuilds"]
-    assert steps == 2 * 100 + 1                       # skin 0: every position update
-    assert runs[0].info()["rebuilds"] < steps // 4    # kept across steps
-    assert runs[1].info()["rebuilds"] <= runs[0].info()["rebuilds"]
+def test_skin0_rebuilds_once_per_position_update(name, threads):
+    """cpp's rebuild accounting at skin 0 (the generic skin tests are in test_contract.py):
+    exactly one rebuild per position update and the first build, nothing else."""
+    case = load_case("dam_break_2d")
+    s = _solver(name, case, threads=threads, extra={"skin": 0})
+    s.advance(100)
+    assert s.info()["rebuilds"] == 2 * 100 + 1
 
 
-def test_fast_particle_triggers_rebuild():
-    """A particle that moves more than the skin in one position update forces a rebuild
-    (and only then), so the search stays exact: one step against the python reference,
-    20 against skin=0."""
+def test_fast_particle_rebuilds_exactly_once():
+    """cpp's rebuild accounting (the generic fast-particle test is in test_contract.py): a
+    particle that moves more than the skin in one position update forces exactly one
+    rebuild, so the search stays exact: one step against the python reference, 20 against
+    skin=0."""
     require("python")
     case = load_case("dam_break_2d")
     st = build_scene(case).initial_state()
@@ -197,7 +173,9 @@ def test_fast_particle_triggers_rebuild():
 ])
 def test_tuned_options_refused(key, value, match):
     """A solver built directly checks its options against the registry's schema, with the
-    registry's messages (the runner checks the same schema before it)."""
+    registry's messages (the runner checks the same schema before it; through the Driver
+    for every implementation in test_contract.py)."""
+    # built without the Driver on purpose: the solver class's own guard is what is tested
     cls = require("cpp")
     with pytest.raises(ValueError, match=match):
         cls(derive_params(load_case("dam_break_2d")), Options(extra={key: value}))
@@ -206,6 +184,7 @@ def test_tuned_options_refused(key, value, match):
 def test_native_guard_agrees_with_the_registry():
     """emps_cpp.Sim's own range checks (for direct calls) accept every numeric option of
     the registry's schema at its bounds and refuse it just outside: one list of ranges."""
+    # the native module built directly on purpose: its own range checks are what is tested
     require("cpp")
     from emps_bench import emps_cpp
     from emps_bench.impls.cpp.solver import params_dict

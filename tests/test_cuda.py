@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import require
 
 from emps_bench import impls
 from emps_bench.harness.case.case import load_case
@@ -29,11 +30,7 @@ NVCC = shutil.which("nvcc")
 HOT_KERNELS = ("k_visc_pred", "k_coll_pres", "k_grad_corr", "c_visc", "c_coll", "c_pres", "c_grad")
 
 
-def _gpu(name):
-    ok, reason, cls = impls.availability(name)
-    if not ok:
-        pytest.skip(f"{name} unavailable: {reason}")
-    return cls
+_gpu = require      # skips with the reason from impls.availability
 
 
 CUDA_UNITS = ("emps_cuda.cu", "engine_classic.cu", "engine_tuned.cu")
@@ -102,6 +99,8 @@ def test_emps_cuda_built_when_nvcc_present():
         "'emps_cuda:' lines of the CMake output")
 
 
+# The native module emps_cuda built directly (no Driver) on purpose: its own option guard
+# and error path are what these tests check.
 def _module():
     if importlib.util.find_spec("emps_bench.emps_cuda") is None:
         pytest.skip("emps_cuda not built (no nvcc when the project was installed)")

@@ -22,6 +22,9 @@ from emps_bench.harness.case.scene import build_scene
 
 CASE_3D = ["geometry.spacing=0.06"]
 
+# one worker runs the module: the reference's states (ref2d, ref3d) computed once
+pytestmark = pytest.mark.xdist_group("cuda_host")
+
 
 def _host():
     if importlib.util.find_spec("emps_bench.emps_cuda_host") is None:
@@ -41,6 +44,9 @@ def _pd(p):
             "domain_max": list(p.domain_max)}
 
 
+# emps_cuda_host is not a registered implementation but the kernels' logic behind one, so
+# its Engine is built directly (no Driver): its neighbour sets, rebuild counts and option
+# guard are the internals under test.
 def _engine(p, state, **opts):
     e = _host().Engine(_pd(p), {"variant": "cuda", **opts})
     e.load(state.pos, state.vel, state.prs, state.types)

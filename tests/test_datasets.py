@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import require
 
 from emps_bench.harness.case import datafile, expdata
 from emps_bench.harness.case.case import CaseError, load_case
@@ -213,11 +214,7 @@ def test_published_counts_unchanged_and_marin_rounding_reported():
 
 # --------------------------------------------------------------------------- end to end
 def test_example_validates_end_to_end_with_cpp(tmp_path, capsys, monkeypatch):
-    from emps_bench import impls
-    try:
-        impls.solver_class("cpp")
-    except Exception as exc:                     # pragma: no cover
-        pytest.skip(f"cpp not built: {exc}")
+    require("cpp")
     for f in EXAMPLE.iterdir():
         shutil.copy(f, tmp_path / f.name)
     monkeypatch.setenv("EMPS_RESULTS_DIR", str(tmp_path / "results"))

@@ -18,6 +18,10 @@ distributed = pytest.importorskip(
 
 import dask  # noqa: E402
 
+# one worker runs the module: its LocalCluster fixture is started once, and its clusters'
+# worker processes never share the 2 cores with another module's
+pytestmark = pytest.mark.xdist_group("dask")
+
 from emps_bench import impls  # noqa: E402
 from emps_bench.harness.cli import main  # noqa: E402
 from emps_bench.harness.plan import distributed as hd  # noqa: E402

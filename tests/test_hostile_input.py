@@ -21,6 +21,10 @@ from pathlib import Path
 
 import pytest
 
+# one worker runs the module: the table_results fixture (every row, two subprocesses at a
+# time) once
+pytestmark = pytest.mark.xdist_group("hostile_input")
+
 ROOT = Path(__file__).resolve().parent.parent
 TESTS = Path(__file__).resolve().parent
 

@@ -24,6 +24,8 @@ def test_bucket_search_equals_brute_force(dim, seed):
     cls = require("python")
     case, st = random_scene(dim, seed)
     p = derive_params(case)
+    # built without the Driver on purpose: the python reference's own bucket search
+    # (make_buckets, neighbours) is an internal the Driver does not expose
     solver = cls(p, Options())
     solver.load(st)
     solver.make_buckets()

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from conftest import minimal_record
 
+from emps_bench import impls
 from emps_bench.harness.case.case import load_case
 from emps_bench.harness.cli import main
 from emps_bench.harness.run.runner import RunConfig, run_case
@@ -119,12 +120,16 @@ def test_list_names_every_implementation(capsys):
 
 
 def test_validate_prints_front_error(capsys, tmp_path):
-    rc = main(["validate", "dam_break_2d", "--impl", "python", "--set", "run.end_time=0.1",
+    """What validate prints and plots does not depend on the implementation: the fastest
+    one here runs the 1,000 steps (cpp in seconds; the python reference where cpp is not
+    built)."""
+    name = "cpp" if impls.availability("cpp")[0] else "python"
+    rc = main(["validate", "dam_break_2d", "--impl", name, "--set", "run.end_time=0.1",
                "--reports", str(tmp_path)])
     out = capsys.readouterr().out
     assert rc == 0
     assert "RMS" in out
-    assert (tmp_path / "validation" / "dam_break_2d__python__front.png").exists()
+    assert (tmp_path / "validation" / f"dam_break_2d__{name}__front.png").exists()
 
 
 def test_dirty_flag_ignores_harness_output_but_not_source(tmp_path):

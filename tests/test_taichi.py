@@ -1,9 +1,9 @@
-"""Taichi-specific tests (the generic contract is tests/test_contract.py): the one Taichi
+"""Taichi-specific tests (the generic contract and what every implementation declaring a
+skin, phases, cells_per_re or options must do are in tests/test_contract.py): the one Taichi
 runtime re-initialised for another precision / thread count without disturbing other
-solvers, phase names, info(), the particle orders each variant allows, the tuned
-variant's neighbour lists with a skin (same flow as rebuilding after every update, a
-fast particle forces rebuilds, list stride growth, bad options refused by the solver
-itself), and no misaligned f64 global temporaries in the generated kernels."""
+solvers, info(), the particle orders each variant allows, the tuned variant's list stride
+growth, the solvers' own option guards (bad values refused by the solver itself), and no
+misaligned f64 global temporaries in the generated kernels."""
 
 import numpy as np
 import pytest
@@ -11,25 +11,8 @@ import pytest
 ti = pytest.importorskip("taichi")
 
 from emps_bench import impls  # noqa: E402
-from emps_bench.harness.case.case import load_case  # noqa: E402
-from emps_bench.harness.case.params import derive_params  # noqa: E402
-from emps_bench.harness.case.scene import build_scene  # noqa: E402
-from emps_bench.harness.run.drive import Driver, states_at  # noqa: E402
+from emps_bench.harness.run.drive import Driver  # noqa: E402
 from emps_bench.impls.base import Options  # noqa: E402
-
-REF = impls.role_of("reference")
-
-
-@pytest.fixture(scope="module")
-def case2d():
-    c = load_case("dam_break_2d")
-    return derive_params(c), build_scene(c).initial_state()
-
-
-@pytest.fixture(scope="module")
-def ref2d(case2d):
-    p, s = case2d
-    return states_at(REF, p, s, [1, 20])[0]
 
 
 def _run(name, p, s, steps, threads=1, precision="f64", extra=None):
@@ -58,14 +41,9 @@ def test_reinit_keeps_other_solvers(case2d, ref2d):
     b.close()
 
 
-@pytest.mark.parametrize("name", ["taichi-cpu", "taichi-cpu-tuned"])
-def test_phase_names(name, case2d):
-    p, s = case2d
-    sv, _ = _run(name, p, s, 5, extra={"phase_timing": True})
-    pt = sv.phase_times()
-    assert set(pt) >= {"neighbour_build", "pressure"} and all(v > 0 for v in pt.values())
-    sv.close()
-
+# The solvers' own guards: built without the Driver on purpose (the Driver checks the
+# registry's schema first, with its own message: test_contract.py), so what is tested is
+# that the solver refuses a bad value handed to it directly.
 
 def test_particle_order_refused_where_it_does_not_apply(case2d):
     """The tuned variant keeps its particles in slot order (walls by cell, the fluid
@@ -78,51 +56,13 @@ def test_particle_order_refused_where_it_does_not_apply(case2d):
             impls.solver_class(name)(p, Options(extra={"particle_order": bad}))
 
 
-@pytest.fixture(scope="module")
-def jittered2d():
-    """dam_break_2d jittered, random velocities, a few ghosts: every particle moves."""
-    from oracle import jittered_state
-    c = load_case("dam_break_2d")
-    return derive_params(c), jittered_state(build_scene(c), 3)
-
-
-def test_skin_same_flow_as_rebuild_every_update(jittered2d):
-    """taichi-cpu-tuned's skin only decides when the lists are rebuilt: the default and
-    a large skin give the state of skin = 0 (rebuild after every position update) to
-    rounding, bit for bit between 1 and 2 threads."""
-    p, s = jittered2d
-    a, sa = _run("taichi-cpu-tuned", p, s, 30, threads=2, extra={"skin": 0})
-    b, sb = _run("taichi-cpu-tuned", p, s, 30, threads=2)
-    c, sc = _run("taichi-cpu-tuned", p, s, 30, threads=1, extra={"skin": 1.0})
-    d, sd = _run("taichi-cpu-tuned", p, s, 30, threads=2, extra={"skin": 1.0})
-    assert a.info()["rebuilds"] >= 2 * 30
-    assert b.info()["rebuilds"] < a.info()["rebuilds"] and c.info()["rebuilds"] < b.info()["rebuilds"]
-    for o in (sb, sc):
-        assert np.array_equal(sa.types, o.types)
-        assert np.abs(sa.pos - o.pos).max() < 1e-10
-        assert np.abs(sa.vel - o.vel).max() < 1e-7
-    assert np.array_equal(sc.pos, sd.pos) and np.array_equal(sc.prs, sd.prs)
-    for sv in (a, b, c, d):
-        sv.close()
-
-
-def test_fast_particle_triggers_rebuild(case2d):
-    """Water at rest: one list build serves many steps; one fast particle (20 m/s, 2 mm
-    per predictor, more than half the default skin 0.1 l0 = 2 mm) forces a rebuild at
-    every step, and the flow stays the python reference's."""
-    p, s = case2d
-    slow, _ = _run("taichi-cpu-tuned", p, s, 5, threads=2)
-    assert slow.info()["rebuilds"] <= 2           # prepare's step and the build at load
-    slow.close()
-    f = s.copy()
-    fluid = np.nonzero(f.types == 0)[0]
-    f.vel[fluid[np.argmax(f.pos[fluid, 1])]] = (20.0, 0.0)
-    fast, sf = _run("taichi-cpu-tuned", p, f, 5, threads=2)
-    assert fast.info()["rebuilds"] >= 5
-    ref = states_at(REF, p, f, [5])[0][5]
-    assert np.array_equal(sf.types, ref.types)
-    assert np.abs(sf.pos - ref.pos).max() < 1e-11
-    fast.close()
+@pytest.mark.parametrize("key,bad", [("skin", -0.1), ("skin", 2.5), ("skin", float("nan")),
+                                     ("skin", "0.1"), ("skin", True), ("cells_per_re", 0),
+                                     ("cells_per_re", 1.5)])
+def test_tuned_options_rejected(key, bad, case2d):
+    p, _ = case2d
+    with pytest.raises(ValueError, match=rf"options\.extra\.{key} = .*allowed"):
+        impls.solver_class("taichi-cpu-tuned")(p, Options(extra={key: bad}))
 
 
 def test_list_stride_grows(case2d, ref2d, monkeypatch):
@@ -138,15 +78,6 @@ def test_list_stride_grows(case2d, ref2d, monkeypatch):
     sv.close()
 
 
-@pytest.mark.parametrize("key,bad", [("skin", -0.1), ("skin", 2.5), ("skin", float("nan")),
-                                     ("skin", "0.1"), ("skin", True), ("cells_per_re", 0),
-                                     ("cells_per_re", 1.5)])
-def test_tuned_options_rejected(key, bad, case2d):
-    p, _ = case2d
-    with pytest.raises(ValueError, match=rf"options\.extra\.{key} = .*allowed"):
-        impls.solver_class("taichi-cpu-tuned")(p, Options(extra={key: bad}))
-
-
 def test_info_fields(case2d):
     p, s = case2d
     sv, _ = _run("taichi-cpu-tuned", p, s, 1, extra={"fast_math": True})
@@ -160,21 +91,20 @@ def test_info_fields(case2d):
 
 
 _IR_SCRIPT = r"""
-import numpy as np, impls
 from emps_bench.harness.case.case import load_case
 from emps_bench.harness.case.params import derive_params
 from emps_bench.harness.case.scene import build_scene
-from emps_bench.impls.base import Options
+from emps_bench.harness.run.drive import Driver
 c = load_case("dam_break_2d"); p = derive_params(c); s = build_scene(c).initial_state()
-# every kernel of both variants (the CPU's, the per-phase ones and the GPU's fused step)
+# every kernel of both variants (the CPU's, the per-phase ones and the GPU's fused step,
+# launched on the solver's own kernels: an internal, so through d.solver)
 for name, extras in (("taichi-cpu", ({}, {"phase_timing": True})),
                      ("taichi-cpu-tuned", ({}, {"phase_timing": True}))):
     for extra in extras:
-        sv = impls.solver_class(name)(p, Options(threads=1, extra=extra))
-        sv.load(s.copy()); sv.prepare(); sv.advance(2); sv.state()
-        if sv.TUNED:
-            sv._k.step_fused(True); sv._k.step_fused(False)
-        sv.close()
+        with Driver(name, p, "f64", 1, extra) as d:
+            d.load(s); d.prepare(); d.advance(2); d.state()
+            if d.solver.TUNED:
+                d.solver._k.step_fused(True); d.solver._k.step_fused(False)
 """
 
 
