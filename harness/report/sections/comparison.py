@@ -28,8 +28,11 @@ class Comparison:
             cmp.insert(0, "machine", cmp.pop("machine"))
             parts.append(cmp)
             rows, headers = tables.comparison_rows(cmp)
-            lines += [f"### {short_machine(ctx.machines[mid].get('cpu_model', '?'))} "
-                      f"({ctx.machines[mid].get('logical_cores')} cores, machine `{mid}`)", "",
+            m = ctx.machines[mid]
+            host = ((f", {m['host_name']}" if m.get("host_name") else "") + f", host `{m['host_id']}`"
+                    if m.get("host_id") else "")
+            lines += [f"### {short_machine(m.get('cpu_model', '?'))} "
+                      f"({m.get('logical_cores')} cores, machine `{m.get('machine_id')}`{host})", "",
                       fmt.md_table(rows, headers), ""]
             rt = tables.ratios(cmp)
             if rt:

@@ -34,5 +34,9 @@ class Preamble:
             md.append(f"- `{mid}`: {m.get('cpu_model')}, {m.get('logical_cores')} logical cores; {g}")
         if not ctx.machines:
             md.append("- (none: no current records)")
+        if any(m.get("host_id") for m in ctx.machines.values()):
+            md += ["", "`TYPE/HOST`: one host of that machine type, in tables of its own (records "
+                       "made before hosts were recorded name the type alone); `emps machine` "
+                       "names a host."]
         md.append("")
         return Part(md)

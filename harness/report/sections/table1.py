@@ -10,7 +10,6 @@ from emps_bench.harness.core.present import short_machine
 from emps_bench.harness.report.common import BASE, DAGGER, REF
 from emps_bench.harness.report.context import Context, Part
 from emps_bench.harness.store import rows as tables
-from emps_bench.harness.store.machine import host_label
 
 
 def _table1_row(r, mid: str, implementation: str, **more) -> dict:
@@ -88,7 +87,8 @@ class Table1:
             if not md_rows and not notrun:
                 continue
             m = ctx.machines[mid]
-            host = (f", {host_label(m)}", f", host `{m['host_id']}`") if m.get("host_id") else ("", "")
+            host = ((f", {m['host_name']}" if m.get("host_name") else "", f", host `{m['host_id']}`")
+                    if m.get("host_id") else ("", ""))
             md += [f"### {mname}{host[0]} (machine `{m.get('machine_id')}`{host[1]})", ""]
             if md_rows:
                 md += [fmt.md_table(md_rows, headers), ""]
