@@ -26,12 +26,17 @@ $(STAMP): pyproject.toml $(NATIVE_SRC)
 bench: setup
 	$(EMPS) bench default --profile $(or $(PROFILE),default)
 
-## the test suite (what CI runs)
+## the test suite (what CI runs): every test, the slow ones included, in PYTEST_WORKERS
+## processes (pytest-xdist; tests that must share a process, a module's expensive fixture or
+## a Dask cluster, carry one xdist_group). `.venv/bin/python -m pytest` alone runs serially.
+PYTEST_WORKERS ?= 2
+PYTEST_PAR := -n $(PYTEST_WORKERS) --dist loadgroup
 test: setup
-	$(VPY) -m pytest
+	$(VPY) -m pytest $(PYTEST_PAR)
 
+## the same without the slow-marked runs (minutes each)
 test-fast: setup
-	$(VPY) -m pytest -m "not slow"
+	$(VPY) -m pytest $(PYTEST_PAR) -m "not slow"
 
 kernel-bench: setup
 	$(VPY) -m pytest tests/bench --benchmark-only -p no:randomly -m kernel_bench

@@ -117,3 +117,18 @@ def jittered2d():
     from emps_bench.harness.case.scene import build_scene
     c = load_case("dam_break_2d")
     return derive_params(c), jittered_state(build_scene(c), 3)
+
+
+# Under pytest-xdist (`make test`: 2 processes) the tests known to take minutes start first,
+# so that no worker is left running one of them alone at the end. A stable sort: the files'
+# own order is kept within each part (a module's tests stay together).
+_LONG_FIRST = ("tests/test_physics.py::", "tests/test_hostile_input.py::",
+               "tests/test_taichi.py::test_no_misaligned", "tests/test_numba_cuda_sim.py::",
+               "tests/test_cpp.py::test_cpp_openmp_fronts", "tests/test_bench_report.py::")
+
+
+def pytest_collection_modifyitems(config, items):
+    if not getattr(config.option, "numprocesses", None) and "PYTEST_XDIST_WORKER" not in os.environ:
+        return
+    items.sort(key=lambda it: 0 if it.get_closest_marker("slow")
+               or it.nodeid.startswith(_LONG_FIRST) else 1)

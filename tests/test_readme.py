@@ -18,3 +18,17 @@ def test_readme_first_lines_are_the_two_commands():
     assert lines[2].startswith("make bench") and lines[3].startswith("make test")
     ci = (ROOT / ".ci" / "run").read_text()
     assert "make test" in ci
+
+
+def test_make_test_runs_every_test():
+    """CI's `make test` selects nothing away (the slow-marked tests included) and keeps -ra:
+    only the number of processes differs from a plain `python -m pytest`."""
+    import tomllib
+    mk = (ROOT / "Makefile").read_text()
+    recipe = mk.split("\ntest: setup\n", 1)[1].split("\n", 1)[0].replace("-m pytest", "")
+    par = mk.split("\nPYTEST_PAR :=", 1)[1].split("\n", 1)[0]
+    for flag in (" -m ", " -k ", "--deselect", "--ignore", "-x"):
+        assert flag not in f" {recipe} " and flag not in f" {par} ", flag
+    assert "$(PYTEST_PAR)" in recipe and "--dist loadgroup" in par
+    opts = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["pytest"]["ini_options"]
+    assert "-ra" in opts["addopts"].split() and " -m " not in f" {opts['addopts']} "
