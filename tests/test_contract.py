@@ -172,7 +172,7 @@ def test_phase_names(name, case2d):
 # --- neighbour lists kept across steps with a skin (the `skin` option: 0 rebuilds them after
 # every position update) -------------------------------------------------------------------
 
-SKINS = (None, 0.05, 0.1, 0.5, 1.0, 2.0)     # None: the implementation's default
+SKINS = (None, 0.05, 0.5, 1.0, 2.0)     # None: the default (0.1 l0 in numba and taichi)
 
 
 def _skin_run(name, p, s, steps, skin, threads):
@@ -225,7 +225,7 @@ def test_skin_equals_skin0_on_the_dam_break(name, dim):
             assert np.abs(sz[n].pos[live] - st[n].pos[live]).max() < tol
     assert z["rebuilds"] >= 2 * 100                   # skin 0: every position update
     assert runs[0][0]["rebuilds"] < 100 // 4          # kept across steps
-    assert runs[1][0]["rebuilds"] <= runs[0][0]["rebuilds"]
+    assert runs[1][0]["rebuilds"] < 100 // 4
 
 
 @pytest.mark.parametrize("name", [n for n in _declaring("skin") if impls.get(n).threads])

@@ -125,12 +125,15 @@ def _same_within(a, b, tol):
 
 @pytest.mark.parametrize("name,threads", [("cpp", 1), ("openmp", 2)])
 def test_skin0_rebuilds_once_per_position_update(name, threads):
-    """cpp's rebuild accounting at skin 0 (the generic skin tests are in test_contract.py):
-    exactly one rebuild per position update and the first build, nothing else."""
+    """cpp's rebuild accounting (the generic skin tests are in test_contract.py): at skin 0
+    exactly one rebuild per position update and the first build, nothing else; on the dam
+    break a wide skin rebuilds no more often than the default."""
     case = load_case("dam_break_2d")
-    s = _solver(name, case, threads=threads, extra={"skin": 0})
-    s.advance(100)
-    assert s.info()["rebuilds"] == 2 * 100 + 1
+    runs = [_solver(name, case, threads=threads, extra=e) for e in ({"skin": 0}, {}, {"skin": 1.0})]
+    for s in runs:
+        s.advance(100)
+    assert runs[0].info()["rebuilds"] == 2 * 100 + 1
+    assert runs[2].info()["rebuilds"] <= runs[1].info()["rebuilds"]
 
 
 def test_fast_particle_rebuilds_exactly_once():
