@@ -175,10 +175,19 @@ def test_phase_names(name, case2d):
 SKINS = (None, 0.05, 0.5, 1.0, 2.0)     # None: the default (0.1 l0 in numba and taichi)
 
 
+_SKIN_RUNS: dict = {}
+
+
 def _skin_run(name, p, s, steps, skin, threads):
-    extra = {} if skin is None else {"skin": skin}
-    st, _, info = states_at(name, p, s, sorted({1, steps}), "f64", threads, extra)
-    return info, st
+    """(info, {1: state, steps: state}); one run per process for each scene (the session's
+    fixtures), implementation, step count, skin and thread count: the skin tests share them
+    (a Taichi solver costs seconds to build)."""
+    key = (id(s), name, steps, skin, threads)
+    if key not in _SKIN_RUNS:
+        extra = {} if skin is None else {"skin": skin}
+        st, _, info = states_at(name, p, s, sorted({1, steps}), "f64", threads, extra)
+        _SKIN_RUNS[key] = (info, st, s)      # s kept alive: its id is never reused
+    return _SKIN_RUNS[key][:2]
 
 
 @pytest.mark.parametrize("name", _declaring("skin"))
