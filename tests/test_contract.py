@@ -172,13 +172,22 @@ def test_phase_names(name, case2d):
 # --- neighbour lists kept across steps with a skin (the `skin` option: 0 rebuilds them after
 # every position update) -------------------------------------------------------------------
 
-SKINS = (None, 0.05, 0.1, 0.5, 1.0, 2.0)     # None: the implementation's default
+SKINS = (None, 0.05, 0.5, 1.0, 2.0)     # None: the default (0.1 l0 in numba and taichi)
+
+
+_SKIN_RUNS: dict = {}
 
 
 def _skin_run(name, p, s, steps, skin, threads):
-    extra = {} if skin is None else {"skin": skin}
-    st, _, info = states_at(name, p, s, sorted({1, steps}), "f64", threads, extra)
-    return info, st
+    """(info, {1: state, steps: state}); one run per process for each scene (the session's
+    fixtures), implementation, step count, skin and thread count: the skin tests share them
+    (a Taichi solver costs seconds to build)."""
+    key = (id(s), name, steps, skin, threads)
+    if key not in _SKIN_RUNS:
+        extra = {} if skin is None else {"skin": skin}
+        st, _, info = states_at(name, p, s, sorted({1, steps}), "f64", threads, extra)
+        _SKIN_RUNS[key] = (info, st, s)      # s kept alive: its id is never reused
+    return _SKIN_RUNS[key][:2]
 
 
 @pytest.mark.parametrize("name", _declaring("skin"))
@@ -225,7 +234,7 @@ def test_skin_equals_skin0_on_the_dam_break(name, dim):
             assert np.abs(sz[n].pos[live] - st[n].pos[live]).max() < tol
     assert z["rebuilds"] >= 2 * 100                   # skin 0: every position update
     assert runs[0][0]["rebuilds"] < 100 // 4          # kept across steps
-    assert runs[1][0]["rebuilds"] <= runs[0][0]["rebuilds"]
+    assert runs[1][0]["rebuilds"] < 100 // 4
 
 
 @pytest.mark.parametrize("name", [n for n in _declaring("skin") if impls.get(n).threads])
