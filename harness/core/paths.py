@@ -257,10 +257,12 @@ def check_outputs(*targets, what: str = "output") -> None:
                                       "allowed: a file path")
             except FileNotFoundError:
                 pass
-        _probe(folder, what, path)
+        _probe(folder, f"{what} {path}: folder {folder}")
 
 
-def _probe(folder: Path, what: str, path) -> None:
+def _probe(folder: Path, where: str, allowed: str = "a writable folder") -> None:
+    """A small file written, fsynced and removed in `folder`: OutputError naming `where` when
+    the folder takes no writes (read-only, full, not ours)."""
     try:
         fd, tmp = tempfile.mkstemp(dir=folder, prefix=".emps-write-check.", suffix=".tmp")
         try:
@@ -270,8 +272,8 @@ def _probe(folder: Path, what: str, path) -> None:
             os.close(fd)
             os.unlink(tmp)
     except OSError as exc:
-        raise OutputError(f"{what} {path}: folder {folder} is not writable "
-                          f"({exc.strerror or exc}); allowed: a writable folder") from None
+        raise OutputError(f"{where}: not writable ({exc.strerror or exc}); "
+                          f"allowed: {allowed}") from None
 
 
 def check_output(path: Path, need_bytes: int, root: Path | str | None = None) -> None:
@@ -284,17 +286,7 @@ def check_output(path: Path, need_bytes: int, root: Path | str | None = None) ->
     except OutputError as exc:
         raise OutputError(f"results folder {path.parent}: {exc}; allowed: a writable folder "
                           f"(EMPS_RESULTS_DIR)") from None
-    try:
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".emps-write-check.", suffix=".tmp")
-        try:
-            os.write(fd, b"x")
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-            os.unlink(tmp)
-    except OSError as exc:
-        raise OutputError(f"results folder {folder}: not writable ({exc.strerror or exc}); "
-                          f"allowed: a writable folder (EMPS_RESULTS_DIR)") from None
+    _probe(folder, f"results folder {folder}", "a writable folder (EMPS_RESULTS_DIR)")
     try:
         old = path.stat().st_size if path.exists() else 0
     except OSError:
