@@ -15,8 +15,7 @@ from typing import Optional
 
 from emps_bench.harness.core import present as fmt
 from emps_bench.harness.store import keys, machine
-
-VERSION_MARK = "§"
+from emps_bench.harness.store.rows import VERSION_MARK
 
 
 def _key(r: dict) -> tuple:
