@@ -181,6 +181,10 @@ _CPP_TUNED_OPTS = {
     "eager_final_pressure": Opt("bool", "compute step 8 every step, not only at the end of advance()"),
     "list_cap": Opt("int", "initial neighbour-list slots per particle", min=1, max=4096),
     "cells_per_re": Opt("int", "cells per search radius re + skin", min=1, max=4),
+    "skin_steps": Opt("int", "target steps between list rebuilds: the skin is re-chosen at each "
+                      "rebuild from the measured displacement rate (0: the fixed skin)", min=0, max=10000),
+    "thread_guard": Opt("bool", "run a step on 1 thread while another process takes a core (each "
+                        "thread's CPU time against the step's wall time), probing the full team again later"),
     **PHASE_TIMING}
 _CUDA_COMMON = {"pad": Opt("float", "cell padding (fraction of re) before a rebuild", min=0.0, max=1.0),
                 "block": Opt("int", "threads per block", min=32, max=1024),

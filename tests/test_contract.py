@@ -178,13 +178,21 @@ SKINS = (None, 0.05, 0.5, 1.0, 2.0)     # None: the default (0.1 l0 in numba and
 _SKIN_RUNS: dict = {}
 
 
-def _skin_run(name, p, s, steps, skin, threads):
+def _fixed(name: str) -> dict:
+    """The options that keep an implementation's skin fixed (no adaptive skin_steps)."""
+    return {"skin_steps": 0} if "skin_steps" in impls.get(name).options else {}
+
+
+def _skin_run(name, p, s, steps, skin, threads, skin_steps=0):
     """(info, {1: state, steps: state}); one run per process for each scene (the session's
-    fixtures), implementation, step count, skin and thread count: the skin tests share them
-    (a Taichi solver costs seconds to build)."""
-    key = (id(s), name, steps, skin, threads)
+    fixtures), implementation, step count, skin, thread count and skin_steps (0: the fixed
+    skin, None: the implementation's default; ignored where not declared): the skin tests share them (a Taichi solver costs
+    seconds to build)."""
+    key = (id(s), name, steps, skin, threads, skin_steps)
     if key not in _SKIN_RUNS:
         extra = {} if skin is None else {"skin": skin}
+        if skin_steps is not None and "skin_steps" in impls.get(name).options:
+            extra["skin_steps"] = skin_steps
         st, _, info = states_at(name, p, s, sorted({1, steps}), "f64", threads, extra)
         _SKIN_RUNS[key] = (info, st, s)      # s kept alive: its id is never reused
     return _SKIN_RUNS[key][:2]
@@ -237,6 +245,38 @@ def test_skin_equals_skin0_on_the_dam_break(name, dim):
     assert runs[1][0]["rebuilds"] < 100 // 4
 
 
+@pytest.mark.parametrize("name", _declaring("skin_steps"))
+def test_adaptive_skin_keeps_the_neighbour_sets_of_skin0(name):
+    """The skin re-chosen at each rebuild (skin_steps, the default and a short target) only
+    decides when the lists are rebuilt: on the dam break at dt 5e-4, where a fixed small
+    skin is outgrown within a step or two, 400 steps give the state of skin 0 (lists rebuilt
+    after every position update) with the same types, positions to 1e-9 m and the same
+    neighbour pairs where reported, with far fewer rebuilds; the chosen skin lies within
+    [0.05, 1] l0 and is reported; at 1 and 2 threads the state is the same bit for bit."""
+    require(name)
+    case = load_case("dam_break_2d", ["run.dt=5e-4"])
+    p, s = derive_params(case), build_scene(case).initial_state()
+    t, steps = _threads(name), 400
+    z, sz = _skin_run(name, p, s, steps, 0, t)
+    assert z["rebuilds"] >= 2 * steps
+    for n in (None, 4):
+        info, st = _skin_run(name, p, s, steps, None, t, skin_steps=n)
+        if n is not None:
+            assert int(info["skin_steps"]) == n
+        assert 0.05 - 1e-12 <= float(info["skin_l0"]) <= 1.0 + 1e-12, info["skin_l0"]
+        assert info["rebuilds"] < steps // 2, (n, info["rebuilds"])
+        assert np.array_equal(sz[steps].types, st[steps].types), n
+        live = sz[steps].types != GHOST
+        assert np.abs(sz[steps].pos[live] - st[steps].pos[live]).max() < 1e-9, n
+        if "neighbour_pairs" in info:
+            assert info["neighbour_pairs"] == z["neighbour_pairs"], n
+        if impls.get(name).threads:
+            _, one = _skin_run(name, p, s, steps, None, 1, skin_steps=n)
+            a, b = one[steps], st[steps]
+            assert np.array_equal(a.pos, b.pos) and np.array_equal(a.vel, b.vel), n
+            assert np.array_equal(a.prs, b.prs) and np.array_equal(a.types, b.types), n
+
+
 @pytest.mark.parametrize("name", [n for n in _declaring("skin") if impls.get(n).threads])
 def test_skin_bit_for_bit_between_thread_counts(name, jittered2d):
     """The lists' rebuild decision does not depend on the thread count: 1 and 2 threads give
@@ -261,7 +301,7 @@ def test_fast_particle_triggers_rebuild(name, case2d):
     stays the reference's."""
     require(name)
     p, s = case2d
-    t, skin = _threads(name), {"skin": 0.1}
+    t, skin = _threads(name), {"skin": 0.1, **_fixed(name)}
     with Driver(name, p, threads=t, extra=skin) as d:
         d.load(s)
         d.prepare()

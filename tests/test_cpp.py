@@ -193,7 +193,7 @@ def test_native_guard_agrees_with_the_registry():
     from emps_bench.impls.cpp.solver import params_dict
     p = params_dict(derive_params(load_case("dam_break_2d")))
     numeric = {k: o for k, o in impls.get("cpp").options.items() if o.kind in ("int", "float")}
-    assert set(numeric) == {"skin", "cells_per_re", "list_cap"}
+    assert set(numeric) == {"skin", "cells_per_re", "list_cap", "skin_steps"}
     for key, opt in numeric.items():
         step = 1 if opt.kind == "int" else 1e-9
         for v in (opt.min, opt.max):

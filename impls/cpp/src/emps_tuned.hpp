@@ -58,6 +58,7 @@
 #include <stdexcept>
 
 #include "emps_common.hpp"
+#include "thread_guard.hpp"
 
 #ifndef EMPS_TUNED_NS
 #error "define EMPS_TUNED_NS before including emps_tuned.hpp"
@@ -66,6 +67,7 @@
 #ifdef _OPENMP
 #include <omp.h>
 #define EMPS_PARALLEL _Pragma("omp parallel num_threads(nth)")
+#define EMPS_PARALLEL_TEAM _Pragma("omp parallel num_threads(team)")
 #define EMPS_FOR _Pragma("omp for schedule(runtime)")
 #define EMPS_FOR_NOWAIT _Pragma("omp for schedule(runtime) nowait")
 #define EMPS_FOR_STATIC _Pragma("omp for schedule(static)")
@@ -75,6 +77,7 @@
 #define EMPS_CRITICAL _Pragma("omp critical")
 #else
 #define EMPS_PARALLEL
+#define EMPS_PARALLEL_TEAM
 #define EMPS_FOR
 #define EMPS_FOR_NOWAIT
 #define EMPS_FOR_STATIC
@@ -155,29 +158,44 @@ public:
         };
         skin_l0 = num("skin", 0.15, 0.0, 2.0);
         skin = skin_l0 * p.l0;
+        skin_steps = int(num("skin_steps", 16, 0, 10000));
+        if (double(skin_steps) != num("skin_steps", 16, 0, 10000))
+            throw std::invalid_argument("skin_steps: allowed an integer 0 .. 10000");
+        if (skin <= 0) skin_steps = 0;   // skin 0: rebuilt at every position update, no adaptation
         M = int(num("cells_per_re", 2, 1, 4));
         if (double(M) != num("cells_per_re", 2, 1, 4))
             throw std::invalid_argument("cells_per_re: allowed 1, 2, 3, 4");
         reorder = opt_flag(opts, "reorder", true);
         psort = opt_flag(opts, "parallel_sort", true);
         eager = opt_flag(opts, "eager_final_pressure", false);
+        guard_on = opt_flag(opts, "thread_guard", true);
+        guard.reset(nth, guard_on);
         auto it = opts.find("schedule");
         sched = it != opts.end() ? it->second : std::string("guided");
         // slots per particle: re + 0.3 l0 holds 56 lattice points in 3D (2D: 20);
         // grown when exceeded
         ccap = int(num("list_cap", D == 3 ? 64 : 24, 1, 4096));
-        // rounding margin on the candidate radius (coordinates up to L, 16 ulp)
-        tol = 16.0 * double(std::numeric_limits<Real>::epsilon()) * (L + p.re + skin);
-        rc = p.re + skin + tol;
-        rc2 = Real(rc * rc);
-        // cell width rc / M with a relative margin far above the rounding of the cell index
+        Lmax = L;
+        set_skin(skin);
+        // cell width rc / M of the initial skin, with a relative margin far above the
+        // rounding of the cell index; fixed for the run (an adapted skin widens the stencil)
         cw = rc / M * (1.0 + 1e-6);
         inv_cw = 1.0 / cw;
+        // spare cells each side: the stencil's reach at the largest skin
+        pad = M;
+        if (skin_steps > 0) {
+            const double big = std::max(skin, SKIN_MAX_L0 * p.l0);
+            const double rcm = p.re + big + 16.0 * double(std::numeric_limits<Real>::epsilon()) * (L + p.re + big);
+            pad = std::max(M, int(std::ceil(rcm / cw)));
+        }
     }
 
     void load(const double* pos, const double* vel, const double* prs, const int8_t* typ,
               int n) override {
         N = n;
+        set_skin(skin_l0 * P.l0);
+        nupd = upd_build = 0;
+        guard.reset(nth, guard_on);
         pos0.assign(pos, pos + size_t(n) * D);
         vel0.assign(vel, vel + size_t(n) * D);
         prs0.assign(prs, prs + n);
@@ -195,33 +213,14 @@ public:
                     gmax = std::max(gmax, x);
                 }
             }
-            nbd[a] = std::floor((gmax - gmin[a]) * inv_cw) + 1 + 2 * M;
+            nbd[a] = std::floor((gmax - gmin[a]) * inv_cw) + 1 + 2 * pad;
         }
         check_cell_count(nbd, D, "cell grid");
         for (int a = 0; a < D; ++a) nb[a] = int(nbd[a]);
         stride_row = nb[0];
         stride_pl = (D == 3) ? nb[0] * nb[1] : nb[0];
         ncells = stride_pl * nb[D - 1];
-        // precomputed stencil: rows (dz, dy) of cells dx = -xr .. xr, one contiguous range
-        // each; cells whose nearest points are >= rc apart are left out
-        roff.clear();
-        rxr.clear();
-        {
-            auto gap = [](int d) { d = d < 0 ? -d : d; return d > 0 ? d - 1 : 0; };
-            const int ylo = (D == 3) ? -M : 0, yhi = (D == 3) ? M : 0;
-            for (int dz = -M; dz <= M; ++dz)
-                for (int dy = ylo; dy <= yhi; ++dy) {
-                    int xr = -1;
-                    for (int dx = 0; dx <= M; ++dx) {
-                        double k = double(gap(dz) * gap(dz) + gap(dy) * gap(dy) + gap(dx) * gap(dx));
-                        if (k * cw * cw < rc * rc) xr = dx;
-                    }
-                    if (xr < 0) continue;
-                    roff.push_back(dz * ((D == 3) ? stride_pl : stride_row) + dy * stride_row);
-                    rxr.push_back(xr);
-                }
-            ns = int(roff.size());
-        }
+        build_stencil();
         // walls first (sorted by cell, static), then fluid
         std::vector<int> wl, fl;
         for (int i = 0; i < n; ++i) {
@@ -444,8 +443,15 @@ public:
                                       "exact r < re lists after every position update"
                                     : "candidate lists rebuilt at every position update "
                                       "(skin 0); exact r < re lists from them"},
-                {"skin_l0", trim(skin_l0)},
+                {"skin_l0", trim(skin / P.l0)},
                 {"skin_m", trim(skin)},
+                {"skin_initial_l0", trim(skin_l0)},
+                {"skin_steps", std::to_string(skin_steps)},
+                {"skin_rule", skin_steps > 0
+                                  ? "re-chosen at each rebuild: skin_steps x (d1 + d2) per step "
+                                    "since the last rebuild, within [0.05, 1] l0"
+                                  : "fixed"},
+                {"stencil_reach", std::to_string(pad)},
                 {"cells", g},
                 {"cell_width_m", std::to_string(cw)},
                 {"cells_per_re", std::to_string(M)},
@@ -456,10 +462,14 @@ public:
                 {"neighbour_list_cap", std::to_string(ccap)},
                 {"candidates_per_fluid", trim(nf ? double(sc) / nf : 0.0)},
                 {"neighbours_per_fluid", trim(nf ? double(sn) / nf : 0.0)},
+                {"neighbour_pairs", std::to_string(sn)},
                 {"walls_near_fluid", std::to_string(nwa)},
                 {"candidates_per_wall", trim(nwa ? double(sw) / nwa : 0.0)},
                 {"final_pressure", eager ? "every step" : "last step of each advance() call"},
-                {"schedule", sched}};
+                {"schedule", sched},
+                {"thread_guard", nth == 1 ? "off (1 thread)" : guard_on ? "on" : "off"},
+                {"thread_guard_steps", guard.summary()},
+                {"thread_guard_drops", std::to_string(guard.drops)}};
     }
 
 private:
@@ -467,12 +477,18 @@ private:
     int nth;
     Real re, re2, rlim2, rc2, n0, A1, rhoA2_f, rhoA2_w, kgrad, rho_f, rho_w, e1, dt, dt2;
     Real g[D], lo[D], hi[D];
-    double skin_l0 = 0, skin = 0, tol = 0, rc = 0;
+    double skin_l0 = 0, skin = 0, tol = 0, rc = 0, Lmax = 0;
+    // adaptive skin: at each rebuild the next skin is skin_steps x the displacement rate
+    // (the two largest displacements since the last rebuild per step), clamped
+    static constexpr double SKIN_MIN_L0 = 0.05, SKIN_MAX_L0 = 1.0;
+    int skin_steps = 16, pad = 2;
+    long nupd = 0, upd_build = 0;   // position updates so far, and at the last rebuild
     double cw, inv_cw, gmin[D];
     int M = 2, ns = 0;
     int nb[D], stride_row = 0, stride_pl = 0, ncells = 0;
     std::vector<int> roff, rxr;
-    bool eager = false, reorder = true, psort = true;
+    bool eager = false, reorder = true, psort = true, guard_on = true;
+    ThreadGuard guard;   // the team of each step (thread_guard.hpp)
     std::string sched;
     int ccap;
 
@@ -538,8 +554,38 @@ private:
     }
 
     int cidx(int a, Real x) const {
-        int c = int((double(x) - gmin[a]) * inv_cw) + M;
-        return std::min(std::max(c, M), nb[a] - 1 - M);   // clamp: only a NaN start needs it
+        int c = int((double(x) - gmin[a]) * inv_cw) + pad;
+        return std::min(std::max(c, pad), nb[a] - 1 - pad);   // clamp: only a NaN start needs it
+    }
+    // the skin now: candidate radius rc = re + skin + a rounding margin (coordinates up
+    // to L, 16 ulp)
+    void set_skin(double s) {
+        skin = s;
+        tol = 16.0 * double(std::numeric_limits<Real>::epsilon()) * (Lmax + P.re + skin);
+        rc = P.re + skin + tol;
+        rc2 = Real(rc * rc);
+    }
+    // precomputed stencil: rows (dz, dy) of cells dx = -xr .. xr, one contiguous range
+    // each, reaching R = ceil(rc / cw) cells; cells whose nearest points are >= rc apart
+    // are left out
+    void build_stencil() {
+        roff.clear();
+        rxr.clear();
+        auto gap = [](int d) { d = d < 0 ? -d : d; return d > 0 ? d - 1 : 0; };
+        const int R = std::min(pad, std::max(1, int(std::ceil(rc / cw))));
+        const int ylo = (D == 3) ? -R : 0, yhi = (D == 3) ? R : 0;
+        for (int dz = -R; dz <= R; ++dz)
+            for (int dy = ylo; dy <= yhi; ++dy) {
+                int xr = -1;
+                for (int dx = 0; dx <= R; ++dx) {
+                    double k = double(gap(dz) * gap(dz) + gap(dy) * gap(dy) + gap(dx) * gap(dx));
+                    if (k * cw * cw < rc * rc) xr = dx;
+                }
+                if (xr < 0) continue;
+                roff.push_back(dz * ((D == 3) ? stride_pl : stride_row) + dy * stride_row);
+                rxr.push_back(xr);
+            }
+        ns = int(roff.size());
     }
     int cell_of(const Real* x) const {
         if (D == 3) return (cidx(2, x[2]) * nb[1] + cidx(1, x[1])) * nb[0] + cidx(0, x[0]);
@@ -577,7 +623,9 @@ private:
     void swap_spare();
     void build_candidates();
     void build_wall_candidates();
-    void rebuild();
+    void rebuild(long upd = -1);
+    void adapt_skin(long upd);
+    void top_two(double& d1, double& d2) const;
     bool need_rebuild() const;
 
     // ---- the step (tuned_step.hpp): exact lists, viscosity, predictor / corrector,

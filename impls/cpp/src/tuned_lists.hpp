@@ -321,8 +321,9 @@ void Tuned<Real, D>::build_wall_candidates() {
     }
 }
 
+// rebuild at position update number upd (-1: a kernel call, the skin stays)
 template <typename Real, int D>
-void Tuned<Real, D>::rebuild() {
+void Tuned<Real, D>::rebuild(long upd) {
     if (first_build) {   // walls all at their static pressure; lists empty
         EMPS_FOR_STATIC
         for (int k = 0; k < nw; ++k) Pr[k] = pst[k];
@@ -332,7 +333,10 @@ void Tuned<Real, D>::rebuild() {
     cell_sort();
     EMPS_MASTER tm.lap(PH_NB_BUILD);
     EMPS_SINGLE
-    maxc_ = 0;
+    {
+        maxc_ = 0;
+        if (upd >= 0) adapt_skin(upd);
+    }
     build_candidates();
     EMPS_SINGLE
     maxc_ = 0;
@@ -342,12 +346,31 @@ void Tuned<Real, D>::rebuild() {
     EMPS_MASTER tm.lap(PH_VERLET);
 }
 
-// does any pair within re now possibly lie outside the candidate radius? (after a
-// move, every thread reads every thread's top two: all take the same decision)
+// the skin of the lists about to be built (skin_steps > 0; one thread): the two largest
+// displacements since the last rebuild, d1 + d2, per step since it (position updates / 2)
+// is the rate; the next skin is skin_steps x rate within [SKIN_MIN_L0, SKIN_MAX_L0] l0.
+// The first lists keep the initial skin. Only the candidate radius and the stencil's
+// reach change: the cells, the walk and the r < re test at every use stay as they are.
 template <typename Real, int D>
-bool Tuned<Real, D>::need_rebuild() const {
-    if (skin <= 0) return true;
-    double d1 = 0, d2 = 0;
+void Tuned<Real, D>::adapt_skin(long upd) {
+    const long since = upd - upd_build;
+    upd_build = upd;
+    if (skin_steps <= 0 || nrebuild == 0 || since <= 0) return;
+    double d1, d2;
+    top_two(d1, d2);
+    const double rate = (std::sqrt(d1) + std::sqrt(d2)) / (0.5 * double(since));
+    const double s = std::min(std::max(skin_steps * rate, SKIN_MIN_L0 * P.l0), SKIN_MAX_L0 * P.l0);
+    if (s != skin) {
+        set_skin(s);
+        build_stencil();
+    }
+}
+
+// the two largest squared displacements since the rebuild over all threads
+template <typename Real, int D>
+void Tuned<Real, D>::top_two(double& d1, double& d2) const {
+    d1 = 0;
+    d2 = 0;
     for (const Top2& t : top) {
         for (double d : {t.d1, t.d2}) {
             if (!(d <= d1)) {
@@ -358,6 +381,15 @@ bool Tuned<Real, D>::need_rebuild() const {
             }
         }
     }
+}
+
+// does any pair within re now possibly lie outside the candidate radius? (after a
+// move, every thread reads every thread's top two: all take the same decision)
+template <typename Real, int D>
+bool Tuned<Real, D>::need_rebuild() const {
+    if (skin <= 0) return true;
+    double d1, d2;
+    top_two(d1, d2);
     return !(std::sqrt(d1) + std::sqrt(d2) <= skin);
 }
 

@@ -55,9 +55,10 @@ void Tuned<Real, D>::filter(bool close) {
     }
 }
 
-// 2. viscosity and gravity (fluid), into Ac, straight from the candidates: a
-// candidate with r >= re gets w = 0, and adding (u_j - u_i) 0 = +-0 leaves the sum as
-// it is, so the result is that of the exact list bit for bit, without writing one
+// 2. viscosity and gravity (fluid), into Ac, from the exact list at the step's start
+// positions (filter() after the last position update): the candidates' walk with w = 0
+// for r >= re would add (u_j - u_i) 0 = +-0, which changes no sum, so this is that
+// walk's result bit for bit, without the sqrt of the non-neighbours
 template <typename Real, int D>
 void Tuned<Real, D>::viscosity() {
     const int fb = nw, nfl = nf;
@@ -71,18 +72,18 @@ void Tuned<Real, D>::viscosity() {
     for (int q = 0; q < nfl; ++q) {
         const int k = fb + q;
         if (gh[k]) continue;
-        Real xi[D], ui[D], acc[D];
+        Real ui[D], acc[D];
         for (int a = 0; a < D; ++a) {
-            xi[a] = X[a][k];
             ui[a] = U[a][k];
             acc[a] = 0;
         }
-        const int* cj = &cl_j[size_t(q) * ccap];
-        const int mc = cl_cnt[q];
-        for (int p = 0; p < mc; ++p) {
-            const int j = cj[p];
-            const Real r2 = dist2(j, xi);
-            const Real w = r2 < re2 ? re / std::sqrt(r2) - Real(1) : Real(0);
+        const size_t base = size_t(q) * ccap;
+        const int* nj = &nl_j[base];
+        const Real* nwt = &nl_w[base];
+        const int m = nl_cnt[q];
+        for (int p = 0; p < m; ++p) {
+            const int j = nj[p];
+            const Real w = nwt[p];
             for (int a = 0; a < D; ++a) acc[a] += (U[a][j] - ui[a]) * w;
         }
         for (int a = 0; a < D; ++a) Ac[a][k] = acc[a] * A1 + g[a];
@@ -254,16 +255,25 @@ template <typename Real, int D>
 void Tuned<Real, D>::step(bool final_pressure) {
     // the master's laps time the phases (exactly at 1 thread; with more, a loop
     // without a barrier at its end hands its waiting time to the next phase)
-    if (int(top.size()) != nth) top.assign(nth, Top2());
+    const int team = guard.team();            // nth, or 1 while a core is taken
+    if (int(top.size()) != team) top.assign(team, Top2());
     const bool start_build = !built;
+    const long u = nupd;                      // position updates before this step
     tm.start();
-    EMPS_PARALLEL {
-        if (start_build) rebuild();           // 1. (else: the lists of a former step)
+    const auto w0 = PhaseTimer::clock::now();
+    EMPS_PARALLEL_TEAM {
+        if (guard.on) guard.begin(thread_id());
+        if (start_build) {                    // 1. (else: the lists of a former step)
+            rebuild(u);
+            filter(false);                    // exact lists at the start positions
+            EMPS_BARRIER
+            EMPS_MASTER tm.lap(PH_NB_LIST);
+        }
         viscosity();                          // 2.
         EMPS_MASTER tm.lap(PH_VISC);
         move(false);                          // 3.
         EMPS_MASTER tm.lap(PH_MOVE);
-        if (need_rebuild()) rebuild();
+        if (need_rebuild()) rebuild(u + 1);
         filter(P.collision);                  // exact lists, fluid pressure (5.); nowait:
         EMPS_MASTER tm.lap(PH_NB_LIST);
         pressure_walls();                     // 5. the walls' reads positions only
@@ -274,14 +284,22 @@ void Tuned<Real, D>::step(bool final_pressure) {
         EMPS_MASTER tm.lap(PH_GRAD);
         move(true, P.collision);              // 7. (velocities after the collision)
         EMPS_MASTER tm.lap(PH_MOVE);
-        if (need_rebuild()) rebuild();
-        if (final_pressure) {
+        if (need_rebuild()) rebuild(u + 2);
+        if (P.viscosity) {                    // exact lists for the next step's 2., and
+            filter(false);                    // the fluid pressure of 8. on the way
+            EMPS_MASTER tm.lap(PH_NB_LIST);
+        } else if (final_pressure) {
             pressure_fluid();                 // 8.
-            pressure_walls();
+        }
+        if (final_pressure) {
+            pressure_walls();                 // 8. (the walls')
             EMPS_MASTER tm.lap(PH_PRES);
         }
+        if (guard.on) guard.end(thread_id());
     }
+    guard.update(team, std::chrono::duration<double>(PhaseTimer::clock::now() - w0).count());
     built = true;
+    nupd = u + 2;
 }
 
 }  // namespace EMPS_TUNED_NS
