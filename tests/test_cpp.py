@@ -291,3 +291,57 @@ def test_particle_count_log_dam_break_3d():
         print(f"{k:5d} {ours:6d} {pub:9d} {ours - pub:+5d}")
     for k, ours, pub in rows:
         assert abs(ours - pub) <= LOG_TOLERANCE, (k, ours, pub)
+
+
+def _sim_run(variant, case, threads, opts, steps):
+    """emps_cpp.Sim built directly (options the registry does not list: the guard's
+    threshold), advanced `steps` steps; (state arrays, info)."""
+    from emps_bench import emps_cpp
+    from emps_bench.impls.cpp.solver import native_options, params_dict
+    st = build_scene(case).initial_state()
+    o = {**native_options(variant, {}), **opts}
+    sim = emps_cpp.Sim(variant, "f64", params_dict(derive_params(case)), threads, o)
+    sim.load(st.pos, st.vel, st.prs, st.types.astype(np.int8))
+    sim.advance(steps)
+    return sim.state(), sim.info()
+
+
+def test_thread_guard_falls_back_and_probes_bit_for_bit():
+    """The busy-core guard changes the team size only: with a threshold no step can meet
+    (every 2-thread step counts as one with a core taken) openmp drops to 1 thread, probes
+    2 threads again after its hold, and still gives cpp's state bit for bit; the info says
+    how many steps ran at each thread count. With the guard off every step runs 2 threads."""
+    require("openmp")
+    case = load_case("dam_break_2d")
+    ref, _ = _sim_run("cpp", case, 1, {}, 400)
+    got, info = _sim_run("openmp", case, 2, {"thread_guard_min_busy": "2"}, 400)
+    for a, b in zip(ref, got):
+        assert np.array_equal(a, b)
+    assert int(info["thread_guard_drops"]) >= 2          # the first step and a probe
+    summary = info["thread_guard_steps"]
+    assert "steps at 1 thread" in summary and "steps at 2 threads" in summary, summary
+    n1 = int(summary.split(" steps at 1 thread")[0].split(",")[-1])
+    assert n1 >= 400 - 10, summary
+    _, off = _sim_run("openmp", case, 2, {"thread_guard": "0", "thread_guard_min_busy": "2"}, 50)
+    assert off["thread_guard"] == "off" and off["thread_guard_steps"] == "50 steps at 2 threads"
+
+
+@pytest.mark.parametrize("dt", [1e-4, 5e-4])
+def test_adaptive_skin_follows_the_displacement_rate(dt):
+    """skin_steps = N re-chooses the skin at each rebuild as N x (d1 + d2) per step: on the
+    2D dam break a larger N gives a larger skin and fewer rebuilds, the skin stays within
+    [0.05, 1] l0, and skin_steps = 0 keeps the initial skin; all three give the same flow
+    (types; positions to 1e-9 m)."""
+    case = load_case("dam_break_2d", [f"run.dt={dt}"])
+    runs = {n: _solver("cpp", case, extra={"skin_steps": n}) for n in (0, 2, 16)}
+    for s in runs.values():
+        s.advance(300)
+    info = {n: s.info() for n, s in runs.items()}
+    assert float(info[0]["skin_l0"]) == 0.15
+    assert info[0]["skin_rule"] == "fixed" and info[16]["skin_steps"] == "16"
+    for n in (2, 16):
+        assert 0.05 <= float(info[n]["skin_l0"]) <= 1.0
+    assert float(info[2]["skin_l0"]) < float(info[16]["skin_l0"])
+    assert info[16]["rebuilds"] < info[2]["rebuilds"]
+    _same_within(runs[0].state(), runs[2].state(), 1e-9)
+    _same_within(runs[0].state(), runs[16].state(), 1e-9)

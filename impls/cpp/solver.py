@@ -12,6 +12,10 @@ f64 | f32; the classic variants take no other option but phase_timing; the tuned
 skin (Verlet skin in l0, 0 .. 2, default 0.15; 0 = candidate lists rebuilt at every position
 update), reorder (0/1: renumber the fluid in cell order at every rebuild), parallel_sort
 (0/1: the cell build's counting sort in parallel in `openmp` with more than one thread),
+skin_steps (target steps between rebuilds, 0 .. 10000, default 16: the skin re-chosen at each
+rebuild as skin_steps x the two largest displacements per step since the last one, within
+[0.05, 1] l0; 0: the fixed skin), thread_guard (0/1, `openmp`: run a step on 1 thread while
+another process takes a core, probing the full team again later),
 cells_per_re (cells per search radius re + skin, 1 .. 4), schedule ("static", "dynamic,64",
 "guided", ...: the OpenMP loop schedule), eager_final_pressure (0/1: compute step 8 every
 step, not only at the last step of each advance call), list_cap (initial list slots per

@@ -19,12 +19,19 @@
 //   can be missing. Rounding is covered by a margin of 16 ulp of the coordinates on the
 //   candidate radius. Ghosts are parked at +inf, so they fail r < re at once and drop
 //   out of every list without a rebuild (the next rebuild removes them).
+// - adaptive skin (option skin_steps = N, 0 .. 10000, default 16; 0: the fixed skin): at
+//   each rebuild after the first, the next skin is N x (d1 + d2) / (steps since the last
+//   rebuild, position updates / 2), within [0.05, 1] l0; `skin` is the first lists' skin.
+//   The cells keep the width of the initial skin; a wider skin widens the stencil (the
+//   grid has spare cells for the widest). skin = 0 rebuilds at every position update
+//   and never adapts.
 // - every use tests r < re exactly (strict, the same arithmetic as a cell search):
-//   viscosity (start of step) walks the candidates with w = 0 for r >= re (adding
-//   (u_j - u_i) 0 = +-0 changes no sum, so it is the exact list's result bit for bit);
-//   after the predictor one pass keeps the candidates with r < re as (j, w) pairs and
-//   sums the fluid number density on the way; collision and both gradient passes read
-//   that list (r_ij and r^2 recomputed by the same operations, bit for bit the pass's);
+//   after every position update one pass keeps the candidates with r < re as (j, w)
+//   pairs and sums the fluid number density on the way (after the corrector: the
+//   pressure of step 8 and the list of the next step's viscosity, which is the walk of
+//   the candidates with w = 0 for r >= re bit for bit: adding (u_j - u_i) 0 = +-0 changes
+//   no sum); collision and both gradient passes read the list after the predictor (r_ij
+//   and r^2 recomputed by the same operations, bit for bit the pass's);
 // - cell build at a rebuild only: counting sort of the live fluid into cells of width
 //   (re + skin) / M (option cells_per_re = M, 1 .. 4, default 2), walls stored first and
 //   sorted by cell once (walls never move); in `openmp` with more than one thread the
@@ -45,7 +52,11 @@
 //   recomputes the pressure before anything reads it: it is computed at the last step
 //   of every advance(n) call (option eager_final_pressure=1: every step);
 // - one OpenMP parallel region per step, orphaned work-sharing loops inside it, a
-//   barrier only where a loop reads what another thread's iterations wrote (5 a step).
+//   barrier only where a loop reads what another thread's iterations wrote (5 a step);
+// - busy-core guard (option thread_guard, default on; thread_guard.hpp): a step whose
+//   least busy thread had less than 0.7 of the wall time on a core sends the run to 1
+//   thread for 128 steps (doubling on each failed probe, up to 4096), then one step probes
+//   the full team again.
 // Every particle's sums run in the same order whatever the thread count, so openmp at
 // any thread count is cpp bit for bit.
 // Deviations from the spec: none. The domain check keeps MIN <= x <= MAX (NaN becomes a
@@ -169,6 +180,9 @@ public:
         psort = opt_flag(opts, "parallel_sort", true);
         eager = opt_flag(opts, "eager_final_pressure", false);
         guard_on = opt_flag(opts, "thread_guard", true);
+        // the guard's threshold (direct calls of emps_cpp.Sim only: tests force the
+        // fallback with a threshold above 1)
+        guard.min_busy = num("thread_guard_min_busy", 0.7, 0.0, 10.0);
         guard.reset(nth, guard_on);
         auto it = opts.find("schedule");
         sched = it != opts.end() ? it->second : std::string("guided");

@@ -22,6 +22,9 @@ namespace EMPS_TUNED_NS {
 template <typename Real, int D>
 void Tuned<Real, D>::filter(bool close) {
     const int fb = nw, nfl = nf;
+    const Real re_ = re, re2_ = re2, rlim2_ = rlim2;
+    const Real* xs[D];
+    for (int a = 0; a < D; ++a) xs[a] = X[a].data();
     EMPS_FOR_NOWAIT
     for (int q = 0; q < nfl; ++q) {
         const int k = fb + q;
@@ -37,16 +40,23 @@ void Tuned<Real, D>::filter(bool close) {
         int* nj = &nl_j[base];
         Real* nw_ = &nl_w[base];
         const int mc = cl_cnt[q];
+        // branchless compaction; the constants and the arrays in locals, so that the
+        // stores through nj / nw_ do not make the compiler reload them
         int m = 0, mclose = 0;
         for (int p = 0; p < mc; ++p) {
             const int j = cj[p];
-            const Real r2 = dist2(j, xi);
+            Real r2 = 0;
+            for (int a = 0; a < D; ++a) {
+                const Real d = xs[a][j] - xi[a];
+                r2 += d * d;
+            }
             nj[m] = j;
             nw_[m] = r2;
-            m += (r2 < re2);
-            mclose += (r2 < rlim2);
+            m += (r2 < re2_);
         }
-        for (int p = 0; p < m; ++p) nw_[p] = re / std::sqrt(nw_[p]) - Real(1);
+        if (close)   // the collision's pairs lie within re: count them on the exact list
+            for (int p = 0; p < m; ++p) mclose += (nw_[p] < rlim2_);
+        for (int p = 0; p < m; ++p) nw_[p] = re_ / std::sqrt(nw_[p]) - Real(1);
         Real ni = 0;
         for (int p = 0; p < m; ++p) ni += nw_[p];
         nl_cnt[q] = m;
@@ -199,6 +209,9 @@ void Tuned<Real, D>::collision() {
 template <typename Real, int D>
 void Tuned<Real, D>::pressure_walls() {
     const int nwc = int(wcells.size());
+    const Real re_ = re, re2_ = re2;
+    const Real* xs[D];
+    for (int a = 0; a < D; ++a) xs[a] = X[a].data();
     EMPS_FOR
     for (int q = 0; q < nwc; ++q) {
         if (!wact[q]) continue;
@@ -208,11 +221,17 @@ void Tuned<Real, D>::pressure_walls() {
             if (pb == pe) continue;   // static pressure, set at the rebuild
             Real xi[D];
             for (int a = 0; a < D; ++a) xi[a] = X[a][k];
+            // branchless: a candidate with r >= re adds +0, which changes no sum (ni >= 0)
             Real ni = nww[k];
             for (int p = pb; p < pe; ++p) {
                 const int j = wcl[p];
-                const Real r2 = dist2(j, xi);
-                if (r2 < re2) ni += re / std::sqrt(r2) - Real(1);
+                Real r2 = 0;
+                for (int a = 0; a < D; ++a) {
+                    const Real d = xs[a][j] - xi[a];
+                    r2 += d * d;
+                }
+                const Real w = re_ / std::sqrt(r2) - Real(1);
+                ni += r2 < re2_ ? w : Real(0);
             }
             Pr[k] = (ni > n0) ? rhoA2_w * (ni - n0) : Real(0);
         }
