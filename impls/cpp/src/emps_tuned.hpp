@@ -98,6 +98,15 @@
 #define EMPS_CRITICAL
 #endif
 
+// the step's list weights are cloned for AVX2 and the baseline ISA (tuned_step.hpp)
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && !defined(EMPS_NO_CLONES)
+#define EMPS_CLONES __attribute__((target_clones("avx2", "default")))
+#define EMPS_CLONES_ISA (__builtin_cpu_supports("avx2") ? "avx2" : "baseline")
+#else
+#define EMPS_CLONES
+#define EMPS_CLONES_ISA "baseline"
+#endif
+
 namespace emps {
 namespace EMPS_TUNED_NS {
 
@@ -481,6 +490,7 @@ public:
                 {"candidates_per_wall", trim(nwa ? double(sw) / nwa : 0.0)},
                 {"final_pressure", eager ? "every step" : "last step of each advance() call"},
                 {"schedule", sched},
+                {"list_weights_isa", EMPS_CLONES_ISA},
                 {"thread_guard", nth == 1 ? "off (1 thread)" : guard_on ? "on" : "off"},
                 {"thread_guard_steps", guard.summary()},
                 {"thread_guard_drops", std::to_string(guard.drops)}};

@@ -11,8 +11,25 @@
 #error "tuned_step.hpp is part of emps_tuned.hpp: include that instead"
 #endif
 
+// The weights of an exact list, w = re / sqrt(r^2) - 1 over m contiguous r^2, and their
+// in-order sum: the one pair loop the compiler vectorises (no gather), cloned for AVX2 and
+// the baseline ISA and picked at load time, so that the portable build uses the wider
+// sqrt / div where the CPU has them. Both clones do the same IEEE operations in the same
+// order (no FMA: -ffp-contract=off), so they give the same bits.
+
 namespace emps {
 namespace EMPS_TUNED_NS {
+
+#define EMPS_WEIGHTS(T)                                                     \
+    EMPS_CLONES static T list_weights(T* w, int m, T re) {                  \
+        for (int p = 0; p < m; ++p) w[p] = re / std::sqrt(w[p]) - T(1);     \
+        T s = 0;                                                            \
+        for (int p = 0; p < m; ++p) s += w[p];                              \
+        return s;                                                           \
+    }
+EMPS_WEIGHTS(double)
+EMPS_WEIGHTS(float)
+#undef EMPS_WEIGHTS
 
 // ---- the step's kernels (inside the parallel region) ----
 
@@ -56,9 +73,7 @@ void Tuned<Real, D>::filter(bool close) {
         }
         if (close)   // the collision's pairs lie within re: count them on the exact list
             for (int p = 0; p < m; ++p) mclose += (nw_[p] < rlim2_);
-        for (int p = 0; p < m; ++p) nw_[p] = re_ / std::sqrt(nw_[p]) - Real(1);
-        Real ni = 0;
-        for (int p = 0; p < m; ++p) ni += nw_[p];
+        const Real ni = list_weights(nw_, m, re_);
         nl_cnt[q] = m;
         ncl[q] = close ? mclose : 0;
         Pr[k] = (ni > n0) ? rhoA2_f * (ni - n0) : Real(0);
