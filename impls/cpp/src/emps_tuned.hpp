@@ -67,6 +67,7 @@
 #include <cstring>
 #include <limits>
 #include <stdexcept>
+#include <type_traits>
 
 #include "emps_common.hpp"
 #include "thread_guard.hpp"

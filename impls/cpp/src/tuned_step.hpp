@@ -31,6 +31,33 @@ EMPS_WEIGHTS(double)
 EMPS_WEIGHTS(float)
 #undef EMPS_WEIGHTS
 
+// the gradient's factors f = (p_j - p_hat) / r^2 w in place of p_j, r^2 summed over the
+// axes in order from 0 (the one formula of every pass)
+#define EMPS_GRAD_FACTORS(T, DD)                                                          \
+    EMPS_CLONES static void grad_factors_##T##DD(T* f, T* const* d, const T* w, int m,    \
+                                                 T phat) {                                \
+        for (int p = 0; p < m; ++p) {                                                     \
+            T r2 = 0;                                                                     \
+            for (int a = 0; a < DD; ++a) r2 += d[a][p] * d[a][p];                         \
+            f[p] = (f[p] - phat) / r2 * w[p];                                             \
+        }                                                                                 \
+    }
+EMPS_GRAD_FACTORS(double, 2)
+EMPS_GRAD_FACTORS(double, 3)
+EMPS_GRAD_FACTORS(float, 2)
+EMPS_GRAD_FACTORS(float, 3)
+#undef EMPS_GRAD_FACTORS
+template <int DD, typename T>
+inline void grad_factors(T* f, T* const* d, const T* w, int m, T phat) {
+    if constexpr (std::is_same<T, double>::value) {
+        if constexpr (DD == 3) grad_factors_double3(f, d, w, m, phat);
+        else grad_factors_double2(f, d, w, m, phat);
+    } else {
+        if constexpr (DD == 3) grad_factors_float3(f, d, w, m, phat);
+        else grad_factors_float2(f, d, w, m, phat);
+    }
+}
+
 // ---- the step's kernels (inside the parallel region) ----
 
 // exact lists at the current positions: the candidates with r < re, with their
@@ -253,34 +280,42 @@ void Tuned<Real, D>::pressure_walls() {
     }
 }
 
-// 6. pressure gradient (exact list), into Ac
+// 6. pressure gradient (exact list), into Ac: one gather pass (r_ij and p_j into a
+// per-thread scratch, p_hat on the way), the factors (p_j - p_hat) / r^2 w in a loop
+// without gathers (vectorised, cloned like the weights), then the in-order sums; the
+// same operations in the same order as a single loop, so the same bits
 template <typename Real, int D>
 void Tuned<Real, D>::gradient() {
     const int fb = nw, nfl = nf;
+    const Real* xs[D];
+    for (int a = 0; a < D; ++a) xs[a] = X[a].data();
+    const Real* pr = Pr.data();
+    std::vector<Real> scr(size_t(D + 1) * ccap + 1);
+    Real* dd[D];
+    for (int a = 0; a < D; ++a) dd[a] = scr.data() + size_t(a) * ccap;
+    Real* fp = scr.data() + size_t(D) * ccap;
     EMPS_FOR
     for (int q = 0; q < nfl; ++q) {
         const int k = fb + q;
         const size_t base = size_t(q) * ccap;
         const int m = nl_cnt[q];
         const int* nj = &nl_j[base];
-        const Real* nwt = &nl_w[base];
-        Real phat = Pr[k];
-        for (int p = 0; p < m; ++p) {
-            const Real pj = Pr[nj[p]];
-            phat = pj < phat ? pj : phat;
-        }
         Real xi[D], acc[D];
         for (int a = 0; a < D; ++a) {
-            xi[a] = X[a][k];
+            xi[a] = xs[a][k];
             acc[a] = 0;
         }
+        Real phat = pr[k];
         for (int p = 0; p < m; ++p) {
             const int j = nj[p];
-            Real d[D];
-            const Real r2 = diff2(j, xi, d);
-            const Real f = (Pr[j] - phat) / r2 * nwt[p];
-            for (int a = 0; a < D; ++a) acc[a] += d[a] * f;
+            for (int a = 0; a < D; ++a) dd[a][p] = xs[a][j] - xi[a];
+            const Real pj = pr[j];
+            fp[p] = pj;
+            phat = pj < phat ? pj : phat;
         }
+        grad_factors<D>(fp, dd, &nl_w[base], m, phat);
+        for (int p = 0; p < m; ++p)
+            for (int a = 0; a < D; ++a) acc[a] += dd[a][p] * fp[p];
         for (int a = 0; a < D; ++a) Ac[a][k] = acc[a] * kgrad;
     }
 }
