@@ -71,6 +71,7 @@
 
 #include "emps_common.hpp"
 #include "thread_guard.hpp"
+#include "tuned_simd.hpp"
 
 #ifndef EMPS_TUNED_NS
 #error "define EMPS_TUNED_NS before including emps_tuned.hpp"
@@ -99,14 +100,6 @@
 #define EMPS_CRITICAL
 #endif
 
-// the step's list weights are cloned for AVX2 and the baseline ISA (tuned_step.hpp)
-#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && !defined(EMPS_NO_CLONES)
-#define EMPS_CLONES __attribute__((target_clones("avx2", "default")))
-#define EMPS_CLONES_ISA (__builtin_cpu_supports("avx2") ? "avx2" : "baseline")
-#else
-#define EMPS_CLONES
-#define EMPS_CLONES_ISA "baseline"
-#endif
 
 namespace emps {
 namespace EMPS_TUNED_NS {

@@ -11,52 +11,8 @@
 #error "tuned_step.hpp is part of emps_tuned.hpp: include that instead"
 #endif
 
-// The weights of an exact list, w = re / sqrt(r^2) - 1 over m contiguous r^2, and their
-// in-order sum: the one pair loop the compiler vectorises (no gather), cloned for AVX2 and
-// the baseline ISA and picked at load time, so that the portable build uses the wider
-// sqrt / div where the CPU has them. Both clones do the same IEEE operations in the same
-// order (no FMA: -ffp-contract=off), so they give the same bits.
-
 namespace emps {
 namespace EMPS_TUNED_NS {
-
-#define EMPS_WEIGHTS(T)                                                     \
-    EMPS_CLONES static T list_weights(T* w, int m, T re) {                  \
-        for (int p = 0; p < m; ++p) w[p] = re / std::sqrt(w[p]) - T(1);     \
-        T s = 0;                                                            \
-        for (int p = 0; p < m; ++p) s += w[p];                              \
-        return s;                                                           \
-    }
-EMPS_WEIGHTS(double)
-EMPS_WEIGHTS(float)
-#undef EMPS_WEIGHTS
-
-// the gradient's factors f = (p_j - p_hat) / r^2 w in place of p_j, r^2 summed over the
-// axes in order from 0 (the one formula of every pass)
-#define EMPS_GRAD_FACTORS(T, DD)                                                          \
-    EMPS_CLONES static void grad_factors_##T##DD(T* f, T* const* d, const T* w, int m,    \
-                                                 T phat) {                                \
-        for (int p = 0; p < m; ++p) {                                                     \
-            T r2 = 0;                                                                     \
-            for (int a = 0; a < DD; ++a) r2 += d[a][p] * d[a][p];                         \
-            f[p] = (f[p] - phat) / r2 * w[p];                                             \
-        }                                                                                 \
-    }
-EMPS_GRAD_FACTORS(double, 2)
-EMPS_GRAD_FACTORS(double, 3)
-EMPS_GRAD_FACTORS(float, 2)
-EMPS_GRAD_FACTORS(float, 3)
-#undef EMPS_GRAD_FACTORS
-template <int DD, typename T>
-inline void grad_factors(T* f, T* const* d, const T* w, int m, T phat) {
-    if constexpr (std::is_same<T, double>::value) {
-        if constexpr (DD == 3) grad_factors_double3(f, d, w, m, phat);
-        else grad_factors_double2(f, d, w, m, phat);
-    } else {
-        if constexpr (DD == 3) grad_factors_float3(f, d, w, m, phat);
-        else grad_factors_float2(f, d, w, m, phat);
-    }
-}
 
 // ---- the step's kernels (inside the parallel region) ----
 
