@@ -241,22 +241,44 @@ void Tuned<Real, D>::build_candidates() {
                 const int row = c + roff[s], xr = rxr[s];
                 tot += wcs[row + xr + 1] - wcs[row - xr] + fcs[row + xr + 1] - fcs[row - xr];
             }
-            if (int(buf.size()) < tot + 1) buf.resize(2 * tot + 1);
+            if (int(buf.size()) < 2 * (tot + 16)) buf.resize(4 * (tot + 16));
             int* b = buf.data();
-            int m = 0;
+            int* ix = b + tot + 16;
+            // the examined slots of every stencil row in walk order (walls, then fluid),
+            // gathered into one flat list first: short ranges are written 8 at a time
+            // without a data-dependent branch, so the test below is one long loop
+            int n = 0;
+            auto span = [&](int lo_, int hi_) {
+                const int len = hi_ - lo_;
+                if (len <= 8) {
+                    for (int t = 0; t < 8; ++t) ix[n + t] = lo_ + t;
+                } else {
+                    for (int t = 0; t < len; ++t) ix[n + t] = lo_ + t;
+                }
+                n += len;
+            };
             for (int s = 0; s < ns; ++s) {
                 const int row = c + roff[s], xr = rxr[s];
-                for (int j = wcs[row - xr], je = wcs[row + xr + 1]; j < je; ++j) {
-                    const Real r2 = dist2(j, xi);
-                    b[m] = j;
-                    m += (r2 < rc2);
+                span(wcs[row - xr], wcs[row + xr + 1]);
+                if (reorder) {   // fluid in cell order: slot = nw + position in the sort
+                    span(nw + fcs[row - xr], nw + fcs[row + xr + 1]);
+                } else {
+                    for (int p = fcs[row - xr], pe = fcs[row + xr + 1]; p < pe; ++p) ix[n++] = fidx[p];
                 }
-                for (int p = fcs[row - xr], pe = fcs[row + xr + 1]; p < pe; ++p) {
-                    const int j = fidx[p];
-                    const Real r2 = dist2(j, xi);
-                    b[m] = j;
-                    m += (r2 < rc2) & (j != k);
+            }
+            const Real rc2_ = rc2;
+            const Real* xs[D];
+            for (int a = 0; a < D; ++a) xs[a] = X[a].data();
+            int m = 0;
+            for (int p = 0; p < n; ++p) {
+                const int j = ix[p];
+                Real r2 = 0;
+                for (int a = 0; a < D; ++a) {
+                    const Real d = xs[a][j] - xi[a];
+                    r2 += d * d;
                 }
+                b[m] = j;
+                m += (r2 < rc2_) & (j != k);
             }
             const size_t base = size_t(q) * ccap;
             const int mm = std::min(m, ccap);
