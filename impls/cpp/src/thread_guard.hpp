@@ -5,18 +5,31 @@
 // guard measures each thread's CPU time against the step's wall time (CLOCK_THREAD_CPUTIME_ID;
 // waiting threads spin, so on a quiet machine every thread is busy for nearly the whole
 // step). A step whose least busy thread ran less than `min_busy` of the wall time sends
-// the run to 1 thread for `hold` steps; then one step probes the full team again. A
-// failed probe doubles the hold (up to max_hold), a good one resets it. The results do
+// the run to 1 thread for `hold` steps; then a probe asks whether the full team gets its
+// cores now: every thread spins until probe_s after the probe's start, and a thread that
+// was not on a core for `min_busy` of that time fails it (a failed probe costs about one
+// time slice, far less than a step with a thread descheduled at each barrier). A failed
+// probe doubles the hold (up to max_hold); after a good one the next step runs the full
+// team and is measured as every full-team step is. The results do
 // not depend on the team size (every sum runs in the same order at any thread count), so
 // the guard changes the speed only. Part of the tuned solver (emps_tuned.hpp).
 // Scheme: none (no numerics here). Deviations from docs/EMPS-SPEC.md: none.
 #pragma once
 
+#include <chrono>
 #include <ctime>
 #include <string>
 #include <vector>
+#ifdef _OPENMP
+#include <omp.h>
+#endif
+
+#ifndef EMPS_TUNED_NS
+#error "thread_guard.hpp is part of emps_tuned.hpp: include that instead"
+#endif
 
 namespace emps {
+namespace EMPS_TUNED_NS {   // one definition per variant (with and without OpenMP)
 
 inline double thread_cpu_seconds() {
 #if defined(CLOCK_THREAD_CPUTIME_ID)
@@ -32,8 +45,9 @@ struct ThreadGuard {
     bool on = true;
     int full = 1;              // the requested team
     double min_busy = 0.7;     // least busy thread's CPU time / wall time of a good step
-    long first_hold = 128, max_hold = 4096;
-    long hold = 0, next_hold = 128;
+    long first_hold = 32, max_hold = 2048;
+    double probe_s = 5e-4;
+    long hold = 0, next_hold = 32;
     long drops = 0, probes = 0;
     std::vector<long> steps_at;          // steps run at team size t (index t)
     struct alignas(64) Slot { double t0 = 0, cpu = 0; };
@@ -52,11 +66,41 @@ struct ThreadGuard {
     int team() {
         if (!on) return full;
         if (hold > 0) {
-            --hold;
-            if (hold == 0) ++probes;
-            return 1;
+            if (--hold > 0) return 1;
+            ++probes;
+            if (!probe_ok()) {
+                fail();
+                return 1;
+            }
         }
         return full;
+    }
+    void fail() {
+        hold = next_hold;
+        next_hold = next_hold * 2 < max_hold ? next_hold * 2 : max_hold;
+        ++drops;
+    }
+    // does every thread of the full team get a core now?
+    bool probe_ok() {
+#ifdef _OPENMP
+        using clk = std::chrono::steady_clock;
+        for (Slot& x : slot) x.cpu = 0;
+        const auto w0 = clk::now();
+#pragma omp parallel num_threads(full)
+        {
+            const int t = omp_get_thread_num();
+            const double c0 = thread_cpu_seconds();
+            while (std::chrono::duration<double>(clk::now() - w0).count() < probe_s) {
+            }
+            slot[t].cpu = thread_cpu_seconds() - c0;
+        }
+        const double wall = std::chrono::duration<double>(clk::now() - w0).count();
+        for (int t = 0; t < full; ++t)
+            if (slot[t].cpu < min_busy * wall) return false;
+        return true;
+#else
+        return false;
+#endif
     }
     // inside the region, each thread at its start and its end
     void begin(int t) { slot[t].t0 = thread_cpu_seconds(); }
@@ -68,9 +112,7 @@ struct ThreadGuard {
         double least = slot[0].cpu;
         for (int t = 1; t < team; ++t) least = slot[t].cpu < least ? slot[t].cpu : least;
         if (least < min_busy * wall) {
-            hold = next_hold;
-            next_hold = next_hold * 2 < max_hold ? next_hold * 2 : max_hold;
-            ++drops;
+            fail();
         } else {
             next_hold = first_hold;
         }
@@ -86,4 +128,5 @@ struct ThreadGuard {
     }
 };
 
+}  // namespace EMPS_TUNED_NS
 }  // namespace emps
