@@ -169,7 +169,10 @@ _TAICHI_OPTS = {"fast_math": Opt("bool", "Taichi's fast_math (off by default)"),
 _ORDER_INDEX = {"particle_order": Opt("choice", "particle loop order", choices=("index",))}
 _SKIN = {"skin": Opt("float", "Verlet skin in l0 (0: lists rebuilt at every position update)",
                      min=0.0, max=2.0),
-         "cells_per_re": Opt("int", "cells per search radius re + skin", min=1, max=4)}
+         "cells_per_re": Opt("int", "cells per search radius re + skin", min=1, max=4),
+         "skin_steps": Opt("int", "target steps between list rebuilds: the skin is re-chosen at "
+                           "each rebuild from the measured displacement rate (0: the fixed skin)",
+                           min=0, max=10000)}
 _ORDER_TUNED = {"particle_order": Opt("choice", "particle loop order (the fluid in cell order)",
                                       choices=("cell",)), **_SKIN}
 _CPP_TUNED_OPTS = {
@@ -216,7 +219,7 @@ register(ImplSpec("openmp", "cpp", "C++17 + OpenMP over particles (same source a
 register(ImplSpec("numba", "numba", "Numba @njit(parallel=True), Verlet (skin) lists, cell-ordered fluid",
                   packages=("numba",),
                   precisions=("f64", "f32"), threads=True, cells_per_re=2,
-                  sources=_NUMBA_SHARED + ("kernels.py", "solver.py"), roles=("serial", "parallel"),
+                  sources=_NUMBA_SHARED + ("kernels.py", "lists.py", "solver.py"), roles=("serial", "parallel"),
                   speed_rank=6, phases=True, studies=("compare",),
                   options={**_SKIN,
                            "threading_layer": Opt("choice", "Numba threading layer",

@@ -14,10 +14,14 @@ neighbour sums; the neighbour set is exactly the spec's):
   candidates within re + skin (options.extra['skin'], in units of l0, default
   SKIN_DEFAULT), walls first, then fluid (a partition: the collision's mass of
   j and the wall / fluid split need no type branch). The list is rebuilt when
-  the largest fluid displacement since the build exceeds half the skin
-  (rebuild when 2 max|x - x_build| > skin, checked after the predictor and
-  after the corrector), when a particle became a ghost, and at load; skin = 0
-  rebuilds after every position update (the old behaviour). Every use tests
+  d1 + d2 > skin, d1 >= d2 the two largest fluid displacements since the build
+  (of two particles; checked after the predictor and after the corrector), when
+  a particle became a ghost, and at load; skin = 0 rebuilds after every position
+  update. With options.extra['skin_steps'] = N > 0 (default SKIN_STEPS_DEFAULT)
+  the skin is re-chosen at each rebuild: clamp(N * rate, SKIN_RANGE), rate =
+  (d1 + d2) at the rebuild over the steps since the previous one (the first
+  lists use `skin`); the cells are then sized once for the range's top, so the
+  walls' static order holds and the lists grow as needed. Every use tests
   r < re exactly (r^2 < re^2, the reference's arithmetic), so only the order
   of the sums changes. The list radius and the cell width carry a relative
   margin of 1e-5 above re + skin (rounding of the displacement check);
@@ -68,12 +72,16 @@ from emps_bench.impls.base import Options, Params, Solver, State
 
 from .common import (FLUID, GHOST, Geometry, I_COLL, I_NB, I_NBX, I_NBY, I_NBZ, I_VISC,
                      I_YD, WALL, from3, param_vectors, to3)
-from .kernels import (G_INV, I_M, KERNELS, calc_visc, coll_pres, gradient, move,
-                      pressure_walls, rebuild, run_steps, wall_density)
+from .kernels import (KERNELS, calc_visc, coll_pres, gradient, move, pressure_walls, rebuild,
+                      run_steps)
+from .lists import (F_SKIN, G_INV, I_ALWAYS, I_M, N_SK, SK_MARGIN, SK_MAX, SK_MIN, SK_N, SK_RE,
+                    wall_density)
 
 CAP0 = {2: 20, 3: 64}          # first list stride (a lattice has 12 / 32 within re)
 SKIN_DEFAULT = 0.1             # in l0
 SKIN_MAX = 2.0
+SKIN_STEPS_DEFAULT = 16        # target steps between rebuilds (0: the fixed skin)
+SKIN_RANGE = (0.05, 1.0)       # the adaptive skin's range, in l0
 MARGIN = 1e-5                  # relative margin of the list radius and the cell width
 PHASES = ("neighbour_build", "viscosity_predictor", "collision_pressure", "wall_pressure",
           "gradient_corrector")
@@ -114,6 +122,12 @@ class NumbaSolver(Solver):
             raise ValueError(f"options.extra.cells_per_re = {M!r}: allowed integers 1 to 4")
         self.cells_per_re = M
         self.skin = _number_option(options.extra, "skin", SKIN_DEFAULT, 0.0, SKIN_MAX)
+        n = options.extra.get("skin_steps", SKIN_STEPS_DEFAULT)
+        if not isinstance(n, int) or isinstance(n, bool) or not 0 <= n <= 10000:
+            raise ValueError(f"options.extra.skin_steps = {n!r}: allowed integers 0 to 10000")
+        self.skin_steps = n
+        # the cells (and the walls' static order) fit the widest list radius of the run
+        self.grid_skin = max(self.skin, SKIN_RANGE[1]) if n > 0 else self.skin
         self._times = {k: 0.0 for k in PHASES}
         self._prepare_s = None
         self._cache = None
@@ -167,21 +181,30 @@ class NumbaSolver(Solver):
             lw=np.zeros(nfc, np.int64), lm=np.zeros(nfc, np.int64), cap=cap,
             whist=np.zeros((T, max(nw, 1)), np.int32), tstart=np.zeros(max(nw, 1) + 1, np.int64),
             tent=np.zeros(nfc * cap, np.uint32), act=np.zeros(max(nw, 1), np.int64), pst=pst,
-            nww=nww, part=np.zeros((T, 2), fp))
+            nww=nww, part=np.zeros((T, 3), fp), sk=self._skin_vector())
         self._times = {k: 0.0 for k in PHASES}
 
     ARGS = ("X", "U", "U2", "P", "A", "ids", "gh", "Xt", "Ut", "Pt", "idt", "cell", "hist",
             "bsum", "fstart", "wstart", "Xb", "cf", "gf", "ci", "nw", "pos", "vel", "prs",
             "typ", "L", "W", "lw", "lm", "cap", "whist", "tstart", "tent", "act", "pst", "nww",
-            "part")
+            "part", "sk")
+
+    def _skin_vector(self):
+        p = self.params
+        sk = np.zeros(N_SK, np.float64)
+        sk[SK_N] = self.skin_steps
+        sk[SK_MIN], sk[SK_MAX] = SKIN_RANGE[0] * p.l0, SKIN_RANGE[1] * p.l0
+        sk[SK_RE], sk[SK_MARGIN] = p.re, MARGIN
+        return sk
 
     def _grid(self, pos, typ, fp):
-        """Parameter vectors; cells of width (re + skin)(1 + MARGIN)^2 / M over the domain
-        and every loaded non-ghost particle, M spare cells on each side."""
+        """Parameter vectors; cells of width (re + grid skin)(1 + MARGIN)^2 / M over the
+        domain and every loaded non-ghost particle, M spare cells on each side (the grid
+        skin: the adaptive skin's largest, or the fixed one)."""
         p, g, M = self.params, self.geo, self.cells_per_re
         cf, ci = param_vectors(p, g, pos.shape[0], np.float64)
         rl = (p.re + self.skin * p.l0) * (1.0 + MARGIN)
-        db = rl / M * (1.0 + MARGIN)
+        db = (p.re + self.grid_skin * p.l0) * (1.0 + MARGIN) / M * (1.0 + MARGIN)
         live = (typ != GHOST) & np.isfinite(pos).all(axis=1)
         lo = np.array(g.dmin, float)
         hi = np.array(g.dmax, float)
@@ -194,7 +217,7 @@ class NumbaSolver(Solver):
         nbz = int((hi[2] - lo[2]) / db) + 2 * M + 1
         ci[I_NBX], ci[I_NBY], ci[I_NBZ], ci[I_NB] = nbx, nby, nbz, nbx * nby * nbz
         ci = np.concatenate([ci, np.array([M, 1 if self.skin == 0 else 0], dtype=ci.dtype)])
-        cf = np.concatenate([cf, np.array([rl * rl, (0.5 * self.skin * p.l0) ** 2])]).astype(fp)
+        cf = np.concatenate([cf, np.array([rl * rl, self.skin * p.l0])]).astype(fp)
         gf = np.array([lo[0], lo[1] if d3 else 0.0, lo[2], 1.0 / db], dtype=np.float64)
         self.cells = (nbx, nby, nbz)
         self.cell_width = db
@@ -229,7 +252,7 @@ class NumbaSolver(Solver):
         nf, na, L, W, tent, cap = rebuild(*a, ws["nf"], ws["pos"], ws["vel"], ws["prs"],
                                           ws["typ"], ws["L"], ws["W"], ws["lw"], ws["lm"],
                                           ws["cap"], ws["whist"], ws["tstart"], ws["tent"],
-                                          ws["act"], ws["pst"])
+                                          ws["act"], ws["pst"], ws["sk"])
         self._keep(ws, nf, na, ws["nreb"] + 1, False, L, W, tent, cap)
 
     def _staged(self, ws, nsteps, t):
@@ -244,7 +267,7 @@ class NumbaSolver(Solver):
             calc_visc(w["X"], w["U"], w["A"], w["cf"], w["nw"], w["nf"], w["L"], w["lw"],
                       w["lm"], w["cap"], w["ci"][I_VISC])
             need = move(w["X"], w["U"], w["P"], w["A"], w["Xb"], w["gh"], w["cf"], w["ci"],
-                        w["nw"], w["nf"], w["part"], False)
+                        w["nw"], w["nf"], w["part"], False, w["sk"])
             t2 = pc()
             if need:
                 self._rebuild(w)
@@ -258,7 +281,7 @@ class NumbaSolver(Solver):
             gradient(w["X"], w["U"], w["U2"], w["P"], w["A"], w["W"], w["cf"], w["nw"],
                      w["nf"], w["L"], w["lm"], w["cap"])
             w["stale"] = bool(move(w["X"], w["U"], w["P"], w["A"], w["Xb"], w["gh"], w["cf"],
-                                   w["ci"], w["nw"], w["nf"], w["part"], True))
+                                   w["ci"], w["nw"], w["nf"], w["part"], True, w["sk"]))
             t5 = pc()
             t6 = t6w = t7 = t5
             if step == nsteps - 1:
@@ -319,6 +342,24 @@ class NumbaSolver(Solver):
     def phase_times(self) -> dict:
         return dict(self._times) if self.phase_timing else {}
 
+    def _skin_info(self, w: dict) -> dict:
+        l0 = self.params.l0
+        cf, ci = w.get("cf"), w.get("ci")
+        skin = float(cf[F_SKIN]) / l0 if cf is not None else self.skin
+        always = bool(ci[I_ALWAYS]) if ci is not None else self.skin == 0
+        return {
+            "skin_l0": skin, "skin_initial_l0": self.skin, "skin_steps": self.skin_steps,
+            "skin_range_l0": list(SKIN_RANGE) if self.skin_steps else None,
+            "grid_skin_l0": self.grid_skin,
+            "rebuild_rule": ("after every position update" if always else
+                             "d1 + d2 > skin (the two largest displacements since the build), "
+                             "a new ghost, or load"),
+            "skin_rule": ("fixed" if not self.skin_steps else
+                          f"at each rebuild clamp({self.skin_steps} * rate, "
+                          f"{SKIN_RANGE[0]} l0, {SKIN_RANGE[1]} l0), rate = (d1 + d2) / steps "
+                          "since the last rebuild (two position updates a step)"),
+            "rebuilds": w.get("nreb")}
+
     def info(self) -> dict:
         try:
             layer = numba.threading_layer()
@@ -336,10 +377,7 @@ class NumbaSolver(Solver):
             "variant": ("slot order (walls static first, fluid renumbered along cells), "
                         "neighbour lists with a skin, parallel counting-sort rebuilds, "
                         "prange over the fluid"),
-            "skin_l0": self.skin,
-            "rebuild_rule": ("after every position update" if self.skin == 0 else
-                             "2 max displacement > skin, a new ghost, or load"),
-            "rebuilds": w.get("nreb"),
+            **self._skin_info(w),
             "neighbour_list_stride": w.get("cap"),
             "neighbour_list_grown": self._grown,
             "prepare_s": self._prepare_s,

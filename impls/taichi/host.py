@@ -14,10 +14,11 @@ import numpy as np
 
 from emps_bench.impls.base import FLUID, GHOST, WALL
 
-from .slots import (CHUNK, F_A1, F_A2, F_A3, F_DB, F_DT, F_DT2, F_E1, F_GX, F_GZ, F_HSKIN2,
+from .slots import (CHUNK, F_A1, F_A2, F_A3, F_DB, F_DT, F_DT2, F_E1, F_GX, F_GZ, F_SKIN,
                     F_MAXX, F_MAXZ, F_MINX, F_MINZ, F_N0, F_RE, F_RE2, F_RHOF, F_RHOW,
                     F_RL2, F_RLIM2, I_ALWAYS, I_CAP, I_COLL, I_M, I_N, I_NB, I_NBX, I_NBY,
-                    I_NBZ, I_NCHUNK, I_NS, I_NW, I_VISC, I_YD, N_CF, N_CI, N_CI_T)
+                    I_NBZ, I_NCHUNK, I_NS, I_NW, I_VISC, I_YD, N_CF, N_CI, N_CI_T, N_SF,
+                    S_UPD, SF_DSUM, SF_MARGIN, SF_MAX, SF_MIN, SF_N, SF_RE)
 
 MARGIN = 1e-5                     # relative margin of the list radius and the cell width
 
@@ -45,22 +46,40 @@ class _HostState:
         ci[I_NCHUNK] = (self.nb + CHUNK - 1) // CHUNK
         if self.TUNED:
             tg = self._tg
-            cf[F_RL2] = tg["rl"] ** 2
-            cf[F_HSKIN2] = (0.5 * self.skin * p.l0) ** 2
+            sk = self._skin_state or {"skin": self.skin * p.l0, "upd": 0, "dsum": 0.0}
+            cf[F_RL2] = ((p.re + sk["skin"]) * (1.0 + MARGIN)) ** 2
+            cf[F_SKIN] = sk["skin"]
+            sf = np.zeros(N_SF, np.float64)
+            sf[SF_DSUM], sf[SF_N] = sk["dsum"], self.skin_steps
+            sf[SF_MIN], sf[SF_MAX] = self.skin_range[0] * p.l0, self.skin_range[1] * p.l0
+            sf[SF_RE], sf[SF_MARGIN] = p.re, MARGIN
+            k.sf.from_numpy(sf.astype(self.np_fp))
             ci = np.concatenate([ci, np.zeros(N_CI_T - N_CI, np.int32)])
             ci[I_NBX], ci[I_NBY], ci[I_NBZ], ci[I_NB] = tg["nbx"], tg["nby"], tg["nbz"], tg["nb"]
             ci[I_NW], ci[I_NS], ci[I_M] = self._nw, self.n, self.cells_per_re
-            ci[I_ALWAYS], ci[I_CAP] = int(self.skin == 0), self._cap
+            ci[I_ALWAYS], ci[I_CAP] = int(sk["skin"] == 0), self._cap
             k.gf.from_numpy(tg["gf"])
         k.cf.from_numpy(cf.astype(self.np_fp))
         k.ci.from_numpy(ci)
+        if self.TUNED:
+            st = k.st.to_numpy()
+            st[S_UPD] = sk["upd"]
+            k.st.from_numpy(st)
+
+    def _read_skin(self) -> dict:
+        """The adaptive skin's state in the fields (the tuned variant): the skin now (m),
+        the position updates since the last rebuild, d1 + d2 at the last one."""
+        k = self._k
+        return {"skin": float(k.cf.to_numpy()[F_SKIN]), "upd": int(k.st.to_numpy()[S_UPD]),
+                "dsum": float(k.sf.to_numpy()[SF_DSUM])}
 
     def _tuned_grid(self, pos, typ):
-        """Cells of width (re + skin)(1 + MARGIN)^2 / M over the domain and every loaded
-        non-ghost particle, M spare cells on each side (the tuned variant)."""
+        """Cells of width (re + grid skin)(1 + MARGIN)^2 / M over the domain and every
+        loaded non-ghost particle, M spare cells on each side (the tuned variant; the grid
+        skin: the adaptive skin's largest, or the fixed one)."""
         p, M = self.params, self.cells_per_re
         rl = (p.re + self.skin * p.l0) * (1.0 + MARGIN)
-        db = rl / M * (1.0 + MARGIN)
+        db = (p.re + self.grid_skin * p.l0) * (1.0 + MARGIN) / M * (1.0 + MARGIN)
         lo, hi = np.array(self.dmin, float), np.array(self.dmax, float)
         live = (np.asarray(typ) != GHOST) & np.isfinite(pos).all(axis=1)
         if live.any():

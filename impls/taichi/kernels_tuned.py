@@ -2,7 +2,7 @@
 `taichi-gpu-tuned`), the same design as the numba and tuned C++ solvers: slots = walls
 (sorted by cell once), the live fluid (renumbered along the cells at every rebuild), the
 ghosts; Verlet lists of the candidates within re + skin, rebuilt when a particle moved
-more than half the skin or became a ghost (by a parallel counting sort: atomic counts, a
+further than the skin allows (d1 + d2 > skin) or became a ghost (by a parallel counting sort: atomic counts, a
 3-level prefix sum, scatter, each cell ordered by the previous slot, so the order is the
 same for every thread count); wall pressure from the constant wall-wall density plus the
 weights the fluid pass stored. The stages are ti.funcs with flat top-level loops over
@@ -21,8 +21,8 @@ import taichi as ti
 from .rebuild_tuned import _Rebuild
 from .slots import (CHUNK, F_A1, F_A2, F_A3, F_DT, F_DT2, F_E1, F_GX, F_GY, F_GZ, F_N0,
                     F_RE, F_RE2, F_RHOF, F_RHOW, F_RLIM2, I_CAP, I_M, I_NBX, I_NBY, I_NS,
-                    I_NW, I_VISC, I_YD, N_CF, N_CI_T, S_FLAG, S_HELD, S_NACT, S_NLIVE,
-                    S_OVF, field_makers)
+                    I_NW, I_VISC, I_YD, N_CF, N_CI_T, N_SF, S_FLAG, S_HELD, S_NACT,
+                    S_NLIVE, S_OVF, field_makers)
 
 
 @ti.data_oriented
@@ -30,7 +30,7 @@ class _TunedKernels(_Rebuild):
     """Fields and kernels of the tuned variant: slots = walls (sorted by cell once),
     then the fluid (renumbered along the cells at every rebuild), then the ghosts;
     Verlet lists of candidates within re + skin, rebuilt when a particle moved more
-    than half the skin (or became a ghost)."""
+    than the skin allows (d1 + d2 > skin) or became a ghost."""
 
     def __init__(self, ns: int, nw: int, nb: int, cap: int, fp):
         self.fp = fp
@@ -53,6 +53,8 @@ class _TunedKernels(_Rebuild):
         self.gf = scal(ti.f64, 4)
         self.ci = scal(ti.i32, N_CI_T)
         self.st = scal(ti.i32, 8)
+        self.sf = scal(fp, N_SF)
+        self.dsp = scal(fp, ns)
         self.ids, self.idt, self.ids_s = scal(ti.i32, ns), scal(ti.i32, ns), scal(ti.i32, ns)
         self.gh, self.ght, self.gh_s = scal(ti.i32, ns), scal(ti.i32, ns), scal(ti.i32, ns)
         self.cell, self.slot, self.perm = scal(ti.i32, ns), scal(ti.i32, ns), scal(ti.i32, ns)
@@ -109,6 +111,7 @@ class _TunedKernels(_Rebuild):
             self.U[s] = u
             self.X[s] = self.X[s] + u * dt
             self.moved(s)
+        self.f_trigger(self.live(gated))
 
     @ti.func
     def f_collpres(self, coll: ti.template()):
@@ -217,6 +220,7 @@ class _TunedKernels(_Rebuild):
             s = nw + k
             self.X[s] = self.X[s] + self.A[s] * self.cf[F_DT2]
             self.moved(s)
+        self.f_trigger(self.st[S_NLIVE])
 
     # --- kernels ----------------------------------------------------------------
     @ti.kernel

@@ -13,8 +13,9 @@ a list tests r < re exactly, so the neighbour set is the spec's); 2D runs as 3D 
 
 import taichi as ti
 
-from .slots import (CHUNK, F_HSKIN2, F_RL2, I_ALWAYS, I_CAP, I_M, I_NB, I_NBX, I_NBY,
-                    I_NBZ, I_NS, I_NW, I_YD, S_FLAG, S_NACT, S_NLIVE, S_NREB, S_OVF,
+from .slots import (CHUNK, F_RL2, F_SKIN, I_ALWAYS, I_CAP, I_M, I_NB, I_NBX, I_NBY, I_NBZ,
+                    I_NS, I_NW, I_YD, S_FLAG, S_NACT, S_NLIVE, S_NREB, S_NTOP, S_OVF, S_UPD,
+                    SF_D1, SF_D2, SF_DSUM, SF_MARGIN, SF_MAX, SF_MIN, SF_N, SF_RE,
                     inside_domain)
 
 
@@ -87,18 +88,69 @@ class _Rebuild:
 
     @ti.func
     def moved(self, s):
-        """Domain check of slot s (ghost: u = 0, p = 0) and the rebuild test."""
+        """Domain check of slot s (ghost: u = 0, p = 0, the flag set), else its
+        displacement since the build into dsp and the running largest (an atomic only
+        where it beats the value read: a few per pass)."""
         x = self.X[s]
         if not inside_domain(self.cf, x):
             self.gh[s] = 1
             self.U[s] = ti.Vector([0.0, 0.0, 0.0])
             self.P[s] = 0.0
+            self.dsp[s] = -1.0
             self.st[S_FLAG] = 1
         else:
             e = x - self.Xb[s]
-            d2 = e[0] * e[0] + e[1] * e[1] + e[2] * e[2]
-            if d2 > self.cf[F_HSKIN2] or self.ci[I_ALWAYS] != 0:
+            d = ti.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+            self.dsp[s] = d
+            if d > self.sf[SF_D1]:
+                ti.atomic_max(self.sf[SF_D1], d)
+
+    @ti.func
+    def f_trigger(self, n):
+        """After a position update of n live fluid slots: d2, the second largest
+        displacement (of another particle: d1 again where two share the largest), and the
+        rebuild test d1 + d2 > skin (always with skin 0); d1 + d2 and the count of updates
+        since the build kept for the adaptive skin; the reductions restart."""
+        nw = self.ci[I_NW]
+        for k in range(n):
+            d = self.dsp[nw + k]
+            d1 = self.sf[SF_D1]
+            if d < d1:
+                if d > self.sf[SF_D2]:
+                    ti.atomic_max(self.sf[SF_D2], d)
+            elif d >= 0.0:
+                ti.atomic_add(self.st[S_NTOP], 1)
+        for _ in range(ti.min(n, 1)):
+            d1 = self.sf[SF_D1]
+            d2 = self.sf[SF_D2]
+            if self.st[S_NTOP] >= 2:
+                d2 = d1
+            dsum = d1 + d2
+            self.sf[SF_DSUM] = dsum
+            if dsum > self.cf[F_SKIN] or self.ci[I_ALWAYS] != 0:
                 self.st[S_FLAG] = 1
+            self.st[S_UPD] += 1
+            self.sf[SF_D1] = 0.0
+            self.sf[SF_D2] = 0.0
+            self.st[S_NTOP] = 0
+
+    @ti.func
+    def adapt_skin(self, g):
+        """At a rebuild (g = 1) with a target of N > 0 steps between rebuilds: the skin of
+        the new lists, clamp(N * rate, skin_min, skin_max), rate = d1 + d2 at the last
+        update over the steps since the last rebuild (two updates a step); the first lists
+        keep the initial skin. Then the count restarts."""
+        for _ in range(g):
+            if self.sf[SF_N] > 0.0 and self.st[S_UPD] > 0:
+                rate = self.sf[SF_DSUM] / (0.5 * ti.cast(self.st[S_UPD], self.fp))
+                skin = ti.min(ti.max(self.sf[SF_N] * rate, self.sf[SF_MIN]), self.sf[SF_MAX])
+                rl = (self.sf[SF_RE] + skin) * (1.0 + self.sf[SF_MARGIN])
+                self.cf[F_SKIN] = skin
+                self.cf[F_RL2] = rl * rl
+                self.ci[I_ALWAYS] = 0
+                if skin == 0.0:
+                    self.ci[I_ALWAYS] = 1
+            self.st[S_UPD] = 0
 
     # --- stages (top-level loops) ---------------------------------------------
     @ti.func
@@ -113,6 +165,7 @@ class _Rebuild:
         nb = self.ci[I_NB]
         cap = self.ci[I_CAP]
         fe = nw + (ns - nw) * g
+        self.adapt_skin(g)
         for b in range((nb + 1) * g):
             self.cnt[b] = 0
         for s in range(nw, fe):

@@ -29,8 +29,13 @@ M_VISC, M_COLL, M_N, M_PMIN, M_GRAD = range(5)
 # scalar state field st
 I_NW, I_NS, I_M, I_ALWAYS, I_CAP = 9, 10, 11, 12, 13
 N_CI_T = 16
-F_RL2, F_HSKIN2 = 22, 23                    # (list radius)^2, (skin / 2)^2
-S_FLAG, S_NLIVE, S_NACT, S_OVF, S_NREB, S_HELD = range(6)
+F_RL2, F_SKIN = 22, 23                      # (list radius)^2, the skin now (m)
+S_FLAG, S_NLIVE, S_NACT, S_OVF, S_NREB, S_HELD, S_UPD, S_NTOP = range(8)
+# tuned variant: its float state field sf (fp): the largest and second largest displacement
+# since the build (being reduced), their sum at the last position update, the target steps
+# between rebuilds (0: the fixed skin), the skin's range (m), re (m), the margin
+SF_D1, SF_D2, SF_DSUM, SF_N, SF_MIN, SF_MAX, SF_RE, SF_MARGIN = range(8)
+N_SF = 8
 
 
 def field_makers(fb, fp):

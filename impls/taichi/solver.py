@@ -24,8 +24,14 @@ Two variants:
     fluid (the collision's mass of j without a type branch). Every use tests
     r < re exactly (r^2 < re^2, the reference's arithmetic), so the neighbour
     set is the spec's and only the order of the sums changes. The predictor
-    and the corrector set a flag when a particle moved more than half the skin
-    since the build (2 max|x - x_build| > skin) or became a ghost. On CUDA the
+    and the corrector set a flag when d1 + d2 > skin, d1 >= d2 the two largest
+    displacements since the build (of two particles), or a particle became a
+    ghost. With options.extra['skin_steps'] = N > 0 (default
+    SKIN_STEPS_DEFAULT) the skin is re-chosen at each rebuild, clamp(N * rate,
+    SKIN_RANGE), rate = (d1 + d2) at the rebuild over the steps since the
+    previous one (the first lists use `skin`); the cells are sized once at
+    load for the range's top (the walls keep their static order) and the list
+    stride grows as below. On CUDA the
     rebuild runs inside the step kernel, its loops' bounds multiplied by the
     flag (one launch per step, no host round trip). On the CPU every top-level
     loop is a thread-pool dispatch even with no iterations, so the rebuild's
@@ -89,6 +95,8 @@ PHASES_TUNED = ("neighbour_build", "viscosity_predictor", "collision_pressure", 
                 "gradient_corrector", "pressure")
 SKIN_DEFAULT = 0.1                # tuned: list skin in l0
 SKIN_MAX = 2.0
+SKIN_STEPS_DEFAULT = 16           # tuned: target steps between rebuilds (0: the fixed skin)
+SKIN_RANGE = (0.05, 1.0)          # tuned: the adaptive skin's range, in l0
 CAP0 = {2: 20, 3: 64}             # tuned: first list stride (grown after an overflow)
 CAP_GROW = 16
 SOURCES = ("runtime.py", "slots.py", "kernels_paper.py", "rebuild_tuned.py", "kernels_tuned.py",
@@ -137,6 +145,14 @@ class _TaichiSolver(_HostState, Solver):
         self.particle_order = order
         if self.TUNED:
             self.skin = _number_option(opt.extra, "skin", SKIN_DEFAULT, 0.0, SKIN_MAX)
+            n = opt.extra.get("skin_steps", SKIN_STEPS_DEFAULT)
+            if not isinstance(n, int) or isinstance(n, bool) or not 0 <= n <= 10000:
+                raise ValueError(f"options.extra.skin_steps = {n!r}: allowed integers 0 to 10000")
+            self.skin_steps = n
+            self.skin_range = SKIN_RANGE
+            # the cells are sized once, for the widest list radius of the run
+            self.grid_skin = max(self.skin, SKIN_RANGE[1]) if n > 0 else self.skin
+            self._skin_state = None             # None: the initial skin (host copy otherwise)
             M = opt.extra.get("cells_per_re", 2)
             if not isinstance(M, int) or isinstance(M, bool) or not 1 <= M <= 4:
                 raise ValueError(f"options.extra.cells_per_re = {M!r}: allowed integers 1 to 4")
@@ -171,6 +187,8 @@ class _TaichiSolver(_HostState, Solver):
         """The runtime is about to be reset: keep the state on the host."""
         if self._k is not None and self._gen == _Runtime.gen:
             self._host = self._read_raw()
+            if self.TUNED:
+                self._skin_state = self._read_skin()
             self._evictions += 1
         self._k = None
 
@@ -221,6 +239,9 @@ class _TaichiSolver(_HostState, Solver):
             self._ensure()
         self._fresh = False
         self._times = {k: 0.0 for k in (PHASES_TUNED if self.TUNED else PHASES)}
+        if self.TUNED and self._skin_state is not None:
+            self._skin_state = None             # the initial skin again
+            self._write_params()
         if self.TUNED:                          # rebuilds counted from this load on
             self._nreb_base = -int(self._k.st.to_numpy()[S_NREB])
             self._nreb = 0
@@ -233,11 +254,15 @@ class _TaichiSolver(_HostState, Solver):
         before = _dir_listing(cache_dir())
         t0 = time.perf_counter()
         saved = self._read_raw()
+        skin = self._read_skin() if self.TUNED else None
         times = dict(self._times)
         self._steps(2 if self.TUNED else 1)
         if self.TUNED:
             self._k.k_rebuild()             # launched only when flagged: compiled here
         ti.sync()
+        if self.TUNED:
+            self._skin_state = skin
+            self._write_params()
         self._write_raw(*saved)
         self._read_raw()
         ti.sync()
@@ -385,6 +410,8 @@ class _TaichiSolver(_HostState, Solver):
         while True:
             k = self._k
             k.keep(True)
+            skin = self._read_skin()
+            nreb0 = int(k.st[S_NREB])
             times = dict(self._times)
             self._steps(n)
             st = k.st.to_numpy()
@@ -393,11 +420,12 @@ class _TaichiSolver(_HostState, Solver):
                 return
             k.keep(False)
             self._times = times
-            self._nreb_base += int(st[S_NREB])
+            self._nreb_base += nreb0            # the redone steps' rebuilds count once
             self._cap = int(st[S_OVF]) + CAP_GROW
             self._grown += 1
             self._evict()                       # new fields with the longer stride
             self._evictions -= 1
+            self._skin_state = skin             # the steps are redone from the same skin
             self._ensure()
 
     def synchronize(self) -> None:
@@ -450,14 +478,30 @@ class _TaichiSolver(_HostState, Solver):
                                         if self.TUNED else 9,
             "final_pressure": "after the last step of advance(n)" if self.TUNED else "every step",
             "phase_timing": self.phase_timing,
-            **({"skin_l0": self.skin, "cells_per_re": self.cells_per_re,
-                "rebuild_rule": ("after every position update" if self.skin == 0 else
-                                 "2 max displacement > skin, a new ghost, or load"),
+            **({**self._skin_info(), "cells_per_re": self.cells_per_re,
                 "rebuilds": self._nreb, "neighbour_list_stride": self._cap,
                 "neighbour_list_grown": self._grown,
                 "cells": [self._tg["nbx"], self._tg["nby"], self._tg["nbz"]] if hasattr(self, "_tg") else None}
                if self.TUNED else {}),
         }
+
+    def _skin_info(self) -> dict:
+        l0 = self.params.l0
+        live = self._k is not None and self._gen == _Runtime.gen
+        sk = self._read_skin() if live else self._skin_state
+        skin = sk["skin"] / l0 if sk else self.skin
+        lo, hi = self.skin_range
+        return {
+            "skin_l0": skin, "skin_initial_l0": self.skin, "skin_steps": self.skin_steps,
+            "skin_range_l0": [lo, hi] if self.skin_steps else None,
+            "grid_skin_l0": self.grid_skin,
+            "rebuild_rule": ("after every position update" if skin == 0 else
+                             "d1 + d2 > skin (the two largest displacements since the build), "
+                             "a new ghost, or load"),
+            "skin_rule": ("fixed" if not self.skin_steps else
+                          f"at each rebuild clamp({self.skin_steps} * rate, {lo} l0, {hi} l0), "
+                          "rate = (d1 + d2) / steps since the last rebuild (two position "
+                          "updates a step); cells sized once for the top of the range")}
 
     def close(self) -> None:
         if self._k is not None and self._gen == _Runtime.gen:
