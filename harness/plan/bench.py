@@ -1,6 +1,6 @@
 """`emps bench NAME`: make-style benchmark plans.
 
-    emps bench default|classic|table1|table2|scaling|resolution|marin|all
+    emps bench default|classic|table1|table2|scaling|resolution|marin|size|all
                [--profile default|quick|full] [--impls a,b] [--threads 1,2] [--force]
                [--case CASE] [--steps N] [--repeat N] [--dry-run]
 
@@ -25,6 +25,13 @@ The choice is made once per implementation and case, by its fewest-thread run
 (the slowest), and holds for every thread count, so 1T and NT runs cover the
 same steps and their speedup compares like with like.
 Slow implementations (python) always measure a few steps and are extrapolated.
+
+The plans of the side-by-side table (default, classic, table1) add a busy-core run: a
+threaded implementation at its most threads while a second process spins on one core
+(harness.plan.busy; started for that run only, stopped afterwards however it ends; tags
+conditions {"busy_cores": 1}, a run key of its own). `size` runs cpp (1T) and openmp (all
+cores) from dam_break_3d to MARIN at 0.01 m over one short horizon, skipping a size the
+memory cannot hold (with the reason), for ns per particle-step against particle count.
 """
 
 from __future__ import annotations
@@ -44,7 +51,9 @@ from emps_bench.harness.case.case import Case, check_option, load_case, option_t
 from emps_bench.harness.core import reasons
 from emps_bench.harness.plan import plan
 from emps_bench.harness.plan.bench_plans import NAMES, Ctx, Job, make_plan
-from emps_bench.harness.plan.bench_table import print_comparison
+from emps_bench.harness.plan.bench_table import core_lines, print_comparison
+from emps_bench.harness.plan.size_table import print_size
+from emps_bench.harness.plan.busy import spinner_cores, spinning
 from emps_bench.harness.plan.published import print_beside
 from emps_bench.harness.plan.distributed import add_cluster_args
 from emps_bench.harness.plan.profiles import PROFILES, default_profile
@@ -112,7 +121,7 @@ def _earlier(records: list[dict], job: Job, case, precision: str, mid: str,
     implementation, threads, precision, solver options and profile (any_profile: of any),
     whatever their steps and code version."""
     key = keys.run_key(case.hash, job.impl, precision, job.threads, 0, mid, None, profile,
-                       job.extra)
+                       job.extra, job.conditions)
     ignore = ("steps", "impl_version") + (("profile",) if any_profile else ())
     for r in reversed(records):
         if (r.get("timings") or {}).get("per_step_s") and keys.matches(r, key, ignore):
@@ -178,7 +187,8 @@ def _resolve(job: Job, ctx: Ctx, versions: dict, mid: str, index) -> Planned:
     precision = job.precision or case.data["run"]["precision"]
     opts = _step_options(job, spec, case.n_steps, ctx.p)
     run_keys = [keys.run_key(case.hash, job.impl, precision, job.threads, st, mid,
-                             versions[job.impl], ctx.profile, job.extra) for st in opts]
+                             versions[job.impl], ctx.profile, job.extra, job.conditions)
+                for st in opts]
     return Planned(job, spec, case, precision, opts, run_keys, index.get(run_keys))
 
 
@@ -234,10 +244,15 @@ def _task(q: Planned, ctx: Ctx, versions: dict, horizons: Horizons, estimate_s) 
         tags = {"profile": ctx.profile, "bench": ctx.name, "study": ctx.name,
                 "group": q.job.group, "point": q.job.point(), "impl_version": versions[q.job.impl],
                 "extrapolated": steps < q.case.n_steps}
+        if q.job.conditions:
+            tags["conditions"] = dict(q.job.conditions)
+            tags["busy"] = {"cores": spinner_cores(q.job.conditions.get("busy_cores", 0))}
         return RunConfig(impl=q.job.impl, steps=steps, threads=q.job.threads, precision=q.precision,
                          repeat=repeat, warmup_steps=q.warmup(p), extra=dict(q.job.extra),
                          tags=tags, sample_sensors=sampling_of_runs(q.case)), why
-    return plan.Task(q.job.label(), q.case, q.keys, config, data)
+    n_busy = q.job.conditions.get("busy_cores", 0)
+    around = (lambda: spinning(n_busy)) if n_busy else None
+    return plan.Task(q.job.label(), q.case, q.keys, config, data, around=around)
 
 
 def _check_impls(ctx: Ctx, jobs: list[Job], dry_run: bool) -> dict:
@@ -281,6 +296,8 @@ def _run_bench(ctx: Ctx, jobs: list, versions: dict, dry_run: bool, out) -> dict
           + (f", {', '.join(g['name'] for g in machine.gpus())}" if machine.gpus() else "") + ")",
           file=out, flush=True)
     for line in reasons.lines(ctx.notrun):
+        print(f"  {line}", file=out)
+    for line in ctx.skipped:
         print(f"  {line}", file=out)
     # every job's step options and existing record first: a family's horizon needs them all
     planned = [_resolve(job, ctx, versions, mid, index) for job in jobs]
@@ -348,6 +365,10 @@ def cmd_bench(args) -> int:
         print_comparison(ctx, [r for r in res["ran"] + res["done"]
                                if r.get("tags", {}).get("group", "").startswith(
                                    TABLE1_GROUPS)])
+    elif not args.dry_run and ctx.name == "size":
+        print_size(res["ran"] + res["done"])
+        for line in core_lines(res["ran"] + res["done"]):
+            print(line)
     elif not args.dry_run:
         print_comparison(ctx, res["ran"] + res["done"])
     if not args.dry_run:

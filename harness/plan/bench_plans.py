@@ -9,9 +9,11 @@ from typing import Optional
 
 from emps_bench.harness.core.errors import BadInput
 from emps_bench import impls
+from emps_bench.harness.case.case import load_case
 from emps_bench.harness.plan.profiles import scaling_threads, weak_points
 
-NAMES = ("default", "classic", "table1", "table2", "scaling", "resolution", "marin", "all")
+NAMES = ("default", "classic", "table1", "table2", "scaling", "resolution", "marin", "size", "all")
+BUSY = {"busy_cores": 1}        # the busy-core variant's conditions (harness.plan.busy)
 
 
 @dataclass
@@ -25,16 +27,21 @@ class Job:
     precision: Optional[str] = None
     extra: dict = field(default_factory=dict)
     extrapolate_ok: bool = True     # False: a run that must cover the whole time (figures)
+    # what the harness makes around the run (BUSY: a core kept busy by a spinner while it
+    # runs); recorded in tags.conditions and part of the run key
+    conditions: dict = field(default_factory=dict)
 
     def point(self) -> dict:
         """What distinguishes this run within its plan (the record's point tag)."""
         return {"overrides": dict(self.overrides), "threads": self.threads,
-                **({"extra": dict(self.extra)} if self.extra else {})}
+                **({"extra": dict(self.extra)} if self.extra else {}),
+                **({"conditions": dict(self.conditions)} if self.conditions else {})}
 
     def label(self) -> str:
         ov = ",".join(f"{k.split('.')[-1]}={v}" for k, v in self.overrides.items())
         ex = " phases" if self.extra.get("phase_timing") else ""
         ex += "".join(f" {k}={v}" for k, v in sorted(self.extra.items()) if k != "phase_timing")
+        ex += "".join(f" {k}={v}" for k, v in sorted(self.conditions.items()))
         return (f"{self.group}: {self.case}{'[' + ov + ']' if ov else ''} {self.impl} "
                 f"{self.threads}T{ex}")
 
@@ -59,6 +66,8 @@ class Ctx:
     # with no_wait skip at once
     wait_s: Optional[float] = None
     no_wait: bool = False
+    # planned runs left out, each with its reason (e.g. a size the memory cannot hold)
+    skipped: list = field(default_factory=list)
 
 
 # --- plans ---------------------------------------------------------------------
@@ -106,10 +115,28 @@ def plan_case_all_impls(ctx: Ctx, group: str, default_impls: list[str], phases: 
                 if t > 1 or thr == 1:
                     jobs.append(Job(group + "-devices", case, {}, name, t, steps=ctx.steps,
                                     extra=dict(extra)))
+        if ctx.p.get("busy", True) and name in _busy_impls(ctx, group, default_impls):
+            # the busy-core variant: the most threads with one core kept busy meanwhile
+            t = max(_thread_list(ctx, name))
+            if t > 1 and ctx.ncores > 1:
+                jobs.append(Job(group + "-busy", case, {}, name, t, steps=ctx.steps,
+                                conditions=dict(BUSY)))
         if phases and ctx.p.get("phases", True) and impls.get(name).threads:
             jobs.append(Job(group + "-phases", case, {}, name, 1,
                             steps=ctx.steps or ctx.p["phase_steps"], extra={"phase_timing": True}))
     return jobs
+
+
+def _busy_impls(ctx: Ctx, group: str, default_impls: list[str]) -> list[str]:
+    """The threaded implementations of a plan that get a busy-core run: those asked for
+    (--impls), else the fastest parallel one in `emps bench default` (its short first
+    result) and every threaded one of the plan elsewhere."""
+    names = [n for n in (ctx.impls if ctx.impls is not None else default_impls)
+             if impls.get(n).threads]
+    if ctx.impls is None and group == "default":
+        par = [n for n in impls.by_speed(impls.with_role("parallel")) if n in names]
+        names = par[:1]
+    return names
 
 
 def plan_table2(ctx: Ctx) -> list[Job]:
@@ -176,6 +203,46 @@ def plan_marin(ctx: Ctx) -> list[Job]:
                 steps=ctx.steps or ctx.p["marin_steps"], extrapolate_ok=False)]
 
 
+def _memory_skip(ctx: Ctx, job: Job) -> Optional[str]:
+    """Why a run of the size plan is left out: its memory estimate (the implementation's
+    bytes_per_particle and lists, the harness's copies; harness.run.memory) over 80 % of the
+    memory available here; None when it fits."""
+    from emps_bench.harness.run import memory
+    case = load_case(job.case, job.overrides)
+    est = memory.estimate(case, impls.get(job.impl), job.precision or case.data["run"]["precision"],
+                          job.steps, job.extra)
+    avail, where = memory.host_budget()
+    if avail is None or est["host_bytes"] <= memory.FRACTION * avail:
+        return None
+    return (f"{job.impl} {job.threads}T {job.case} at spacing {case.spacing} m: about "
+            f"{est['host_bytes'] / 2**30:.1f} GiB for up to {est['particles_max']:,} particles "
+            f"({impls.get(job.impl).bytes_per_particle} B/particle and the lists), more than "
+            f"{memory.FRACTION:.0%} of the {avail / 2**30:.1f} GiB {where}: skipped")
+
+
+def plan_size(ctx: Ctx) -> list[Job]:
+    """Cost against size: the size implementations (profile size_impls; threads 0: all
+    cores) over the profile's size_points (cases and spacings, coarsest first), each over
+    the same short horizon (size_steps): ns per particle-step against particle count. A
+    point the memory cannot hold is skipped with its reason (ctx.skipped)."""
+    steps = ctx.steps or ctx.p["size_steps"]
+    if ctx.impls is not None:
+        chosen = [(n, impls.get(n).clamp_threads(ctx.ncores)) for n in _selected(ctx, [])]
+    else:
+        chosen = [(n, impls.get(n).clamp_threads(t or ctx.ncores))
+                  for n, t in ctx.p["size_impls"] if _avail(ctx, n)]
+    jobs = []
+    for case, ov in ctx.p["size_points"]:
+        for n, thr in chosen:
+            job = Job("size", case, dict(ov), n, thr, steps=steps)
+            why = _memory_skip(ctx, job)
+            if why:
+                ctx.skipped.append(why)
+            else:
+                jobs.append(job)
+    return jobs
+
+
 def classic_impls() -> list[str]:
     """The reference, the baseline's paper-style twin, the baseline and the fastest parallel
     implementation: the classic code against the tuned one, side by side."""
@@ -201,6 +268,8 @@ def make_plan(ctx: Ctx) -> list[Job]:
         return plan_resolution(ctx)
     if n == "marin":
         return plan_marin(ctx)
+    if n == "size":
+        return plan_size(ctx)
     if n == "all":
         jobs = []
         for sub in ("default", "table2", "scaling", "resolution", "marin"):

@@ -13,7 +13,7 @@ from emps_bench.harness.core import reasons
 from emps_bench.harness.store import machine
 from emps_bench.harness.store import rows as tables
 from emps_bench.harness.store import side_by_side
-from emps_bench.harness.store.noise import unstable_reason
+from emps_bench.harness.store.noise import busy_cores, core_taken, unstable_reason
 
 
 def _unstable_lines(recs: list[dict], out) -> None:
@@ -23,6 +23,19 @@ def _unstable_lines(recs: list[dict], out) -> None:
         if why:
             print(f"  {tables.UNSTABLE_MARK} {r['impl']['name']} {r['impl']['threads']}T "
                   f"(record {r['id']}): unstable timing: {why}", file=out)
+
+
+def core_lines(recs: list[dict]) -> list[str]:
+    """One line per threaded run measured with a core taken: by the harness's own spinner
+    (a busy-core run) or by other work (harness.store.noise.core_taken)."""
+    out = []
+    for r in recs:
+        why = core_taken(r)
+        if why:
+            out.append(f"  {tables.UNSTABLE_MARK if not busy_cores(r) else '*'} "
+                       f"{r['impl']['name']} {r['impl']['threads']}T (record {r['id']}): "
+                       f"measured with a core taken: {why}")
+    return out
 
 
 def print_comparison(ctx, recs: list[dict], out=None) -> None:
@@ -38,6 +51,8 @@ def print_comparison(ctx, recs: list[dict], out=None) -> None:
         sub = [r for r in rows if r["case"] == case and r["spacing"] is not None]
         for h in sorted({r["case_hash"] for r in sub}):
             _print_case(case, [r for r in sub if r["case_hash"] == h], recs, out)
+    for line in core_lines(recs):
+        print(line, file=out)
     _notes(ctx, recs, out)
 
 
@@ -54,9 +69,15 @@ def _print_case(case: str, d: list[dict], recs: list[dict], out) -> None:
     for k, v in side_by_side.ratios(cmp).items():
         print(f"  {k}: {v:.2f}" if "efficiency" not in k else f"  {k}: {v:.0%}", file=out)
     for r in side_by_side.devices_of(d, cmp):
-        print(f"  {r['impl']} {r['threads']}T with {r['options']}: "
+        busy = "busy_cores=" in (r["options"] or "")
+        one = next((x for x in cmp if x["impl"] == r["impl"] and x["threads"] == 1
+                    and x["precision"] == r["precision"] and x["steps"] == r["steps"]), None)
+        vs1 = (f", {one['ms_per_step'] / r['ms_per_step']:.2f}x its 1T run's speed"
+               if busy and one and r["ms_per_step"] else "")
+        print(f"  {r['impl']} {r['threads']}T with {r['options']}"
+              f"{' (a core kept busy on purpose)' if busy else ''}: "
               f"{fmt.fnum(r['ms_per_step'], '{:.2f}')} ms/step, "
-              f"{fmt.fnum(r['slowdown'], '{:.2f}')}x the plain run's time", file=out)
+              f"{fmt.fnum(r['slowdown'], '{:.2f}')}x the plain run's time{vs1}", file=out)
 
 
 def _notes(ctx, recs: list[dict], out) -> None:

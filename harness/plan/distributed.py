@@ -202,6 +202,10 @@ class DaskExecutor:
         from emps_bench.harness.run.runner import RunError, check_record_store
         from emps_bench.impls.base import Unavailable
         need = task_resources(cfg.impl, cfg.threads, task.timed)
+        if task.around is not None:     # e.g. a busy core: made by the process that runs it
+            done(None, RunError(f"{task.label}: runs only in this process (its run "
+                                "conditions are made here), not on a cluster"), None)
+            return
         if not self._fits(need):
             what = ", ".join(f"{k}={v}" for k, v in need.items())
             msg = f"{cfg.impl}: no worker of the cluster declares the resources this run needs ({what})"

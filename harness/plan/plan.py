@@ -180,6 +180,9 @@ class Task:
     config: Callable
     data: dict = field(default_factory=dict)      # the planner's own (job, point, ...)
     timed: bool = True          # its timing is a result (False: an accuracy point only)
+    # a context manager factory the run executes inside, in the process that starts it
+    # (e.g. harness.plan.busy.spinning: a core kept busy while it runs); None: none
+    around: Optional[Callable] = None
 
 
 @dataclass
@@ -208,7 +211,8 @@ class InProcess:
     def submit(self, task: Task, cfg, done: Callable) -> None:
         from emps_bench.harness.run.runner import produce_record
         try:
-            res = produce_record(task.case, cfg)
+            with (task.around() if task.around else contextlib.nullcontext()):
+                res = produce_record(task.case, cfg)
         except Exception as exc:  # noqa: BLE001 - classified by the loop
             done(None, exc, None)
             return

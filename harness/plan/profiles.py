@@ -6,7 +6,8 @@ over one short horizon (`steps`, equal for all, so every ratio compares like wit
 slow reference over `slow_steps`, marked as such in the table), one timed repeat, and no
 speed-device or phase runs, so the whole plan fits about ten minutes on a 2-core machine.
 `full` is the paper's whole-run plan (`emps bench default --profile full`, `emps bench
-table1`); `quick` is the smoke profile of CI. Read by the planner (harness.plan.bench) and
+table1`); `quick` is the smoke profile of CI. `busy`: the plans of the side-by-side table add a
+threaded run with one core kept busy (harness.plan.busy); `size_*`: the size plan. Read by the planner (harness.plan.bench) and
 by the report (which finds scaling records by these points); it imports neither."""
 
 from __future__ import annotations
@@ -15,6 +16,13 @@ import math
 from typing import Optional
 
 from emps_bench.harness.case.case import load_case
+
+# the size plan (`emps bench size`): dam_break_3d, then MARIN from 0.04 m to 0.01 m (about
+# 19k to 1M particles), each over the same short horizon; its implementations and threads
+# (0: all cores)
+SIZE_POINTS = (("dam_break_3d", {}),) + tuple(
+    ("marin_obstacle_3d", {"geometry.spacing": sp}) for sp in (0.04, 0.03, 0.02, 0.01))
+SIZE_IMPLS = (("cpp", 1), ("openmp", 0))
 
 PROFILES = {
     "default": {"steps": 500, "slow_steps": 3, "repeat": 1, "warmup": 10, "budget_s": None,
@@ -25,14 +33,18 @@ PROFILES = {
                 "weak_case": "marin_obstacle_3d", "weak_spacings": (0.08, 0.07, 0.06, 0.05, 0.04),
                 "resolution": {"dam_break_2d": (0.1, 0.08, 0.06, 0.05),
                                "dam_break_3d": (0.1, 0.08)},
-                "resolution_steps": 1000, "marin_steps": 200},
+                "resolution_steps": 1000, "marin_steps": 200, "busy": True,
+                "size_points": SIZE_POINTS, "size_steps": 100, "size_impls": SIZE_IMPLS,},
     "quick": {"steps": 20, "slow_steps": 2, "repeat": 1, "warmup": 2, "budget_s": None,
               "measure_steps": 20, "phase_steps": 10, "scaling_steps": 20,
               "table2_spacings": (0.06, 0.05, 0.04), "strong": (("dam_break_3d", {}),),
               "weak_case": "marin_obstacle_3d", "weak_spacings": (0.08, 0.07, 0.06, 0.05, 0.04),
               "resolution": {"dam_break_2d": (0.1, 0.08, 0.06, 0.05),
                              "dam_break_3d": (0.1, 0.08)},
-              "resolution_steps": 1000, "marin_steps": 200, "devices": True, "phases": True},
+              "resolution_steps": 1000, "marin_steps": 200, "devices": True, "phases": True,
+              "busy": True, "size_steps": 5, "size_impls": SIZE_IMPLS,
+              "size_points": (("dam_break_3d", {"geometry.spacing": 0.04}),
+                              ("marin_obstacle_3d", {"geometry.spacing": 0.08}))},
     "full": {"steps": None, "slow_steps": 5, "repeat": 3, "warmup": 10, "budget_s": 600.0,
              "measure_steps": 500, "phase_steps": 200, "scaling_steps": 500,
              "table2_spacings": (0.04, 0.03, 0.02),
@@ -41,7 +53,9 @@ PROFILES = {
              "weak_spacings": (0.04, 0.035, 0.03, 0.025, 0.02, 0.0175, 0.015, 0.0125),
              "resolution": {"dam_break_2d": (0.1, 0.08, 0.06, 0.05, 0.04, 0.03, 0.02, 0.015, 0.01),
                             "dam_break_3d": (0.1, 0.08, 0.06, 0.05, 0.04, 0.03)},
-             "resolution_steps": None, "marin_steps": None, "devices": True, "phases": True},
+             "resolution_steps": None, "marin_steps": None, "devices": True, "phases": True,
+             "busy": True,
+             "size_points": SIZE_POINTS, "size_steps": 100, "size_impls": SIZE_IMPLS,},
 }
 
 

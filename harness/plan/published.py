@@ -21,7 +21,8 @@ from emps_bench.harness.store.rows import VERSION_MARK
 def _key(r: dict) -> tuple:
     imp, case = r.get("impl") or {}, r.get("case") or {}
     return (case.get("hash"), imp.get("name"), imp.get("threads"), imp.get("precision"),
-            r.get("steps"), (r.get("tags") or {}).get("profile"), keys.extra_key(imp.get("extra")))
+            r.get("steps"), (r.get("tags") or {}).get("profile"),
+            keys.extra_key(imp.get("extra"), (r.get("tags") or {}).get("conditions")))
 
 
 def _ms(r: dict) -> Optional[float]:

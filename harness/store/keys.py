@@ -1,7 +1,7 @@
 """Record identity: what makes two runs the same run, for the make-like reuse of every plan.
 
     key = (case hash, implementation, precision, threads, steps requested, host id,
-           implementation version, profile, solver options)
+           implementation version, profile, solver options [| run conditions])
 
 The implementation version (`impl_version`) is a fingerprint of the code that ran, so a
 record made by older solver code never satisfies a plan; a record without it satisfies
@@ -52,15 +52,21 @@ def impl_version(name: str) -> str:
     return h.hexdigest()[:12]
 
 
-def extra_key(extra: Optional[dict]) -> str:
-    return json.dumps(extra or {}, sort_keys=True, separators=(",", ":"), default=str)
+def extra_key(extra: Optional[dict], conditions: Optional[dict] = None) -> str:
+    """The solver options as a key, and the conditions the harness made for the run (e.g.
+    {"busy_cores": 1}: a core kept busy on purpose; tags.conditions of the record) after
+    them: a run under conditions never stands in for a plain one, nor the other way."""
+    key = json.dumps(extra or {}, sort_keys=True, separators=(",", ":"), default=str)
+    if conditions:
+        key += "|" + json.dumps(conditions, sort_keys=True, separators=(",", ":"), default=str)
+    return key
 
 
 def run_key(case_hash: str, impl: str, precision: str, threads: int, steps: int,
             machine_id: str, version: Optional[str], profile: Optional[str],
-            extra: Optional[dict]) -> tuple:
+            extra: Optional[dict], conditions: Optional[dict] = None) -> tuple:
     return (case_hash, impl, precision, int(threads), int(steps), machine_id, version, profile,
-            extra_key(extra))
+            extra_key(extra, conditions))
 
 
 # a run key's fields, in order
@@ -77,10 +83,12 @@ def _unplaced(key: tuple) -> tuple:
 def record_key(rec: dict) -> tuple:
     tags = rec.get("tags") or {}
     imp = rec.get("impl", {})
+    cond = tags.get("conditions")
     return run_key(rec.get("case", {}).get("hash"), imp.get("name"), imp.get("precision"),
                    imp.get("threads", 1) or 1, rec.get("steps_requested", -1) or 0,
                    rec.get("machine", {}).get("host_id"), tags.get("impl_version"),
-                   tags.get("profile"), imp.get("extra"))
+                   tags.get("profile"), imp.get("extra"),
+                   cond if isinstance(cond, dict) else None)
 
 
 def matches(rec: dict, key: tuple, ignore: tuple = ()) -> bool:

@@ -8,6 +8,10 @@ of its repeats, and `unstable`: None, or a short reason ("other work used 1.3 of
 threads of its own)") when the timing is not to be trusted. `classify` is the one place
 that decides.
 
+`core_taken` says, for a threaded run, whether a core was taken while it was timed: by the
+harness's own spinner (a busy-core run, tags.conditions) or by other work; a busy-core run's
+instability is judged without the cores kept busy on purpose (`unstable_reason`).
+
 `timings.samples` keeps what a later comparison (`emps compare`) needs: a fixed-size,
 evenly spaced sample of the per-step times of every repeat (each the mean step time of one
 chunk of steps between outputs, rounded to float32-like precision) and each repeat's median.
@@ -40,6 +44,9 @@ REPEAT_SPREAD_MAX = 0.30
 JITTER_MAX = 0.25
 # CPU frequency falling by more than this fraction during the timed region (throttling).
 FREQ_DROP_MAX = 0.10
+# A threaded run had a core taken while timed: other work kept at least this much of a core
+# busy (core_taken; `emps bench` says so under its table).
+CORE_TAKEN = 0.5
 
 # --- compact samples ----------------------------------------------------------------------
 SAMPLE_MAX = 64          # per-step samples kept per record
@@ -198,8 +205,53 @@ def compact_samples(per_repeat: list[list[float]]) -> dict:
             "n": len(allv)}
 
 
+def busy_cores(rec: dict) -> int:
+    """The cores the harness kept busy on purpose while the run was timed (its busy-core
+    variant: tags.conditions.busy_cores), 0 for a plain run."""
+    c = ((rec.get("tags") or {}).get("conditions") or {})
+    v = c.get("busy_cores") if isinstance(c, dict) else None
+    return int(v) if isinstance(v, int) and not isinstance(v, bool) and v > 0 else 0
+
+
 def unstable_reason(rec: dict) -> Optional[str]:
-    """A record's `timings.noise.unstable` (None for a quiet run or an older record)."""
+    """A record's `timings.noise.unstable` (None for a quiet run or an older record). For a
+    busy-core run the cores the harness kept busy on purpose are not other work: its noise is
+    classified again without them."""
     n = (rec.get("timings") or {}).get("noise") or {}
-    u = n.get("unstable") if isinstance(n, dict) else None
+    if not isinstance(n, dict):
+        return None
+    b = busy_cores(rec)
+    if b and n:
+        less = dict(n)
+        for k in ("other_cores", "load_before", "load_after"):
+            if isinstance(less.get(k), (int, float)):
+                less[k] = max(0.0, less[k] - b)
+        threads = int(((rec.get("impl") or {}).get("threads")) or 1)
+        return classify(less, less.get("cores"), threads)
+    u = n.get("unstable")
     return u if isinstance(u, str) and u else None
+
+
+def core_taken(rec: dict) -> Optional[str]:
+    """For a threaded run (more than one thread): whether a core was taken while it was
+    timed, and by what: the harness's own spinner (busy_cores), or other work keeping at
+    least CORE_TAKEN of a core busy (other_cores; where that is missing, the load before
+    the run); None for a 1-thread run or a quiet one."""
+    threads = int(((rec.get("impl") or {}).get("threads")) or 1)
+    if threads <= 1:
+        return None
+    n = (rec.get("timings") or {}).get("noise") or {}
+    n = n if isinstance(n, dict) else {}
+    b = busy_cores(rec)
+    oc = n.get("other_cores")
+    cores = n.get("cores") or os.cpu_count() or 1
+    if b:
+        extra = (f"; other work besides: {oc - b:.1f} cores"
+                 if isinstance(oc, (int, float)) and oc - b >= CORE_TAKEN else "")
+        return f"{b} of {cores} cores kept busy on purpose (the harness's spinner){extra}"
+    if isinstance(oc, (int, float)):
+        return f"other work kept {oc:.1f} of {cores} cores busy" if oc >= CORE_TAKEN else None
+    lb = n.get("load_before")
+    if isinstance(lb, (int, float)) and lb >= CORE_TAKEN:
+        return f"load {lb:.1f} on {cores} cores before the run"
+    return None

@@ -133,7 +133,7 @@ def row(rec: dict) -> dict:
     return {
         # solver options other than phase_timing (a speed device switched off, e.g.
         # "skin=0"): such a run is a row of its own, never the implementation's best
-        "options": options_label(imp.get("extra")),
+        "options": options_label(imp.get("extra"), tags.get("conditions")),
         "record_id": rec.get("id"),
         "source": rec.get("_source"),
         "date": rec.get("date"),
@@ -182,9 +182,12 @@ def row(rec: dict) -> dict:
     }
 
 
-def options_label(extra: dict | None) -> str:
-    """'key=value,...' of a run's solver options, phase_timing left out ('' for none)."""
-    return ",".join(f"{k}={v}" for k, v in sorted((extra or {}).items()) if k != "phase_timing")
+def options_label(extra: dict | None, conditions: dict | None = None) -> str:
+    """'key=value,...' of a run's solver options, phase_timing left out, then the conditions
+    the harness made for it (e.g. busy_cores=1: a core kept busy on purpose); '' for none."""
+    cond = conditions if isinstance(conditions, dict) else {}
+    return ",".join([f"{k}={v}" for k, v in sorted((extra or {}).items()) if k != "phase_timing"]
+                    + [f"{k}={v}" for k, v in sorted(cond.items())])
 
 
 def _superseded(rows: list[dict]) -> list[bool]:
