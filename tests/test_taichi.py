@@ -136,3 +136,24 @@ def test_no_misaligned_f64_global_temporaries(tmp_path):
     assert proc.wait() == 0
     assert seen > 100, "no global temporaries parsed: did Taichi's IR print format change?"
     assert not bad, f"8-byte global temporaries at misaligned offsets: {sorted(set(bad))}"
+
+
+def test_adaptive_skin_gives_the_states_of_skin0_at_dt_5e4():
+    """The tuned kernels (taichi-cpu-tuned here; taichi-gpu-tuned runs the same ones)."""
+    from tests.skin_checks import check_adaptive_skin_gives_the_states_of_skin0
+    check_adaptive_skin_gives_the_states_of_skin0("taichi-cpu-tuned")
+
+
+def test_adaptive_skin_survives_a_list_stride_regrowth(monkeypatch):
+    """A list overflow redoes the steps with a longer stride from the skin of the start of
+    advance(): the same state and rebuild count as a run whose stride fitted at once."""
+    import emps_bench.impls.taichi.solver as ts
+    from tests.skin_checks import STEPS, dam_break_at_dt_5e4
+    from emps_bench.harness.run.drive import states_at
+    p, s = dam_break_at_dt_5e4()
+    a, _, ia = states_at("taichi-cpu-tuned", p, s, [STEPS], "f64", 2)
+    monkeypatch.setitem(ts.CAP0, 2, 2)
+    b, _, ib = states_at("taichi-cpu-tuned", p, s, [STEPS], "f64", 2)
+    assert ib["neighbour_list_grown"] >= 1
+    assert ia["rebuilds"] == ib["rebuilds"] and ia["skin_l0"] == ib["skin_l0"]
+    assert np.array_equal(a[STEPS].pos, b[STEPS].pos)
