@@ -221,16 +221,19 @@ def _memory_skip(ctx: Ctx, job: Job) -> Optional[str]:
 
 
 def plan_size(ctx: Ctx) -> list[Job]:
-    """Cost against size: the size implementations (profile size_impls; threads 0: all
-    cores) over the profile's size_points (cases and spacings, coarsest first), each over
+    """Cost against size: the size implementations (profile size_impls: the baseline and
+    the fastest parallel implementation, by role; threads 0: all cores) over the profile's size_points (cases and spacings, coarsest first), each over
     the same short horizon (size_steps): ns per particle-step against particle count. A
     point the memory cannot hold is skipped with its reason (ctx.skipped)."""
     steps = ctx.steps or ctx.p["size_steps"]
     if ctx.impls is not None:
         chosen = [(n, impls.get(n).clamp_threads(ctx.ncores)) for n in _selected(ctx, [])]
     else:
-        chosen = [(n, impls.get(n).clamp_threads(t or ctx.ncores))
-                  for n, t in ctx.p["size_impls"] if _avail(ctx, n)]
+        chosen = []
+        for role, t in ctx.p["size_impls"]:
+            names = impls.by_speed(impls.with_role(role))
+            if names and _avail(ctx, names[0]):
+                chosen.append((names[0], impls.get(names[0]).clamp_threads(t or ctx.ncores)))
     jobs = []
     for case, ov in ctx.p["size_points"]:
         for n, thr in chosen:

@@ -18,11 +18,11 @@ from typing import Optional
 from emps_bench.harness.case.case import load_case
 
 # the size plan (`emps bench size`): dam_break_3d, then MARIN from 0.04 m to 0.01 m (about
-# 19k to 1M particles), each over the same short horizon; its implementations and threads
-# (0: all cores)
+# 19k to 1M particles), each over the same short horizon; its implementations, by role (the
+# baseline; the fastest parallel one), and their threads (0: all cores)
 SIZE_POINTS = (("dam_break_3d", {}),) + tuple(
     ("marin_obstacle_3d", {"geometry.spacing": sp}) for sp in (0.04, 0.03, 0.02, 0.01))
-SIZE_IMPLS = (("cpp", 1), ("openmp", 0))
+SIZE_IMPLS = (("baseline", 1), ("parallel", 0))
 
 PROFILES = {
     "default": {"steps": 500, "slow_steps": 3, "repeat": 1, "warmup": 10, "budget_s": None,

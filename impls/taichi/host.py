@@ -14,6 +14,7 @@ import numpy as np
 
 from emps_bench.impls.base import FLUID, GHOST, WALL
 
+from .runtime import _Runtime
 from .slots import (CHUNK, F_A1, F_A2, F_A3, F_DB, F_DT, F_DT2, F_E1, F_GX, F_GZ, F_SKIN,
                     F_MAXX, F_MAXZ, F_MINX, F_MINZ, F_N0, F_RE, F_RE2, F_RHOF, F_RHOW,
                     F_RL2, F_RLIM2, I_ALWAYS, I_CAP, I_COLL, I_M, I_N, I_NB, I_NBX, I_NBY,
@@ -158,3 +159,21 @@ class _HostState:
         k = self._k
         return (k.pos.to_numpy().astype(np.float64), k.vel.to_numpy().astype(np.float64),
                 k.prs.to_numpy().astype(np.float64), k.typ.to_numpy().astype(np.int32))
+
+    def _skin_info(self) -> dict:
+        l0 = self.params.l0
+        live = self._k is not None and self._gen == _Runtime.gen
+        sk = self._read_skin() if live else self._skin_state
+        skin = sk["skin"] / l0 if sk else self.skin
+        lo, hi = self.skin_range
+        return {
+            "skin_l0": skin, "skin_initial_l0": self.skin, "skin_steps": self.skin_steps,
+            "skin_range_l0": [lo, hi] if self.skin_steps else None,
+            "grid_skin_l0": self.grid_skin,
+            "rebuild_rule": ("after every position update" if skin == 0 else
+                             "d1 + d2 > skin (the two largest displacements since the build), "
+                             "a new ghost, or load"),
+            "skin_rule": ("fixed" if not self.skin_steps else
+                          f"at each rebuild clamp({self.skin_steps} * rate, {lo} l0, {hi} l0), "
+                          "rate = (d1 + d2) / steps since the last rebuild (two position "
+                          "updates a step); cells sized once for the top of the range")}

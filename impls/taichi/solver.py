@@ -485,24 +485,6 @@ class _TaichiSolver(_HostState, Solver):
                if self.TUNED else {}),
         }
 
-    def _skin_info(self) -> dict:
-        l0 = self.params.l0
-        live = self._k is not None and self._gen == _Runtime.gen
-        sk = self._read_skin() if live else self._skin_state
-        skin = sk["skin"] / l0 if sk else self.skin
-        lo, hi = self.skin_range
-        return {
-            "skin_l0": skin, "skin_initial_l0": self.skin, "skin_steps": self.skin_steps,
-            "skin_range_l0": [lo, hi] if self.skin_steps else None,
-            "grid_skin_l0": self.grid_skin,
-            "rebuild_rule": ("after every position update" if skin == 0 else
-                             "d1 + d2 > skin (the two largest displacements since the build), "
-                             "a new ghost, or load"),
-            "skin_rule": ("fixed" if not self.skin_steps else
-                          f"at each rebuild clamp({self.skin_steps} * rate, {lo} l0, {hi} l0), "
-                          "rate = (d1 + d2) / steps since the last rebuild (two position "
-                          "updates a step); cells sized once for the top of the range")}
-
     def close(self) -> None:
         if self._k is not None and self._gen == _Runtime.gen:
             try:
