@@ -144,7 +144,7 @@ def test_size_plan_lists_cpp_and_openmp_over_the_sizes():
     assert {(j.impl, j.threads) for j in jobs} == {("cpp", 1), ("openmp", 2)}
     assert {j.steps for j in jobs} == {PROFILES["full"]["size_steps"]}
     assert not ctx.skipped
-    assert ("marin_obstacle_3d", {"geometry.spacing": 0.01}) in [(c, dict(o)) for c, o in pts]
+    assert 0.01 in [dict(o).get("geometry.spacing") for _, o in pts]
 
 
 def test_size_plan_skips_what_the_memory_cannot_hold(monkeypatch, capsys):
@@ -155,7 +155,7 @@ def test_size_plan_skips_what_the_memory_cannot_hold(monkeypatch, capsys):
     assert "EMPS_MEMORY_LIMIT" in out
     assert "size: marin_obstacle_3d[spacing=0.02] openmp 2T: would run" in out \
         or (os.cpu_count() or 1) < 2
-    assert "[spacing=0.01]" not in out
+    assert "[spacing=0.01" not in out
 
 
 def test_size_rows_and_linearity():

@@ -20,8 +20,10 @@ from emps_bench.harness.case.case import load_case
 # the size plan (`emps bench size`): dam_break_3d, then MARIN from 0.04 m to 0.01 m (about
 # 19k to 1M particles), each over the same short horizon; its implementations, by role (the
 # baseline; the fastest parallel one), and their threads (0: all cores)
+# (0.01 m at dt 2.5e-4: the case's 5e-4 s breaks the Courant bound there, c dt / l0 <= 1)
 SIZE_POINTS = (("dam_break_3d", {}),) + tuple(
-    ("marin_obstacle_3d", {"geometry.spacing": sp}) for sp in (0.04, 0.03, 0.02, 0.01))
+    ("marin_obstacle_3d", {"geometry.spacing": sp}) for sp in (0.04, 0.03, 0.02)) + (
+    ("marin_obstacle_3d", {"geometry.spacing": 0.01, "run.dt": 0.00025}),)
 SIZE_IMPLS = (("baseline", 1), ("parallel", 0))
 
 PROFILES = {
