@@ -120,10 +120,12 @@ def move(X, U, P, A, Xb, gh, cf, ci, nw, nf, part, corrector, sk):
 
 
 @njit(parallel=True, **OPT)
-def coll_pres(X, U, U2, P, W, cf, nw, nf, L, lw, lm, cap, coll):
+def coll_pres(X, U, U2, P, W, E, WE, ne, cf, nw, nf, L, lw, lm, cap, coll):
     """4. collision from the old velocities into U2 (coll != 0; else U2 = U) and
     5. fluid pressure, one pass over the list at the predicted positions; stores each
-    entry's weight (-1: not a neighbour) for the gradient and the walls."""
+    entry's weight (-1: not a neighbour) for the walls, and the neighbours (r < re) with
+    their weights, in list order, as the exact list E / WE (ne[k] of them) for the
+    gradient."""
     re, re2, rlim2, e1 = cf[F_RE], cf[F_RE2], cf[F_RLIM2], cf[F_E1]
     A2, n0, one, zero = cf[F_A2], cf[F_N0], cf[F_ONE], cf[F_ZERO]
     rf, rw = cf[F_RHOF], cf[F_RHOW]
@@ -135,6 +137,7 @@ def coll_pres(X, U, U2, P, W, cf, nw, nf, L, lw, lm, cap, coll):
         nu, nv, nw_ = ui, vi, wi
         ni = zero
         base = k * cap
+        m = base
         for part in range(2):          # walls, then fluid: the mass of j without a branch
             q0 = 0 if part == 0 else lw[k]
             q1 = lw[k] if part == 0 else lm[k]
@@ -146,6 +149,9 @@ def coll_pres(X, U, U2, P, W, cf, nw, nf, L, lw, lm, cap, coll):
                     w = re / np.sqrt(r2) - one
                     ni += w
                     W[base + q] = w
+                    E[m] = j
+                    WE[m] = w
+                    m += 1
                     if coll != 0 and r2 < rlim2:
                         sp = (ui - U[j, 0]) * dx + (vi - U[j, 1]) * dy + (wi - U[j, 2]) * dz
                         if sp > zero:
@@ -155,6 +161,7 @@ def coll_pres(X, U, U2, P, W, cf, nw, nf, L, lw, lm, cap, coll):
                             nw_ -= dz * f
                 else:
                     W[base + q] = -one
+        ne[k] = m - base
         U2[s, 0] = nu
         U2[s, 1] = nv
         U2[s, 2] = nw_
@@ -176,34 +183,32 @@ def pressure_walls(P, W, cf, nww, tstart, tent, act, na):
 
 
 @njit(parallel=True, **OPT)
-def gradient(X, U, U2, P, A, W, cf, nw, nf, L, lm, cap):
+def gradient(X, U, U2, P, A, E, WE, ne, cf, nw, nf, cap):
     """6. p_hat = min(p_i, p_j); a = (A3 / rho) sum (p_j - p_hat) r / r^2 w over the
-    neighbours (weights from coll_pres); then the corrector's u = u' + a dt."""
+    neighbours (the exact list and weights from coll_pres, in list order); then the
+    corrector's u = u' + a dt."""
     zero, dt = cf[F_ZERO], cf[F_DT]
     kf = cf[F_A3] / cf[F_RHOF]
     for k in prange(nf):
         s = nw + k
         base = k * cap
-        m = lm[k]
+        end = base + ne[k]
         ph = P[s]
-        for q in range(m):
-            if W[base + q] >= zero:
-                pj = P[L[base + q]]
-                if pj < ph:
-                    ph = pj
+        for q in range(base, end):
+            pj = P[E[q]]
+            if pj < ph:
+                ph = pj
         xi, yi, zi = X[s, 0], X[s, 1], X[s, 2]
         ax = zero
         ay = zero
         az = zero
-        for q in range(m):
-            w = W[base + q]
-            if w >= zero:
-                j = L[base + q]
-                dx, dy, dz, r2 = sep(xi, yi, zi, X, j)
-                f = (P[j] - ph) / r2 * w
-                ax += dx * f
-                ay += dy * f
-                az += dz * f
+        for q in range(base, end):
+            j = E[q]
+            dx, dy, dz, r2 = sep(xi, yi, zi, X, j)
+            f = (P[j] - ph) / r2 * WE[q]
+            ax += dx * f
+            ay += dy * f
+            az += dz * f
         ax *= kf
         ay *= kf
         az *= kf
@@ -217,10 +222,10 @@ def gradient(X, U, U2, P, A, W, cf, nw, nf, L, lm, cap):
 
 @njit(**OPT)
 def rebuild(X, U, P, ids, gh, Xt, Ut, Pt, idt, cell, hist, bsum, fstart, wstart, Xb, cf, gf,
-            ci, nw, nf, pos, vel, prs, typ, L, W, lw, lm, cap, whist, tstart, tent, act, pst,
-            sk):
-    """The skin for the new lists (adapt_skin), cells, lists (grown until they fit) and
-    wall lists; (nf, na, L, W, tent, cap)."""
+            ci, nw, nf, pos, vel, prs, typ, L, W, E, WE, lw, lm, cap, whist, tstart, tent, act,
+            pst, sk):
+    """The skin for the new lists (adapt_skin), cells, lists (grown until they fit, with
+    the arrays of the same stride) and wall lists; (nf, na, L, W, E, WE, tent, cap)."""
     adapt_skin(cf, ci, sk)
     nf = sort_fluid(X, U, P, ids, gh, Xt, Ut, Pt, idt, cell, hist, bsum, fstart, gf, ci, nw,
                     nf, pos, vel, prs, typ, cf[F_ZERO])
@@ -229,47 +234,49 @@ def rebuild(X, U, P, ids, gh, Xt, Ut, Pt, idt, cell, hist, bsum, fstart, wstart,
         cap = mx + CAP_GROW
         L = np.empty(lm.shape[0] * cap, L.dtype)
         W = np.empty(lm.shape[0] * cap, W.dtype)
+        E = np.empty(lm.shape[0] * cap, E.dtype)
+        WE = np.empty(lm.shape[0] * cap, WE.dtype)
         tent = np.empty(lm.shape[0] * cap, tent.dtype)
         mx = build_lists(X, Xb, cf, gf, ci, wstart, fstart, nw, nf, L, lw, lm, cap)
     na = wall_lists(nw, nf, L, lw, cap, whist, bsum, tstart, tent, act, P, pst)
-    return nf, na, L, W, tent, cap
+    return nf, na, L, W, E, WE, tent, cap
 
 
 @njit(**OPT)
 def run_steps(nsteps, stale, nf, na, nreb, X, U, U2, P, A, ids, gh, Xt, Ut, Pt, idt, cell,
-              hist, bsum, fstart, wstart, Xb, cf, gf, ci, nw, pos, vel, prs, typ, L, W, lw,
-              lm, cap, whist, tstart, tent, act, pst, nww, part, sk):
+              hist, bsum, fstart, wstart, Xb, cf, gf, ci, nw, pos, vel, prs, typ, L, W, E, WE,
+              ne, lw, lm, cap, whist, tstart, tent, act, pst, nww, part, sk):
     """n whole steps; stale: the lists must be built first (after load).
-    Returns (nf, na, nreb, L, W, tent, cap): the list arrays may have grown."""
+    Returns (nf, na, nreb, stale, L, W, E, WE, tent, cap): the list arrays may have grown."""
     for step in range(nsteps):
         if stale:
-            nf, na, L, W, tent, cap = rebuild(X, U, P, ids, gh, Xt, Ut, Pt, idt, cell, hist,
-                                              bsum, fstart, wstart, Xb, cf, gf, ci, nw, nf,
-                                              pos, vel, prs, typ, L, W, lw, lm, cap, whist,
-                                              tstart, tent, act, pst, sk)
+            nf, na, L, W, E, WE, tent, cap = rebuild(
+                X, U, P, ids, gh, Xt, Ut, Pt, idt, cell, hist, bsum, fstart, wstart, Xb, cf, gf,
+                ci, nw, nf, pos, vel, prs, typ, L, W, E, WE, lw, lm, cap, whist, tstart, tent,
+                act, pst, sk)
             nreb += 1
         calc_visc(X, U, A, cf, nw, nf, L, lw, lm, cap, ci[I_VISC])
         if move(X, U, P, A, Xb, gh, cf, ci, nw, nf, part, False, sk):
-            nf, na, L, W, tent, cap = rebuild(X, U, P, ids, gh, Xt, Ut, Pt, idt, cell, hist,
-                                              bsum, fstart, wstart, Xb, cf, gf, ci, nw, nf,
-                                              pos, vel, prs, typ, L, W, lw, lm, cap, whist,
-                                              tstart, tent, act, pst, sk)
+            nf, na, L, W, E, WE, tent, cap = rebuild(
+                X, U, P, ids, gh, Xt, Ut, Pt, idt, cell, hist, bsum, fstart, wstart, Xb, cf, gf,
+                ci, nw, nf, pos, vel, prs, typ, L, W, E, WE, lw, lm, cap, whist, tstart, tent,
+                act, pst, sk)
             nreb += 1
-        coll_pres(X, U, U2, P, W, cf, nw, nf, L, lw, lm, cap, ci[I_COLL])
+        coll_pres(X, U, U2, P, W, E, WE, ne, cf, nw, nf, L, lw, lm, cap, ci[I_COLL])
         pressure_walls(P, W, cf, nww, tstart, tent, act, na)
-        gradient(X, U, U2, P, A, W, cf, nw, nf, L, lm, cap)
+        gradient(X, U, U2, P, A, E, WE, ne, cf, nw, nf, cap)
         stale = move(X, U, P, A, Xb, gh, cf, ci, nw, nf, part, True, sk)
         if step == nsteps - 1:     # step 8 only for the output (see the header)
             if stale:
-                nf, na, L, W, tent, cap = rebuild(X, U, P, ids, gh, Xt, Ut, Pt, idt, cell,
-                                                  hist, bsum, fstart, wstart, Xb, cf, gf, ci,
-                                                  nw, nf, pos, vel, prs, typ, L, W, lw, lm,
-                                                  cap, whist, tstart, tent, act, pst, sk)
+                nf, na, L, W, E, WE, tent, cap = rebuild(
+                    X, U, P, ids, gh, Xt, Ut, Pt, idt, cell, hist, bsum, fstart, wstart, Xb, cf,
+                    gf, ci, nw, nf, pos, vel, prs, typ, L, W, E, WE, lw, lm, cap, whist, tstart,
+                    tent, act, pst, sk)
                 nreb += 1
                 stale = False
-            coll_pres(X, U, U2, P, W, cf, nw, nf, L, lw, lm, cap, 0)
+            coll_pres(X, U, U2, P, W, E, WE, ne, cf, nw, nf, L, lw, lm, cap, 0)
             pressure_walls(P, W, cf, nww, tstart, tent, act, na)
-    return nf, na, nreb, stale, L, W, tent, cap
+    return nf, na, nreb, stale, L, W, E, WE, tent, cap
 
 
 KERNELS = (wall_density, sort_fluid, build_lists, wall_lists, calc_visc, move, coll_pres,

@@ -39,8 +39,9 @@ neighbour sums; the neighbour set is exactly the spec's):
 - list entries are unsigned 32-bit slot numbers (an unsigned index needs no
   negative-index wraparound test: about 8 % per step on dam_break_3d);
 - collision and pressure at the predicted positions are one pass (it stores
-  the weights for the gradient and the walls); the gradient pass also applies
-  the corrector's u += a dt;
+  the weights for the walls, and the exact list of the neighbours, r < re, with
+  their weights, in list order, for the gradient: no candidate it walks twice);
+  the gradient pass also applies the corrector's u += a dt;
 - step 8 (the end-of-step pressure) is computed only after the last step of an
   advance(n) call: the next step recomputes the pressure (step 5) before
   anything reads it, so the output is the same with one pressure pass less.
@@ -178,6 +179,8 @@ class NumbaSolver(Solver):
             fstart=np.zeros(nb + 1, np.int64), wstart=wstart, Xb=X.copy(), cf=cf, gf=gf,
             ci=ci, nw=nw, pos=pos, vel=vel, prs=prs, typ=typ,
             L=np.zeros(nfc * cap, np.uint32), W=np.zeros(nfc * cap, fp),
+            E=np.zeros(nfc * cap, np.uint32), WE=np.zeros(nfc * cap, fp),
+            ne=np.zeros(nfc, np.int64),
             lw=np.zeros(nfc, np.int64), lm=np.zeros(nfc, np.int64), cap=cap,
             whist=np.zeros((T, max(nw, 1)), np.int32), tstart=np.zeros(max(nw, 1) + 1, np.int64),
             tent=np.zeros(nfc * cap, np.uint32), act=np.zeros(max(nw, 1), np.int64), pst=pst,
@@ -186,7 +189,7 @@ class NumbaSolver(Solver):
 
     ARGS = ("X", "U", "U2", "P", "A", "ids", "gh", "Xt", "Ut", "Pt", "idt", "cell", "hist",
             "bsum", "fstart", "wstart", "Xb", "cf", "gf", "ci", "nw", "pos", "vel", "prs",
-            "typ", "L", "W", "lw", "lm", "cap", "whist", "tstart", "tent", "act", "pst", "nww",
+            "typ", "L", "W", "E", "WE", "ne", "lw", "lm", "cap", "whist", "tstart", "tent", "act", "pst", "nww",
             "part", "sk")
 
     def _skin_vector(self):
@@ -237,23 +240,23 @@ class NumbaSolver(Solver):
     def _run(self, ws, nsteps):
         out = run_steps(int(nsteps), ws["stale"], ws["nf"], ws["na"], ws["nreb"],
                         *[ws[k] for k in self.ARGS])
-        nf, na, nreb, stale, L, W, tent, cap = out
-        self._keep(ws, nf, na, nreb, stale, L, W, tent, cap)
+        nf, na, nreb, stale, L, W, E, WE, tent, cap = out
+        self._keep(ws, nf, na, nreb, stale, L, W, E, WE, tent, cap)
 
-    def _keep(self, ws, nf, na, nreb, stale, L, W, tent, cap):
+    def _keep(self, ws, nf, na, nreb, stale, L, W, E, WE, tent, cap):
         if int(cap) != ws["cap"]:
             self._grown += 1
-        ws.update(nf=int(nf), na=int(na), nreb=int(nreb), stale=bool(stale), L=L, W=W,
-                  tent=tent, cap=int(cap))
+        ws.update(nf=int(nf), na=int(na), nreb=int(nreb), stale=bool(stale), L=L, W=W, E=E,
+                  WE=WE, tent=tent, cap=int(cap))
 
     def _rebuild(self, ws):
         a = [ws[k] for k in ("X", "U", "P", "ids", "gh", "Xt", "Ut", "Pt", "idt", "cell",
                              "hist", "bsum", "fstart", "wstart", "Xb", "cf", "gf", "ci", "nw")]
-        nf, na, L, W, tent, cap = rebuild(*a, ws["nf"], ws["pos"], ws["vel"], ws["prs"],
-                                          ws["typ"], ws["L"], ws["W"], ws["lw"], ws["lm"],
-                                          ws["cap"], ws["whist"], ws["tstart"], ws["tent"],
-                                          ws["act"], ws["pst"], ws["sk"])
-        self._keep(ws, nf, na, ws["nreb"] + 1, False, L, W, tent, cap)
+        nf, na, L, W, E, WE, tent, cap = rebuild(
+            *a, ws["nf"], ws["pos"], ws["vel"], ws["prs"], ws["typ"], ws["L"], ws["W"], ws["E"],
+            ws["WE"], ws["lw"], ws["lm"], ws["cap"], ws["whist"], ws["tstart"], ws["tent"],
+            ws["act"], ws["pst"], ws["sk"])
+        self._keep(ws, nf, na, ws["nreb"] + 1, False, L, W, E, WE, tent, cap)
 
     def _staged(self, ws, nsteps, t):
         """The driver's steps from Python, each phase timed (the same kernels)."""
@@ -272,14 +275,14 @@ class NumbaSolver(Solver):
             if need:
                 self._rebuild(w)
             t3 = pc()
-            coll_pres(w["X"], w["U"], w["U2"], w["P"], w["W"], w["cf"], w["nw"], w["nf"],
-                      w["L"], w["lw"], w["lm"], w["cap"], w["ci"][I_COLL])
+            coll_pres(w["X"], w["U"], w["U2"], w["P"], w["W"], w["E"], w["WE"], w["ne"], w["cf"],
+                      w["nw"], w["nf"], w["L"], w["lw"], w["lm"], w["cap"], w["ci"][I_COLL])
             t3w = pc()
             pressure_walls(w["P"], w["W"], w["cf"], w["nww"], w["tstart"], w["tent"],
                            w["act"], w["na"])
             t4 = pc()
-            gradient(w["X"], w["U"], w["U2"], w["P"], w["A"], w["W"], w["cf"], w["nw"],
-                     w["nf"], w["L"], w["lm"], w["cap"])
+            gradient(w["X"], w["U"], w["U2"], w["P"], w["A"], w["E"], w["WE"], w["ne"], w["cf"],
+                     w["nw"], w["nf"], w["cap"])
             w["stale"] = bool(move(w["X"], w["U"], w["P"], w["A"], w["Xb"], w["gh"], w["cf"],
                                    w["ci"], w["nw"], w["nf"], w["part"], True, w["sk"]))
             t5 = pc()
@@ -288,8 +291,8 @@ class NumbaSolver(Solver):
                 if w["stale"]:
                     self._rebuild(w)
                 t6 = pc()
-                coll_pres(w["X"], w["U"], w["U2"], w["P"], w["W"], w["cf"], w["nw"], w["nf"],
-                          w["L"], w["lw"], w["lm"], w["cap"], 0)
+                coll_pres(w["X"], w["U"], w["U2"], w["P"], w["W"], w["E"], w["WE"], w["ne"],
+                          w["cf"], w["nw"], w["nf"], w["L"], w["lw"], w["lm"], w["cap"], 0)
                 t6w = pc()
                 pressure_walls(w["P"], w["W"], w["cf"], w["nww"], w["tstart"], w["tent"],
                                w["act"], w["na"])

@@ -62,6 +62,8 @@ class _TunedKernels(_Rebuild):
         self.chunk, self.chunk2 = chunks(nb + 1)
         self.wstart = scal(ti.i32, nb + 1)
         self.L, self.lw, self.lm = scal(ti.i32, nfc * cap), scal(ti.i32, nfc), scal(ti.i32, nfc)
+        # the exact list (r < re) and its weights, written by f_collpres for f_grad
+        self.E, self.WE, self.ne = scal(ti.i32, nfc * cap), scal(fp, nfc * cap), scal(ti.i32, nfc)
         self.tcnt, self.tstart = scal(ti.i32, nwc), scal(ti.i32, nwc + 1)
         self.tchunk, self.tchunk2 = chunks(nwc)
         self.tslot, self.tent = scal(ti.i32, nfc * cap), scal(ti.i32, nfc * cap)
@@ -117,7 +119,8 @@ class _TunedKernels(_Rebuild):
     def f_collpres(self, coll: ti.template()):
         """4. collision from the old velocities into U2 (else U2 = u) and 5. fluid
         pressure, one pass over the list; each entry's weight into W (-1: not a
-        neighbour) for the gradient and the walls."""
+        neighbour) for the walls, the neighbours and their weights in list order into
+        the exact list E / WE (ne[k] of them) for the gradient."""
         nw = self.ci[I_NW]
         for k in range(self.st[S_NLIVE]):
             s = nw + k
@@ -132,6 +135,7 @@ class _TunedKernels(_Rebuild):
             base = k * cap
             lwk = ti.min(self.lw[k], cap)
             lmk = ti.min(self.lm[k], cap)
+            m = base
             for part in ti.static(range(2)):       # walls, then fluid: m_j without a branch
                 q0 = 0
                 q1 = lwk
@@ -148,6 +152,9 @@ class _TunedKernels(_Rebuild):
                         w = re / ti.sqrt(r2) - 1.0
                         ni += w
                         self.W[base + q] = w
+                        self.E[m] = j
+                        self.WE[m] = w
+                        m += 1
                         if ti.static(coll):
                             if r2 < self.cf[F_RLIM2]:
                                 vj = self.U[j]
@@ -160,6 +167,7 @@ class _TunedKernels(_Rebuild):
                                     un[2] -= d[2] * f
                     else:
                         self.W[base + q] = -1.0
+            self.ne[k] = m - base
             self.U2[s] = un
             p = 0.0
             if ni > self.cf[F_N0]:
@@ -182,32 +190,28 @@ class _TunedKernels(_Rebuild):
 
     @ti.func
     def f_grad(self):
-        """6. p_hat = min(p_i, p_j); a = (A3 / rho) sum (p_j - p_hat) r / r^2 w; then the
-        corrector's u = u' + a dt."""
+        """6. p_hat = min(p_i, p_j); a = (A3 / rho) sum (p_j - p_hat) r / r^2 w over the
+        exact list of f_collpres (in list order); then the corrector's u = u' + a dt."""
         nw = self.ci[I_NW]
         for k in range(self.st[S_NLIVE]):
             s = nw + k
-            cap = self.ci[I_CAP]
-            base = k * cap
-            lmk = ti.min(self.lm[k], cap)
+            base = k * self.ci[I_CAP]
+            end = base + self.ne[k]
             ph = self.P[s]
-            for q in range(lmk):
-                if self.W[base + q] >= 0.0:
-                    pj = self.P[self.L[base + q]]
-                    if pj < ph:
-                        ph = pj
+            for q in range(base, end):
+                pj = self.P[self.E[q]]
+                if pj < ph:
+                    ph = pj
             xi = self.X[s]
             a = ti.Vector([0.0, 0.0, 0.0])
-            for q in range(lmk):
-                w = self.W[base + q]
-                if w >= 0.0:
-                    j = self.L[base + q]
-                    d = self.X[j] - xi
-                    r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
-                    f = (self.P[j] - ph) / r2 * w
-                    a[0] += d[0] * f
-                    a[1] += d[1] * f
-                    a[2] += d[2] * f
+            for q in range(base, end):
+                j = self.E[q]
+                d = self.X[j] - xi
+                r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+                f = (self.P[j] - ph) / r2 * self.WE[q]
+                a[0] += d[0] * f
+                a[1] += d[1] * f
+                a[2] += d[2] * f
             a = a * (self.cf[F_A3] / self.cf[F_RHOF])
             self.A[s] = a
             self.U[s] = self.U2[s] + a * self.cf[F_DT]
