@@ -169,13 +169,17 @@ def _usable(side: Side, cases: Optional[set], impl_names: Optional[set]) -> list
 def group_key(r: dict, with_machine: bool) -> tuple:
     imp, case = r.get("impl") or {}, r.get("case") or {}
     k = (case.get("name"), case.get("hash"), imp.get("name"), imp.get("threads"),
-         imp.get("precision"), keys.extra_key(imp.get("extra")), r.get("steps"))
+         imp.get("precision"),
+         keys.extra_key(imp.get("extra"), (r.get("tags") or {}).get("conditions")), r.get("steps"))
     return k + (((r.get("machine") or {}).get("machine_id"),) if with_machine else ())
 
 
 def _label(k: tuple) -> dict:
+    extra, _, cond = k[5].partition("|")            # solver options | run conditions
     return {"case": k[0], "case_hash": k[1], "impl": k[2], "threads": k[3], "precision": k[4],
-            "options": tables.options_label(json.loads(k[5])) or None, "steps": k[6],
+            "options": tables.options_label(json.loads(extra),
+                                            json.loads(cond) if cond else None) or None,
+            "steps": k[6],
             **({"machine_id": k[7]} if len(k) > 7 else {})}
 
 
