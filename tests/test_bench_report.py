@@ -322,14 +322,17 @@ def test_one_horizon_for_every_thread_count(monkeypatch):
     args = ["bench", "table1", "--impls", name, "--case", "dam_break_2d", "--repeat", "1"]
     assert main([*args, "--threads", "1,2"]) == 0
     recs = [r for r in load_records() if r["impl"]["name"] == name]
-    assert sorted(r["impl"]["threads"] for r in recs) == [1, 2]
+    busy = [r for r in recs if r["tags"].get("conditions")]      # the busy-core run: 2T
+    assert sorted(r["impl"]["threads"] for r in recs if r not in busy) == [1, 2]
+    assert [r["impl"]["threads"] for r in busy] == [2]
     assert all(r["steps"] == 10 and r["tags"]["extrapolated"] for r in recs), \
         [(r["impl"]["threads"], r["steps"]) for r in recs]
     assert asked == [1]                      # the lead (1T) decides; no estimate for 2T
     # a new thread count follows the horizon of the existing 1T record, with no new estimate
     monkeypatch.setattr(bench, "_estimate_step_s", lambda *a, **k: pytest.fail("estimated again"))
     assert main([*args, "--threads", "1,2,3"]) == 0
-    recs = [r for r in load_records() if r["impl"]["name"] == name]
+    recs = [r for r in load_records() if r["impl"]["name"] == name
+            and not r["tags"].get("conditions")]
     assert sorted((r["impl"]["threads"], r["steps"]) for r in recs) == [(1, 10), (2, 10), (3, 10)]
 
 

@@ -110,8 +110,11 @@ def _step_options(job: Job, spec, full: int, p: dict) -> list[int]:
 
 
 def _family(job: Job) -> tuple:
-    """Runs that differ only in their thread count (they share one horizon)."""
-    return (job.group, job.case, json.dumps(job.overrides, sort_keys=True), job.impl,
+    """Runs that differ only in their thread count, or in a core kept busy (they share one
+    horizon: the busy-core run's speed is compared with the 1-thread run's)."""
+    group = job.group[:-len("-busy")] if job.conditions and job.group.endswith("-busy") \
+        else job.group
+    return (group, job.case, json.dumps(job.overrides, sort_keys=True), job.impl,
             job.precision, keys.extra_key(job.extra))
 
 
