@@ -55,6 +55,10 @@ def _run_args(p: argparse.ArgumentParser) -> None:
                    help="floating-point precision (default: the case's run.precision)")
     p.add_argument("--strict", action="store_true",
                    help="dt beyond the stability limits (Cc > 1, Cu > 0.2) is an error, not a warning")
+    p.add_argument("--option", dest="options", action="append", default=[], metavar="KEY=VALUE",
+                   help="an option of the implementation (its registry entry lists them, e.g. "
+                        "--option output_pressure=smoothed for python / cpp / openmp; repeatable)")
+
 
 
 def cmd_list(args) -> int:
@@ -119,12 +123,14 @@ def cmd_info(args) -> int:
 
 def cmd_run(args) -> int:
     from emps_bench.harness.run.measure import sampling_of_runs
+    from emps_bench.harness.run.config import parse_impl_options
     from emps_bench.harness.run.runner import RunConfig, run_case, validate_config
     case = load_case(args.case, args.overrides)
     cfg = RunConfig(impl=args.impl, steps=args.steps, threads=args.threads, precision=args.precision,
                     repeat=args.repeat, warmup_steps=args.warmup, strict=args.strict,
                     progress=not args.no_progress and sys.stderr.isatty() or args.progress,
-                    record=not args.no_record, sample_sensors=sampling_of_runs(case))
+                    record=not args.no_record, sample_sensors=sampling_of_runs(case),
+                    extra=parse_impl_options(args.options))
     validate_config(case, cfg)          # before any folder is made from these names
     if args.snapshots:
         from emps_bench.harness.run.render import parse_snapshots, snapshot_run_dir

@@ -265,3 +265,36 @@ def test_marin_scores_of_the_experiment_itself_are_zero(tmp_path):
     assert 0.39 < p1["t_peak_exp"] < 0.45 and 9000 < p1["peak_exp"] < 11000
     for what in ("gauges", "sensors"):
         assert plot_marin({"experiment as a run": s}, case, tmp_path / f"{what}.png", what).exists()
+
+
+def test_impact_metrics_on_a_synthetic_impact():
+    """A ramp to a peak then a plateau: the threshold crossing, the windowed peak (a later,
+    larger maximum outside the window does not count) and the plateau mean are found, on
+    both sides, with the goals they meet."""
+    from emps_bench.harness.studies.impact_metrics import IMPACT_FRACTION, impact_metrics
+    t = np.round(np.arange(0, 6.0001, 0.001), 10)
+
+    def series(t_imp, peak, plateau):
+        v = np.where(t < t_imp, 0.0, np.where(t < t_imp + 0.02, peak * (t - t_imp) / 0.02, plateau))
+        v[(t >= t_imp + 0.02) & (t < t_imp + 0.03)] = peak
+        v[(t > 3.0) & (t < 3.1)] = 5 * peak          # a late slam: not the impact peak
+        return v
+    ve = series(0.40, 10000.0, 3000.0)
+    vs = series(0.43, 8000.0, 2500.0)
+    e = impact_metrics(t, vs, t, ve, (0.0, 6.0))
+    level = IMPACT_FRACTION * 5 * 10000.0            # the measured peak of the whole record
+    assert e["impact_threshold_Pa"] == pytest.approx(level)
+    # the global maximum sets the threshold; the crossing of it is then after the slam's
+    # start: make the threshold from the impact itself by scoring the impact period only
+    e = impact_metrics(t, vs, t, ve, (0.0, 2.0))
+    assert e["impact_threshold_Pa"] == pytest.approx(IMPACT_FRACTION * 10000.0)
+    assert e["t_impact_exp"] == pytest.approx(0.40 + 0.02 * IMPACT_FRACTION, abs=1e-6)
+    assert e["t_impact_sim"] == pytest.approx(0.43 + 0.02 * IMPACT_FRACTION * 10000 / 8000, abs=1e-6)
+    assert e["peak_ratio"] == pytest.approx(0.8) and e["peak_exp"] == 10000.0
+    assert e["plateau_ratio"] == pytest.approx(2500.0 / 3000.0)
+    assert e["goals"] == {"peak": True, "impact_time": True, "plateau": True}
+    late = impact_metrics(t, series(0.50, 6000.0, 1000.0), t, ve, (0.0, 2.0))
+    assert late["goals"] == {"peak": False, "impact_time": False, "plateau": False}
+    # never reaching the threshold: no impact time, and the goal is undefined
+    dry = impact_metrics(t, np.zeros_like(t), t, ve, (0.0, 2.0))
+    assert math.isnan(dry["t_impact_sim"]) and dry["goals"]["impact_time"] is None

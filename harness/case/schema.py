@@ -264,6 +264,9 @@ CASE_SCHEMA: dict = {
                             "normal": _vec("face normal into the fluid (any length > 0)", 2, 3, -1e3, 1e3),
                             "include_walls": {"type": "boolean",
                                               "description": "average wall particles' pressure too (default false)"},
+                            "source": {"enum": ["fluid", "fluid_and_walls", "wall_face"],
+                                       "description": "particles averaged: fluid (default), fluid_and_walls, "
+                                                      "or wall_face (the face layer of wall particles)"},
                             "reference": _reference(SERIES_REFERENCES),
                             "column": _name("reference column (default: the name)", PROBE_NAME_PATTERN),
                         },

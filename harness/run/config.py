@@ -47,6 +47,19 @@ class RunConfig:
     on_progress: Optional[Callable] = field(default=None, repr=False, compare=False)
 
 
+def parse_impl_options(pairs: list | None) -> dict:
+    """Command-line `--option KEY=VALUE` pairs as RunConfig.extra (the run checks them
+    against the implementation's registry schema)."""
+    out = {}
+    for kv in pairs or []:
+        key, sep, value = str(kv).partition("=")
+        if not sep or not key.strip():
+            raise RunError(f"--option: {str(kv)[:80]!r} is not KEY=VALUE (e.g. --option "
+                           "output_pressure=smoothed)")
+        out[key.strip()] = value.strip()
+    return out
+
+
 def validate_config(case: Case, cfg: RunConfig) -> tuple:
     spec = impls.get(cfg.impl) if isinstance(cfg.impl, str) and cfg.impl in impls.REGISTRY else None
     if spec is None:

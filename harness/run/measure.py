@@ -39,9 +39,13 @@ Pressure sensor (a point on a wall or obstacle face with a unit normal into
 the fluid): the point is first snapped along its normal onto the model's wall
 face (outermost wall particle along the normal + l0/2; the lattice face may
 differ from the nominal one by up to l0/2); its pressure is the Shepard
-(kernel-weighted) average sum_j W_j p_j / sum_j W_j over the fluid particles
-within R of that face point (wall particles too with include_walls = true); 0
-when no fluid is within R (a dry sensor). Sampled every `sample_every` steps
+(kernel-weighted) average sum_j W_j p_j / sum_j W_j over the particles the
+sensor's `source` names within R of that face point: "fluid" (the default), "fluid_and_walls"
+(or include_walls = true), or "wall_face" (the wall particles of the face layer, the layer
+within l0 behind the face: their pressure is the one the scheme's pressure gradient applies
+between wall and fluid, so it is the scheme's wall load); 0 when no fluid is within R (a dry
+sensor). A sensor of another source is also read on the wall face, recorded beside it as
+sensor_<name>_wall (a diagnostic; the scores use the sensor's own source). Sampled every `sample_every` steps
 when the run asks for it (`emps validate` does; a benchmark run samples at its
 outputs only, so its timing is not disturbed, and records that in
 `sampled_every_steps`); the record keeps the value at each output step (raw)
@@ -253,34 +257,92 @@ class Measurer:
             return np.full(len(x), np.nan)
         return x + (float(along[m].max()) + self.l0 / 2.0) * n
 
-    def sensor(self, state: State, k: int) -> float:
+    def sensor(self, state: State, k: int, near: tuple | None = None) -> float:
+        """Sensor k's pressure; `near` = (positions, types, pressures) of a subset of the
+        particles that holds every particle within R of the sensor (sample() passes the
+        particles near any sensor, found in one pass), else all particles are searched."""
         if self.sensor_pts[k] is None:
             self.sensor_pts[k] = self._snap(state, k)
         x = self.sensor_pts[k]
         if not np.all(np.isfinite(x)):
             return float("nan")
         s = self.sensors[k]
-        types = state.types
-        m = (types == FLUID) | ((types == WALL) if s.get("include_walls", False) else False)
+        return self._read(x, s, sensor_source(s), near if near is not None else
+                          (state.pos, state.types, state.prs))
+
+    def _read(self, x: np.ndarray, s: dict, source: str, near: tuple) -> float:
+        """The Shepard kernel average at the face point x over the particles `source` names:
+        "fluid", "fluid_and_walls", or "wall_face" (the wall particles of the face layer, the
+        layer within l0 behind the face: the pressure the scheme's gradient applies to the
+        wall); 0 while no fluid particle is within R (a dry sensor)."""
+        pos, types, prs = near
         d2 = np.zeros(len(types))
         for a in range(self.dim):
-            d2 += (state.pos[:, a] - x[a]) ** 2
-        m = m & (d2 < self.R * self.R)
-        if not (m & (types == FLUID)).any():
+            d2 += (pos[:, a] - x[a]) ** 2
+        inside = d2 < self.R * self.R
+        if not (inside & (types == FLUID)).any():
+            return 0.0
+        if source == "fluid":
+            m = types == FLUID
+        elif source == "fluid_and_walls":
+            m = (types == FLUID) | (types == WALL)
+        else:
+            n = np.asarray(s["normal"], float)
+            along = (pos - x) @ (n / np.linalg.norm(n))
+            m = (types == WALL) & (along > -self.l0) & (along < 0.0)
+        m = m & inside
+        if not m.any():
             return 0.0
         w = wendland(np.sqrt(d2[m]), self.R / 2.0, self.dim)
         sw = float(w.sum())
-        return float((w * state.prs[m]).sum() / sw) if sw > 0 else 0.0
+        return float((w * prs[m]).sum() / sw) if sw > 0 else 0.0
+
+    def sensor_wall(self, state: State, k: int, near: tuple | None = None) -> float:
+        """Sensor k read on the wall-face particles (source "wall_face"), whatever its source."""
+        if self.sensor_pts[k] is None:
+            self.sensor_pts[k] = self._snap(state, k)
+        x = self.sensor_pts[k]
+        if not np.all(np.isfinite(x)):
+            return float("nan")
+        return self._read(x, self.sensors[k], "wall_face", near if near is not None else
+                          (state.pos, state.types, state.prs))
+
+    def _near_sensors(self, state: State):
+        """The particles within R of any sensor point's bounding box, in one pass over the
+        state (the sensors of a case sit close together: one pass instead of one per sensor)."""
+        for k in range(len(self.sensors)):
+            if self.sensor_pts[k] is None:
+                self.sensor_pts[k] = self._snap(state, k)
+        pts = [p for p in self.sensor_pts if p is not None and np.all(np.isfinite(p))]
+        if not pts:
+            return None
+        pts = np.asarray(pts, float)
+        lo, hi = pts.min(axis=0) - self.R, pts.max(axis=0) + self.R
+        m = np.ones(len(state.types), bool)
+        for a in range(self.dim):
+            c = state.pos[:, a]
+            m &= (c > lo[a]) & (c < hi[a])
+        idx = np.nonzero(m)[0]
+        return state.pos[idx], state.types[idx], state.prs[idx]
 
     def sample(self, t: float, state: State) -> dict:
         vals = {}
         if self.sensors:
             self.samples_t.append(t)
+            near = self._near_sensors(state)
             for k, s in enumerate(self.sensors):
-                v = self.sensor(state, k)
+                v = self.sensor(state, k, near) if near is not None else self.sensor(state, k)
                 self.samples[s["name"]].append(v)
                 vals[s["name"]] = v
+                if sensor_source(s) != "wall_face":      # the wall-face read beside it
+                    w = self.sensor_wall(state, k, near) if near is not None else self.sensor_wall(state, k)
+                    self.samples.setdefault(s["name"] + WALL_SUFFIX, []).append(w)
+                    vals[s["name"] + WALL_SUFFIX] = w
         return vals
+
+    def last_sample(self) -> dict:
+        """The values of the latest sample (as sample() returned them)."""
+        return {k: v[-1] for k, v in self.samples.items() if v}
 
     def sampled_every(self):
         """Steps between the sensor samples actually taken (the runner samples between
@@ -294,9 +356,11 @@ class Measurer:
         """Centred moving average over `filter_window` s of the samples, at the output times."""
         ts = np.asarray(self.samples_t, float)
         out = {}
-        for s in self.sensors:
-            v = np.asarray(self.samples[s["name"]], float)
-            out[s["name"]] = centred_moving_average(ts, v, np.asarray(t_out, float), self.window)
+        for name, v in self.samples.items():
+            if len(v) != len(ts):
+                continue
+            out[name] = centred_moving_average(ts, np.asarray(v, float), np.asarray(t_out, float),
+                                               self.window)
         return out
 
     def describe(self) -> dict:
@@ -308,6 +372,16 @@ class Measurer:
         if self.colh:
             out["column"] = {"a": self.colh_a, "height": self.colh_h, "x_wall": self.colh_x}
         return out
+
+
+WALL_SUFFIX = "_wall"      # series sensor_<name>_wall: the sensor read on the wall-face particles
+SOURCES = ("fluid", "fluid_and_walls", "wall_face")
+
+
+def sensor_source(s: dict) -> str:
+    """Which particles a sensor averages: its `source`, else "fluid_and_walls" for the older
+    include_walls = true, else "fluid"."""
+    return s.get("source") or ("fluid_and_walls" if s.get("include_walls", False) else "fluid")
 
 
 def centred_moving_average(ts: np.ndarray, v: np.ndarray, t_at: np.ndarray, window: float) -> list:

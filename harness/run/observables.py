@@ -163,9 +163,9 @@ class Observer:
                     self._sampled = step
                     vals = self.meas.sample(t, state)
                 else:
-                    vals = {sn["name"]: self.meas.samples[sn["name"]][-1] for sn in self.meas.sensors}
+                    vals = self.meas.last_sample()
                 for name, v in vals.items():
-                    self.series[f"sensor_{name}"].append(v)
+                    self.series.setdefault(f"sensor_{name}", []).append(v)
         if "hydrostatic" in self.wanted and t >= self.avg_from - 1e-12:
             fluid = state.types == FLUID
             layer = np.rint(state.pos[fluid, -1] / self.l0).astype(int)

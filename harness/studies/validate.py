@@ -14,8 +14,10 @@ Scores:
   record, over 0-6 s (RMS, max) at the simulated output times; sensors
   compared after the same centred moving average (window of the case,
   default 0.01 s) on both sides and after removing the experiment's
-  pre-impact baseline (mean over t < 0.3 s); impact peak = the maximum of the
-  filtered pressure over 0-6 s, with its time, simulated against measured.
+  pre-impact baseline (mean over t < 0.3 s); then the impact metrics of
+  harness/studies/impact_metrics.py: impact time (threshold crossing), impact
+  peak within a window around the measured impact, plateau (mean over a stated
+  window), each against the experiment's, with the goals they meet.
 
 The convergence study (`emps validate CASE --convergence 0.02,0.01,...`) runs
 the case at several spacings with the domain fixed in metres (pads converted
@@ -33,11 +35,12 @@ import numpy as np
 
 from emps_bench.harness.case import expdata
 from emps_bench.harness.case.case import Case
+from emps_bench.harness.studies.impact_metrics import describe as impact_describe
+from emps_bench.harness.studies.impact_metrics import impact_metrics
 from emps_bench.harness.studies.references import named_references
 from emps_bench.harness.studies.time_shift import best_time_shift  # noqa: F401 (the scores' diagnostic)
 
 T_RANGE_MARIN = (0.0, 6.0)          # s, the scored window of the MARIN record
-PEAK_WINDOW = T_RANGE_MARIN        # s, where the impact peak (the largest filtered pressure) is sought
 BASELINE_BEFORE = 0.3               # s, the experiment's pre-impact baseline window
 
 
@@ -131,7 +134,7 @@ def series_error(t, v, t_exp, v_exp, t_range=T_RANGE_MARIN) -> dict:
             "t_from": float(t[use].min()), "t_to": float(t[use].max())}
 
 
-def peak(t, v, window=PEAK_WINDOW) -> tuple:
+def peak(t, v, window=T_RANGE_MARIN) -> tuple:
     t, v = np.asarray(t, float), np.asarray(v, float)
     m = (t >= window[0]) & (t <= window[1]) & np.isfinite(v)
     if not m.any():
@@ -171,13 +174,15 @@ def sensor_errors(series: dict, case: Case, window: float) -> dict:
         filt = series.get(key + "_ma", series[key])
         e = series_error(series["t"], filt, t_e, v_e)
         raw = series_error(series["t"], series[key], t_e, v_e)
-        p_sim, tp_sim = peak(series["t"], filt)
-        p_exp, tp_exp = peak(t_e, v_e)
         e.update({"dataset": nm, "column": col, "unit": "Pa", "rms_raw": raw["rms"],
                   "filter": f"centred moving average, {window:g} s, both sides",
-                  "peak_sim": p_sim, "t_peak_sim": tp_sim, "peak_exp": p_exp, "t_peak_exp": tp_exp,
-                  "peak_ratio": p_sim / p_exp if p_exp else float("nan"),
-                  "peak_dt": tp_sim - tp_exp})
+                  "metrics": impact_describe()})
+        e.update(impact_metrics(series["t"], filt, t_e, v_e, T_RANGE_MARIN))
+        wall = series.get(key + "_wall_ma")
+        if wall is not None:        # the same sensor read on the wall-face particles (diagnostic)
+            w = series_error(series["t"], wall, t_e, v_e)
+            w.update(impact_metrics(series["t"], wall, t_e, v_e, T_RANGE_MARIN))
+            e["wall_face"] = w
         out[s["name"]] = e
     return out
 
@@ -279,11 +284,23 @@ def print_score(sc: dict, show_points: bool = True) -> None:
         print(f"gauge {name} vs {e['dataset']}:{e['column']}: RMS {e['rms']:.4f} m, max {e['max']:.4f} m "
               f"over {e['n_points']} outputs in {e.get('t_from', 0):.2f}-{e.get('t_to', 0):.2f} s "
               f"(max height sim {e['max_sim_m']:.3f} / exp {e['max_exp_m']:.3f} m)")
-    for name, e in (sc.get("sensors") or {}).items():
-        print(f"sensor {name} vs {e['dataset']}:{e['column']} ({e['filter']}): RMS {e['rms']:.0f} Pa "
-              f"(raw {e['rms_raw']:.0f}), max {e['max']:.0f} Pa; impact peak {e['peak_sim']:.0f} Pa at "
-              f"{e['t_peak_sim']:.3f} s vs {e['peak_exp']:.0f} Pa at {e['t_peak_exp']:.3f} s "
-              f"(ratio {e['peak_ratio']:.2f}, dt {e['peak_dt']:+.3f} s)")
+    sens = sc.get("sensors") or {}
+    if sens:
+        e0 = next(iter(sens.values()))
+        print(f"sensors ({e0['filter']}; {e0.get('metrics', '')}):")
+    for name, e in sens.items():
+        print(f"sensor {name} vs {e['dataset']}:{e['column']}: RMS {e['rms']:.0f} Pa "
+              f"(raw {e['rms_raw']:.0f}), max {e['max']:.0f} Pa; impact at {e.get('t_impact_sim', float('nan')):.3f} s "
+              f"vs {e.get('t_impact_exp', float('nan')):.3f} s ({e.get('impact_threshold_Pa', float('nan')):.0f} Pa); "
+              f"peak {e['peak_sim']:.0f} Pa at {e['t_peak_sim']:.3f} s vs {e['peak_exp']:.0f} Pa at "
+              f"{e['t_peak_exp']:.3f} s (x{e['peak_ratio']:.2f}); plateau {e.get('plateau_sim', float('nan')):.0f} "
+              f"vs {e.get('plateau_exp', float('nan')):.0f} Pa (x{e.get('plateau_ratio', float('nan')):.2f})"
+              + _goals_text(e.get("goals")))
+        w = e.get("wall_face")
+        if w:
+            print(f"  {name} read on the wall-face particles: RMS {w['rms']:.0f} Pa; impact at "
+                  f"{w['t_impact_sim']:.3f} s; peak {w['peak_sim']:.0f} Pa (x{w['peak_ratio']:.2f}); plateau "
+                  f"{w['plateau_sim']:.0f} Pa (x{w['plateau_ratio']:.2f})" + _goals_text(w.get("goals")))
     for w in sc.get("warnings") or []:
         print(f"warning: {w}")
     for name, e in (sc.get("probes") or {}).items():
@@ -293,3 +310,10 @@ def print_score(sc: dict, show_points: bool = True) -> None:
             k in sc["references"] for k in ("column_height", "gauges", "sensors")):
         print("gauges / sensors / column height: not scored (the record's measurement definitions "
               "differ from the case's)")
+
+
+def _goals_text(goals) -> str:
+    if not goals:
+        return ""
+    words = {True: "met", False: "missed", None: "n/a"}
+    return "; goals: " + ", ".join(f"{k} {words[v]}" for k, v in goals.items())

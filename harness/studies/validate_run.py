@@ -66,10 +66,11 @@ def _validate(args) -> int:
         raise CaseError("--impl: name the implementation to run (or --record ID to score a record)")
     if getattr(args, "convergence", None):
         return _convergence(case, args)
+    from emps_bench.harness.run.config import parse_impl_options
     from emps_bench.harness.run.runner import RunConfig, run_case
     cfg = RunConfig(impl=args.impl, steps=args.steps, threads=args.threads, precision=args.precision,
                     progress=sys.stderr.isatty(), record=not args.no_record,
-                    tags={"bench": "validation"}, sample_sensors=True)
+                    tags={"bench": "validation"}, sample_sensors=True, extra=parse_impl_options(args.options))
     res = run_case(case, cfg)
     rec = res.record
     if res.path is None:                 # --no-record: no record, so no record id either
@@ -139,7 +140,7 @@ def convergence_cases(case, hs: list) -> list:
     return out
 
 
-def _existing(case_h, impl: str, threads: int):
+def _existing(case_h, impl: str, threads: int, extra: dict | None = None):
     from emps_bench.harness.store import machine
     from emps_bench.harness.store.results import load_records, results_dir
     slug = machine.machine_info()["machine_slug"]
@@ -147,6 +148,7 @@ def _existing(case_h, impl: str, threads: int):
     for r in load_records(results_dir()):
         if (r.get("case", {}).get("hash") == case_h.hash and r.get("impl", {}).get("name") == impl
                 and r.get("impl", {}).get("threads") == threads and r.get("status") == "ok"
+                and _same_options(r.get("impl", {}).get("extra") or {}, impl, extra or {})
                 and r.get("machine", {}).get("machine_slug") == slug
                 and r.get("steps") == r.get("steps_requested") == case_h.n_steps
                 and measurement_current(r, case_h)):
@@ -155,14 +157,26 @@ def _existing(case_h, impl: str, threads: int):
     return best
 
 
+def _same_options(have: dict, impl: str, want: dict) -> bool:
+    """A record's implementation options equal these (both normalised by the registry)."""
+    from emps_bench import impls
+    try:
+        spec = impls.get(impl)
+        return spec.check_options(have) == spec.check_options(want)
+    except (KeyError, ValueError):
+        return False
+
+
 def _convergence(case, args) -> int:
+    from emps_bench.harness.run.config import parse_impl_options
     from emps_bench.harness.run.runner import RunConfig, run_case
+    extra = parse_impl_options(getattr(args, "options", None))
     hs = parse_spacings(args.convergence)
     cases = convergence_cases(case, hs)
     recs = []
     for ch in cases:
         check_references(ch)
-        rec = None if args.force else _existing(ch, args.impl, args.threads)
+        rec = None if args.force else _existing(ch, args.impl, args.threads, extra)
         if rec is not None:
             print(f"l0 = {ch.spacing:g} m: current record {rec['id']} (not repeated; --force runs again)")
         else:
@@ -171,7 +185,8 @@ def _convergence(case, args) -> int:
                   f"{ch.data['geometry']['domain'].get('pad_max')} spacings", flush=True)
             res = run_case(ch, RunConfig(impl=args.impl, threads=args.threads, precision=args.precision,
                                          progress=sys.stderr.isatty(), record=not args.no_record,
-                                         tags={"bench": "convergence"}, sample_sensors=True))
+                                         tags={"bench": "convergence"}, sample_sensors=True,
+                                         extra=extra))
             rec = res.record if res.path else {**res.record, "id": None}
             if rec["status"] != "ok":
                 print(f"  run {rec['id'] or '(not recorded)'} {rec['status']}: {rec.get('failure')}")
@@ -179,6 +194,8 @@ def _convergence(case, args) -> int:
         recs.append((ch, rec))
     res = convergence_from_records(recs)
     print_convergence(res)
+    if res.get("sensors"):
+        print_sensor_trend(res["sensors"])
     png = plot_convergence(res, confined(args.reports, "validation", f"{case.name}__convergence.png"))
     print(f"  plot -> {png}")
     if args.json:
@@ -248,7 +265,29 @@ def convergence_from_records(recs: list) -> dict:
         st.update({"dataset": refs["column_height"], "label": ds.label, "xlabel": "tau", "ylabel": "H",
                    "scaling": ds.scaling})
         studies["column_height"] = st
-    return {"case": case0.name, "runs": runs, "studies": studies}
+    out = {"case": case0.name, "runs": runs, "studies": studies}
+    if "sensors" in refs and all(measurement_current(r, c) for c, r in recs):
+        out["sensors"] = sensor_trend(recs)
+    return out
+
+
+def sensor_trend(recs: list) -> dict:
+    """The impact metrics of each sensor at each spacing (harness/studies/impact_metrics.py),
+    and the observed order of each metric's error between successive spacings."""
+    rows: dict = {}
+    for ch, rec in recs:
+        for name, e in (score(rec, ch).get("sensors") or {}).items():
+            rows.setdefault(name, []).append(
+                {"h": ch.spacing, "peak_ratio": e["peak_ratio"], "impact_dt": e["impact_dt"],
+                 "plateau_ratio": e["plateau_ratio"], "goals": e["goals"], "record": rec.get("id")})
+    for name, rs in rows.items():
+        for a, b in zip(rs, rs[1:]):
+            for key, err in (("peak", lambda r: abs(r["peak_ratio"] - 1.0)),
+                             ("plateau", lambda r: abs(r["plateau_ratio"] - 1.0))):
+                ea, eb = err(a), err(b)
+                b[f"{key}_order"] = (math.log(ea / eb) / math.log(a["h"] / b["h"])
+                                     if ea > 0 and eb > 0 and math.isfinite(ea + eb) else float("nan"))
+    return rows
 
 
 def print_convergence(res: dict) -> None:
@@ -277,6 +316,19 @@ def print_convergence(res: dict) -> None:
             print(f"  Richardson-extrapolated (p = {ex['p_used']:.2f}{', assumed' if ex['p_assumed'] else ''}): RMS vs exp {ex['rms_vs_exp']:.4f} (max {ex['max_vs_exp']:.4f}; "
                   f"time shift {ex['time_shift']:+.3f} -> {ex['rms_shifted']:.4f}); finest run's "
                   f"resolution error {ex['finest_resolution_error']:.4f}")
+
+
+def print_sensor_trend(rows: dict) -> None:
+    from emps_bench.harness.studies.impact_metrics import describe
+    print(f"sensors against the experiment at each spacing ({describe()}); order = "
+          "log(e_coarse / e_fine) / log(h_coarse / h_fine) of |ratio - 1|:")
+    print(f"  {'sensor':>6} {'l0 [m]':>7} {'peak':>6} {'order':>6} {'impact dt':>10} {'plateau':>8} {'order':>6}  goals")
+    for name, rs in rows.items():
+        for r in rs:
+            g = ", ".join(f"{k} {'met' if v else 'missed' if v is False else 'n/a'}"
+                          for k, v in r["goals"].items())
+            print(f"  {name:>6} {r['h']:7.4g} {r['peak_ratio']:6.2f} {r.get('peak_order', float('nan')):6.2f} "
+                  f"{r['impact_dt']:+10.3f} {r['plateau_ratio']:8.2f} {r.get('plateau_order', float('nan')):6.2f}  {g}")
 
 
 def plot_convergence(res: dict, path: Path) -> Path:
