@@ -172,7 +172,13 @@ _SKIN = {"skin": Opt("float", "Verlet skin in l0 (0: lists rebuilt at every posi
          "cells_per_re": Opt("int", "cells per search radius re + skin", min=1, max=4)}
 _ORDER_TUNED = {"particle_order": Opt("choice", "particle loop order (the fluid in cell order)",
                                       choices=("cell",)), **_SKIN}
+# the output-pressure remedy (impls/python/solver.py, impls/cpp/src/pressure_remedy.hpp;
+# docs/EMPS-SPEC.md section 2, step 8): the flow is the paper's either way
+_OUTPUT_PRESSURE = {"output_pressure": Opt(
+    "choice", "the output pressure (step 8): paper (default) or shepard (Shepard average over "
+    "the re-neighbourhood, Wendland C2 weights; the flow is unchanged)", choices=("paper", "shepard"))}
 _CPP_TUNED_OPTS = {
+    **_OUTPUT_PRESSURE,
     "skin": Opt("float", "Verlet skin in l0 (0: candidate lists rebuilt at every position update)",
                 min=0.0, max=2.0),
     "reorder": Opt("bool", "renumber the fluid in cell order at every rebuild"),
@@ -189,7 +195,7 @@ _NUMBA_SHARED = ("__init__.py", "common.py", "compat.py")
 
 register(ImplSpec("python", "python", "pure-Python loops, bucket search of Algorithm 2 (reference)",
                   slow=True, bytes_per_particle=600, roles=("reference",), speed_rank=100,
-                  paper=("Python", None)))
+                  paper=("Python", None), options=dict(_OUTPUT_PRESSURE)))
 register(ImplSpec("cpp-classic", "cpp", "serial C++17, straightforward port of the paper's loops",
                   packages=("pybind11",),
                   precisions=("f64", "f32"), loader_kwargs={"variant": "cpp-classic"},

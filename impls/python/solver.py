@@ -5,6 +5,15 @@ step by step, with the bucket (linked-list cell) search of the paper's
 Algorithm 2: bfst / blst / nxt arrays, buckets of width re, a 3x3(x3) bucket
 stencil, ghosts left out. Readability first; it is slow by design.
 
+Option `output_pressure` (registry): "paper" (default) outputs step 8's pressure as the
+spec defines it; "shepard" replaces each fluid particle's output pressure by the Shepard
+average of the step-8 pressures of itself and its non-ghost neighbours within re (fluid and
+wall), with Wendland C2 weights W(r) = (1 - r/re)^4 (1 + 4 r/re) (Wendland 1995, Adv.
+Comput. Math. 4: 389-396; Shepard 1968, Proc. 23rd ACM National Conference: 517-524; the
+kernel filter SPH codes apply to the density, Colagrossi & Landrini 2003, J. Comput. Phys.
+191: 448-475). Only the output changes: the next step recomputes the pressure (step 5), so
+the flow is the paper's bit for bit.
+
 Deviations from the spec: none in the arithmetic. Notes:
 - 2D is run as 3D with y = 0 and one bucket layer in y; the y terms add exact
   zeros, so the results equal a 2D code's bit for bit.
@@ -38,6 +47,7 @@ class PythonSolver(Solver):
         BucketGrid(p).adopt(self)
         self.ghost_time = 0.0
         self._buckets_fresh = False
+        self.output_pressure = (options.extra or {}).get("output_pressure", "paper")
 
     # --- state in / out ---------------------------------------------------
     def load(self, state: State) -> None:
@@ -251,6 +261,28 @@ class PythonSolver(Solver):
         self.corrector(acc)                            # 7.
         self.make_buckets()
         self.pressure()                                # 8.
+        if self.output_pressure == "shepard":
+            self.shepard_pressure()                    # the output only
+
+    def shepard_pressure(self) -> None:
+        """Option output_pressure = shepard: each fluid particle's pressure becomes the
+        Wendland-weighted (Shepard) average over itself and its neighbours within re, all
+        read from step 8's pressures; walls and ghosts keep theirs."""
+        re = self.re
+        new = list(self.p)
+        for i in range(self.n):
+            if self.typ[i] != FLUID:
+                continue
+            sw = 1.0                                   # W(0)
+            sp = self.p[i]
+            for j, dx, dy, dz, r2 in self.neighbours(i):
+                q = math.sqrt(r2) / re
+                u = 1.0 - q
+                w = u * u * u * u * (1.0 + 4.0 * q)
+                sw += w
+                sp += w * self.p[j]
+            new[i] = sp / sw
+        self.p = new
 
     def advance(self, nsteps: int) -> None:
         for _ in range(nsteps):

@@ -84,6 +84,8 @@
 #define EMPS_CRITICAL
 #endif
 
+#include "pressure_remedy.hpp"   // option output_pressure (after the macros it uses)
+
 namespace emps {
 namespace EMPS_TUNED_NS {
 
@@ -161,6 +163,7 @@ public:
         reorder = opt_flag(opts, "reorder", true);
         psort = opt_flag(opts, "parallel_sort", true);
         eager = opt_flag(opts, "eager_final_pressure", false);
+        shepard_out = shepard_output_option(opts);   // pressure_remedy.hpp
         auto it = opts.find("schedule");
         sched = it != opts.end() ? it->second : std::string("guided");
         // slots per particle: re + 0.3 l0 holds 56 lattice points in 3D (2D: 20);
@@ -339,6 +342,8 @@ public:
 #endif
         auto t_begin = PhaseTimer::clock::now();
         for (long s = 0; s < nsteps; ++s) step(eager || s == nsteps - 1);
+        if (shepard_out && nsteps > 0)
+            shepard_output_pressure<Real, D>(X, Pr, gh, cl_j, cl_cnt, ccap, nw, nf, re, re2, nth);
         tm.total += std::chrono::duration<double>(PhaseTimer::clock::now() - t_begin).count();
         tm.steps += nsteps;
     }
@@ -472,7 +477,7 @@ private:
     int M = 2, ns = 0;
     int nb[D], stride_row = 0, stride_pl = 0, ncells = 0;
     std::vector<int> roff, rxr;
-    bool eager = false, reorder = true, psort = true;
+    bool eager = false, reorder = true, psort = true, shepard_out = false;
     std::string sched;
     int ccap;
 
