@@ -360,6 +360,8 @@ def write_tradeoff_report(results: dict, out: Path, args, fm: Optional[str], fm_
                   f"Not run: {args.fast_math_impl or 'no implementation'} is not available here "
                   f"({fm_reason}).", ""]
     lines += extra_lines or []
+    from emps_bench.harness.studies.tradeoff_pressure import pressure_section
+    lines += pressure_section(load_records(warn=False))
     write_output(out / "tradeoff.md", "\n".join(lines) + "\n", root=out)
 
 
