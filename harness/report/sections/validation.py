@@ -23,6 +23,7 @@ from emps_bench.harness.report.validation_runs import (
     group_label,
     run_label,
 )
+from emps_bench.harness.studies.impact_metrics import describe as impact_describe
 from emps_bench.harness.studies.references import named_references
 from emps_bench.harness.studies.validate import score
 from emps_bench.harness.studies.validate_plots import MARKERS, STYLES, plot_marin
@@ -71,7 +72,10 @@ class Validation:
                     "pressure within 2.6 l0 of the sensor point snapped onto the model's wall face along "
                     "its normal, sampled every step, recorded raw and as a centred moving average "
                     "(0.01 s for MARIN; the experiment gets the same filter after its pre-impact baseline "
-                    "is removed). Front: spec section 4, in the data set's own time scaling. Best time "
+                    "is removed), and beside it the same average over the wall particles of the face "
+                    "layer (the wall-face read: the pressure the scheme's gradient applies on the wall); "
+                    f"sensor metrics (`harness/studies/impact_metrics.py`): {impact_describe()}, all of "
+                    "the filtered series; the RMS is over 0-6 s. Front: spec section 4, in the data set's own time scaling. Best time "
                     "shift: the shift of the simulated curve that minimises the RMS (positive = the "
                     "simulation is ahead); a diagnostic, never applied to the scores.", ""]
         self._fronts(cases, scores)
@@ -229,9 +233,14 @@ class Validation:
                     self._row(c, r, e["dataset"], f"{name} gauge", e["rms"], e["max"], "m",
                               f"0-6 s; max height sim {e['max_sim_m']:.3f} / exp {e['max_exp_m']:.3f} m")
                 for name, e in (sc.get("sensors") or {}).items():
+                    w = e.get("wall_face")
                     self._row(c, r, e["dataset"], f"{name} sensor", e["rms"], e["max"], "Pa",
-                              f"raw RMS {e['rms_raw']:.0f}; peak {e['peak_sim']:.0f} at {e['t_peak_sim']:.3f} s vs "
-                              f"{e['peak_exp']:.0f} at {e['t_peak_exp']:.3f} s (x{e['peak_ratio']:.2f})")
+                              f"raw RMS {e['rms_raw']:.0f}; impact {e.get('impact_dt', float('nan')):+.3f} s; "
+                              f"peak {e['peak_sim']:.0f} at {e['t_peak_sim']:.3f} s vs "
+                              f"{e['peak_exp']:.0f} at {e['t_peak_exp']:.3f} s (x{e['peak_ratio']:.2f}); plateau "
+                              f"x{e.get('plateau_ratio', float('nan')):.2f}"
+                              + (f"; wall-face read: peak x{w['peak_ratio']:.2f}, plateau "
+                                 f"x{w['plateau_ratio']:.2f}" if w else ""))
             self.md += [f"### MARIN / SPHERIC Test 2: `{c.name}` (l0 = {c.spacing:g} m)", ""]
             for what in ("gauges", "sensors"):
                 if what in refs and runs:
