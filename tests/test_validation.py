@@ -113,7 +113,8 @@ def test_sensor_in_a_still_tank_run_reads_rho_g_h():
     late = t >= 1.0
     h = float(np.mean(np.asarray(s["gauge_G"])[late]))
     want = RHO * G * (h - 0.1)
-    for key in ("sensor_S", "sensor_S_ma"):
+    # the wall-face read (recorded beside every sensor): measured 0.96 rho g (h - z) here
+    for key in ("sensor_S", "sensor_S_ma", "sensor_S_wall", "sensor_S_wall_ma"):
         got = float(np.mean(np.asarray(s[key])[late]))
         assert abs(got - want) < 0.10 * want, (key, got, want)
     assert abs(h - 0.32) < 0.5 * case.spacing
@@ -262,6 +263,10 @@ def test_marin_scores_of_the_experiment_itself_are_zero(tmp_path):
         assert e["rms"] < 2e-3, name
     p1 = sc["sensors"]["P1"]
     assert p1["rms"] < 50 and abs(p1["peak_ratio"] - 1) < 0.05 and abs(p1["peak_dt"]) <= 0.01
+    for k in range(1, 5):
+        e = sc["sensors"][f"P{k}"]
+        assert abs(e["plateau_ratio"] - 1) < 0.02 and abs(e["impact_dt"]) <= 0.01, (k, e)
+        assert e["goals"] == {"peak": True, "impact_time": True, "plateau": True}
     assert 0.39 < p1["t_peak_exp"] < 0.45 and 9000 < p1["peak_exp"] < 11000
     for what in ("gauges", "sensors"):
         assert plot_marin({"experiment as a run": s}, case, tmp_path / f"{what}.png", what).exists()
