@@ -100,6 +100,7 @@
 #define EMPS_CRITICAL
 #endif
 
+#include "pressure_remedy.hpp"   // option output_pressure (after the macros it uses)
 
 namespace emps {
 namespace EMPS_TUNED_NS {
@@ -187,6 +188,7 @@ public:
         // fallback with a threshold above 1)
         guard.min_busy = num("thread_guard_min_busy", 0.7, 0.0, 10.0);
         guard.reset(nth, guard_on);
+        shepard_out = shepard_output_option(opts);   // pressure_remedy.hpp
         auto it = opts.find("schedule");
         sched = it != opts.end() ? it->second : std::string("guided");
         // slots per particle: re + 0.3 l0 holds 56 lattice points in 3D (2D: 20);
@@ -355,6 +357,8 @@ public:
 #endif
         auto t_begin = PhaseTimer::clock::now();
         for (long s = 0; s < nsteps; ++s) step(eager || s == nsteps - 1);
+        if (shepard_out && nsteps > 0)
+            shepard_output_pressure<Real, D>(X, Pr, gh, cl_j, cl_cnt, ccap, nw, nf, re, re2, nth);
         tm.total += std::chrono::duration<double>(PhaseTimer::clock::now() - t_begin).count();
         tm.steps += nsteps;
     }
@@ -505,7 +509,7 @@ private:
     int M = 2, ns = 0;
     int nb[D], stride_row = 0, stride_pl = 0, ncells = 0;
     std::vector<int> roff, rxr;
-    bool eager = false, reorder = true, psort = true, guard_on = true;
+    bool eager = false, reorder = true, psort = true, guard_on = true, shepard_out = false;
     ThreadGuard guard;   // the team of each step (thread_guard.hpp)
     std::string sched;
     int ccap;
