@@ -16,6 +16,13 @@ if (_os.path.isfile(_os.path.join(_checkout, "pyproject.toml"))
         and _checkout not in __path__):
     __path__.append(_checkout)
 
+# A checkout imported from its own root (the working directory first on sys.path) while the
+# project is also installed there, not as editable: the compiled modules live only in the
+# installed copy, so every `emps_bench` folder on sys.path is searched after the checkout.
+import pkgutil as _pkgutil
+
+__path__ = _pkgutil.extend_path(__path__, __name__)
+
 # Caches go under the user's cache folder, never into the source tree or the installed package:
 # Numba's cache (@njit(cache=True)) is written beside the source files unless NUMBA_CACHE_DIR
 # names a folder, so it is set here, before anything can import numba (a value the user set
