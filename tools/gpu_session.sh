@@ -98,10 +98,13 @@ stage() {
              python3 - "$OUT" <<'PY'
 import glob, json, os, sys
 out = sys.argv[1]; res = {}
+path = os.path.join(out, "full3d.json")
+if os.path.isfile(path):          # an earlier full3d stage of this session (the CUDA engines)
+    res = json.load(open(path))
 for f in glob.glob(os.path.join(out, "f3_*", "gpu_check.json")):
     res[os.path.basename(os.path.dirname(f))[3:]] = json.load(open(f)).get("full3d")
 if res:
-    json.dump(res, open(os.path.join(out, "full3d.json"), "w"), indent=0)
+    json.dump(res, open(path, "w"), indent=0)
 PY
              rm -rf "$OUT"/f3_* ;;
     latency) run "gpu_check device,latency" python3 -m tools.gpu_check --out "$OUT/latency" --stages device,latency ;;
