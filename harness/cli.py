@@ -305,7 +305,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.add_argument("--convergence", default=None, metavar="H1,H2,H3[,...]",
                    help="convergence study: run at these spacings (m) with the domain fixed in metres")
-    p.add_argument("--force", action="store_true", help="--convergence: run again even with a current record")
+    p.add_argument("--factors", action="store_true",
+                   help="the pressure-factor study: the case and one controlled change of it per level "
+                        "(resolution, sensor kernel and filter, sensor source, sound speed and step, "
+                        "output pressure), each level's effect on the sensors' impact metrics")
+    p.add_argument("--force", action="store_true",
+                   help="--convergence / --factors: run again even with a current record")
     p.add_argument("--record", default=None, metavar="ID",
                    help="score an existing record (results/records) instead of running")
     p.set_defaults(func=cmd_validate)

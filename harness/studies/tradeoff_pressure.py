@@ -54,8 +54,9 @@ def pressure_section(records: list) -> list:
     from emps_bench.harness.studies.validate import score
     from emps_bench.harness.studies.validate_run import convergence_cases
     runs = _latest_full_runs(records)
+    factors = factor_section(records)
     if not runs:
-        return []
+        return factors
     base = load_case(CASE)
     cases = {}
     rows = []
@@ -79,7 +80,7 @@ def pressure_section(records: list) -> list:
             rows.append([fmt_value(h, "g"), impl, str(threads), "paper, wall-face read", "same run"]
                         + _cells(sc, wall=True) + ["same", "same", rec.get("id", "-")])
     if not rows:
-        return []
+        return factors
     return ["## Pressure: what the output-pressure option and the wall-face read buy (MARIN)", "",
             "MARIN (`emps validate marin_obstacle_3d`, 8 s, sensors sampled every step) against the "
             "SPHERIC Test 2 record. Each sensor cell: impact-peak ratio / impact-time difference [s] / "
@@ -96,5 +97,25 @@ def pressure_section(records: list) -> list:
             "--config openmp:1 --config openmp:1:output_pressure=shepard --steps 1`).", "",
             md_table(headers=["l0 [m]", "impl", "threads", "output pressure", "ms/step"]
                      + [f"{p} peak / dt / plateau" for p in SENSORS]
-                     + [f"{k} RMS [m]" for k in GAUGES] + ["record"], rows=rows), ""]
+                     + [f"{k} RMS [m]" for k in GAUGES] + ["record"], rows=rows), ""] + factors
+
+
+def factor_section(records: list) -> list:
+    """The pressure-factor study's tables (`emps validate marin_obstacle_3d --factors`), one per
+    implementation x threads, rebuilt from its records."""
+    from emps_bench.harness.studies.impact_metrics import describe
+    from emps_bench.harness.studies.pressure_factors import rows_from_records, table_lines
+    groups = rows_from_records(records, CASE)
+    if not groups:
+        return []
+    out = ["## Pressure: what each factor does to the impact metrics (MARIN)", "",
+           "`emps validate marin_obstacle_3d --impl IMPL --factors` runs the case (the baseline) and "
+           "one controlled change of it per level (harness/studies/pressure_factors.py); each sensor "
+           "cell is impact-peak ratio / impact-time difference [s] / plateau ratio against the SPHERIC "
+           f"Test 2 record ({describe()}), and under Δ its change against the baseline. The horizon "
+           "is the baseline's (t_end below): the RMS columns cover it, not the 8 s record.", ""]
+    for (impl, threads), rows in sorted(groups.items()):
+        t_end = rows[0].get("t_end")
+        out += [f"{impl}, {threads} thread(s), 0-{fmt_value(t_end, 'g')} s:", ""] + table_lines(rows) + [""]
+    return out
 

@@ -66,6 +66,8 @@ def _validate(args) -> int:
         raise CaseError("--impl: name the implementation to run (or --record ID to score a record)")
     if getattr(args, "convergence", None):
         return _convergence(case, args)
+    if getattr(args, "factors", False):
+        return _factors(case, args)
     from emps_bench.harness.run.config import parse_impl_options
     from emps_bench.harness.run.runner import RunConfig, run_case
     cfg = RunConfig(impl=args.impl, steps=args.steps, threads=args.threads, precision=args.precision,
@@ -119,6 +121,26 @@ def _score_record(case, args) -> int:
     return 0 if rec["status"] == "ok" else 1
 
 
+# --------------------------------------------------------------------------- pressure factors
+def _factors(case, args) -> int:
+    from emps_bench.harness.run.config import parse_impl_options
+    from emps_bench.harness.studies import pressure_factors as pf
+    if not any(s.get("reference", "none") != "none" for s in case.data["observables"].get("sensors") or []):
+        raise CaseError(f"--factors: case '{case.name}' has no pressure sensor with a reference; "
+                        "allowed: a case whose observables.sensors name a data set")
+    runs = pf.run_levels(case, args.impl, args.threads, args.precision, args.force,
+                         not args.no_record, sys.stderr.isatty(), parse_impl_options(args.options))
+    rows = pf.factor_rows(runs)
+    print(f"pressure factors of {case.name} ({args.impl}, {args.threads} threads; each sensor: "
+          "impact-peak ratio / impact-time difference [s] / plateau ratio, and the change against "
+          "the baseline):")
+    for line in pf.table_lines(rows):
+        print(line)
+    if args.json:
+        _emit_json(args, {"case": case.name, "impl": args.impl, "threads": args.threads, "rows": rows})
+    return 0
+
+
 # --------------------------------------------------------------------------- convergence
 def parse_spacings(text: str) -> list:
     try:
@@ -140,43 +162,17 @@ def convergence_cases(case, hs: list) -> list:
     return out
 
 
-def _existing(case_h, impl: str, threads: int, extra: dict | None = None):
-    from emps_bench.harness.store import machine
-    from emps_bench.harness.store.results import load_records, results_dir
-    slug = machine.machine_info()["machine_slug"]
-    best = None
-    for r in load_records(results_dir()):
-        if (r.get("case", {}).get("hash") == case_h.hash and r.get("impl", {}).get("name") == impl
-                and r.get("impl", {}).get("threads") == threads and r.get("status") == "ok"
-                and _same_options(r.get("impl", {}).get("extra") or {}, impl, extra or {})
-                and r.get("machine", {}).get("machine_slug") == slug
-                and r.get("steps") == r.get("steps_requested") == case_h.n_steps
-                and measurement_current(r, case_h)):
-            if best is None or r.get("date", "") > best.get("date", ""):
-                best = r
-    return best
-
-
-def _same_options(have: dict, impl: str, want: dict) -> bool:
-    """A record's implementation options equal these (both normalised by the registry)."""
-    from emps_bench import impls
-    try:
-        spec = impls.get(impl)
-        return spec.check_options(have) == spec.check_options(want)
-    except (KeyError, ValueError):
-        return False
-
-
 def _convergence(case, args) -> int:
     from emps_bench.harness.run.config import parse_impl_options
     from emps_bench.harness.run.runner import RunConfig, run_case
+    from emps_bench.harness.studies.current import current_record
     extra = parse_impl_options(getattr(args, "options", None))
     hs = parse_spacings(args.convergence)
     cases = convergence_cases(case, hs)
     recs = []
     for ch in cases:
         check_references(ch)
-        rec = None if args.force else _existing(ch, args.impl, args.threads, extra)
+        rec = None if args.force else current_record(ch, args.impl, args.threads, extra)
         if rec is not None:
             print(f"l0 = {ch.spacing:g} m: current record {rec['id']} (not repeated; --force runs again)")
         else:
