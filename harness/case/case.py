@@ -13,6 +13,7 @@ import copy
 import hashlib
 import json
 import math
+import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -73,6 +74,11 @@ def list_cases() -> list[str]:
     return sorted(p.stem for p in cases_dir().glob("*.toml"))
 
 
+def user_case_dirs() -> list[Path]:
+    """The folders of $EMPS_CASE_PATH (os.pathsep-separated; empty entries ignored)."""
+    return [Path(p) for p in os.environ.get("EMPS_CASE_PATH", "").split(os.pathsep) if p.strip()]
+
+
 def find_case_file(name_or_path: str) -> Path:
     p = Path(name_or_path)
     if p.suffix == ".toml" and p.is_file():
@@ -80,7 +86,13 @@ def find_case_file(name_or_path: str) -> Path:
     cand = cases_dir() / f"{name_or_path}.toml"
     if cand.is_file():
         return cand
-    if re.fullmatch(NAME_PATTERN, name_or_path):     # an example case (examples/*/NAME.toml)
+    if re.fullmatch(NAME_PATTERN, name_or_path):
+        # a user's case folders ($EMPS_CASE_PATH, os.pathsep-separated), then the example cases
+        # (examples/*/NAME.toml): a record of such a case is current wherever its name resolves
+        for d in user_case_dirs():
+            cand = d / f"{name_or_path}.toml"
+            if cand.is_file():
+                return cand
         found = sorted((repo_root() / "examples").glob(f"*/{name_or_path}.toml"))
         if found:
             return found[0]
