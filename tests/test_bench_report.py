@@ -225,6 +225,7 @@ def test_gpu_table_ratio_from_committed_gpu_records(tmp_path):
     directly, and both records come from the same card."""
     from emps_bench.harness.report.report import Report
     from emps_bench.harness.report.sections.table2_gpu import PAPER_STYLE
+    from emps_bench.harness.store.machine import where
     Report(ROOT / "results", tmp_path).build()
     rows = [r for r in _csv(tmp_path / "table2_gpu.csv") if r["x_paper_style"]]
     # the committed H100 records hold taichi-gpu-tuned and taichi-gpu on all three spacings
@@ -232,7 +233,8 @@ def test_gpu_table_ratio_from_committed_gpu_records(tmp_path):
     recs = {r["id"]: r for r in load_records(ROOT / "results")}
     for r in rows:
         a, b = recs[r["record_id"]], recs[r["paper_style_record"]]
-        assert a["machine"]["machine_id"] == b["machine"]["machine_id"] == r["machine_id"]
+        # the report keys a machine by type and host (store.machine.where)
+        assert where(a["machine"]) == where(b["machine"]) == r["machine_id"]
         assert a["case"]["spacing"] == b["case"]["spacing"]
         ms = lambda x: x["timings"]["per_step_s"]["median"]
         assert float(r["x_paper_style"]) == pytest.approx(ms(b) / ms(a), rel=1e-6)

@@ -39,8 +39,13 @@ def test_default_profile_plans_equal_steps_for_every_implementation():
     p = ctx.p
     available = [n for n in impls.names() if impls.availability(n)[0]]
     assert {j.impl for j in jobs} == set(available)
-    # the quick first result: no speed-device or phase runs
-    assert {j.group for j in jobs} == {"default"}
+    # the quick first result: no speed-device or phase runs; one busy-core run (the fastest
+    # parallel implementation at its most threads, a core kept busy) beside the plain runs
+    assert {j.group for j in jobs} <= {"default", "default-busy"}
+    busy = [j for j in jobs if j.group == "default-busy"]
+    assert len(busy) <= 1 and all(j.conditions and j.threads > 1 for j in busy)
+    assert any(j.impl == b.impl and j.threads == b.threads and j.group == "default" for b in busy
+               for j in jobs)
     assert all(not j.extra for j in jobs)
     from emps_bench.harness.case.case import load_case
     full = load_case("dam_break_3d").n_steps
