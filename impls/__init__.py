@@ -167,12 +167,17 @@ def packages() -> list[str]:
 
 _TAICHI_OPTS = {"fast_math": Opt("bool", "Taichi's fast_math (off by default)"), **PHASE_TIMING}
 _ORDER_INDEX = {"particle_order": Opt("choice", "particle loop order", choices=("index",))}
+# the adaptive skin's rule (one rule in cpp / openmp, numba and the tuned Taichi variants)
+_SKIN_COST = Opt("float", "a list rebuild's cost in exact-list passes: > 0 re-chooses the skin at "
+                 "each rebuild as the one of least modelled cost per step at the measured "
+                 "displacement rate; 0: skin_steps x that rate", min=0.0, max=1000.0)
 _SKIN = {"skin": Opt("float", "Verlet skin in l0 (0: lists rebuilt at every position update)",
                      min=0.0, max=2.0),
          "cells_per_re": Opt("int", "cells per search radius re + skin", min=1, max=4),
          "skin_steps": Opt("int", "target steps between list rebuilds: the skin is re-chosen at "
                            "each rebuild from the measured displacement rate (0: the fixed skin)",
-                           min=0, max=10000)}
+                           min=0, max=10000),
+         "skin_cost": _SKIN_COST}
 _ORDER_TUNED = {"particle_order": Opt("choice", "particle loop order (the fluid in cell order)",
                                       choices=("cell",)), **_SKIN}
 # the output-pressure remedy (impls/python/solver.py, impls/cpp/src/pressure_remedy.hpp;
@@ -192,6 +197,7 @@ _CPP_TUNED_OPTS = {
     "cells_per_re": Opt("int", "cells per search radius re + skin", min=1, max=4),
     "skin_steps": Opt("int", "target steps between list rebuilds: the skin is re-chosen at each "
                       "rebuild from the measured displacement rate (0: the fixed skin)", min=0, max=10000),
+    "skin_cost": _SKIN_COST,
     "thread_guard": Opt("bool", "run a step on 1 thread while another process takes a core (each "
                         "thread's CPU time against the step's wall time), probing the full team again later"),
     **PHASE_TIMING}

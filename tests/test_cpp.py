@@ -17,6 +17,7 @@ from emps_bench.harness.case.case import load_case
 from emps_bench.harness.case.params import derive_params
 from emps_bench.harness.case.scene import build_scene
 from emps_bench.impls.base import GHOST, Options
+from emps_bench.impls.skin import SKIN_COST_DEFAULT
 
 REF = impls.role_of("reference")
 
@@ -193,7 +194,7 @@ def test_native_guard_agrees_with_the_registry():
     from emps_bench.impls.cpp.solver import params_dict
     p = params_dict(derive_params(load_case("dam_break_2d")))
     numeric = {k: o for k, o in impls.get("cpp").options.items() if o.kind in ("int", "float")}
-    assert set(numeric) == {"skin", "cells_per_re", "list_cap", "skin_steps"}
+    assert set(numeric) == {"skin", "cells_per_re", "list_cap", "skin_steps", "skin_cost"}
     for key, opt in numeric.items():
         step = 1 if opt.kind == "int" else 1e-9
         for v in (opt.min, opt.max):
@@ -328,20 +329,27 @@ def test_thread_guard_falls_back_and_probes_bit_for_bit():
 
 @pytest.mark.parametrize("dt", [1e-4, 5e-4])
 def test_adaptive_skin_follows_the_displacement_rate(dt):
-    """skin_steps = N re-chooses the skin at each rebuild as N x (d1 + d2) per step: on the
-    2D dam break a larger N gives a larger skin and fewer rebuilds, the skin stays within
-    [0.05, 1] l0, and skin_steps = 0 keeps the initial skin; all three give the same flow
+    """skin_steps = N with skin_cost = 0 re-chooses the skin at each rebuild as N x (d1 + d2)
+    per step; with skin_cost = b > 0 (the default) as the balanced skin, which grows with b.
+    On the 2D dam break a larger N (b) gives a larger skin and fewer rebuilds, the skin stays
+    within [0.05, 1] l0, and skin_steps = 0 keeps the initial skin; all give the same flow
     (types; positions to 1e-9 m)."""
     case = load_case("dam_break_2d", [f"run.dt={dt}"])
-    runs = {n: _solver("cpp", case, extra={"skin_steps": n}) for n in (0, 2, 16)}
+    extras = {"fixed": {"skin_steps": 0}, "n2": {"skin_steps": 2, "skin_cost": 0},
+              "n16": {"skin_steps": 16, "skin_cost": 0}, "b2": {"skin_cost": 2},
+              "b30": {"skin_cost": 30}, "default": {}}
+    runs = {k: _solver("cpp", case, extra=e) for k, e in extras.items()}
     for s in runs.values():
         s.advance(300)
-    info = {n: s.info() for n, s in runs.items()}
-    assert float(info[0]["skin_l0"]) == 0.15
-    assert info[0]["skin_rule"] == "fixed" and info[16]["skin_steps"] == "16"
-    for n in (2, 16):
-        assert 0.05 <= float(info[n]["skin_l0"]) <= 1.0
-    assert float(info[2]["skin_l0"]) < float(info[16]["skin_l0"])
-    assert info[16]["rebuilds"] < info[2]["rebuilds"]
-    _same_within(runs[0].state(), runs[2].state(), 1e-9)
-    _same_within(runs[0].state(), runs[16].state(), 1e-9)
+    info = {k: s.info() for k, s in runs.items()}
+    assert float(info["fixed"]["skin_l0"]) == 0.15 and info["fixed"]["skin_rule"] == "fixed"
+    assert info["n16"]["skin_steps"] == "16" and "skin_steps x" in info["n16"]["skin_rule"]
+    assert "least modelled cost" in info["default"]["skin_rule"]
+    assert float(info["default"]["skin_cost"]) == SKIN_COST_DEFAULT
+    for k in ("n2", "n16", "b2", "b30", "default"):
+        assert 0.05 <= float(info[k]["skin_l0"]) <= 1.0, k
+    for small, big in (("n2", "n16"), ("b2", "b30")):
+        assert float(info[small]["skin_l0"]) < float(info[big]["skin_l0"]), (small, big)
+        assert info[big]["rebuilds"] < info[small]["rebuilds"], (small, big)
+    for k in extras:
+        _same_within(runs["fixed"].state(), runs[k].state(), 1e-9)

@@ -14,7 +14,9 @@ update), reorder (0/1: renumber the fluid in cell order at every rebuild), paral
 (0/1: the cell build's counting sort in parallel in `openmp` with more than one thread),
 skin_steps (target steps between rebuilds, 0 .. 10000, default 16: the skin re-chosen at each
 rebuild as skin_steps x the two largest displacements per step since the last one, within
-[0.05, 1] l0; 0: the fixed skin), thread_guard (0/1, `openmp`: run a step on 1 thread while
+[0.05, 1] l0; 0: the fixed skin), skin_cost (0 .. 1000, default 7: a rebuild's cost in
+exact-list passes; > 0 re-chooses the skin as the one of least modelled cost per step at that
+displacement rate instead, impls/skin.py), thread_guard (0/1, `openmp`: run a step on 1 thread while
 another process takes a core, probing the full team again later),
 cells_per_re (cells per search radius re + skin, 1 .. 4), schedule ("static", "dynamic,64",
 "guided", ...: the OpenMP loop schedule), eager_final_pressure (0/1: compute step 8 every

@@ -4,6 +4,10 @@
 Unavailable with the reason when numba.cuda finds no usable GPU.
 """
 
+from .cache import fresh_cache
+
+fresh_cache()        # numba's cache in step with every source file here (cache.py)
+
 
 def load():
     try:

@@ -21,9 +21,10 @@ F_RL2, F_SKIN = 24, 25         # (list radius)^2, the skin now (m)
 I_M, I_ALWAYS = 8, 9           # cells per re + the grid's skin; 1: rebuild after every update
 # the skin's state (float64 vector sk): d1 + d2 at the last position update, position
 # updates since the last rebuild, the target steps between rebuilds (0: fixed skin), the
-# skin's range (m), re (m) and the list radius' relative margin
-SK_DSUM, SK_UPD, SK_N, SK_MIN, SK_MAX, SK_RE, SK_MARGIN = range(7)
-N_SK = 7
+# skin's range (m), re (m), the list radius' relative margin, the rebuild's cost in
+# exact-list passes (0: the N x rate rule; impls/skin.py) and the dimension
+SK_DSUM, SK_UPD, SK_N, SK_MIN, SK_MAX, SK_RE, SK_MARGIN, SK_COST, SK_DIM = range(9)
+N_SK = 9
 # float64 grid vector: lower corner of the grid and 1 / cell width
 G_X, G_Y, G_Z, G_INV = range(4)
 
@@ -244,13 +245,22 @@ def wall_lists(nw, nf, L, lw, cap, whist, bsum, tstart, tent, act, P, pst):
 
 @njit(**OPT)
 def adapt_skin(cf, ci, sk):
-    """At a rebuild, with a target of N = sk[SK_N] > 0 steps between rebuilds: the skin
-    for the next lists, clamp(N * rate, skin_min, skin_max), rate = (d1 + d2) at the last
-    position update over the steps since the last rebuild (two position updates a step);
-    the first lists (no update yet) keep the initial skin. Then the count restarts."""
+    """At a rebuild, with the adaptive skin on (sk[SK_N] = N > 0): the skin for the next
+    lists from rate = (d1 + d2) at the last position update over the steps since the last
+    rebuild (two position updates a step): the balanced skin of impls/skin.py when
+    sk[SK_COST] > 0, else N * rate, clamped to [skin_min, skin_max]; the first lists (no
+    update yet) keep the initial skin. Then the count restarts."""
     if sk[SK_N] > 0.0 and sk[SK_UPD] > 0.0:
         rate = sk[SK_DSUM] / (0.5 * sk[SK_UPD])
-        skin = min(max(sk[SK_N] * rate, sk[SK_MIN]), sk[SK_MAX])
+        want = sk[SK_N] * rate
+        b = sk[SK_COST] * rate
+        if sk[SK_COST] > 0.0:
+            want = 0.0
+            if b > 0.0:
+                d = sk[SK_DIM]
+                q = (d - 1.0) * b
+                want = (np.sqrt(q * q + 8.0 * d * b * sk[SK_RE]) - q) / (4.0 * d)
+        skin = min(max(want, sk[SK_MIN]), sk[SK_MAX])
         rl = (sk[SK_RE] + skin) * (1.0 + sk[SK_MARGIN])
         cf[F_SKIN] = skin
         cf[F_RL2] = rl * rl

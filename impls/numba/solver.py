@@ -18,12 +18,13 @@ neighbour sums; the neighbour set is exactly the spec's):
   (of two particles; checked after the predictor and after the corrector), when
   a particle became a ghost, and at load; skin = 0 rebuilds after every position
   update. With options.extra['skin_steps'] = N > 0 (default SKIN_STEPS_DEFAULT)
-  the skin is re-chosen at each rebuild: clamp(N * rate, SKIN_RANGE), rate =
-  (d1 + d2) at the rebuild over the steps since the previous one (the first
-  lists use `skin`); the cells are then sized once for the range's top, so the
-  walls' static order holds and the lists grow as needed. Every use tests
-  r < re exactly (r^2 < re^2, the reference's arithmetic), so only the order
-  of the sums changes. The list radius and the cell width carry a relative
+  the skin is re-chosen at each rebuild from rate = (d1 + d2) at the rebuild over
+  the steps since the previous one (the first lists use `skin`): the balanced
+  skin of impls/skin.py (options.extra['skin_cost'], default SKIN_COST_DEFAULT),
+  or clamp(N * rate, SKIN_RANGE) with skin_cost = 0; the cells are then sized
+  once for the range's top, so the walls' static order holds and the lists
+  grow as needed. Every use tests r < re exactly (r^2 < re^2, the reference's
+  arithmetic), so only the order of the sums changes. The list radius and the cell width carry a relative
   margin of 1e-5 above re + skin (rounding of the displacement check);
 - a rebuild is parallel: counting sort of the fluid into cells of width
   (re + skin) / M (options.extra['cells_per_re'] = M, default 2) by per-thread
@@ -70,19 +71,19 @@ import numba
 import numpy as np
 
 from emps_bench.impls.base import Options, Params, Solver, State
+from emps_bench.impls.skin import SKIN_RANGE, skin_cost_option, skin_rule
 
 from .common import (FLUID, GHOST, Geometry, I_COLL, I_NB, I_NBX, I_NBY, I_NBZ, I_VISC,
                      I_YD, WALL, from3, param_vectors, to3)
 from .kernels import (KERNELS, calc_visc, coll_pres, gradient, move, pressure_walls, rebuild,
                       run_steps)
-from .lists import (F_SKIN, G_INV, I_ALWAYS, I_M, N_SK, SK_MARGIN, SK_MAX, SK_MIN, SK_N, SK_RE,
-                    wall_density)
+from .lists import (F_SKIN, G_INV, I_ALWAYS, I_M, N_SK, SK_COST, SK_DIM, SK_MARGIN, SK_MAX,
+                    SK_MIN, SK_N, SK_RE, wall_density)
 
 CAP0 = {2: 20, 3: 64}          # first list stride (a lattice has 12 / 32 within re)
 SKIN_DEFAULT = 0.1             # in l0
 SKIN_MAX = 2.0
 SKIN_STEPS_DEFAULT = 16        # target steps between rebuilds (0: the fixed skin)
-SKIN_RANGE = (0.05, 1.0)       # the adaptive skin's range, in l0
 MARGIN = 1e-5                  # relative margin of the list radius and the cell width
 PHASES = ("neighbour_build", "viscosity_predictor", "collision_pressure", "wall_pressure",
           "gradient_corrector")
@@ -127,6 +128,7 @@ class NumbaSolver(Solver):
         if not isinstance(n, int) or isinstance(n, bool) or not 0 <= n <= 10000:
             raise ValueError(f"options.extra.skin_steps = {n!r}: allowed integers 0 to 10000")
         self.skin_steps = n
+        self.skin_cost = skin_cost_option(options.extra)
         # the cells (and the walls' static order) fit the widest list radius of the run
         self.grid_skin = max(self.skin, SKIN_RANGE[1]) if n > 0 else self.skin
         self._times = {k: 0.0 for k in PHASES}
@@ -198,6 +200,7 @@ class NumbaSolver(Solver):
         sk[SK_N] = self.skin_steps
         sk[SK_MIN], sk[SK_MAX] = SKIN_RANGE[0] * p.l0, SKIN_RANGE[1] * p.l0
         sk[SK_RE], sk[SK_MARGIN] = p.re, MARGIN
+        sk[SK_COST], sk[SK_DIM] = self.skin_cost, p.dim
         return sk
 
     def _grid(self, pos, typ, fp):
@@ -357,10 +360,7 @@ class NumbaSolver(Solver):
             "rebuild_rule": ("after every position update" if always else
                              "d1 + d2 > skin (the two largest displacements since the build), "
                              "a new ghost, or load"),
-            "skin_rule": ("fixed" if not self.skin_steps else
-                          f"at each rebuild clamp({self.skin_steps} * rate, "
-                          f"{SKIN_RANGE[0]} l0, {SKIN_RANGE[1]} l0), rate = (d1 + d2) / steps "
-                          "since the last rebuild (two position updates a step)"),
+            "skin_cost": self.skin_cost, "skin_rule": skin_rule(self.skin_steps, self.skin_cost),
             "rebuilds": w.get("nreb")}
 
     def info(self) -> dict:

@@ -13,13 +13,15 @@ with y = 0 and one cell layer in y, exactly as the reference.
 import numpy as np
 
 from emps_bench.impls.base import FLUID, GHOST, WALL
+from emps_bench.impls.skin import skin_rule
 
 from .runtime import _Runtime
 from .slots import (CHUNK, F_A1, F_A2, F_A3, F_DB, F_DT, F_DT2, F_E1, F_GX, F_GZ, F_SKIN,
                     F_MAXX, F_MAXZ, F_MINX, F_MINZ, F_N0, F_RE, F_RE2, F_RHOF, F_RHOW,
                     F_RL2, F_RLIM2, I_ALWAYS, I_CAP, I_COLL, I_M, I_N, I_NB, I_NBX, I_NBY,
                     I_NBZ, I_NCHUNK, I_NS, I_NW, I_VISC, I_YD, N_CF, N_CI, N_CI_T, N_SF,
-                    S_UPD, SF_DSUM, SF_MARGIN, SF_MAX, SF_MIN, SF_N, SF_RE)
+                    S_UPD, SF_COST, SF_DIM, SF_DSUM, SF_MARGIN, SF_MAX, SF_MIN, SF_N,
+                    SF_RE)
 
 MARGIN = 1e-5                     # relative margin of the list radius and the cell width
 
@@ -54,6 +56,7 @@ class _HostState:
             sf[SF_DSUM], sf[SF_N] = sk["dsum"], self.skin_steps
             sf[SF_MIN], sf[SF_MAX] = self.skin_range[0] * p.l0, self.skin_range[1] * p.l0
             sf[SF_RE], sf[SF_MARGIN] = p.re, MARGIN
+            sf[SF_COST], sf[SF_DIM] = self.skin_cost, p.dim
             k.sf.from_numpy(sf.astype(self.np_fp))
             ci = np.concatenate([ci, np.zeros(N_CI_T - N_CI, np.int32)])
             ci[I_NBX], ci[I_NBY], ci[I_NBZ], ci[I_NB] = tg["nbx"], tg["nby"], tg["nbz"], tg["nb"]
@@ -173,7 +176,6 @@ class _HostState:
             "rebuild_rule": ("after every position update" if skin == 0 else
                              "d1 + d2 > skin (the two largest displacements since the build), "
                              "a new ghost, or load"),
-            "skin_rule": ("fixed" if not self.skin_steps else
-                          f"at each rebuild clamp({self.skin_steps} * rate, {lo} l0, {hi} l0), "
-                          "rate = (d1 + d2) / steps since the last rebuild (two position "
-                          "updates a step); cells sized once for the top of the range")}
+            "skin_cost": self.skin_cost,
+            "skin_rule": skin_rule(self.skin_steps, self.skin_cost)
+            + ("; cells sized once for the top of the range" if self.skin_steps else "")}

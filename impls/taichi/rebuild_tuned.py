@@ -15,7 +15,7 @@ import taichi as ti
 
 from .slots import (CHUNK, F_RL2, F_SKIN, I_ALWAYS, I_CAP, I_M, I_NB, I_NBX, I_NBY, I_NBZ,
                     I_NS, I_NW, I_YD, S_FLAG, S_NACT, S_NLIVE, S_NREB, S_NTOP, S_OVF, S_UPD,
-                    SF_D1, SF_D2, SF_DSUM, SF_MARGIN, SF_MAX, SF_MIN, SF_N, SF_RE,
+                    SF_COST, SF_D1, SF_D2, SF_DIM, SF_DSUM, SF_MARGIN, SF_MAX, SF_MIN, SF_N, SF_RE,
                     inside_domain)
 
 
@@ -136,14 +136,23 @@ class _Rebuild:
 
     @ti.func
     def adapt_skin(self, g):
-        """At a rebuild (g = 1) with a target of N > 0 steps between rebuilds: the skin of
-        the new lists, clamp(N * rate, skin_min, skin_max), rate = d1 + d2 at the last
-        update over the steps since the last rebuild (two updates a step); the first lists
-        keep the initial skin. Then the count restarts."""
+        """At a rebuild (g = 1) with the adaptive skin on (N > 0): the skin of the new lists
+        from rate = d1 + d2 at the last update over the steps since the last rebuild (two
+        updates a step): the balanced skin of impls/skin.py when its cost is > 0, else
+        N * rate, clamped to [skin_min, skin_max]; the first lists keep the initial skin.
+        Then the count restarts."""
         for _ in range(g):
             if self.sf[SF_N] > 0.0 and self.st[S_UPD] > 0:
                 rate = self.sf[SF_DSUM] / (0.5 * ti.cast(self.st[S_UPD], self.fp))
-                skin = ti.min(ti.max(self.sf[SF_N] * rate, self.sf[SF_MIN]), self.sf[SF_MAX])
+                want = self.sf[SF_N] * rate
+                b = self.sf[SF_COST] * rate
+                if self.sf[SF_COST] > 0.0:
+                    want = 0.0
+                    if b > 0.0:
+                        d = self.sf[SF_DIM]
+                        q = (d - 1.0) * b
+                        want = (ti.sqrt(q * q + 8.0 * d * b * self.sf[SF_RE]) - q) / (4.0 * d)
+                skin = ti.min(ti.max(want, self.sf[SF_MIN]), self.sf[SF_MAX])
                 rl = (self.sf[SF_RE] + skin) * (1.0 + self.sf[SF_MARGIN])
                 self.cf[F_SKIN] = skin
                 self.cf[F_RL2] = rl * rl

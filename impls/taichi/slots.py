@@ -34,8 +34,8 @@ S_FLAG, S_NLIVE, S_NACT, S_OVF, S_NREB, S_HELD, S_UPD, S_NTOP = range(8)
 # tuned variant: its float state field sf (fp): the largest and second largest displacement
 # since the build (being reduced), their sum at the last position update, the target steps
 # between rebuilds (0: the fixed skin), the skin's range (m), re (m), the margin
-SF_D1, SF_D2, SF_DSUM, SF_N, SF_MIN, SF_MAX, SF_RE, SF_MARGIN = range(8)
-N_SF = 8
+SF_D1, SF_D2, SF_DSUM, SF_N, SF_MIN, SF_MAX, SF_RE, SF_MARGIN, SF_COST, SF_DIM = range(10)
+N_SF = 10
 
 
 def field_makers(fb, fp):

@@ -27,9 +27,11 @@ Two variants:
     and the corrector set a flag when d1 + d2 > skin, d1 >= d2 the two largest
     displacements since the build (of two particles), or a particle became a
     ghost. With options.extra['skin_steps'] = N > 0 (default
-    SKIN_STEPS_DEFAULT) the skin is re-chosen at each rebuild, clamp(N * rate,
-    SKIN_RANGE), rate = (d1 + d2) at the rebuild over the steps since the
-    previous one (the first lists use `skin`); the cells are sized once at
+    SKIN_STEPS_DEFAULT) the skin is re-chosen at each rebuild from rate =
+    (d1 + d2) at the rebuild over the steps since the previous one (the first
+    lists use `skin`): the balanced skin of impls/skin.py (options.extra
+    ['skin_cost'], default SKIN_COST_DEFAULT), or clamp(N * rate, SKIN_RANGE)
+    with skin_cost = 0; the cells are sized once at
     load for the range's top (the walls keep their static order) and the list
     stride grows as below. On CUDA the
     rebuild runs inside the step kernel, its loops' bounds multiplied by the
@@ -82,6 +84,7 @@ import numpy as np
 import taichi as ti
 
 from emps_bench.impls.base import BucketGrid, Options, Params, Solver, State
+from emps_bench.impls.skin import SKIN_RANGE, skin_cost_option
 
 from .host import _HostState
 from .kernels_paper import _Kernels
@@ -96,7 +99,6 @@ PHASES_TUNED = ("neighbour_build", "viscosity_predictor", "collision_pressure", 
 SKIN_DEFAULT = 0.1                # tuned: list skin in l0
 SKIN_MAX = 2.0
 SKIN_STEPS_DEFAULT = 16           # tuned: target steps between rebuilds (0: the fixed skin)
-SKIN_RANGE = (0.05, 1.0)          # tuned: the adaptive skin's range, in l0
 CAP0 = {2: 20, 3: 64}             # tuned: first list stride (grown after an overflow)
 CAP_GROW = 16
 SOURCES = ("runtime.py", "slots.py", "kernels_paper.py", "rebuild_tuned.py", "kernels_tuned.py",
@@ -149,6 +151,7 @@ class _TaichiSolver(_HostState, Solver):
             if not isinstance(n, int) or isinstance(n, bool) or not 0 <= n <= 10000:
                 raise ValueError(f"options.extra.skin_steps = {n!r}: allowed integers 0 to 10000")
             self.skin_steps = n
+            self.skin_cost = skin_cost_option(opt.extra)
             self.skin_range = SKIN_RANGE
             # the cells are sized once, for the widest list radius of the run
             self.grid_skin = max(self.skin, SKIN_RANGE[1]) if n > 0 else self.skin

@@ -34,6 +34,18 @@ struct ParamsC {
 
 // The native layer defends itself (the harness checks first): every parameter finite, the
 // lengths positive, and a cell grid whose count fits an int with room to spare.
+// The balanced skin of the Verlet lists (the adaptive skin's rule when its cost option is
+// set): with displacement rate v (d1 + d2 per step, m) the lists last s / v steps; a step
+// runs two exact-list passes over the candidates, a rebuild costs `cost` such passes, and
+// the candidates grow as (re + s)^d. The cost per step, (re + s)^d (2 + cost v / s), is
+// least where 2d s^2 + (d - 1) cost v s - cost v re = 0; that root is returned (m).
+inline double balanced_skin(double v, double cost, double re, int d) {
+    const double b = cost * v;
+    if (!(b > 0)) return 0.0;
+    const double p = (d - 1) * b;
+    return (std::sqrt(p * p + 8.0 * d * b * re) - p) / (4.0 * d);
+}
+
 inline void check_params(const ParamsC& p) {
     const double v[] = {p.l0, p.re, p.n0, p.lam, p.A1, p.A2, p.A3, p.rho_fluid, p.rho_wall,
                         p.nu, p.c, p.dt, p.restitution, p.rlim, p.g[0], p.g[1], p.g[2],

@@ -177,6 +177,7 @@ public:
         if (double(skin_steps) != num("skin_steps", 16, 0, 10000))
             throw std::invalid_argument("skin_steps: allowed an integer 0 .. 10000");
         if (skin <= 0) skin_steps = 0;   // skin 0: rebuilt at every position update, no adaptation
+        skin_cost = num("skin_cost", SKIN_COST_DEFAULT, 0.0, 1000.0);
         M = int(num("cells_per_re", 2, 1, 4));
         if (double(M) != num("cells_per_re", 2, 1, 4))
             throw std::invalid_argument("cells_per_re: allowed 1, 2, 3, 4");
@@ -468,10 +469,14 @@ public:
                 {"skin_m", trim(skin)},
                 {"skin_initial_l0", trim(skin_l0)},
                 {"skin_steps", std::to_string(skin_steps)},
-                {"skin_rule", skin_steps > 0
-                                  ? "re-chosen at each rebuild: skin_steps x (d1 + d2) per step "
-                                    "since the last rebuild, within [0.05, 1] l0"
-                                  : "fixed"},
+                {"skin_cost", trim(skin_cost)},
+                {"skin_rule", skin_steps <= 0 ? "fixed"
+                              : skin_cost > 0
+                                  ? "re-chosen at each rebuild: the skin of least modelled cost per "
+                                    "step at the displacement rate since the last rebuild (a "
+                                    "rebuild costing skin_cost exact-list passes), within [0.05, 1] l0"
+                                  : "re-chosen at each rebuild: skin_steps x (d1 + d2) per step "
+                                    "since the last rebuild, within [0.05, 1] l0"},
                 {"stencil_reach", std::to_string(pad)},
                 {"cells", g},
                 {"cell_width_m", std::to_string(cw)},
@@ -502,8 +507,11 @@ private:
     double skin_l0 = 0, skin = 0, tol = 0, rc = 0, Lmax = 0;
     // adaptive skin: at each rebuild the next skin is skin_steps x the displacement rate
     // (the two largest displacements since the last rebuild per step), clamped
-    static constexpr double SKIN_MIN_L0 = 0.05, SKIN_MAX_L0 = 1.0;
+    // (skin_cost = 0), or the skin of least modelled cost per step (skin_cost > 0: see
+    // balanced_skin in tuned_lists.hpp)
+    static constexpr double SKIN_MIN_L0 = 0.05, SKIN_MAX_L0 = 1.0, SKIN_COST_DEFAULT = 7.0;
     int skin_steps = 16, pad = 2;
+    double skin_cost = SKIN_COST_DEFAULT;
     long nupd = 0, upd_build = 0;   // position updates so far, and at the last rebuild
     double cw, inv_cw, gmin[D];
     int M = 2, ns = 0;

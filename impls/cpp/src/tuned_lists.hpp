@@ -370,7 +370,8 @@ void Tuned<Real, D>::rebuild(long upd) {
 
 // the skin of the lists about to be built (skin_steps > 0; one thread): the two largest
 // displacements since the last rebuild, d1 + d2, per step since it (position updates / 2)
-// is the rate; the next skin is skin_steps x rate within [SKIN_MIN_L0, SKIN_MAX_L0] l0.
+// is the rate; the next skin is skin_steps x rate (skin_cost = 0) or the balanced skin at
+// that rate (skin_cost > 0, emps_common.hpp) within [SKIN_MIN_L0, SKIN_MAX_L0] l0.
 // The first lists keep the initial skin. Only the candidate radius and the stencil's
 // reach change: the cells, the walk and the r < re test at every use stay as they are.
 template <typename Real, int D>
@@ -381,7 +382,8 @@ void Tuned<Real, D>::adapt_skin(long upd) {
     double d1, d2;
     top_two(d1, d2);
     const double rate = (std::sqrt(d1) + std::sqrt(d2)) / (0.5 * double(since));
-    const double s = std::min(std::max(skin_steps * rate, SKIN_MIN_L0 * P.l0), SKIN_MAX_L0 * P.l0);
+    const double want = skin_cost > 0 ? balanced_skin(rate, skin_cost, P.re, D) : skin_steps * rate;
+    const double s = std::min(std::max(want, SKIN_MIN_L0 * P.l0), SKIN_MAX_L0 * P.l0);
     if (s != skin) {
         set_skin(s);
         build_stencil();
