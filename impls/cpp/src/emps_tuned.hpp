@@ -297,10 +297,6 @@ public:
                 }
                 Pr[d] = Real(prs[i]);
             }
-            wcells.clear();
-            for (int c = 0; c < ncells; ++c)
-                if (wcs[c + 1] > wcs[c]) wcells.push_back(c);
-            wact.assign(wcells.size(), 0);
         }
         for (int k = 0; k < nf; ++k) {
             int d = nw + k, i = fl[k];
@@ -338,7 +334,8 @@ public:
             nww[k] = ni;
             pst[k] = (ni > n0) ? rhoA2_w * (ni - n0) : Real(0);
         }
-        wcnt.assign(nw, 0);
+        wnear.clear();
+        wnear.reserve(nw);
         alloc_lists();
         alloc_wall_lists();
         std::fill(cnt.begin(), cnt.end(), 0);
@@ -436,9 +433,9 @@ public:
                  vbytes(Ac[a]) + vbytes(Xb[a]);
         b += vbytes(Pr) + vbytes(ids) + vbytes(idt) + vbytes(cell) + vbytes(cellt) +
              vbytes(gh);
-        b += vbytes(cnt) + vbytes(wcs) + vbytes(fcs) + vbytes(wcells) + vbytes(wact) + vbytes(fidx);
+        b += vbytes(cnt) + vbytes(wcs) + vbytes(fcs) + vbytes(wnear) + vbytes(fidx);
         b += vbytes(nww) + vbytes(pst) + vbytes(cl_cnt) + vbytes(cl_j) + vbytes(nl_cnt) +
-             vbytes(nl_j) + vbytes(nl_w) + vbytes(ncl) + vbytes(wcnt) + vbytes(wcl) + vbytes(woff) + vbytes(hist);
+             vbytes(nl_j) + vbytes(nl_w) + vbytes(ncl) + vbytes(wcl) + vbytes(woff) + vbytes(hist) + vbytes(whist);
         return b;
     }
 
@@ -529,15 +526,15 @@ private:
     // working SoA arrays: [0, nw) walls (sorted by cell), [nw, nw + nf) fluid; Xb: the
     // fluid positions at the last rebuild
     std::vector<Real> X[D], U[D], Xt[D], Ut[D], Uc[D], Ac[D], Xb[D], Pr;
-    std::vector<int> ids, idt, cell, cellt, cnt, wcs, fcs, wcells, fidx, hist;
-    std::vector<int8_t> gh, wact;
+    std::vector<int> ids, idt, cell, cellt, cnt, wcs, fcs, wnear, fidx, hist, whist;
+    std::vector<int8_t> gh;
     std::vector<Real> nww, pst;
     // fluid candidate lists (stride ccap) and exact lists (j, w) at the current positions
     // (same stride: never longer); ncl: pairs closer than rlim
     std::vector<int> cl_cnt, cl_j, nl_cnt, nl_j, ncl;
     std::vector<Real> nl_w;
     // wall candidate lists (fluid within rc), CSR by wall slot: woff, wcl
-    std::vector<int> wcnt, wcl, woff;
+    std::vector<int> wcl, woff;
     bool built = false, fcs_init = false, first_build = true;
     int maxc_ = 0;   // largest candidate count of a list build (shared)
     int pmin = 0, pmax = -1;   // fluid cell range of the previous build

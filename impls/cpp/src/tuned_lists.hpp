@@ -303,44 +303,51 @@ void Tuned<Real, D>::build_candidates() {
 // candidate lists of the walls near the fluid: the fluid particles within rc of
 // each wall, read off the fluid's candidate lists (the test is symmetric: r^2 is
 // the same number both ways), in fluid slot order, as one CSR array; a wall with
-// none keeps (gets back) its static pressure; wact flags the wall cells with one
+// none keeps (gets back) its static pressure; wnear lists the walls with one. The
+// transposition is a counting sort over static chunks of the fluid: thread t counts its
+// chunk's entries per wall (whist row t), one scan turns the counts into fill pointers
+// (wall k's entries of chunk t after those of the chunks before it), and each thread
+// fills its own chunk's, so every wall's list is in fluid slot order at any team size.
 template <typename Real, int D>
 void Tuned<Real, D>::build_wall_candidates() {
+    const int nfl = nf, T = team_size(), t = thread_id();
     EMPS_SINGLE
     {
-        const int nfl = nf;
-        std::fill(wcnt.begin(), wcnt.end(), 0);
-        for (int q = 0; q < nfl; ++q) {
-            const int* cj = &cl_j[size_t(q) * ccap];
-            for (int p = 0, m = cl_cnt[q]; p < m; ++p)
-                if (cj[p] < nw) wcnt[cj[p]]++;
-        }
+        if (whist.size() < size_t(T) * nw) whist.assign(size_t(T) * nw, 0);
+    }
+    int* h = whist.data() + size_t(t) * nw;
+    std::fill(h, h + nw, 0);
+    const int qb = int((long long)nfl * t / T), qe = int((long long)nfl * (t + 1) / T);
+    for (int q = qb; q < qe; ++q) {
+        const int* cj = &cl_j[size_t(q) * ccap];
+        for (int p = 0, m = cl_cnt[q]; p < m; ++p)
+            if (cj[p] < nw) h[cj[p]]++;
+    }
+    EMPS_BARRIER
+    EMPS_SINGLE
+    {
         int s = 0;
+        wnear.clear();
         for (int k = 0; k < nw; ++k) {
             woff[k] = s;
-            s += wcnt[k];
-            wcnt[k] = woff[k];   // fill pointer
+            for (int u = 0; u < T; ++u) {
+                int& x = whist[size_t(u) * nw + k];
+                const int m = x;
+                x = s;
+                s += m;
+            }
+            if (s > woff[k]) wnear.push_back(k);
+            else Pr[k] = pst[k];
         }
         woff[nw] = s;
         if (wcl.size() < size_t(s) + 1) wcl.resize(size_t(s) + s / 4 + 1);
-        for (int q = 0; q < nfl; ++q) {
-            const int* cj = &cl_j[size_t(q) * ccap];
-            for (int p = 0, m = cl_cnt[q]; p < m; ++p)
-                if (cj[p] < nw) wcl[wcnt[cj[p]]++] = nw + q;
-        }
     }
-    const int nwc = int(wcells.size());
-    EMPS_FOR_STATIC
-    for (int q = 0; q < nwc; ++q) {
-        const int c = wcells[q];
-        bool any = false;
-        for (int k = wcs[c]; k < wcs[c + 1]; ++k) {
-            wcnt[k] = woff[k + 1] - woff[k];
-            if (wcnt[k] == 0) Pr[k] = pst[k];
-            else any = true;
-        }
-        wact[q] = any;
+    for (int q = qb; q < qe; ++q) {
+        const int* cj = &cl_j[size_t(q) * ccap];
+        for (int p = 0, m = cl_cnt[q]; p < m; ++p)
+            if (cj[p] < nw) wcl[h[cj[p]]++] = nw + q;
     }
+    EMPS_BARRIER
 }
 
 // rebuild at position update number upd (-1: a kernel call, the skin stays)

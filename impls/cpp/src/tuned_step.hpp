@@ -203,36 +203,35 @@ void Tuned<Real, D>::collision() {
     }
 }
 
-// 5. / 8. pressure of the walls near the fluid (the fluid's comes from filter())
+// 5. / 8. pressure of the walls near the fluid (the fluid's comes from filter()): the
+// walls with a fluid candidate (wnear, split evenly over the team), the others keep the
+// static pressure set at the rebuild
 template <typename Real, int D>
 void Tuned<Real, D>::pressure_walls() {
-    const int nwc = int(wcells.size());
+    const int na = int(wnear.size());
+    const int* wn = wnear.data();
     const Real re_ = re, re2_ = re2;
     const Real* xs[D];
     for (int a = 0; a < D; ++a) xs[a] = X[a].data();
     EMPS_FOR
-    for (int q = 0; q < nwc; ++q) {
-        if (!wact[q]) continue;
-        const int c = wcells[q];
-        for (int k = wcs[c]; k < wcs[c + 1]; ++k) {
-            const int pb = woff[k], pe = woff[k + 1];
-            if (pb == pe) continue;   // static pressure, set at the rebuild
-            Real xi[D];
-            for (int a = 0; a < D; ++a) xi[a] = X[a][k];
-            // branchless: a candidate with r >= re adds +0, which changes no sum (ni >= 0)
-            Real ni = nww[k];
-            for (int p = pb; p < pe; ++p) {
-                const int j = wcl[p];
-                Real r2 = 0;
-                for (int a = 0; a < D; ++a) {
-                    const Real d = xs[a][j] - xi[a];
-                    r2 += d * d;
-                }
-                const Real w = re_ / std::sqrt(r2) - Real(1);
-                ni += r2 < re2_ ? w : Real(0);
+    for (int q = 0; q < na; ++q) {
+        const int k = wn[q];
+        const int pb = woff[k], pe = woff[k + 1];
+        Real xi[D];
+        for (int a = 0; a < D; ++a) xi[a] = X[a][k];
+        // branchless: a candidate with r >= re adds +0, which changes no sum (ni >= 0)
+        Real ni = nww[k];
+        for (int p = pb; p < pe; ++p) {
+            const int j = wcl[p];
+            Real r2 = 0;
+            for (int a = 0; a < D; ++a) {
+                const Real d = xs[a][j] - xi[a];
+                r2 += d * d;
             }
-            Pr[k] = (ni > n0) ? rhoA2_w * (ni - n0) : Real(0);
+            const Real w = re_ / std::sqrt(r2) - Real(1);
+            ni += r2 < re2_ ? w : Real(0);
         }
+        Pr[k] = (ni > n0) ? rhoA2_w * (ni - n0) : Real(0);
     }
 }
 
