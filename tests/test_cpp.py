@@ -327,6 +327,20 @@ def test_thread_guard_falls_back_and_probes_bit_for_bit():
     assert off["thread_guard"] == "off" and off["thread_guard_steps"] == "50 steps at 2 threads"
 
 
+@pytest.mark.parametrize("strikes", [1, 2, 5])
+def test_thread_guard_needs_bad_steps_in_a_row(strikes):
+    """A single slow step (a hiccup of the host) does not send the run to 1 thread: the guard
+    drops the team only after `strikes` full-team steps in a row fail its test (threshold 2:
+    every step fails), so the first `strikes` steps run 2 threads and the rest 1."""
+    require("openmp")
+    case = load_case("dam_break_2d")
+    _, info = _sim_run("openmp", case, 2, {"thread_guard_min_busy": "2",
+                                            "thread_guard_strikes": str(strikes)}, 12)
+    assert info["thread_guard_steps"] == (f"{12 - strikes} steps at 1 thread, "
+                                          f"{strikes} steps at 2 threads"), info
+    assert info["thread_guard_drops"] == "1"
+
+
 @pytest.mark.parametrize("dt", [1e-4, 5e-4])
 def test_adaptive_skin_follows_the_displacement_rate(dt):
     """skin_steps = N with skin_cost = 0 re-chooses the skin at each rebuild as N x (d1 + d2)

@@ -53,9 +53,9 @@
 //   of every advance(n) call (option eager_final_pressure=1: every step);
 // - one OpenMP parallel region per step, orphaned work-sharing loops inside it, a
 //   barrier only where a loop reads what another thread's iterations wrote (5 a step);
-// - busy-core guard (option thread_guard, default on; thread_guard.hpp): a step whose
-//   least busy thread had less than 0.7 of the wall time on a core sends the run to 1
-//   thread for 128 steps (doubling on each failed probe, up to 4096), then one step probes
+// - busy-core guard (option thread_guard, default on; thread_guard.hpp): two steps in a row
+//   whose least busy thread had less than 0.7 of the wall time on a core send the run to 1
+//   thread for 32 steps (doubling on each failed probe, up to 2048), then one step probes
 //   the full team again.
 // Every particle's sums run in the same order whatever the thread count, so openmp at
 // any thread count is cpp bit for bit.
@@ -188,6 +188,7 @@ public:
         // the guard's threshold (direct calls of emps_cpp.Sim only: tests force the
         // fallback with a threshold above 1)
         guard.min_busy = num("thread_guard_min_busy", 0.7, 0.0, 10.0);
+        guard.strikes = int(num("thread_guard_strikes", 2, 1, 1000));
         guard.reset(nth, guard_on);
         shepard_out = shepard_output_option(opts);   // pressure_remedy.hpp
         auto it = opts.find("schedule");

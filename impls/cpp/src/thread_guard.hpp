@@ -4,8 +4,9 @@
 // barrier waits for it, so a 2-thread step can take many times a 1-thread step. The
 // guard measures each thread's CPU time against the step's wall time (CLOCK_THREAD_CPUTIME_ID;
 // waiting threads spin, so on a quiet machine every thread is busy for nearly the whole
-// step). A step whose least busy thread ran less than `min_busy` of the wall time sends
-// the run to 1 thread for `hold` steps; then a probe asks whether the full team gets its
+// step). `strikes` full-team steps in a row whose least busy thread ran less than `min_busy`
+// of the wall time send the run to 1 thread for `hold` steps (one such step alone is a
+// hiccup of the host, which a taken core is not: it takes every step); then a probe asks whether the full team gets its
 // cores now: every thread spins until probe_s after the probe's start, and a thread that
 // was not on a core for `min_busy` of that time fails it (a failed probe costs about one
 // time slice, far less than a step with a thread descheduled at each barrier). A failed
@@ -46,6 +47,7 @@ struct ThreadGuard {
     int full = 1;              // the requested team
     double min_busy = 0.7;     // least busy thread's CPU time / wall time of a good step
     long first_hold = 32, max_hold = 2048;
+    int strikes = 2, bad = 0;      // bad full-team steps needed in a row, and seen so far
     double probe_s = 5e-4;
     long hold = 0, next_hold = 32;
     long drops = 0, probes = 0;
@@ -57,6 +59,7 @@ struct ThreadGuard {
         full = threads < 1 ? 1 : threads;
         on = enabled && full > 1;
         hold = 0;
+        bad = 0;
         next_hold = first_hold;
         drops = probes = 0;
         steps_at.assign(full + 1, 0);
@@ -112,8 +115,12 @@ struct ThreadGuard {
         double least = slot[0].cpu;
         for (int t = 1; t < team; ++t) least = slot[t].cpu < least ? slot[t].cpu : least;
         if (least < min_busy * wall) {
-            fail();
+            if (++bad >= strikes) {
+                bad = 0;
+                fail();
+            }
         } else {
+            bad = 0;
             next_hold = first_hold;
         }
     }
