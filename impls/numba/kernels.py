@@ -45,11 +45,12 @@ def calc_visc(X, U, A, cf, nw, nf, L, lw, lm, cap, visc):
             for q in range(lm[k]):
                 j = L[base + q]
                 dx, dy, dz, r2 = sep(xi, yi, zi, X, j)
-                if r2 < re2:
-                    w = re / np.sqrt(r2) - one
-                    ax += (U[j, 0] - ui) * w
-                    ay += (U[j, 1] - vi) * w
-                    az += (U[j, 2] - wi) * w
+                w = re / np.sqrt(r2) - one
+                if not r2 < re2:       # a select, not a branch: adding (u_j - u_i) 0 changes no sum
+                    w = zero
+                ax += (U[j, 0] - ui) * w
+                ay += (U[j, 1] - vi) * w
+                az += (U[j, 2] - wi) * w
         A[s, 0] = ax * A1 + gx
         A[s, 1] = ay * A1 + gy
         A[s, 2] = az * A1 + gz
@@ -145,22 +146,27 @@ def coll_pres(X, U, U2, P, W, E, WE, ne, cf, nw, nf, L, lw, lm, cap, coll):
             for q in range(q0, q1):
                 j = L[base + q]
                 dx, dy, dz, r2 = sep(xi, yi, zi, X, j)
-                if r2 < re2:
-                    w = re / np.sqrt(r2) - one
-                    ni += w
-                    W[base + q] = w
-                    E[m] = j
-                    WE[m] = w
-                    m += 1
-                    if coll != 0 and r2 < rlim2:
-                        sp = (ui - U[j, 0]) * dx + (vi - U[j, 1]) * dy + (wi - U[j, 2]) * dz
-                        if sp > zero:
-                            f = sp * e1 * mj / (rf + mj) / r2
-                            nu -= dx * f
-                            nv -= dy * f
-                            nw_ -= dz * f
-                else:
-                    W[base + q] = -one
+                # selects, not branches: a non-neighbour adds +0 to ni (no change) and is
+                # written past the exact list's end, where the next entry overwrites it
+                w = re / np.sqrt(r2) - one
+                inside = r2 < re2
+                wi_ = w
+                wn = w
+                if not inside:
+                    wi_ = -one
+                    wn = zero
+                ni += wn
+                W[base + q] = wi_
+                E[m] = j
+                WE[m] = w
+                m += 1 if inside else 0
+                if coll != 0 and r2 < rlim2:
+                    sp = (ui - U[j, 0]) * dx + (vi - U[j, 1]) * dy + (wi - U[j, 2]) * dz
+                    if sp > zero:
+                        f = sp * e1 * mj / (rf + mj) / r2
+                        nu -= dx * f
+                        nv -= dy * f
+                        nw_ -= dz * f
         ne[k] = m - base
         U2[s, 0] = nu
         U2[s, 1] = nv

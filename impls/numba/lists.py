@@ -168,7 +168,8 @@ def sort_fluid(X, U, P, ids, gh, Xt, Ut, Pt, idt, cell, hist, bsum, fstart, gf, 
 def build_lists(X, Xb, cf, gf, ci, wstart, fstart, nw, nf, L, lw, lm, cap):
     """Candidates within the list radius of every fluid slot: walls first, then fluid,
     rows (z, y) then x, ascending slot; positions at the build into Xb. Returns the
-    largest count (> cap: grow and redo)."""
+    largest count (> cap: grow and redo). The compaction has no data-dependent branch:
+    every examined slot is written at the next free entry, which only a kept one takes."""
     rl2 = cf[F_RL2]
     nbx, nby, ydm, M = ci[I_NBX], ci[I_NBY], ci[I_YD] * ci[I_M], ci[I_M]
     for k in prange(nf):
@@ -185,22 +186,18 @@ def build_lists(X, Xb, cf, gf, ci, wstart, fstart, nw, nf, L, lw, lm, cap):
                 row = (jz * nby + jy) * nbx + ix
                 for j in range(wstart[row - M], wstart[row + M + 1]):
                     dx, dy, dz, r2 = sep(xi, yi, zi, X, j)
-                    if r2 < rl2:
-                        if m < cap:
-                            L[base + m] = j
-                        m += 1
+                    if m < cap:        # written always, kept when within the radius
+                        L[base + m] = j
+                    m += 1 if r2 < rl2 else 0
         lw[k] = m
         for jz in range(iz - M, iz + M + 1):
             for jy in range(iy - ydm, iy + ydm + 1):
                 row = (jz * nby + jy) * nbx + ix
                 for j in range(fstart[row - M], fstart[row + M + 1]):
-                    if j == s:
-                        continue
                     dx, dy, dz, r2 = sep(xi, yi, zi, X, j)
-                    if r2 < rl2:
-                        if m < cap:
-                            L[base + m] = j
-                        m += 1
+                    if m < cap:
+                        L[base + m] = j
+                    m += 1 if (r2 < rl2) & (j != s) else 0
         lm[k] = m
     mx = 0
     for k in range(nf):
