@@ -96,9 +96,9 @@ class _TunedKernels(_Rebuild):
                     j = self.L[base + q]
                     d = self.X[j] - xi
                     r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
-                    if r2 < re2:
-                        w = re / ti.sqrt(r2) - 1.0
-                        a += (self.U[j] - ui) * w
+                    # a select, not a branch: adding (u_j - u_i) 0 changes no sum
+                    w = ti.select(r2 < re2, re / ti.sqrt(r2) - 1.0, 0.0)
+                    a += (self.U[j] - ui) * w
             g = ti.Vector([self.cf[F_GX], self.cf[F_GY], self.cf[F_GZ]])
             self.A[s] = a * self.cf[F_A1] + g
 
@@ -148,25 +148,25 @@ class _TunedKernels(_Rebuild):
                     j = self.L[base + q]
                     d = self.X[j] - xi
                     r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
-                    if r2 < re2:
-                        w = re / ti.sqrt(r2) - 1.0
-                        ni += w
-                        self.W[base + q] = w
-                        self.E[m] = j
-                        self.WE[m] = w
-                        m += 1
-                        if ti.static(coll):
-                            if r2 < self.cf[F_RLIM2]:
-                                vj = self.U[j]
-                                sp = (ui[0] - vj[0]) * d[0] + (ui[1] - vj[1]) * d[1] + \
-                                     (ui[2] - vj[2]) * d[2]
-                                if sp > 0.0:
-                                    f = sp * self.cf[F_E1] * mj / (rf + mj) / r2
-                                    un[0] -= d[0] * f
-                                    un[1] -= d[1] * f
-                                    un[2] -= d[2] * f
-                    else:
-                        self.W[base + q] = -1.0
+                    # selects, not branches: a non-neighbour adds +0 to ni (no change)
+                    # and is written past the exact list's end, which the next one takes
+                    inside = r2 < re2
+                    w = re / ti.sqrt(r2) - 1.0
+                    ni += ti.select(inside, w, 0.0)
+                    self.W[base + q] = ti.select(inside, w, -1.0)
+                    self.E[m] = j
+                    self.WE[m] = w
+                    m += ti.select(inside, 1, 0)
+                    if ti.static(coll):
+                        if r2 < self.cf[F_RLIM2]:
+                            vj = self.U[j]
+                            sp = (ui[0] - vj[0]) * d[0] + (ui[1] - vj[1]) * d[1] + \
+                                 (ui[2] - vj[2]) * d[2]
+                            if sp > 0.0:
+                                f = sp * self.cf[F_E1] * mj / (rf + mj) / r2
+                                un[0] -= d[0] * f
+                                un[1] -= d[1] * f
+                                un[2] -= d[2] * f
             self.ne[k] = m - base
             self.U2[s] = un
             p = 0.0

@@ -232,10 +232,9 @@ class _Rebuild:
                         for j in range(j0, j1):
                             d = self.X[j] - xi
                             r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
-                            if r2 < rl2 and j != s:
-                                if m < cap:
-                                    self.L[base + m] = j
-                                m += 1
+                            if m < cap:            # written always, kept within the radius
+                                self.L[base + m] = j
+                            m += ti.select((r2 < rl2) & (j != s), 1, 0)
                 if ti.static(part == 0):
                     self.lw[k] = m
             self.lm[k] = m
