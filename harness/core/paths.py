@@ -11,17 +11,23 @@ and has room for it, `check_outputs` the same for every output a command names (
 work), so that work never finishes only to lose its result.
 
 `read_bounded` is the one reader of user-named files (case files, --discussion-file, README
-targets, snapshot meta.json, availability files): a regular file only (no FIFO, device or
-folder), at most a size bound; anything else is a clean InputError (exit 2).
+targets, snapshot meta.json, availability files, record shards): a regular file only (no FIFO,
+device or folder), at most a size bound; anything else is a clean InputError (exit 2).
+`read_gzip_bounded` reads a gzip file the same way and inflates it piece by piece, bounded on
+both sides: the compressed file by read_bounded, the decompressed bytes by their own bound
+(a stream that inflates past it is stopped there, never inflated whole).
 """
 
 from __future__ import annotations
 
+import gzip
+import io
 import os
 import re
 import shutil
 import stat
 import tempfile
+import zlib
 from pathlib import Path
 
 from emps_bench.harness.core.errors import BadInput
@@ -70,13 +76,15 @@ _NOFOLLOW = getattr(os, "O_NOFOLLOW", 0)
 _CLOEXEC = getattr(os, "O_CLOEXEC", 0)
 
 
-def read_bounded(path: Path | str, what: str, max_bytes: int = READ_MAX_BYTES) -> bytes:
+def read_bounded(path: Path | str, what: str, max_bytes: int = READ_MAX_BYTES,
+                 follow: bool = True) -> bytes:
     """The bytes of a user-named file: a regular file (opened without blocking, so a FIFO or a
-    device is refused, not waited on or read forever) of at most max_bytes."""
+    device is refused, not waited on or read forever) of at most max_bytes; with follow=False
+    a symbolic link is refused, not followed (opened with O_NOFOLLOW)."""
     p = Path(path)
     allowed = f"allowed: a regular file of at most {max_bytes:,} bytes"
     try:
-        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | _CLOEXEC)
+        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | _CLOEXEC | (0 if follow else _NOFOLLOW))
     except OSError as exc:
         raise InputError(f"{what} {p}: cannot be read ({exc.strerror or exc}); {allowed}") from None
     try:
@@ -99,6 +107,31 @@ def read_bounded(path: Path | str, what: str, max_bytes: int = READ_MAX_BYTES) -
         raise InputError(f"{what} {p}: cannot be read ({exc.strerror or exc}); {allowed}") from None
     finally:
         os.close(fd)
+
+
+def read_gzip_bounded(path: Path | str, what: str, max_bytes: int = READ_MAX_BYTES,
+                      follow: bool = True) -> bytes:
+    """The decompressed bytes of a gzip file (one or more members): the file read by
+    read_bounded (at most max_bytes), then inflated piece by piece and stopped as soon as the
+    decompressed bytes pass max_bytes. A stream that inflates further, or one that is corrupt or
+    truncated, is a clean InputError naming the file and the bound."""
+    p = Path(path)
+    data = read_bounded(p, what, max_bytes, follow=follow)
+    allowed = f"allowed: a gzip file of at most {max_bytes:,} bytes, decompressed"
+    chunks, n = [], 0
+    try:
+        with gzip.GzipFile(fileobj=io.BytesIO(data), mode="rb") as f:
+            while n <= max_bytes:
+                b = f.read(min(1 << 20, max_bytes + 1 - n))
+                if not b:
+                    break
+                chunks.append(b)
+                n += len(b)
+    except (OSError, EOFError, zlib.error) as exc:      # gzip.BadGzipFile is an OSError
+        raise InputError(f"{what} {p}: not a complete gzip stream ({exc}); {allowed}") from None
+    if n > max_bytes:
+        raise InputError(f"{what} {p}: decompresses to more than {max_bytes:,} bytes; {allowed}")
+    return b"".join(chunks)
 
 
 def read_text_bounded(path: Path | str, what: str, max_bytes: int = READ_MAX_BYTES) -> str:
