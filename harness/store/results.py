@@ -25,9 +25,10 @@ import os
 import sys
 import tempfile
 import warnings
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable
+from typing import Iterable, Iterator
 
 from emps_bench.harness.core.paths import (InputError, OutputError, confined, ensure_dir, open_lock,
                                           read_bounded, safe_name)
@@ -177,43 +178,58 @@ def _folder_under(path: Path, root: Path | None) -> tuple:
         return (path.parent,)
 
 
+@contextmanager
+def locked_shard(path: Path, root: Path | None = None) -> Iterator[Path]:
+    """A live shard's lock held for the block: the shard's folders made without following links
+    (under root, the results folder, when given), its lock file (<shard>.lock) opened with
+    O_NOFOLLOW and locked, stale temporary files of killed writers removed; yields the folder."""
+    folder = ensure_dir(*_folder_under(path, root))
+    with os.fdopen(open_lock(path.with_suffix(path.suffix + ".lock")), "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            _clean_stale_tmp(path)
+            yield folder
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+def replace_file(path: Path, *parts: bytes) -> None:
+    """path rewritten atomically (call with its shard's lock held): parts written to a temporary
+    file <path>.*.tmp in its folder, fsynced and renamed over it (a link there is replaced,
+    never written through), the folder fsynced."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+    try:
+        os.fchmod(fd, 0o644)
+        with os.fdopen(fd, "wb") as f:
+            for part in parts:
+                f.write(part)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    dfd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(dfd)
+    finally:
+        os.close(dfd)
+
+
 def append_record(record: dict, path: Path, root: Path | None = None) -> None:
     """Append one record to its shard: the folders made without following links (under root,
     the results folder, when given), the shard's lock opened with O_NOFOLLOW, the shard
     rewritten to a temporary file in its folder and renamed over it (a link is never followed)."""
-    ensure_dir(*_folder_under(path, root))
     line = json.dumps(record, sort_keys=True, separators=(",", ":"), allow_nan=True) + "\n"
-    lock_path = path.with_suffix(path.suffix + ".lock")
-    with os.fdopen(open_lock(lock_path), "a") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        try:
-            _clean_stale_tmp(path)
-            if path.is_symlink():
-                raise OutputError(f"record shard {path} is a symbolic link (not followed); "
-                                  "allowed: a regular file")
-            old = path.read_bytes() if path.exists() else b""
-            if old and not old.endswith(b"\n"):
-                old += b"\n"
-            fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-            try:
-                os.fchmod(fd, 0o644)
-                with os.fdopen(fd, "wb") as f:
-                    f.write(old)
-                    f.write(line.encode())
-                    f.flush()
-                    os.fsync(f.fileno())
-                os.replace(tmp, path)
-            except BaseException:
-                if os.path.exists(tmp):
-                    os.unlink(tmp)
-                raise
-            dfd = os.open(path.parent, os.O_RDONLY)
-            try:
-                os.fsync(dfd)
-            finally:
-                os.close(dfd)
-        finally:
-            fcntl.flock(lock, fcntl.LOCK_UN)
+    with locked_shard(path, root):
+        if path.is_symlink():
+            raise OutputError(f"record shard {path} is a symbolic link (not followed); "
+                              "allowed: a regular file")
+        old = path.read_bytes() if path.exists() else b""
+        if old and not old.endswith(b"\n"):
+            old += b"\n"
+        replace_file(path, old, line.encode())
 
 
 @dataclass
