@@ -12,7 +12,8 @@ old and new results are never mixed.
 The reader (`read_records`) checks every line against RECORD_SCHEMA and its version: a bad
 line (truncated, not JSON, not an object, wrong types, unknown record_version) is skipped with
 a warning naming file:line and the reason and counted; a duplicate id counts once; temporary
-files left by killed writers are removed when no writer holds the shard's lock.
+files left by killed writers are removed when no writer holds the shard's lock. A shard is
+never read through a symbolic link.
 """
 
 from __future__ import annotations
@@ -347,7 +348,8 @@ def _try_clean(path: Path) -> int:
 
 def read_records(root: Path | None = None, warn: bool = True) -> RecordSet:
     """Every record under root/records, each line checked against RECORD_SCHEMA; a bad line
-    is skipped (with a warning naming file:line and the reason, when warn), never fatal;
+    is skipped (with a warning naming file:line and the reason, when warn), never fatal, and so
+    is a shard that is a symbolic link (never followed);
     a record id seen twice counts once (the first); stale temporary files of killed writers
     are removed."""
     root = Path(root or results_dir())
@@ -364,12 +366,15 @@ def read_records(root: Path | None = None, warn: bool = True) -> RecordSet:
         return out
     for path in sorted(base.rglob("*.jsonl")):
         rel = str(path.relative_to(base))
+        if path.is_symlink():
+            skip(rel, "a symbolic link (not followed); allowed: a regular file")
+            continue
         if not path.is_file():
             skip(rel, "not a regular file")
             continue
         out.stale_tmp_removed += _try_clean(path)
         try:
-            data = read_bounded(path, "record shard", MAX_SHARD_BYTES)
+            data = read_bounded(path, "record shard", MAX_SHARD_BYTES, follow=False)
         except InputError as exc:
             skip(rel, str(exc))
             continue
