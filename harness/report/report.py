@@ -2,9 +2,10 @@
 
     emps report [--results results] [--out reports]
 
-Reads results/records/*.jsonl (and results/availability/*.json, written by
-`emps bench`, for the "not run here: reason" rows), drops stale records (case
-hash differing from the current case file's hash with the same overrides) and
+Reads the record shards results/records/**/*.jsonl and their archives *.jsonl.gz (and
+results/availability/*.json, written by `emps bench`, for the "not run here: reason" rows),
+drops stale records (case hash differing from the current case file's hash with the same
+overrides) and
 writes README.md (Markdown tables and figure captions), CSV tables and PNG
 figures:
 

@@ -5,6 +5,10 @@ bench / sweep group (so no file grows large). Every write is atomic: the file is
 temporary file, fsynced and renamed over the old one under a lock, so a run
 killed at any moment leaves the earlier records intact and readable.
 
+A shard may also have a read-only archive beside it, <case>__<group>.jsonl.gz (gzip, made by
+harness.store.archive from the live shard's lines); the reader reads the archive first, then
+the live shard, and writers only ever append to the live shard.
+
 Records are keyed by machine_id, commit, implementation and case_hash;
 `select()` drops records whose case hash is not the current one (stale), so
 old and new results are never mixed.
@@ -12,8 +16,9 @@ old and new results are never mixed.
 The reader (`read_records`) checks every line against RECORD_SCHEMA and its version: a bad
 line (truncated, not JSON, not an object, wrong types, unknown record_version) is skipped with
 a warning naming file:line and the reason and counted; a duplicate id counts once; temporary
-files left by killed writers are removed when no writer holds the shard's lock. A shard is
-never read through a symbolic link.
+files left by killed writers are removed when no writer holds the shard's lock. Every shard is
+read bounded (MAX_SHARD_BYTES, an archive's decompressed bytes too) and never through a
+symbolic link.
 """
 
 from __future__ import annotations
@@ -32,7 +37,7 @@ from pathlib import Path
 from typing import Iterable, Iterator
 
 from emps_bench.harness.core.paths import (InputError, OutputError, confined, ensure_dir, open_lock,
-                                          read_bounded, safe_name)
+                                          read_bounded, read_gzip_bounded, safe_name)
 
 RECORD_VERSION = 1
 SUPPORTED_VERSIONS = (1,)
@@ -219,9 +224,10 @@ def replace_file(path: Path, *parts: bytes) -> None:
 
 
 def append_record(record: dict, path: Path, root: Path | None = None) -> None:
-    """Append one record to its shard: the folders made without following links (under root,
-    the results folder, when given), the shard's lock opened with O_NOFOLLOW, the shard
-    rewritten to a temporary file in its folder and renamed over it (a link is never followed)."""
+    """Append one record to its live shard (never to an archive): the folders made without
+    following links (under root, the results folder, when given), the shard's lock opened with
+    O_NOFOLLOW, the shard rewritten to a temporary file in its folder and renamed over it (a
+    link is never followed)."""
     line = json.dumps(record, sort_keys=True, separators=(",", ":"), allow_nan=True) + "\n"
     with locked_shard(path, root):
         if path.is_symlink():
@@ -346,12 +352,28 @@ def _try_clean(path: Path) -> int:
         return 0
 
 
+def archive_of(shard: Path) -> Path:
+    """The read-only archive beside a live shard: <case>__<group>.jsonl.gz (gzip)."""
+    return shard.with_name(shard.name + ".gz")
+
+
+def live_of(shard: Path) -> Path:
+    """The live shard of an archive (itself for a live shard)."""
+    return shard.with_name(shard.name[:-3]) if shard.name.endswith(".jsonl.gz") else shard
+
+
+def _shard_order(path: Path) -> tuple:
+    """Shards in path order, a shard's archive just before its live shard."""
+    return (live_of(path), live_of(path) == path)
+
+
 def read_records(root: Path | None = None, warn: bool = True) -> RecordSet:
-    """Every record under root/records, each line checked against RECORD_SCHEMA; a bad line
-    is skipped (with a warning naming file:line and the reason, when warn), never fatal, and so
-    is a shard that is a symbolic link (never followed);
-    a record id seen twice counts once (the first); stale temporary files of killed writers
-    are removed."""
+    """Every record under root/records: the live shards (*.jsonl) and their archives
+    (*.jsonl.gz, read first), each line checked against RECORD_SCHEMA; a bad line is skipped
+    (with a warning naming file:line and the reason, when warn), never fatal, and so is a
+    whole shard that cannot be read (a symbolic link, not a regular file, too large, an
+    archive that is corrupt, truncated or inflates past MAX_SHARD_BYTES); a record id seen
+    twice counts once (the first); stale temporary files of killed writers are removed."""
     root = Path(root or results_dir())
     base = root / "records"
     out = RecordSet()
@@ -364,7 +386,7 @@ def read_records(root: Path | None = None, warn: bool = True) -> RecordSet:
 
     if not base.is_dir():
         return out
-    for path in sorted(base.rglob("*.jsonl")):
+    for path in sorted([*base.rglob("*.jsonl"), *base.rglob("*.jsonl.gz")], key=_shard_order):
         rel = str(path.relative_to(base))
         if path.is_symlink():
             skip(rel, "a symbolic link (not followed); allowed: a regular file")
@@ -372,48 +394,56 @@ def read_records(root: Path | None = None, warn: bool = True) -> RecordSet:
         if not path.is_file():
             skip(rel, "not a regular file")
             continue
-        out.stale_tmp_removed += _try_clean(path)
+        live = live_of(path)
+        out.stale_tmp_removed += _try_clean(live)
         try:
-            data = read_bounded(path, "record shard", MAX_SHARD_BYTES, follow=False)
+            read = read_bounded if live == path else read_gzip_bounded
+            data = read(path, "record shard" if live == path else "record archive",
+                        MAX_SHARD_BYTES, follow=False)
         except InputError as exc:
             skip(rel, str(exc))
             continue
-        lines = data.split(b"\n")
-        for n, raw in enumerate(lines, 1):
-            where = f"{rel}:{n}"
-            if not raw.strip():
-                continue
-            if len(raw) > MAX_LINE_BYTES:
-                skip(where, f"{len(raw):,} bytes; allowed: a record of at most {MAX_LINE_BYTES:,}")
-                continue
-            try:
-                text = raw.decode("utf-8")
-            except UnicodeDecodeError:
-                skip(where, "not UTF-8 text")
-                continue
-            try:
-                rec = json.loads(text)
-            except (json.JSONDecodeError, RecursionError) as exc:
-                why = "truncated line" if n == len(lines) and not data.endswith(b"\n") else "not JSON"
-                skip(where, f"{why} ({getattr(exc, 'msg', type(exc).__name__)})")
-                continue
-            except ValueError as exc:    # e.g. an integer of more digits than Python converts
-                skip(where, f"not usable JSON ({str(exc)[:120]})")
-                continue
-            reason = check_record(rec)
-            if reason:
-                skip(where, reason)
-                continue
-            if rec["id"] in seen:
-                out.duplicates += 1
-                if warn:
-                    print(f"emps: warning: {where}: duplicate record id {rec['id']}: counted once",
-                          file=sys.stderr)
-                continue
-            seen.add(rec["id"])
-            rec.setdefault("_source", where)
-            out.records.append(rec)
+        _read_lines(data, rel, out, seen, skip, warn)
     return out
+
+
+def _read_lines(data: bytes, rel: str, out: RecordSet, seen: set, skip, warn: bool) -> None:
+    """The records of one shard's bytes into out: each line checked, a bad one skipped."""
+    lines = data.split(b"\n")
+    for n, raw in enumerate(lines, 1):
+        where = f"{rel}:{n}"
+        if not raw.strip():
+            continue
+        if len(raw) > MAX_LINE_BYTES:
+            skip(where, f"{len(raw):,} bytes; allowed: a record of at most {MAX_LINE_BYTES:,}")
+            continue
+        try:
+            text = raw.decode("utf-8")
+        except UnicodeDecodeError:
+            skip(where, "not UTF-8 text")
+            continue
+        try:
+            rec = json.loads(text)
+        except (json.JSONDecodeError, RecursionError) as exc:
+            why = "truncated line" if n == len(lines) and not data.endswith(b"\n") else "not JSON"
+            skip(where, f"{why} ({getattr(exc, 'msg', type(exc).__name__)})")
+            continue
+        except ValueError as exc:    # e.g. an integer of more digits than Python converts
+            skip(where, f"not usable JSON ({str(exc)[:120]})")
+            continue
+        reason = check_record(rec)
+        if reason:
+            skip(where, reason)
+            continue
+        if rec["id"] in seen:
+            out.duplicates += 1
+            if warn:
+                print(f"emps: warning: {where}: duplicate record id {rec['id']}: counted once",
+                      file=sys.stderr)
+            continue
+        seen.add(rec["id"])
+        rec.setdefault("_source", where)
+        out.records.append(rec)
 
 
 def records_folder_problem(root: Path) -> str | None:
