@@ -7,7 +7,7 @@
   emps validate CASE --impl NAME             score against the case's reference data, plots under reports/
                                              (--convergence h1,h2,h3,...: convergence study)
 Further subcommands (bench, report, sweep, tradeoff, stability-map, still-tank, render,
-matrix, compare) come from the modules of COMMANDS: each command module declares its
+matrix, compare, results) come from the modules of COMMANDS: each command module declares its
 subcommand with add_parser(subparsers), and a new command is that module and its entry.
 
 Global flags: --version; --verbose (third-party start-up output, e.g. Taichi's banner and
@@ -32,12 +32,13 @@ from emps_bench.harness.case.case import CaseError, load_case, option_type
 from emps_bench.harness.plan import bench
 from emps_bench.harness.report import matrix, report
 from emps_bench.harness.run import render
-from emps_bench.harness.store import compare
+from emps_bench.harness.store import archive, compare
 from emps_bench.harness.studies import stability_map, still_tank, sweep_command, tradeoff
 from emps_bench.impls.base import Unavailable
 
 # every module that adds a subcommand (its add_parser(sub)), in `emps --help` order
-COMMANDS = (bench, report, sweep_command, tradeoff, stability_map, still_tank, render, matrix, compare)
+COMMANDS = (bench, report, sweep_command, tradeoff, stability_map, still_tank, render, matrix, compare,
+            archive)
 
 
 def _case_args(p: argparse.ArgumentParser) -> None:

@@ -65,6 +65,7 @@ OPTION_LIMITS: dict = {
     "--switch-repeat": (1, 1000, True),
     "--slice-end": (1.0e-9, END_TIME_MAX_S, False),
     "--threads3d": (1, THREADS_MAX, True),
+    "--min-bytes": (0, 10**9, True),             # a live shard's size (emps results archive)
 }
 
 
