@@ -27,12 +27,16 @@ def test_case_path_finds_a_users_case_by_name(tmp_path, monkeypatch):
 
 
 def test_example_user_case_records_make_their_own_side_by_side_table(tmp_path):
-    src = sorted((repo_root() / "results" / "records").glob("*/*/dam_break_3d_dt0005__table1.jsonl"))
+    # the shard's live part and its archive (.jsonl.gz), whichever the checkout holds
+    src = sorted(p for p in (repo_root() / "results" / "records").glob(
+        "*/*/dam_break_3d_dt0005__table1.jsonl*") if p.name.endswith((".jsonl", ".jsonl.gz")))
     if not src:
         pytest.fail("no published dam_break_3d_dt0005 side-by-side records to read")
     dst = tmp_path / "results" / "records" / src[0].parent.parent.name / src[0].parent.name
     dst.mkdir(parents=True)
-    shutil.copy(src[0], dst / src[0].name)
+    for f in src:
+        if f.parent == src[0].parent:
+            shutil.copy(f, dst / f.name)
     from emps_bench.harness.report.context import Context
     from emps_bench.harness.report.sections.comparison import Comparison
     ctx = Context(tmp_path / "results", tmp_path / "reports")
