@@ -137,3 +137,26 @@ def test_the_bench_warns_while_it_runs_and_marks_the_row(busy, capsys):
     row = next(ln for ln in lines if rec["id"] in ln and "ms" not in ln and "[" not in ln)
     assert "¶" in row
     assert any(ln.strip().startswith(f"¶ cpp 1T (record {rec['id']}): unstable timing") for ln in lines)
+
+
+def test_steal_time_is_measured_and_flags_the_run(monkeypatch):
+    """Steal time (the hypervisor running other guests) between two probes is reported in
+    cores and marks the timing as not to be trusted beyond STEAL_MAX; it is part of the
+    other work too."""
+    a = (100.0, 1.0, 10.0, 5.0)
+    b = (103.0, 2.0, 12.0, 5.6)                     # 0.6 s stolen in 2 s of wall time
+    assert noise.steal_cores(a, b) == pytest.approx(0.3)
+    assert noise.steal_cores(a[:3], b) is None      # an older probe without it
+    assert noise.steal_cores(a, (100.0, 1.0, 10.1, 5.0)) is None    # too short
+    n = {"load_before": 0.0, "load_after": 1.0, "cores": 2, "other_cores": 1.0,
+         "steal_cores": 0.3}
+    assert "hypervisor took 0.30 of 2 cores (steal time)" in noise.classify(n, 2, 1)
+    n["steal_cores"] = 0.01
+    assert noise.classify(n, 2, 1) is None
+
+
+def test_cpu_times_reads_steal_from_proc_stat():
+    t = noise.cpu_times()
+    if t is None:
+        pytest.skip("no /proc/stat here")
+    assert len(t) == 4 and t[3] >= 0.0 and t[0] >= t[3]

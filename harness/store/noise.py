@@ -3,7 +3,10 @@
 Every record keeps, in `timings.noise`, the load average and the CPU frequency read just
 before and just after the timed repeats, the cores that other work kept busy meanwhile
 (`other_cores`: the machine's busy CPU time over the timed region, from /proc/stat, less the
-run's own process CPU time, per second of wall time), the spread of its per-step samples and
+run's own process CPU time, per second of wall time), `steal_cores` (the CPU time a hypervisor
+gave to other guests while this machine's vCPUs wanted it, per second of wall time: on a virtual
+machine the host's noise, which no process here causes; part of other_cores), the spread of
+its per-step samples and
 of its repeats, and `unstable`: None, or a short reason ("other work used 1.3 of 2 cores (2
 threads of its own)") when the timing is not to be trusted. `classify` is the one place
 that decides.
@@ -42,6 +45,8 @@ REPEAT_SPREAD_MAX = 0.30
 # Median change between successive per-step samples, over their median: a measure of jitter
 # that the flow's slow trend (the cost per step grows as the column collapses) does not raise.
 JITTER_MAX = 0.25
+# The hypervisor kept more than this many cores' worth of time from the machine (steal time).
+STEAL_MAX = 0.05
 # CPU frequency falling by more than this fraction during the timed region (throttling).
 FREQ_DROP_MAX = 0.10
 # A threaded run had a core taken while timed: other work kept at least this much of a core
@@ -85,15 +90,20 @@ def cpu_freq_mhz() -> Optional[float]:
 
 def cpu_times() -> Optional[tuple]:
     """(seconds of busy CPU time of the whole machine since boot, this process's CPU time,
-    wall clock) now; None without /proc/stat."""
+    wall clock, seconds of steal time since boot) now; None without /proc/stat. Busy time
+    counts steal time (the vCPUs were wanted, the host ran another guest)."""
     import time
     try:
-        with open("/proc/stat") as f:
-            head = f.readline().split()
-        ticks = [int(x) for x in head[1:]]
+        with open("/proc/stat", "rb") as f:
+            head = f.readline(4096).split()
+        if not head or head[0] != b"cpu":
+            return None
+        ticks = [int(x) for x in head[1:11]]
         idle = ticks[3] + (ticks[4] if len(ticks) > 4 else 0)        # idle + iowait
         busy = sum(ticks[:8]) - idle                                   # no guest time twice
-        return (busy / os.sysconf("SC_CLK_TCK"), time.process_time(), time.perf_counter())
+        steal = ticks[7] if len(ticks) > 7 else 0
+        hz = os.sysconf("SC_CLK_TCK")
+        return (busy / hz, time.process_time(), time.perf_counter(), steal / hz)
     except (OSError, ValueError, IndexError, AttributeError):
         return None
 
@@ -112,6 +122,17 @@ def other_cores(before: Optional[tuple], after: Optional[tuple]) -> Optional[flo
     if wall < 0.2:
         return None
     return max(0.0, ((after[0] - before[0]) - (after[1] - before[1])) / wall)
+
+
+def steal_cores(before: Optional[tuple], after: Optional[tuple]) -> Optional[float]:
+    """Cores' worth of steal time between two cpu_times() (None when unknown, or the
+    interval is too short for the kernel's tick)."""
+    if not before or not after or len(before) < 4 or len(after) < 4:
+        return None
+    wall = after[2] - before[2]
+    if wall < 0.2:
+        return None
+    return max(0.0, (after[3] - before[3]) / wall)
 
 
 def _rel(num: float, med: float) -> Optional[float]:
@@ -158,6 +179,9 @@ def classify(noise: dict, cores: Optional[int], threads: int = 1) -> Optional[st
         load = max(x for x in (lb, la) if x is not None)
         why.append(f"load {load:.1f} on {cores} cores ({threads} thread"
                    f"{'s' if threads != 1 else ''} of its own)")
+    st = noise.get("steal_cores")
+    if isinstance(st, (int, float)) and st > STEAL_MAX:
+        why.append(f"the hypervisor took {st:.2f} of {cores} cores (steal time)")
     rs = noise.get("repeat_spread_rel")
     if rs is not None and rs > REPEAT_SPREAD_MAX:
         why.append(f"repeats differ by {rs:.0%} of their median")
@@ -178,6 +202,7 @@ def summarize(before: dict, after: dict, per_repeat: list[list[float]], totals: 
              "freq_mhz_before": before.get("freq_mhz"), "freq_mhz_after": after.get("freq_mhz"),
              "cores": cores or os.cpu_count(),
              "other_cores": other_cores(before.get("cpu"), after.get("cpu")),
+             "steal_cores": steal_cores(before.get("cpu"), after.get("cpu")),
              "spread_rel": spread_rel(allv), "jitter_rel": jitter_rel(per_repeat),
              "repeat_spread_rel": repeat_spread_rel(totals)}
     noise = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in noise.items()}

@@ -65,7 +65,7 @@ _SAMPLES = {"type": "object",
 _NOISE = {"type": "object",
           "properties": {"load_before": _numq, "load_after": _numq, "freq_mhz_before": _numq,
                          "freq_mhz_after": _numq, "cores": {"type": ["integer", "null"]},
-                         "other_cores": _numq,
+                         "other_cores": _numq, "steal_cores": _numq,
                          "spread_rel": _numq, "jitter_rel": _numq, "repeat_spread_rel": _numq,
                          "unstable": {"type": ["string", "null"], "maxLength": 4096}}}
 
