@@ -311,7 +311,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "(resolution, sensor kernel and filter, sensor source, sound speed and step, "
                         "output pressure), each level's effect on the sensors' impact metrics")
     p.add_argument("--force", action="store_true",
-                   help="--convergence / --factors: run again even with a current record")
+                   help="run again even with a current record (a plain run, --convergence, --factors)")
     p.add_argument("--record", default=None, metavar="ID",
                    help="score an existing record (results/records) instead of running")
     p.set_defaults(func=cmd_validate)

@@ -153,3 +153,31 @@ def test_dirty_flag_ignores_harness_output_but_not_source(tmp_path):
     assert git_source(tmp_path)["dirty"] is False
     (tmp_path / "harness" / "f.txt").write_text("1\n")
     assert git_source(tmp_path)["dirty"] is True
+
+
+def test_validate_reuses_a_current_record_and_force_runs_again(capsys, tmp_path):
+    """`emps validate` with a current record of the same run on this machine scores that
+    record instead of running again; --force runs again; a record of other code (another
+    implementation version) is not current."""
+    from emps_bench.harness.store.results import load_records
+    name = "cpp" if impls.availability("cpp")[0] else "python"
+    args = ["validate", "dam_break_2d", "--impl", name, "--set", "run.end_time=0.02",
+            "--reports", str(tmp_path)]
+    assert main(args) == 0
+    first = load_records()
+    assert len(first) == 1
+    capsys.readouterr()
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert f"current record {first[0]['id']}" in out and "RMS" in out
+    assert len(load_records()) == 1
+    assert main(args + ["--force"]) == 0
+    assert len(load_records()) == 2
+    import emps_bench.harness.store.keys as keys
+    real = keys.impl_version
+    try:
+        keys.impl_version = lambda n: "0" * 12          # the code changed since
+        assert main(args) == 0
+    finally:
+        keys.impl_version = real
+    assert len(load_records()) == 3

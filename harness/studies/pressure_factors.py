@@ -102,7 +102,8 @@ def run_levels(case, impl: str, threads: int, precision, force: bool, record: bo
             out.append((lv, ch, done[key]))
             continue
         check_references(ch)
-        rec = None if force else current_record(ch, impl, threads, opts)
+        rec = None if force else current_record(ch, impl, threads, opts,
+                                                precision or ch.data["run"]["precision"])
         if rec is not None:
             print(f"{lv.factor}: {lv.level}: current record {rec['id']} (not repeated; --force runs again)")
         else:

@@ -2,15 +2,16 @@
 case names (harness/studies/validate.py), or run a convergence study
 (harness/studies/convergence.py).
 
-    emps validate CASE --impl NAME [--threads N] [--set k=v ...]
+    emps validate CASE --impl NAME [--threads N] [--set k=v ...] [--force]
     emps validate CASE --impl NAME --convergence 0.02,0.01,0.0075,0.005 [--force]
 
 A case whose geometry does not match a reference it names is refused before
 any run (exit status 2). Runs are recorded through the normal harness
 (results/records/<machine>/<case>__validation.jsonl, or __convergence.jsonl),
-so `emps report` regenerates the validation section from the records; a
-convergence run with a current record on this machine (same implementation,
-threads, case hash and measurement definitions) is not repeated unless --force.
+so `emps report` regenerates the validation section from the records; a run
+with a current record on this machine (same implementation and its version,
+precision, threads, options, case hash and measurement definitions: studies/
+current.py) is not repeated unless --force: the record is scored instead.
 Figures go to reports/validation/.
 """
 
@@ -70,13 +71,24 @@ def _validate(args) -> int:
         return _factors(case, args)
     from emps_bench.harness.run.config import parse_impl_options
     from emps_bench.harness.run.runner import RunConfig, run_case
-    cfg = RunConfig(impl=args.impl, steps=args.steps, threads=args.threads, precision=args.precision,
-                    progress=sys.stderr.isatty(), record=not args.no_record,
-                    tags={"bench": "validation"}, sample_sensors=True, extra=parse_impl_options(args.options))
-    res = run_case(case, cfg)
-    rec = res.record
-    if res.path is None:                 # --no-record: no record, so no record id either
-        rec = {**rec, "id": None}
+    from emps_bench.harness.studies.current import current_record
+    extra = parse_impl_options(args.options)
+    prior = None
+    if not (args.force or args.no_record or args.steps is not None):
+        prior = current_record(case, args.impl, args.threads or 1, extra,
+                               args.precision or case.data["run"]["precision"])
+    if prior is not None:
+        print(f"current record {prior['id']} of this run (not repeated; --force runs again)")
+        rec = prior
+    else:
+        cfg = RunConfig(impl=args.impl, steps=args.steps, threads=args.threads,
+                        precision=args.precision, progress=sys.stderr.isatty(),
+                        record=not args.no_record, tags={"bench": "validation"},
+                        sample_sensors=True, extra=extra)
+        res = run_case(case, cfg)
+        rec = res.record
+        if res.path is None:                 # --no-record: no record, so no record id either
+            rec = {**rec, "id": None}
     sc = score(rec, case)
     print_score(sc)
     reports = confined(args.reports, "validation")
@@ -85,7 +97,7 @@ def _validate(args) -> int:
     except (OSError, OutputError) as exc:    # the record is kept: say where it is
         raise RunFailed(f"emps validate: plots not written to {reports} "
                         f"({getattr(exc, 'strerror', None) or exc}); the run's record is "
-                        + (f"in {res.path}" if res.path else "not kept (--no-record)")) from None
+                        + (f"{rec['id']}" if rec.get("id") else "not kept (--no-record)")) from None
     out = {"impl": args.impl, "case": case.name, "status": rec["status"], "record": rec["id"],
            "plots": [str(p) for p in pngs], **{k: v for k, v in sc.items() if k != "record"}}
     if "front" in out:
@@ -172,7 +184,8 @@ def _convergence(case, args) -> int:
     recs = []
     for ch in cases:
         check_references(ch)
-        rec = None if args.force else current_record(ch, args.impl, args.threads, extra)
+        rec = None if args.force else current_record(ch, args.impl, args.threads, extra,
+                                                      args.precision or ch.data["run"]["precision"])
         if rec is not None:
             print(f"l0 = {ch.spacing:g} m: current record {rec['id']} (not repeated; --force runs again)")
         else:
