@@ -193,6 +193,8 @@ _CPP_TUNED_OPTS = {
     "parallel_sort": Opt("bool", "the cell build's counting sort in parallel (openmp, > 1 thread)"),
     "schedule": Opt("str", "OpenMP loop schedule", pattern=r"(static|dynamic|guided|auto)(,[1-9][0-9]{0,5})?"),
     "eager_final_pressure": Opt("bool", "compute step 8 every step, not only at the end of advance()"),
+    "fuse_viscosity": Opt("bool", "step 2 (viscosity, gravity) inside the exact-list pass after the "
+                          "corrector, while the list is in the cache (0: a pass of its own)"),
     "list_cap": Opt("int", "initial neighbour-list slots per particle", min=1, max=4096),
     "cells_per_re": Opt("int", "cells per search radius re + skin", min=1, max=4),
     "skin_steps": Opt("int", "target steps between list rebuilds: the skin is re-chosen at each "
@@ -225,7 +227,8 @@ register(ImplSpec("cpp", "cpp", "serial C++17, tuned: Verlet (skin) lists, cell-
                   bytes_per_particle=640, cells_per_re=2, roles=("baseline", "serial"), speed_rank=5,
                   twin="cpp-classic", paper=("C++", None), phases=True, options=_CPP_TUNED_OPTS,
                   studies=("switch3d", "compare"),
-                  devices_off=(({"skin": 0}, 1), ({"reorder": 0}, 1), ({"eager_final_pressure": 1}, 1))))
+                  devices_off=(({"skin": 0}, 1), ({"reorder": 0}, 1), ({"eager_final_pressure": 1}, 1),
+                               ({"fuse_viscosity": 0}, 1))))
 register(ImplSpec("openmp", "cpp", "C++17 + OpenMP over particles (same source as cpp)",
                   packages=("pybind11",),
                   precisions=("f64", "f32"), threads=True, loader_kwargs={"variant": "openmp"},

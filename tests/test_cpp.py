@@ -205,7 +205,7 @@ def test_native_guard_agrees_with_the_registry():
 
 
 @pytest.mark.parametrize("extra", [{"reorder": 0}, {"parallel_sort": 0}, {"skin": 0},
-                                   {"cells_per_re": 1}])
+                                   {"cells_per_re": 1}, {"fuse_viscosity": 0}])
 def test_openmp_is_cpp_bit_for_bit_devices_off(extra):
     """With a speed device switched off, openmp at 2 threads is still cpp bit for bit."""
     require("openmp")
@@ -217,6 +217,41 @@ def test_openmp_is_cpp_bit_for_bit_devices_off(extra):
     sa, sb = a.state(), b.state()
     assert np.array_equal(sa.pos, sb.pos) and np.array_equal(sa.vel, sb.vel)
     assert np.array_equal(sa.prs, sb.prs) and np.array_equal(sa.types, sb.types)
+
+
+@pytest.mark.parametrize("name", ["cpp", "openmp"])
+def test_fused_viscosity_is_its_own_pass_bit_for_bit(name):
+    """Step 2 summed inside the list pass after the corrector gives the bits of its own
+    pass (3D, across rebuilds and advance calls), and the info says which ran."""
+    require(name)
+    case = load_case("dam_break_3d")
+    th = 2 if name == "openmp" else 1
+    a = _solver(name, case, threads=th)
+    b = _solver(name, case, threads=th, extra={"fuse_viscosity": 0})
+    for n in (1, 40, 7, 120):
+        a.advance(n)
+        b.advance(n)
+        sa, sb = a.state(), b.state()
+        assert np.array_equal(sa.pos, sb.pos) and np.array_equal(sa.vel, sb.vel)
+        assert np.array_equal(sa.prs, sb.prs) and np.array_equal(sa.types, sb.types)
+    assert a.info()["viscosity_pass"] != b.info()["viscosity_pass"]
+    assert a.info()["rebuilds"] > 1
+
+
+def test_fused_viscosity_after_a_kernel_call():
+    """A kernel call overwrites the accelerations: the next step runs step 2 as a pass of
+    its own, so a solver that ran kernels steps as one that did not."""
+    require("cpp")
+    case = load_case("dam_break_2d")
+    a = _solver("cpp", case)
+    b = _solver("cpp", case)
+    a.advance(30)
+    b.advance(30)
+    b.solver.kernel("gradient", 2)
+    a.advance(30)
+    b.advance(30)
+    sa, sb = a.state(), b.state()
+    assert np.array_equal(sa.pos, sb.pos) and np.array_equal(sa.vel, sb.vel)
 
 
 def test_classic_padding_check_rebuilds():

@@ -48,6 +48,10 @@
 // - collision: the list pass counts each particle's pairs closer than rlim, and the
 //   collision visits only the particles that have one; it writes new velocities into a
 //   second array, which the corrector reads (no copy back);
+// - fused viscosity (option fuse_viscosity, default 1): step 2 of the next step is summed
+//   inside the exact-list pass after the corrector, particle by particle from the list just
+//   made (still in the cache): the same operations in the same order as its own pass, whose
+//   time it joins (phase neighbour_list); a step after a load or a kernel call runs the pass;
 // - step 8 (the end-of-step pressure) is needed only for output, because the next step
 //   recomputes the pressure before anything reads it: it is computed at the last step
 //   of every advance(n) call (option eager_final_pressure=1: every step);
@@ -184,6 +188,7 @@ public:
         reorder = opt_flag(opts, "reorder", true);
         psort = opt_flag(opts, "parallel_sort", true);
         eager = opt_flag(opts, "eager_final_pressure", false);
+        fuse_visc = opt_flag(opts, "fuse_viscosity", true);
         guard_on = opt_flag(opts, "thread_guard", true);
         // the guard's threshold (direct calls of emps_cpp.Sim only: tests force the
         // fallback with a threshold above 1)
@@ -345,6 +350,7 @@ public:
         pmin = ncells;
         pmax = -1;
         built = false;
+        visc_ready = false;
         nrebuild = 0;
         ncellsort = 0;
         tm.reset();
@@ -396,6 +402,7 @@ public:
             if (name == known[q]) id = q;
         if (id < 0) throw std::invalid_argument("unknown kernel '" + name + "'");
         tm.start();
+        visc_ready = false;   // the passes below may overwrite Ac
         if (!built) {
             EMPS_PARALLEL {
                 rebuild();
@@ -490,6 +497,7 @@ public:
                 {"walls_near_fluid", std::to_string(nwa)},
                 {"candidates_per_wall", trim(nwa ? double(sw) / nwa : 0.0)},
                 {"final_pressure", eager ? "every step" : "last step of each advance() call"},
+                {"viscosity_pass", fuse_visc ? "in the list pass after the corrector" : "own pass"},
                 {"schedule", sched},
                 {"list_weights_isa", EMPS_CLONES_ISA},
                 {"thread_guard", nth == 1 ? "off (1 thread)" : guard_on ? "on" : "off"},
@@ -519,6 +527,7 @@ private:
     ThreadGuard guard;   // the team of each step (thread_guard.hpp)
     std::string sched;
     int ccap;
+    int wmax = 0;   // the most fluid candidates of one wall (pressure_walls' scratch)
 
     int N = 0, nw = 0, nf = 0, capn = 0;
     // harness-order state: walls, ghosts (final), initial values
@@ -537,6 +546,8 @@ private:
     // wall candidate lists (fluid within rc), CSR by wall slot: woff, wcl
     std::vector<int> wcl, woff;
     bool built = false, fcs_init = false, first_build = true;
+    bool fuse_visc = true;     // option fuse_viscosity: step 2 inside the list pass
+    bool visc_ready = false;   // Ac holds step 2 of the positions and velocities now
     int maxc_ = 0;   // largest candidate count of a list build (shared)
     int pmin = 0, pmax = -1;   // fluid cell range of the previous build
     long nrebuild = 0, ncellsort = 0;
@@ -621,20 +632,25 @@ private:
     }
     // r^2 = |x_j - x_i|^2, summed over the axes in order (the one formula of every pass,
     // so each pass sees the same bits)
-    Real dist2(int j, const Real* xi) const {
-        Real r2 = 0;
-        for (int a = 0; a < D; ++a) {
-            Real d = X[a][j] - xi[a];
+    // (the sum starts from axis 0's square, which is 0 + d0^2 bit for bit: d0^2 >= +0)
+    static Real sq_dist(const Real* const* xs, int j, const Real* xi) {
+        Real d = xs[0][j] - xi[0];
+        Real r2 = d * d;
+        for (int a = 1; a < D; ++a) {
+            d = xs[a][j] - xi[a];
             r2 += d * d;
         }
         return r2;
     }
+    Real dist2(int j, const Real* xi) const {
+        const Real* xs[D];
+        for (int a = 0; a < D; ++a) xs[a] = X[a].data();
+        return sq_dist(xs, j, xi);
+    }
     Real diff2(int j, const Real* xi, Real* d) const {   // the same, keeping r_ij in d
-        Real r2 = 0;
-        for (int a = 0; a < D; ++a) {
-            d[a] = X[a][j] - xi[a];
-            r2 += d[a] * d[a];
-        }
+        for (int a = 0; a < D; ++a) d[a] = X[a][j] - xi[a];
+        Real r2 = d[0] * d[0];
+        for (int a = 1; a < D; ++a) r2 += d[a] * d[a];
         return r2;
     }
 
@@ -658,7 +674,8 @@ private:
 
     // ---- the step (tuned_step.hpp): exact lists, viscosity, predictor / corrector,
     // collision, pressure, gradient, and the step that runs them in order
-    void filter(bool close);
+    void filter(bool close, bool visc = false);
+    void visc_sum(int k, const int* nj, const Real* nwt, int m);
     void viscosity();
     void pressure_fluid();
     void move(bool corrector, bool from_uc = false);

@@ -272,11 +272,7 @@ void Tuned<Real, D>::build_candidates() {
             int m = 0;
             for (int p = 0; p < n; ++p) {
                 const int j = ix[p];
-                Real r2 = 0;
-                for (int a = 0; a < D; ++a) {
-                    const Real d = xs[a][j] - xi[a];
-                    r2 += d * d;
-                }
+                const Real r2 = sq_dist(xs, j, xi);
                 b[m] = j;
                 m += (r2 < rc2_) & (j != k);
             }
@@ -340,6 +336,8 @@ void Tuned<Real, D>::build_wall_candidates() {
             else Pr[k] = pst[k];
         }
         woff[nw] = s;
+        wmax = 0;
+        for (int k : wnear) wmax = std::max(wmax, woff[k + 1] - woff[k]);
         if (wcl.size() < size_t(s) + 1) wcl.resize(size_t(s) + s / 4 + 1);
     }
     for (int q = qb; q < qe; ++q) {

@@ -43,14 +43,30 @@ EMPS_WEIGHTS(double)
 EMPS_WEIGHTS(float)
 #undef EMPS_WEIGHTS
 
+// a wall's number density: s0 plus the weights of the m contiguous r^2 that are < re^2
+// (w = 0 for the others), summed in order; the weights overwrite the r^2
+#define EMPS_MASKED_WEIGHTS(T)                                                            \
+    EMPS_CLONES static T masked_weights(T* w, int m, T re, T re2, T s0) {                 \
+        for (int p = 0; p < m; ++p) {                                                     \
+            const T v = re / std::sqrt(w[p]) - T(1);                                      \
+            w[p] = w[p] < re2 ? v : T(0);                                                 \
+        }                                                                                 \
+        T s = s0;                                                                         \
+        for (int p = 0; p < m; ++p) s += w[p];                                            \
+        return s;                                                                         \
+    }
+EMPS_MASKED_WEIGHTS(double)
+EMPS_MASKED_WEIGHTS(float)
+#undef EMPS_MASKED_WEIGHTS
+
 // the gradient's factors f = (p_j - p_hat) / r^2 w in place of p_j, r^2 summed over the
-// axes in order from 0 (the one formula of every pass)
+// axes in order from 0 (the one formula of every pass, from axis 0's square)
 #define EMPS_GRAD_FACTORS(T, DD)                                                          \
     EMPS_CLONES static void grad_factors_##T##DD(T* f, T* const* d, const T* w, int m,    \
                                                  T phat) {                                \
         for (int p = 0; p < m; ++p) {                                                     \
-            T r2 = 0;                                                                     \
-            for (int a = 0; a < DD; ++a) r2 += d[a][p] * d[a][p];                         \
+            T r2 = d[0][p] * d[0][p];                                                     \
+            for (int a = 1; a < DD; ++a) r2 += d[a][p] * d[a][p];                         \
             f[p] = (f[p] - phat) / r2 * w[p];                                             \
         }                                                                                 \
     }

@@ -18,9 +18,11 @@ namespace EMPS_TUNED_NS {
 
 // exact lists at the current positions: the candidates with r < re, with their
 // weights; the fluid number density and pressure on the way; with close = true,
-// ncl = the number of pairs closer than rlim (for the collision)
+// ncl = the number of pairs closer than rlim (for the collision); with visc = true, the
+// viscosity and gravity of step 2 into Ac from the list just made (while it is in the
+// cache), the same operations in the same order as viscosity()
 template <typename Real, int D>
-void Tuned<Real, D>::filter(bool close) {
+void Tuned<Real, D>::filter(bool close, bool visc) {
     const int fb = nw, nfl = nf;
     const Real re_ = re, re2_ = re2, rlim2_ = rlim2;
     const Real* xs[D];
@@ -45,11 +47,7 @@ void Tuned<Real, D>::filter(bool close) {
         int m = 0, mclose = 0;
         for (int p = 0; p < mc; ++p) {
             const int j = cj[p];
-            Real r2 = 0;
-            for (int a = 0; a < D; ++a) {
-                const Real d = xs[a][j] - xi[a];
-                r2 += d * d;
-            }
+            const Real r2 = sq_dist(xs, j, xi);
             nj[m] = j;
             nw_[m] = r2;
             m += (r2 < re2_);
@@ -60,7 +58,24 @@ void Tuned<Real, D>::filter(bool close) {
         nl_cnt[q] = m;
         ncl[q] = close ? mclose : 0;
         Pr[k] = (ni > n0) ? rhoA2_f * (ni - n0) : Real(0);
+        if (visc) visc_sum(k, nj, nw_, m);
     }
+}
+
+// the viscosity and gravity of fluid slot k from its exact list (j, w), into Ac
+template <typename Real, int D>
+inline void Tuned<Real, D>::visc_sum(int k, const int* nj, const Real* nwt, int m) {
+    Real ui[D], acc[D];
+    for (int a = 0; a < D; ++a) {
+        ui[a] = U[a][k];
+        acc[a] = 0;
+    }
+    for (int p = 0; p < m; ++p) {
+        const int j = nj[p];
+        const Real w = nwt[p];
+        for (int a = 0; a < D; ++a) acc[a] += (U[a][j] - ui[a]) * w;
+    }
+    for (int a = 0; a < D; ++a) Ac[a][k] = acc[a] * A1 + g[a];
 }
 
 // 2. viscosity and gravity (fluid), into Ac, from the exact list at the step's start
@@ -80,21 +95,8 @@ void Tuned<Real, D>::viscosity() {
     for (int q = 0; q < nfl; ++q) {
         const int k = fb + q;
         if (gh[k]) continue;
-        Real ui[D], acc[D];
-        for (int a = 0; a < D; ++a) {
-            ui[a] = U[a][k];
-            acc[a] = 0;
-        }
         const size_t base = size_t(q) * ccap;
-        const int* nj = &nl_j[base];
-        const Real* nwt = &nl_w[base];
-        const int m = nl_cnt[q];
-        for (int p = 0; p < m; ++p) {
-            const int j = nj[p];
-            const Real w = nwt[p];
-            for (int a = 0; a < D; ++a) acc[a] += (U[a][j] - ui[a]) * w;
-        }
-        for (int a = 0; a < D; ++a) Ac[a][k] = acc[a] * A1 + g[a];
+        visc_sum(k, &nl_j[base], &nl_w[base], nl_cnt[q]);
     }
 }
 
@@ -213,24 +215,20 @@ void Tuned<Real, D>::pressure_walls() {
     const Real re_ = re, re2_ = re2;
     const Real* xs[D];
     for (int a = 0; a < D; ++a) xs[a] = X[a].data();
+    std::vector<Real> scr(size_t(wmax) + 1);   // this thread's r^2 of one wall's candidates
+    Real* r2s = scr.data();
     EMPS_FOR
     for (int q = 0; q < na; ++q) {
         const int k = wn[q];
         const int pb = woff[k], pe = woff[k + 1];
         Real xi[D];
         for (int a = 0; a < D; ++a) xi[a] = X[a][k];
-        // branchless: a candidate with r >= re adds +0, which changes no sum (ni >= 0)
-        Real ni = nww[k];
-        for (int p = pb; p < pe; ++p) {
-            const int j = wcl[p];
-            Real r2 = 0;
-            for (int a = 0; a < D; ++a) {
-                const Real d = xs[a][j] - xi[a];
-                r2 += d * d;
-            }
-            const Real w = re_ / std::sqrt(r2) - Real(1);
-            ni += r2 < re2_ ? w : Real(0);
-        }
+        // the gathers into the scratch, then the weights without gathers or branches
+        // (vectorised): a candidate with r >= re adds +0, which changes no sum (ni >= 0)
+        const int* wc = &wcl[pb];
+        const int m = pe - pb;
+        for (int p = 0; p < m; ++p) r2s[p] = sq_dist(xs, wc[p], xi);
+        const Real ni = masked_weights(r2s, m, re_, re2_, nww[k]);
         Pr[k] = (ni > n0) ? rhoA2_w * (ni - n0) : Real(0);
     }
 }
@@ -283,18 +281,23 @@ void Tuned<Real, D>::step(bool final_pressure) {
     if (int(top.size()) != team) top.assign(team, Top2());
     const bool start_build = !built;
     const long u = nupd;                      // position updates before this step
+    const bool fuse = P.viscosity && fuse_visc;
+    // step 2 is a pass of its own unless a list pass at these positions made it
+    const bool visc_pass = !(fuse && (start_build || visc_ready));
     tm.start();
     const auto w0 = PhaseTimer::clock::now();
     EMPS_PARALLEL_TEAM {
         if (guard.on) guard.begin(thread_id());
         if (start_build) {                    // 1. (else: the lists of a former step)
             rebuild(u);
-            filter(false);                    // exact lists at the start positions
+            filter(false, fuse);              // exact lists at the start positions (2.)
             EMPS_BARRIER
             EMPS_MASTER tm.lap(PH_NB_LIST);
         }
-        viscosity();                          // 2.
-        EMPS_MASTER tm.lap(PH_VISC);
+        if (visc_pass) {
+            viscosity();                      // 2.
+            EMPS_MASTER tm.lap(PH_VISC);
+        }
         move(false);                          // 3.
         EMPS_MASTER tm.lap(PH_MOVE);
         if (need_rebuild()) rebuild(u + 1);
@@ -309,8 +312,8 @@ void Tuned<Real, D>::step(bool final_pressure) {
         move(true, P.collision);              // 7. (velocities after the collision)
         EMPS_MASTER tm.lap(PH_MOVE);
         if (need_rebuild()) rebuild(u + 2);
-        if (P.viscosity) {                    // exact lists for the next step's 2., and
-            filter(false);                    // the fluid pressure of 8. on the way
+        if (P.viscosity) {                    // exact lists for the next step's 2. (with
+            filter(false, fuse);              // it, fused), the fluid pressure of 8.
             EMPS_MASTER tm.lap(PH_NB_LIST);
         } else if (final_pressure) {
             pressure_fluid();                 // 8.
@@ -323,6 +326,7 @@ void Tuned<Real, D>::step(bool final_pressure) {
     }
     guard.update(team, std::chrono::duration<double>(PhaseTimer::clock::now() - w0).count());
     built = true;
+    visc_ready = fuse;                        // Ac holds the next step's 2.
     nupd = u + 2;
 }
 
