@@ -205,7 +205,8 @@ def test_native_guard_agrees_with_the_registry():
 
 
 @pytest.mark.parametrize("extra", [{"reorder": 0}, {"parallel_sort": 0}, {"skin": 0},
-                                   {"cells_per_re": 1}, {"fuse_viscosity": 0}])
+                                   {"cells_per_re": 1}, {"fuse_viscosity": 0},
+                                   {"fuse_collision": 0}])
 def test_openmp_is_cpp_bit_for_bit_devices_off(extra):
     """With a speed device switched off, openmp at 2 threads is still cpp bit for bit."""
     require("openmp")
@@ -220,14 +221,23 @@ def test_openmp_is_cpp_bit_for_bit_devices_off(extra):
 
 
 @pytest.mark.parametrize("name", ["cpp", "openmp"])
-def test_fused_viscosity_is_its_own_pass_bit_for_bit(name):
-    """Step 2 summed inside the list pass after the corrector gives the bits of its own
-    pass (3D, across rebuilds and advance calls), and the info says which ran."""
+def test_fused_passes_are_their_own_passes_bit_for_bit(name):
+    """Step 2 summed inside the list pass after the corrector, and step 4 inside the one
+    after the predictor, give the bits of their own passes (3D, across rebuilds and
+    advance calls, collisions included), and the info says which ran."""
     require(name)
     case = load_case("dam_break_3d")
+    st = build_scene(case).initial_state()
+    fluid = st.types == 0
+    # random fluid velocities (1 m/s): pairs come closer than rlim within the run
+    st.vel[fluid] = np.random.default_rng(5).uniform(-1, 1, size=(int(fluid.sum()), 3))
     th = 2 if name == "openmp" else 1
-    a = _solver(name, case, threads=th)
-    b = _solver(name, case, threads=th, extra={"fuse_viscosity": 0})
+    a = _solver(name, case, threads=th, state=st.copy())
+    b = _solver(name, case, threads=th, state=st.copy(),
+                extra={"fuse_viscosity": 0, "fuse_collision": 0})
+    c = _solver(name, load_case("dam_break_3d", ["physics.terms.collision=false"]), threads=th,
+                state=st.copy())
+    c.advance(168)
     for n in (1, 40, 7, 120):
         a.advance(n)
         b.advance(n)
@@ -235,6 +245,8 @@ def test_fused_viscosity_is_its_own_pass_bit_for_bit(name):
         assert np.array_equal(sa.pos, sb.pos) and np.array_equal(sa.vel, sb.vel)
         assert np.array_equal(sa.prs, sb.prs) and np.array_equal(sa.types, sb.types)
     assert a.info()["viscosity_pass"] != b.info()["viscosity_pass"]
+    assert a.info()["collision_pass"] != b.info()["collision_pass"]
+    assert not np.array_equal(a.state().vel, c.state().vel)   # the collision acted
     assert a.info()["rebuilds"] > 1
 
 

@@ -22,7 +22,8 @@ cells_per_re (cells per search radius re + skin, 1 .. 4), schedule ("static", "d
 "guided", ...: the OpenMP loop schedule), eager_final_pressure (0/1: compute step 8 every
 step, not only at the last step of each advance call), fuse_viscosity (0/1, default 1: step 2
 summed inside the exact-list pass after the corrector, from the list just made; its time is
-then part of neighbour_list), list_cap (initial list slots per
+then part of neighbour_list), fuse_collision (0/1, default 1: step 4 inside the exact-list
+pass after the predictor, likewise), list_cap (initial list slots per
 particle), phase_timing (accepted and ignored: the phases are always timed, at negligible
 cost). The option list, its ranges and its error messages are the registry's (the cpp and
 openmp entries' ImplSpec.options in impls/__init__.py): a solver built directly checks its

@@ -52,6 +52,10 @@
 //   inside the exact-list pass after the corrector, particle by particle from the list just
 //   made (still in the cache): the same operations in the same order as its own pass, whose
 //   time it joins (phase neighbour_list); a step after a load or a kernel call runs the pass;
+// - fused collision (option fuse_collision, default 1): step 4 inside the exact-list pass
+//   after the predictor, from the list and its r^2 just made (the collision reads the
+//   predicted positions and velocities only, and writes Uc, which nothing reads before the
+//   corrector): its own pass's operations, time in neighbour_list;
 // - step 8 (the end-of-step pressure) is needed only for output, because the next step
 //   recomputes the pressure before anything reads it: it is computed at the last step
 //   of every advance(n) call (option eager_final_pressure=1: every step);
@@ -189,6 +193,7 @@ public:
         psort = opt_flag(opts, "parallel_sort", true);
         eager = opt_flag(opts, "eager_final_pressure", false);
         fuse_visc = opt_flag(opts, "fuse_viscosity", true);
+        fuse_coll = opt_flag(opts, "fuse_collision", true);
         guard_on = opt_flag(opts, "thread_guard", true);
         // the guard's threshold (direct calls of emps_cpp.Sim only: tests force the
         // fallback with a threshold above 1)
@@ -498,6 +503,7 @@ public:
                 {"candidates_per_wall", trim(nwa ? double(sw) / nwa : 0.0)},
                 {"final_pressure", eager ? "every step" : "last step of each advance() call"},
                 {"viscosity_pass", fuse_visc ? "in the list pass after the corrector" : "own pass"},
+                {"collision_pass", fuse_coll ? "in the list pass after the predictor" : "own pass"},
                 {"schedule", sched},
                 {"list_weights_isa", EMPS_CLONES_ISA},
                 {"thread_guard", nth == 1 ? "off (1 thread)" : guard_on ? "on" : "off"},
@@ -547,6 +553,7 @@ private:
     std::vector<int> wcl, woff;
     bool built = false, fcs_init = false, first_build = true;
     bool fuse_visc = true;     // option fuse_viscosity: step 2 inside the list pass
+    bool fuse_coll = true;     // option fuse_collision: step 4 inside the list pass
     bool visc_ready = false;   // Ac holds step 2 of the positions and velocities now
     int maxc_ = 0;   // largest candidate count of a list build (shared)
     int pmin = 0, pmax = -1;   // fluid cell range of the previous build
@@ -674,8 +681,9 @@ private:
 
     // ---- the step (tuned_step.hpp): exact lists, viscosity, predictor / corrector,
     // collision, pressure, gradient, and the step that runs them in order
-    void filter(bool close, bool visc = false);
+    void filter(bool close, bool visc = false, bool coll = false);
     void visc_sum(int k, const int* nj, const Real* nwt, int m);
+    void coll_sum(int k, const int* nj, int m, bool any, const Real* r2s);
     void viscosity();
     void pressure_fluid();
     void move(bool corrector, bool from_uc = false);

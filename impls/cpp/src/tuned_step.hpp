@@ -20,9 +20,10 @@ namespace EMPS_TUNED_NS {
 // weights; the fluid number density and pressure on the way; with close = true,
 // ncl = the number of pairs closer than rlim (for the collision); with visc = true, the
 // viscosity and gravity of step 2 into Ac from the list just made (while it is in the
-// cache), the same operations in the same order as viscosity()
+// cache), the same operations in the same order as viscosity(); with coll = true (and
+// close), the collision of step 4 into Uc from the list and its r^2, as collision() does
 template <typename Real, int D>
-void Tuned<Real, D>::filter(bool close, bool visc) {
+void Tuned<Real, D>::filter(bool close, bool visc, bool coll) {
     const int fb = nw, nfl = nf;
     const Real re_ = re, re2_ = re2, rlim2_ = rlim2;
     const Real* xs[D];
@@ -33,6 +34,8 @@ void Tuned<Real, D>::filter(bool close, bool visc) {
         if (gh[k]) {
             nl_cnt[q] = 0;
             ncl[q] = 0;
+            if (coll)
+                for (int a = 0; a < D; ++a) Uc[a][k] = U[a][k];
             continue;
         }
         Real xi[D];
@@ -54,6 +57,7 @@ void Tuned<Real, D>::filter(bool close, bool visc) {
         }
         if (close)   // the collision's pairs lie within re: count them on the exact list
             for (int p = 0; p < m; ++p) mclose += (nw_[p] < rlim2_);
+        if (coll) coll_sum(k, nj, m, mclose > 0, nw_);   // nw_ holds r^2 until the weights
         const Real ni = list_weights(nw_, m, re_);
         nl_cnt[q] = m;
         ncl[q] = close ? mclose : 0;
@@ -176,33 +180,38 @@ void Tuned<Real, D>::move(bool corrector, bool from_uc) {
 template <typename Real, int D>
 void Tuned<Real, D>::collision() {
     const int fb = nw, nfl = nf;
-    const Real mi = rho_f;
     EMPS_FOR_NOWAIT
-    for (int q = 0; q < nfl; ++q) {
-        const int k = fb + q;
-        Real ui[D], un[D];
-        for (int a = 0; a < D; ++a) un[a] = ui[a] = U[a][k];
-        if (ncl[q] > 0) {
-            Real xi[D];
-            for (int a = 0; a < D; ++a) xi[a] = X[a][k];
-            const size_t base = size_t(q) * ccap;
-            const int m = nl_cnt[q];
-            for (int p = 0; p < m; ++p) {
-                const int j = nl_j[base + p];
-                Real d[D];
-                const Real r2 = diff2(j, xi, d);
-                if (!(r2 < rlim2)) continue;
-                Real s = 0;
-                for (int a = 0; a < D; ++a) s += (ui[a] - U[a][j]) * d[a];
-                if (s > 0) {
-                    const Real mj = j < nw ? rho_w : rho_f;
-                    const Real f = s * e1 * mj / (mi + mj) / r2;
-                    for (int a = 0; a < D; ++a) un[a] -= d[a] * f;
-                }
+    for (int q = 0; q < nfl; ++q)
+        coll_sum(fb + q, &nl_j[size_t(q) * ccap], nl_cnt[q], ncl[q] > 0, nullptr);
+}
+
+// the collision of fluid slot k over its exact list nj[0..m) into Uc (any: it has a pair
+// closer than rlim); r2s: the list's r^2 (the filter's, the same bits as diff2's), or
+// nullptr to compute them
+template <typename Real, int D>
+inline void Tuned<Real, D>::coll_sum(int k, const int* nj, int m, bool any, const Real* r2s) {
+    const Real mi = rho_f;
+    Real ui[D], un[D];
+    for (int a = 0; a < D; ++a) un[a] = ui[a] = U[a][k];
+    if (any) {
+        Real xi[D];
+        for (int a = 0; a < D; ++a) xi[a] = X[a][k];
+        for (int p = 0; p < m; ++p) {
+            if (r2s && !(r2s[p] < rlim2)) continue;
+            const int j = nj[p];
+            Real d[D];
+            const Real r2 = diff2(j, xi, d);
+            if (!(r2 < rlim2)) continue;
+            Real s = 0;
+            for (int a = 0; a < D; ++a) s += (ui[a] - U[a][j]) * d[a];
+            if (s > 0) {
+                const Real mj = j < nw ? rho_w : rho_f;
+                const Real f = s * e1 * mj / (mi + mj) / r2;
+                for (int a = 0; a < D; ++a) un[a] -= d[a] * f;
             }
         }
-        for (int a = 0; a < D; ++a) Uc[a][k] = un[a];
     }
+    for (int a = 0; a < D; ++a) Uc[a][k] = un[a];
 }
 
 // 5. / 8. pressure of the walls near the fluid (the fluid's comes from filter()): the
@@ -282,6 +291,7 @@ void Tuned<Real, D>::step(bool final_pressure) {
     const bool start_build = !built;
     const long u = nupd;                      // position updates before this step
     const bool fuse = P.viscosity && fuse_visc;
+    const bool fcoll = P.collision && fuse_coll;
     // step 2 is a pass of its own unless a list pass at these positions made it
     const bool visc_pass = !(fuse && (start_build || visc_ready));
     tm.start();
@@ -301,12 +311,14 @@ void Tuned<Real, D>::step(bool final_pressure) {
         move(false);                          // 3.
         EMPS_MASTER tm.lap(PH_MOVE);
         if (need_rebuild()) rebuild(u + 1);
-        filter(P.collision);                  // exact lists, fluid pressure (5.); nowait:
-        EMPS_MASTER tm.lap(PH_NB_LIST);
+        filter(P.collision, false, fcoll);    // exact lists, fluid pressure (5.), with
+        EMPS_MASTER tm.lap(PH_NB_LIST);       // fcoll 4.; nowait:
         pressure_walls();                     // 5. the walls' reads positions only
         EMPS_MASTER tm.lap(PH_PRES);
-        if (P.collision) collision();         // 4. into Uc; nowait: gradient() reads
-        EMPS_MASTER tm.lap(PH_COLL);          //    neither U nor Uc
+        if (P.collision && !fcoll) {
+            collision();                      // 4. into Uc; nowait: gradient() reads
+            EMPS_MASTER tm.lap(PH_COLL);      //    neither U nor Uc
+        }
         gradient();                           // 6.
         EMPS_MASTER tm.lap(PH_GRAD);
         move(true, P.collision);              // 7. (velocities after the collision)
