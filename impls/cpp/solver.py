@@ -4,7 +4,8 @@
 The state lives in the C++ object: load() copies the harness's arrays in once,
 advance(n) runs n steps in C++ with the GIL released, state() copies float64 arrays
 out (harness particle order). Scheme: docs/EMPS-SPEC.md section 2, in src/emps_classic.hpp
-(cpp-classic, openmp-classic) and src/emps_tuned.hpp with tuned_lists.hpp and tuned_step.hpp
+(cpp-classic, openmp-classic) and src/emps_tuned.hpp with tuned_lists.hpp, tuned_step.hpp and
+tuned_info.hpp
 (cpp, openmp). Deviations: none
 (see there). Options: `options.threads` (the two OpenMP variants), `options.precision`
 f64 | f32; the classic variants take no other option but phase_timing; the tuned ones, in

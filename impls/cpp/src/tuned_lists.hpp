@@ -127,43 +127,61 @@ void Tuned<Real, D>::swap_spare() {
 // chunk of slots per cell (hist[t * ncells + c]); the offset of (c, t) is the number
 // of live particles in cells < c plus those of cell c in chunks < t, so the order
 // within a cell is the slot order, as in the serial sort. The prefix sum runs over
-// static blocks of cells (block totals, a serial scan of nth numbers, block offsets).
+// static blocks of the cells between the lowest and the highest fluid cell of this build
+// and the previous one (the serial sort's range: below it fcs = 0, above it fcs = nf; the
+// whole grid when the fluid count changed): block totals, a serial scan of nth numbers,
+// block offsets.
 template <typename Real, int D>
 void Tuned<Real, D>::cell_sort_parallel() {
     const int fb = nw, fe = nw + nf;
     const int T = team_size(), t = thread_id();
     EMPS_SINGLE
     {
-        if (hist.size() < size_t(T) * ncells + 2 * size_t(T) + 2)
-            hist.assign(size_t(T) * ncells + 2 * size_t(T) + 2, 0);
+        if (hist.size() < size_t(T) * ncells + 4 * size_t(T) + 2)
+            hist.assign(size_t(T) * ncells + 4 * size_t(T) + 2, 0);
     }
     int* h = hist.data() + size_t(t) * ncells;
     int* blk = hist.data() + size_t(T) * ncells;           // T block totals
     int* lv = blk + T;                                        // T live counts
+    int* rng = lv + T;                                        // T (lowest, highest) cells
     // my chunk of slots (the same split as schedule(static))
     const int n = fe - fb;
     const int kb = fb + int((long long)n * t / T), ke = fb + int((long long)n * (t + 1) / T);
-    int live = 0;
+    int live = 0, cmin = ncells, cmax = -1;
     for (int k = kb; k < ke; ++k) {
         if (gh[k]) continue;
-        h[cell[k]]++;
+        const int c = cell[k];
+        h[c]++;
+        cmin = std::min(cmin, c);
+        cmax = std::max(cmax, c);
         ++live;
     }
     lv[t] = live;
+    rng[2 * t] = cmin;
+    rng[2 * t + 1] = cmax;
     EMPS_BARRIER
+    int total = 0, slive = 0, lo_c = ncells, hi_c = -1;
+    for (int u = 0; u < T; ++u) {
+        if (u < t) slive += lv[u];
+        total += lv[u];
+        lo_c = std::min(lo_c, rng[2 * u]);
+        hi_c = std::max(hi_c, rng[2 * u + 1]);
+    }
+    int lo_ = std::min(lo_c, pmin), hi_ = std::max(hi_c, pmax);
+    if (!fcs_init || total != fcs[ncells]) {
+        lo_ = 0;
+        hi_ = ncells - 1;
+    }
     // block of cells of this thread
-    const int cb = int((long long)ncells * t / T), ce = int((long long)ncells * (t + 1) / T);
+    const int nr = std::max(0, hi_ - lo_ + 1);
+    const int cb = lo_ + int((long long)nr * t / T), ce = lo_ + int((long long)nr * (t + 1) / T);
     int sum = 0;
     for (int c = cb; c < ce; ++c)
         for (int u = 0; u < T; ++u) sum += hist[size_t(u) * ncells + c];
     blk[t] = sum;
     EMPS_BARRIER
-    int s = 0, slive = 0, total = 0;
-    for (int u = 0; u < T; ++u) {
-        if (u < t) s += blk[u];
-        if (u < t) slive += lv[u];
-        total += lv[u];
-    }
+    int s = 0;
+    for (int u = 0; u < t; ++u) s += blk[u];
     // offsets: fcs[c] = start of cell c; hist(c, u) becomes the fill pointer
     for (int c = cb; c < ce; ++c) {
         fcs[c] = s;
@@ -204,16 +222,15 @@ void Tuned<Real, D>::cell_sort_parallel() {
         fcs[ncells] = total;
         nf = total;
         fcs_init = true;
+        pmin = lo_c;
+        pmax = hi_c;
         maxc_ = 0;
         ++ncellsort;
     }
-    // clear my histogram, my part of gh
-    std::fill(h, h + ncells, 0);
+    // clear my histogram's fill pointers (the cells outside the range were never counted)
+    if (lo_ <= hi_) std::fill(h + lo_, h + hi_ + 1, 0);
     EMPS_FOR_STATIC
     for (int k = nw; k < nw + nf; ++k) gh[k] = 0;
-    // pmin / pmax are those of the serial sort's range trick: force a full pass next time
-    EMPS_SINGLE
-    fcs_init = false;
 }
 #endif
 
