@@ -540,6 +540,21 @@ private:
         }
         return r2;
     }
+    // the slots ix[0, n) but k within rc of x_i (sq_dist(...) < rc2), into b in order;
+    // their count. Not inlined into the list build: there x_i was spilled and read back
+    // from the stack after every store to b, which ran the build about 1.5x slower
+    __attribute__((noinline)) static int select_within(const int* ix, int n,
+                                                       const Real* const* xs, const Real* xi,
+                                                       Real rc2, int k, int* b) {
+        int m = 0;
+        for (int p = 0; p < n; ++p) {
+            const int j = ix[p];
+            const Real r2 = sq_dist(xs, j, xi);
+            b[m] = j;
+            m += (r2 < rc2) & (j != k);
+        }
+        return m;
+    }
     Real dist2(int j, const Real* xi) const {
         const Real* xs[D];
         for (int a = 0; a < D; ++a) xs[a] = X[a].data();

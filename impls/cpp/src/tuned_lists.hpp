@@ -234,34 +234,6 @@ void Tuned<Real, D>::cell_sort_parallel() {
 }
 #endif
 
-// the slots ix[0, n) within rc of x_i (r^2 < rc2, sq_dist's sum), but k, into b in
-// order; their count. Its own function, so that x_i and rc2 stay in registers: inlined
-// into the build, x_i was spilled and read back from the stack after every store to b,
-// which ran the build about 1.5x slower.
-template <typename Real, int D>
-__attribute__((noinline)) int select_within(const int* ix, int n, const Real* const* xs,
-                                            const Real* xi, Real rc2, int k, int* b) {
-    Real xr[D];
-    const Real* xp[D];
-    for (int a = 0; a < D; ++a) {
-        xr[a] = xi[a];
-        xp[a] = xs[a];
-    }
-    int m = 0;
-    for (int p = 0; p < n; ++p) {
-        const int j = ix[p];
-        Real d = xp[0][j] - xr[0];
-        Real r2 = d * d;
-        for (int a = 1; a < D; ++a) {
-            d = xp[a][j] - xr[a];
-            r2 += d * d;
-        }
-        b[m] = j;
-        m += (r2 < rc2) & (j != k);
-    }
-    return m;
-}
-
 // candidate lists of the fluid: every particle within rc (walls then fluid, row by
 // row of the stencil); Xb = the positions now. Grows the lists and redoes when a
 // particle has more than ccap candidates.
@@ -314,7 +286,7 @@ void Tuned<Real, D>::build_candidates() {
             const Real rc2_ = rc2;
             const Real* xs[D];
             for (int a = 0; a < D; ++a) xs[a] = X[a].data();
-            const int m = select_within<Real, D>(ix, n, xs, xi, rc2_, k, b);
+            const int m = select_within(ix, n, xs, xi, rc2_, k, b);
             const size_t base = size_t(q) * ccap;
             const int mm = std::min(m, ccap);
             std::memcpy(&cl_j[base], b, sizeof(int) * size_t(mm));
