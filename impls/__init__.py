@@ -197,6 +197,8 @@ _CPP_TUNED_OPTS = {
                           "corrector, while the list is in the cache (0: a pass of its own)"),
     "fuse_collision": Opt("bool", "step 4 (collision) inside the exact-list pass after the predictor, "
                           "from the list and its r^2 just made (0: a pass of its own)"),
+    "simd": Opt("bool", "the explicit AVX2 loops of the candidate build and the exact-list "
+                "compaction (f64, where the CPU has AVX2; 0: the portable loops; the same lists)"),
     "list_cap": Opt("int", "initial neighbour-list slots per particle", min=1, max=4096),
     "cells_per_re": Opt("int", "cells per search radius re + skin", min=1, max=4),
     "skin_steps": Opt("int", "target steps between list rebuilds: the skin is re-chosen at each "
@@ -230,7 +232,8 @@ register(ImplSpec("cpp", "cpp", "serial C++17, tuned: Verlet (skin) lists, cell-
                   twin="cpp-classic", paper=("C++", None), phases=True, options=_CPP_TUNED_OPTS,
                   studies=("switch3d", "compare"),
                   devices_off=(({"skin": 0}, 1), ({"reorder": 0}, 1), ({"eager_final_pressure": 1}, 1),
-                               ({"fuse_viscosity": 0}, 1), ({"fuse_collision": 0}, 1))))
+                               ({"fuse_viscosity": 0}, 1), ({"fuse_collision": 0}, 1),
+                               ({"simd": 0}, 1))))
 register(ImplSpec("openmp", "cpp", "C++17 + OpenMP over particles (same source as cpp)",
                   packages=("pybind11",),
                   precisions=("f64", "f32"), threads=True, loader_kwargs={"variant": "openmp"},

@@ -206,7 +206,7 @@ def test_native_guard_agrees_with_the_registry():
 
 @pytest.mark.parametrize("extra", [{"reorder": 0}, {"parallel_sort": 0}, {"skin": 0},
                                    {"cells_per_re": 1}, {"fuse_viscosity": 0},
-                                   {"fuse_collision": 0}])
+                                   {"fuse_collision": 0}, {"simd": 0}])
 def test_openmp_is_cpp_bit_for_bit_devices_off(extra):
     """With a speed device switched off, openmp at 2 threads is still cpp bit for bit."""
     require("openmp")
@@ -265,6 +265,34 @@ def test_fused_viscosity_after_a_kernel_call():
     sa, sb = a.state(), b.state()
     assert np.array_equal(sa.pos, sb.pos) and np.array_equal(sa.vel, sb.vel)
 
+
+
+@pytest.mark.parametrize("name, case_name", [("cpp", "dam_break_3d"), ("cpp", "dam_break_2d"),
+                                             ("openmp", "dam_break_3d")])
+def test_simd_selections_are_the_portable_loops_bit_for_bit(name, case_name):
+    """The AVX2 candidate build and exact-list compaction keep the lists of the portable
+    loops: the same state bit for bit across rebuilds and advance calls, with random fluid
+    velocities (the lists change at every rebuild, collisions happen)."""
+    require(name)
+    case = load_case(case_name)
+    st = build_scene(case).initial_state()
+    fluid = st.types == 0
+    st.vel[fluid] = np.random.default_rng(11).uniform(-1, 1, size=(int(fluid.sum()), case.dim))
+    th = 2 if name == "openmp" else 1
+    a = _solver(name, case, threads=th, state=st.copy())
+    b = _solver(name, case, threads=th, state=st.copy(), extra={"simd": 0})
+    if a.info()["list_select_isa"] != "avx2":
+        pytest.skip("this CPU has no AVX2: only the portable loops can run")
+    assert b.info()["list_select_isa"] == "portable"
+    for n in (1, 33, 90):
+        a.advance(n)
+        b.advance(n)
+        sa, sb = a.state(), b.state()
+        assert np.array_equal(sa.pos, sb.pos) and np.array_equal(sa.vel, sb.vel)
+        assert np.array_equal(sa.prs, sb.prs) and np.array_equal(sa.types, sb.types)
+    ia, ib = a.info(), b.info()
+    assert ia["rebuilds"] > 3 and ia["rebuilds"] == ib["rebuilds"]
+    assert ia["candidates_per_fluid"] == ib["candidates_per_fluid"]
 
 def test_classic_padding_check_rebuilds():
     """cpp-classic builds its padded buckets once per step; a particle that moves more

@@ -59,6 +59,10 @@
 // - step 8 (the end-of-step pressure) is needed only for output, because the next step
 //   recomputes the pressure before anything reads it: it is computed at the last step
 //   of every advance(n) call (option eager_final_pressure=1: every step);
+// - explicit AVX2 selections (option simd, default 1; f64 on a CPU with AVX2; tuned_simd.hpp):
+//   the candidate build tests a stencil row's contiguous slots 4 at a time, and the
+//   exact-list pass tests 4 candidates at a time, both packing the kept slots by a table;
+//   the same r^2 bits and the same compare as the portable loops, so the same lists;
 // - one OpenMP parallel region per step, orphaned work-sharing loops inside it, a
 //   barrier only where a loop reads what another thread's iterations wrote (5 a step);
 // - busy-core guard (option thread_guard, default on; thread_guard.hpp): two steps in a row
@@ -194,6 +198,7 @@ public:
         eager = opt_flag(opts, "eager_final_pressure", false);
         fuse_visc = opt_flag(opts, "fuse_viscosity", true);
         fuse_coll = opt_flag(opts, "fuse_collision", true);
+        simd = opt_flag(opts, "simd", true) && simd_available<Real>();
         guard_on = opt_flag(opts, "thread_guard", true);
         // the guard's threshold (direct calls of emps_cpp.Sim only: tests force the
         // fallback with a threshold above 1)
@@ -262,9 +267,9 @@ public:
         nf = int(fl.size());
         capn = nw + nf;
         for (int a = 0; a < D; ++a) {
-            X[a].assign(capn, Real(0));
+            X[a].assign(capn + SPAN_PAD, Real(0));   // select_spans reads past the end
             U[a].assign(capn, Real(0));
-            Xt[a].assign(capn, Real(0));
+            Xt[a].assign(capn + SPAN_PAD, Real(0));
             Ut[a].assign(capn, Real(0));
             Ac[a].assign(capn, Real(0));
             Uc[a].assign(capn, Real(0));
@@ -445,6 +450,7 @@ private:
     bool built = false, fcs_init = false, first_build = true;
     bool fuse_visc = true;     // option fuse_viscosity: step 2 inside the list pass
     bool fuse_coll = true;     // option fuse_collision: step 4 inside the list pass
+    bool simd = true;          // option simd: the AVX2 selections (tuned_simd.hpp) where the CPU has them
     bool visc_ready = false;   // Ac holds step 2 of the positions and velocities now
     int maxc_ = 0;   // largest candidate count of a list build (shared)
     int pmin = 0, pmax = -1;   // fluid cell range of the previous build
@@ -579,6 +585,8 @@ private:
     void compact_to(int k, int d);   // no reorder: slot k down to d <= k in place
     void swap_spare();
     void build_candidates();
+    int gather_within(int k, int c, int tot, const Real* const* xs, const Real* xi, Real rc2_,
+                      int* b) const;
     void build_wall_candidates();
     void rebuild(long upd = -1);
     void adapt_skin(long upd);

@@ -125,6 +125,7 @@ std::map<std::string, std::string> Tuned<Real, D>::details() const {
             {"collision_pass", fuse_coll ? "in the list pass after the predictor" : "own pass"},
             {"schedule", sched},
             {"list_weights_isa", EMPS_CLONES_ISA},
+            {"list_select_isa", simd ? "avx2" : "portable"},
             {"thread_guard", nth == 1 ? "off (1 thread)" : guard_on ? "on" : "off"},
             {"thread_guard_steps", guard.summary()},
             {"thread_guard_drops", std::to_string(guard.drops)}};

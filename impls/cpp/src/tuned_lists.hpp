@@ -240,7 +240,9 @@ void Tuned<Real, D>::cell_sort_parallel() {
 template <typename Real, int D>
 void Tuned<Real, D>::build_candidates() {
     const int fb = nw;
-    std::vector<int> buf(256);
+    std::vector<int> buf(256), spans(4 * size_t(ns) + 2);
+    int* sl = spans.data();
+    int* sn = sl + 2 * ns + 1;
     for (;;) {
         int maxc = 0;
         const int nfl = nf;
@@ -253,40 +255,37 @@ void Tuned<Real, D>::build_candidates() {
                 Xb[a][k] = xi[a];
             }
             const int c = cell[k];
-            int tot = 0;
-            for (int s = 0; s < ns; ++s) {
-                const int row = c + roff[s], xr = rxr[s];
-                tot += wcs[row + xr + 1] - wcs[row - xr] + fcs[row + xr + 1] - fcs[row - xr];
-            }
-            if (int(buf.size()) < 2 * (tot + 16)) buf.resize(4 * (tot + 16));
-            int* b = buf.data();
-            int* ix = b + tot + 16;
-            // the examined slots of every stencil row in walk order (walls, then fluid),
-            // gathered into one flat list first: short ranges are written 8 at a time
-            // without a data-dependent branch, so the test below is one long loop
-            int n = 0;
-            auto span = [&](int lo_, int hi_) {
-                const int len = hi_ - lo_;
-                if (len <= 8) {
-                    for (int t = 0; t < 8; ++t) ix[n + t] = lo_ + t;
-                } else {
-                    for (int t = 0; t < len; ++t) ix[n + t] = lo_ + t;
-                }
-                n += len;
-            };
-            for (int s = 0; s < ns; ++s) {
-                const int row = c + roff[s], xr = rxr[s];
-                span(wcs[row - xr], wcs[row + xr + 1]);
-                if (reorder) {   // fluid in cell order: slot = nw + position in the sort
-                    span(nw + fcs[row - xr], nw + fcs[row + xr + 1]);
-                } else {
-                    for (int p = fcs[row - xr], pe = fcs[row + xr + 1]; p < pe; ++p) ix[n++] = fidx[p];
-                }
-            }
             const Real rc2_ = rc2;
             const Real* xs[D];
             for (int a = 0; a < D; ++a) xs[a] = X[a].data();
-            const int m = select_within(ix, n, xs, xi, rc2_, k, b);
+            int tot = 0, m = 0;
+            if (reorder) {
+                // the slot ranges of every stencil row in walk order (walls, then fluid in
+                // cell order: slot = nw + position in the sort), the empty ones left out
+                int nsp = 0;
+                for (int s = 0; s < ns; ++s) {
+                    const int row = c + roff[s], xr = rxr[s];
+                    const int w0 = wcs[row - xr], wn = wcs[row + xr + 1] - w0;
+                    const int f0 = nw + fcs[row - xr], fn = nw + fcs[row + xr + 1] - f0;
+                    sl[nsp] = w0;
+                    sn[nsp] = wn;
+                    nsp += wn > 0;
+                    sl[nsp] = f0;
+                    sn[nsp] = fn;
+                    nsp += fn > 0;
+                    tot += wn + fn;
+                }
+                if (int(buf.size()) < tot + 16) buf.resize(2 * (tot + 16));
+                m = select_spans<D>(simd, sl, sn, nsp, xs, xi, rc2_, k, buf.data());
+            } else {
+                for (int s = 0; s < ns; ++s) {
+                    const int row = c + roff[s], xr = rxr[s];
+                    tot += wcs[row + xr + 1] - wcs[row - xr] + fcs[row + xr + 1] - fcs[row - xr];
+                }
+                if (int(buf.size()) < 2 * (tot + 16)) buf.resize(4 * (tot + 16));
+                m = gather_within(k, c, tot, xs, xi, rc2_, buf.data());
+            }
+            const int* b = buf.data();
             const size_t base = size_t(q) * ccap;
             const int mm = std::min(m, ccap);
             std::memcpy(&cl_j[base], b, sizeof(int) * size_t(mm));
@@ -305,6 +304,23 @@ void Tuned<Real, D>::build_candidates() {
             maxc_ = 0;
         }
     }
+}
+
+// the candidates of fluid slot k in cell c without renumbering (option reorder = 0): the
+// examined slots of every stencil row in walk order (walls, then the fluid by the index
+// array) gathered into one flat list after b's first tot + 16 entries, then tested in one
+// loop (select_within) into b; their count
+template <typename Real, int D>
+int Tuned<Real, D>::gather_within(int k, int c, int tot, const Real* const* xs, const Real* xi,
+                                  Real rc2_, int* b) const {
+    int* ix = b + tot + 16;
+    int n = 0;
+    for (int s = 0; s < ns; ++s) {
+        const int row = c + roff[s], xr = rxr[s];
+        for (int p = wcs[row - xr], pe = wcs[row + xr + 1]; p < pe; ++p) ix[n++] = p;
+        for (int p = fcs[row - xr], pe = fcs[row + xr + 1]; p < pe; ++p) ix[n++] = fidx[p];
+    }
+    return select_within(ix, n, xs, xi, rc2_, k, b);
 }
 
 // candidate lists of the walls near the fluid: the fluid particles within rc of

@@ -45,16 +45,9 @@ void Tuned<Real, D>::filter(bool close, bool visc, bool coll) {
         int* nj = &nl_j[base];
         Real* nw_ = &nl_w[base];
         const int mc = cl_cnt[q];
-        // branchless compaction; the constants and the arrays in locals, so that the
-        // stores through nj / nw_ do not make the compiler reload them
-        int m = 0, mclose = 0;
-        for (int p = 0; p < mc; ++p) {
-            const int j = cj[p];
-            const Real r2 = sq_dist(xs, j, xi);
-            nj[m] = j;
-            nw_[m] = r2;
-            m += (r2 < re2_);
-        }
+        // branch-free compaction (tuned_simd.hpp), r^2 as sq_dist sums it
+        const int m = select_list<D>(simd, cj, mc, xs, xi, re2_, nj, nw_);
+        int mclose = 0;
         if (close)   // the collision's pairs lie within re: count them on the exact list
             for (int p = 0; p < m; ++p) mclose += (nw_[p] < rlim2_);
         if (coll) coll_sum(k, nj, m, mclose > 0, nw_);   // nw_ holds r^2 until the weights
