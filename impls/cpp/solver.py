@@ -4,9 +4,8 @@
 The state lives in the C++ object: load() copies the harness's arrays in once,
 advance(n) runs n steps in C++ with the GIL released, state() copies float64 arrays
 out (harness particle order). Scheme: docs/EMPS-SPEC.md section 2, in src/emps_classic.hpp
-(cpp-classic, openmp-classic) and src/emps_tuned.hpp with tuned_lists.hpp, tuned_step.hpp and
-tuned_info.hpp
-(cpp, openmp). Deviations: none
+(cpp-classic, openmp-classic) and src/emps_tuned.hpp with tuned_lists.hpp, tuned_step.hpp,
+tuned_simd.hpp and tuned_info.hpp (cpp, openmp). Deviations: none
 (see there). Options: `options.threads` (the two OpenMP variants), `options.precision`
 f64 | f32; the classic variants take no other option but phase_timing; the tuned ones, in
 `options.extra` (each speed device can be switched off, so its gain can be measured):
@@ -24,7 +23,9 @@ cells_per_re (cells per search radius re + skin, 1 .. 4), schedule ("static", "d
 step, not only at the last step of each advance call), fuse_viscosity (0/1, default 1: step 2
 summed inside the exact-list pass after the corrector, from the list just made; its time is
 then part of neighbour_list), fuse_collision (0/1, default 1: step 4 inside the exact-list
-pass after the predictor, likewise), list_cap (initial list slots per
+pass after the predictor, likewise), simd (0/1, default 1: the explicit AVX2 loops of the
+candidate build and of the exact-list compaction, f64 on a CPU with AVX2, info
+list_select_isa; 0: the portable loops, the same lists), list_cap (initial list slots per
 particle), phase_timing (accepted and ignored: the phases are always timed, at negligible
 cost). The option list, its ranges and its error messages are the registry's (the cpp and
 openmp entries' ImplSpec.options in impls/__init__.py): a solver built directly checks its
