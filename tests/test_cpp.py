@@ -416,6 +416,24 @@ def test_thread_guard_needs_bad_steps_in_a_row(strikes):
     assert info["thread_guard_drops"] == "1"
 
 
+
+@pytest.mark.parametrize("probation", [0, 8])
+def test_thread_guard_trial_after_a_good_probe(probation):
+    """After a good probe the next steps run the full team on trial: a bad one drops the
+    team at once, so each probe costs one full-team step instead of `strikes` (probes
+    forced good with a probe threshold of 0, steps forced bad with a step threshold of 2;
+    holds of 32, 64, 128 steps, so 3 probes in 230 steps)."""
+    require("openmp")
+    case = load_case("dam_break_2d")
+    _, info = _sim_run("openmp", case, 2, {"thread_guard_min_busy": "2",
+                                            "thread_guard_probe_busy": "0",
+                                            "thread_guard_probation": str(probation)}, 230)
+    per_probe = 1 if probation else 2
+    n2 = 2 + 3 * per_probe
+    assert info["thread_guard_steps"] == (f"{230 - n2} steps at 1 thread, "
+                                          f"{n2} steps at 2 threads"), info
+    assert info["thread_guard_drops"] == "4"
+
 @pytest.mark.parametrize("dt", [1e-4, 5e-4])
 def test_adaptive_skin_follows_the_displacement_rate(dt):
     """skin_steps = N with skin_cost = 0 re-chooses the skin at each rebuild as N x (d1 + d2)

@@ -67,8 +67,9 @@
 //   barrier only where a loop reads what another thread's iterations wrote (5 a step);
 // - busy-core guard (option thread_guard, default on; thread_guard.hpp): two steps in a row
 //   whose least busy thread had less than 0.7 of the wall time on a core send the run to 1
-//   thread for 32 steps (doubling on each failed probe, up to 2048), then one step probes
-//   the full team again.
+//   thread for 32 steps (doubling on each failed probe, up to 2048), then a probe (every
+//   thread spinning for 1 ms) asks whether the full team gets its cores; the 8 steps after
+//   a good probe are on trial: one bad step among them drops the team at once.
 // Every particle's sums run in the same order whatever the thread count, so openmp at
 // any thread count is cpp bit for bit.
 // Deviations from the spec: none. The domain check keeps MIN <= x <= MAX (NaN becomes a
@@ -204,6 +205,8 @@ public:
         // fallback with a threshold above 1)
         guard.min_busy = num("thread_guard_min_busy", 0.7, 0.0, 10.0);
         guard.strikes = int(num("thread_guard_strikes", 2, 1, 1000));
+        guard.probe_busy = num("thread_guard_probe_busy", -1.0, -1.0, 10.0);
+        guard.probation = int(num("thread_guard_probation", 8, 0, 100000));
         guard.reset(nth, guard_on);
         shepard_out = shepard_output_option(opts);   // pressure_remedy.hpp
         auto it = opts.find("schedule");

@@ -10,8 +10,10 @@
 // cores now: every thread spins until probe_s after the probe's start, and a thread that
 // was not on a core for `min_busy` of that time fails it (a failed probe costs about one
 // time slice, far less than a step with a thread descheduled at each barrier). A failed
-// probe doubles the hold (up to max_hold); after a good one the next step runs the full
-// team and is measured as every full-team step is. The results do
+// probe doubles the hold (up to max_hold); after a good one the next `probation` steps run
+// the full team on trial: a bad one among them drops the team at once (doubling the hold
+// again), and only a trial passed in full brings the hold back to first_hold, so a core
+// that is free now and then does not cost two slow steps per probe. The results do
 // not depend on the team size (every sum runs in the same order at any thread count), so
 // the guard changes the speed only. Part of the tuned solver (emps_tuned.hpp).
 // Scheme: none (no numerics here). Deviations from docs/EMPS-SPEC.md: none.
@@ -46,9 +48,11 @@ struct ThreadGuard {
     bool on = true;
     int full = 1;              // the requested team
     double min_busy = 0.7;     // least busy thread's CPU time / wall time of a good step
+    double probe_busy = -1;    // the same for a good probe (< 0: min_busy)
     long first_hold = 32, max_hold = 2048;
     int strikes = 2, bad = 0;      // bad full-team steps needed in a row, and seen so far
-    double probe_s = 5e-4;
+    int probation = 8, trial = 0;  // full-team steps on trial after a good probe, and left
+    double probe_s = 1e-3;
     long hold = 0, next_hold = 32;
     long drops = 0, probes = 0;
     std::vector<long> steps_at;          // steps run at team size t (index t)
@@ -60,6 +64,7 @@ struct ThreadGuard {
         on = enabled && full > 1;
         hold = 0;
         bad = 0;
+        trial = 0;
         next_hold = first_hold;
         drops = probes = 0;
         steps_at.assign(full + 1, 0);
@@ -75,6 +80,7 @@ struct ThreadGuard {
                 fail();
                 return 1;
             }
+            trial = probation;
         }
         return full;
     }
@@ -98,8 +104,9 @@ struct ThreadGuard {
             slot[t].cpu = thread_cpu_seconds() - c0;
         }
         const double wall = std::chrono::duration<double>(clk::now() - w0).count();
+        const double need = probe_busy < 0 ? min_busy : probe_busy;
         for (int t = 0; t < full; ++t)
-            if (slot[t].cpu < min_busy * wall) return false;
+            if (slot[t].cpu < need * wall) return false;
         return true;
 #else
         return false;
@@ -115,13 +122,15 @@ struct ThreadGuard {
         double least = slot[0].cpu;
         for (int t = 1; t < team; ++t) least = slot[t].cpu < least ? slot[t].cpu : least;
         if (least < min_busy * wall) {
-            if (++bad >= strikes) {
+            if (trial > 0 || ++bad >= strikes) {   // on trial: at once
                 bad = 0;
+                trial = 0;
                 fail();
             }
         } else {
             bad = 0;
-            next_hold = first_hold;
+            if (trial > 0) --trial;
+            if (trial == 0) next_hold = first_hold;
         }
     }
     std::string summary() const {
