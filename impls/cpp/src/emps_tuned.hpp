@@ -541,13 +541,7 @@ private:
     // so each pass sees the same bits)
     // (the sum starts from axis 0's square, which is 0 + d0^2 bit for bit: d0^2 >= +0)
     static Real sq_dist(const Real* const* xs, int j, const Real* xi) {
-        Real d = xs[0][j] - xi[0];
-        Real r2 = d * d;
-        for (int a = 1; a < D; ++a) {
-            d = xs[a][j] - xi[a];
-            r2 += d * d;
-        }
-        return r2;
+        return sq_dist_to<D>(xs, j, xi);   // tuned_simd.hpp
     }
     // the slots ix[0, n) but k within rc of x_i (sq_dist(...) < rc2), into b in order;
     // their count. Not inlined into the list build: there x_i was spilled and read back

@@ -85,24 +85,47 @@ EMPS_GRAD_FACTORS(float, 3)
 // order: the slots with r^2 < rc2 but k into b in walk order, branch-free (b holds 4
 // entries more than the ranges); their count. r^2 is summed over the axes in order from
 // axis 0's square, as sq_dist does, so the test sees the same bits on either path.
+// r^2 of slot j to x_i, summed over the axes in order from axis 0's square: the one
+// formula of every neighbour test (the tuned solver's sq_dist is this)
+template <int DD, typename T>
+inline T sq_dist_to(const T* const* xs, int j, const T* xi) {
+    T d = xs[0][j] - xi[0];
+    T r = d * d;
+    for (int a = 1; a < DD; ++a) {
+        d = xs[a][j] - xi[a];
+        r += d * d;
+    }
+    return r;
+}
+
 template <int DD, typename T>
 inline int select_spans_scalar(const int* sl, const int* sn, int nsp, const T* const* xs,
                                const T* xi, T rc2, int k, int* b) {
-    T c[DD];
+    T c[DD];   // x_i in locals, so that the stores through b do not make it reloaded
     for (int a = 0; a < DD; ++a) c[a] = xi[a];
     int m = 0;
     for (int s = 0; s < nsp; ++s) {
         const int l = sl[s], n = sn[s];
         for (int j = l; j < l + n; ++j) {
-            T d = xs[0][j] - c[0];
-            T r = d * d;
-            for (int a = 1; a < DD; ++a) {
-                d = xs[a][j] - c[a];
-                r += d * d;
-            }
+            const T r = sq_dist_to<DD>(xs, j, c);
             b[m] = j;
             m += (r < rc2) & (j != k);
         }
+    }
+    return m;
+}
+
+// the exact-list compaction's portable loop over the candidates cj[p, mc), appending to
+// nj / nr2 from m on (r^2 < re2 kept); the new count
+template <int DD, typename T>
+inline int select_list_scalar(const int* cj, int p, int mc, const T* const* xs, const T* xi,
+                              T re2, int* nj, T* nr2, int m) {
+    for (; p < mc; ++p) {
+        const int j = cj[p];
+        const T r = sq_dist_to<DD>(xs, j, xi);
+        nj[m] = j;
+        nr2[m] = r;
+        m += (r < re2);
     }
     return m;
 }
@@ -191,19 +214,7 @@ __attribute__((target("avx2"))) static int select_list_avx2(const int* cj, int m
         _mm256_storeu_pd(nr2 + m, _mm256_castps_pd(pr));
         m += __builtin_popcount(unsigned(mask));
     }
-    for (; p < mc; ++p) {
-        const int j = cj[p];
-        double d = xs[0][j] - xi[0];
-        double r = d * d;
-        for (int a = 1; a < DD; ++a) {
-            d = xs[a][j] - xi[a];
-            r += d * d;
-        }
-        nj[m] = j;
-        nr2[m] = r;
-        m += (r < re2);
-    }
-    return m;
+    return select_list_scalar<DD>(cj, p, mc, xs, xi, re2, nj, nr2, m);
 }
 #endif
 
@@ -249,20 +260,7 @@ inline int select_list(bool avx, const int* cj, int mc, const T* const* xs, cons
     if constexpr (std::is_same<T, double>::value)
         if (avx) return select_list_avx2<DD>(cj, mc, xs, xi, re2, nj, nr2);
 #endif
-    int m = 0;
-    for (int p = 0; p < mc; ++p) {
-        const int j = cj[p];
-        T d = xs[0][j] - xi[0];
-        T r = d * d;
-        for (int a = 1; a < DD; ++a) {
-            d = xs[a][j] - xi[a];
-            r += d * d;
-        }
-        nj[m] = j;
-        nr2[m] = r;
-        m += (r < re2);
-    }
-    return m;
+    return select_list_scalar<DD>(cj, 0, mc, xs, xi, re2, nj, nr2, 0);
 }
 
 }  // namespace EMPS_TUNED_NS
