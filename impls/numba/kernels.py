@@ -27,9 +27,40 @@ def _outside(X, s, cf):
                 and cf[F_MINZ] <= z <= cf[F_MAXZ])
 
 
+@njit(inline="always", **OPT)
+def _select(xi, yi, zi, X, L, q0, q1, re2, E, WE, m):
+    """The list entries q0..q1 with r < re (r^2 as sep sums it) compacted from entry m of
+    E (slots) and WE (their r^2), in list order, without a data-dependent branch: every
+    entry is written at the next free place, which only a kept one takes. Returns the
+    next free place."""
+    Lk = L[q0:q1]
+    Rk = WE[q0:q1]                 # r^2 of every entry first (m <= q: in place is safe)
+    for q in range(Lk.shape[0]):
+        dx, dy, dz, r2 = sep(xi, yi, zi, X, Lk[q])
+        Rk[q] = r2
+    for q in range(Lk.shape[0]):
+        r2 = Rk[q]
+        E[m] = Lk[q]
+        WE[m] = r2
+        m += 1 if r2 < re2 else 0
+    return m
+
+
+@njit(inline="always", **OPT)
+def _weights(WE, b, e, re, one):
+    """r^2 to w = re / r - 1 in place over WE[b:e] (no branch, no sum: a loop the
+    compiler vectorises)."""
+    v = WE[b:e]                    # a view: its index needs no wraparound test
+    for q in range(v.shape[0]):
+        v[q] = re / np.sqrt(v[q]) - one
+
+
 @njit(parallel=True, **OPT)
-def calc_visc(X, U, A, cf, nw, nf, L, lw, lm, cap, visc):
-    """2. a = A1 sum (u_j - u_i) w + g (fluid) over the list, r < re exact."""
+def calc_visc(X, U, A, cf, nw, nf, L, lw, lm, cap, visc, E, WE):
+    """2. a = A1 sum (u_j - u_i) w + g (fluid) over the neighbours (r < re exact): the
+    list's neighbours are compacted into the particle's part of E / WE (free until
+    coll_pres rewrites them), their weights computed in one loop, then summed in list
+    order (the sum over all candidates with w = 0 beyond re, less its +-0 terms)."""
     re, re2, A1 = cf[F_RE], cf[F_RE2], cf[F_A1]
     one, zero = cf[F_ONE], cf[F_ZERO]
     gx, gy, gz = cf[F_GX], cf[F_GY], cf[F_GZ]
@@ -42,12 +73,13 @@ def calc_visc(X, U, A, cf, nw, nf, L, lw, lm, cap, visc):
             xi, yi, zi = X[s, 0], X[s, 1], X[s, 2]
             ui, vi, wi = U[s, 0], U[s, 1], U[s, 2]
             base = k * cap
-            for q in range(lm[k]):
-                j = L[base + q]
-                dx, dy, dz, r2 = sep(xi, yi, zi, X, j)
-                w = re / np.sqrt(r2) - one
-                if not r2 < re2:       # a select, not a branch: adding (u_j - u_i) 0 changes no sum
-                    w = zero
+            m = _select(xi, yi, zi, X, L, base, base + lm[k], re2, E, WE, base)
+            _weights(WE, base, m, re, one)
+            Ek = E[base:m]
+            Wk = WE[base:m]
+            for q in range(Ek.shape[0]):
+                j = Ek[q]
+                w = Wk[q]
                 ax += (U[j, 0] - ui) * w
                 ay += (U[j, 1] - vi) * w
                 az += (U[j, 2] - wi) * w
@@ -123,10 +155,11 @@ def move(X, U, P, A, Xb, gh, cf, ci, nw, nf, part, corrector, sk):
 @njit(parallel=True, **OPT)
 def coll_pres(X, U, U2, P, W, E, WE, ne, cf, nw, nf, L, lw, lm, cap, coll):
     """4. collision from the old velocities into U2 (coll != 0; else U2 = U) and
-    5. fluid pressure, one pass over the list at the predicted positions; stores each
-    entry's weight (-1: not a neighbour) for the walls, and the neighbours (r < re) with
-    their weights, in list order, as the exact list E / WE (ne[k] of them) for the
-    gradient."""
+    5. fluid pressure at the predicted positions: the neighbours (r < re) compacted in
+    list order into the exact list E / WE (ne[k] of them, walls first) for the gradient,
+    the collision over its pairs closer than rlim (walls, then fluid: the mass of j
+    without a type test), the weights in one loop, the number density summed in list
+    order; and each wall entry's weight (-1: not a neighbour) into W for the walls."""
     re, re2, rlim2, e1 = cf[F_RE], cf[F_RE2], cf[F_RLIM2], cf[F_E1]
     A2, n0, one, zero = cf[F_A2], cf[F_N0], cf[F_ONE], cf[F_ZERO]
     rf, rw = cf[F_RHOF], cf[F_RHOW]
@@ -136,37 +169,30 @@ def coll_pres(X, U, U2, P, W, E, WE, ne, cf, nw, nf, L, lw, lm, cap, coll):
         xi, yi, zi = X[s, 0], X[s, 1], X[s, 2]
         ui, vi, wi = U[s, 0], U[s, 1], U[s, 2]
         nu, nv, nw_ = ui, vi, wi
-        ni = zero
         base = k * cap
-        m = base
-        for part in range(2):          # walls, then fluid: the mass of j without a branch
-            q0 = 0 if part == 0 else lw[k]
-            q1 = lw[k] if part == 0 else lm[k]
-            mj = rw if part == 0 else rf
-            for q in range(q0, q1):
-                j = L[base + q]
-                dx, dy, dz, r2 = sep(xi, yi, zi, X, j)
-                # selects, not branches: a non-neighbour adds +0 to ni (no change) and is
-                # written past the exact list's end, where the next entry overwrites it
-                w = re / np.sqrt(r2) - one
-                inside = r2 < re2
-                wi_ = w
-                wn = w
-                if not inside:
-                    wi_ = -one
-                    wn = zero
-                ni += wn
-                W[base + q] = wi_
-                E[m] = j
-                WE[m] = w
-                m += 1 if inside else 0
-                if coll != 0 and r2 < rlim2:
+        mw = _select(xi, yi, zi, X, L, base, base + lw[k], re2, E, WE, base)
+        m = _select(xi, yi, zi, X, L, base + lw[k], base + lm[k], re2, E, WE, mw)
+        if coll != 0:                  # WE holds r^2 here
+            for q in range(base, m):
+                if WE[q] < rlim2:
+                    j = E[q]
+                    dx, dy, dz, r2 = sep(xi, yi, zi, X, j)
                     sp = (ui - U[j, 0]) * dx + (vi - U[j, 1]) * dy + (wi - U[j, 2]) * dz
                     if sp > zero:
+                        mj = rw if q < mw else rf
                         f = sp * e1 * mj / (rf + mj) / r2
                         nu -= dx * f
                         nv -= dy * f
                         nw_ -= dz * f
+        _weights(WE, base, m, re, one)
+        ni = zero
+        for q in range(base, m):
+            ni += WE[q]
+        e = base                       # the wall entries: their weight or -1, in order
+        for q in range(base, base + lw[k]):
+            hit = e < mw and E[e] == L[q]
+            W[q] = WE[e] if hit else -one
+            e += 1 if hit else 0
         ne[k] = m - base
         U2[s, 0] = nu
         U2[s, 1] = nv
@@ -198,20 +224,21 @@ def gradient(X, U, U2, P, A, E, WE, ne, cf, nw, nf, cap):
     for k in prange(nf):
         s = nw + k
         base = k * cap
-        end = base + ne[k]
+        Ek = E[base:base + ne[k]]      # views: their index needs no wraparound test
+        Wk = WE[base:base + ne[k]]
         ph = P[s]
-        for q in range(base, end):
-            pj = P[E[q]]
+        for q in range(Ek.shape[0]):
+            pj = P[Ek[q]]
             if pj < ph:
                 ph = pj
         xi, yi, zi = X[s, 0], X[s, 1], X[s, 2]
         ax = zero
         ay = zero
         az = zero
-        for q in range(base, end):
-            j = E[q]
+        for q in range(Ek.shape[0]):
+            j = Ek[q]
             dx, dy, dz, r2 = sep(xi, yi, zi, X, j)
-            f = (P[j] - ph) / r2 * WE[q]
+            f = (P[j] - ph) / r2 * Wk[q]
             ax += dx * f
             ay += dy * f
             az += dz * f
@@ -261,7 +288,7 @@ def run_steps(nsteps, stale, nf, na, nreb, X, U, U2, P, A, ids, gh, Xt, Ut, Pt, 
                 ci, nw, nf, pos, vel, prs, typ, L, W, E, WE, lw, lm, cap, whist, tstart, tent,
                 act, pst, sk)
             nreb += 1
-        calc_visc(X, U, A, cf, nw, nf, L, lw, lm, cap, ci[I_VISC])
+        calc_visc(X, U, A, cf, nw, nf, L, lw, lm, cap, ci[I_VISC], E, WE)
         if move(X, U, P, A, Xb, gh, cf, ci, nw, nf, part, False, sk):
             nf, na, L, W, E, WE, tent, cap = rebuild(
                 X, U, P, ids, gh, Xt, Ut, Pt, idt, cell, hist, bsum, fstart, wstart, Xb, cf, gf,

@@ -14,7 +14,9 @@ from numba import njit, prange
 
 from .common import F_ONE, F_RE, F_RE2, F_ZERO, GHOST, I_NB, I_NBX, I_NBY, I_NBZ, I_YD
 
-OPT = dict(cache=True, fastmath=False, nogil=True)
+# error_model numpy: a division by zero gives IEEE inf / nan as in the native codes (the
+# python model tests for zero before each division, which also keeps loops from vectorising)
+OPT = dict(cache=True, fastmath=False, nogil=True, error_model="numpy")
 CAP_GROW = 16                  # list stride growth after an overflow
 # extra slots beyond common.py's vectors
 F_RL2, F_SKIN = 24, 25         # (list radius)^2, the skin now (m)

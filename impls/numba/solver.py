@@ -39,10 +39,15 @@ neighbour sums; the neighbour set is exactly the spec's):
   the constant pressure;
 - list entries are unsigned 32-bit slot numbers (an unsigned index needs no
   negative-index wraparound test: about 8 % per step on dam_break_3d);
-- collision and pressure at the predicted positions are one pass (it stores
-  the weights for the walls, and the exact list of the neighbours, r < re, with
-  their weights, in list order, for the gradient: no candidate it walks twice);
-  the gradient pass also applies the corrector's u += a dt;
+- the viscosity pass and the collision-and-pressure pass (at the predicted
+  positions) first compact a particle's neighbours, r < re, in list order with
+  their r^2 (all r^2 of the entries in one loop, then a branch-free compaction),
+  then turn the r^2 into weights in one loop the compiler vectorises, then sum
+  in list order; the second pass keeps that exact list with its weights for the
+  gradient and stores each wall entry's weight for the walls, so no candidate
+  is walked twice; the gradient pass also applies the corrector's u += a dt;
+- error_model 'numpy': a division by zero gives IEEE inf / nan, as in the native
+  codes (Python's model tests every divisor first, which keeps loops scalar);
 - step 8 (the end-of-step pressure) is computed only after the last step of an
   advance(n) call: the next step recomputes the pressure (step 5) before
   anything reads it, so the output is the same with one pressure pass less.
@@ -271,7 +276,7 @@ class NumbaSolver(Solver):
                 self._rebuild(w)
             t1 = pc()
             calc_visc(w["X"], w["U"], w["A"], w["cf"], w["nw"], w["nf"], w["L"], w["lw"],
-                      w["lm"], w["cap"], w["ci"][I_VISC])
+                      w["lm"], w["cap"], w["ci"][I_VISC], w["E"], w["WE"])
             need = move(w["X"], w["U"], w["P"], w["A"], w["Xb"], w["gh"], w["cf"], w["ci"],
                         w["nw"], w["nf"], w["part"], False, w["sk"])
             t2 = pc()
