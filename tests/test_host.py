@@ -194,3 +194,31 @@ def test_report_shows_each_host_of_a_type_apart(host_file, tmp_path, capsys):
     assert len(heads) == 2, heads
     for name, hid in zip(("lab-a", "lab-b"), ids):
         assert any(f", {name} (machine `{mid}`, host `{hid}`)" in h for h in heads), heads
+
+
+ZEN5_VM = "processor\t: 0\nvendor_id\t: AuthenticAMD\ncpu family\t: 26\nmodel\t\t: 2\n" \
+          "model name\t: AMD EPYC\nstepping\t: 1\n\nprocessor\t: 1\ncpu family\t: 25\n"
+
+
+@pytest.mark.parametrize("text, want", [
+    (ZEN5_VM, "AMD EPYC (family 26 model 2 stepping 1)"),       # a generic name: its CPU ids added
+    (ZEN5_VM.replace("cpu family\t: 26", "cpu family\t: 25"), "AMD EPYC (family 25 model 2 stepping 1)"),
+    ("model name\t: AMD EPYC 7763 64-Core Processor\ncpu family\t: 25\n",
+     "AMD EPYC 7763 64-Core Processor"),                        # a name with its model kept as it is
+    ("model name\t: Intel Xeon\n", "Intel Xeon"),               # nothing to add
+    ("processor\t: 0\nBogoMIPS\t: 50.00\n", None),              # no model name (some ARM kernels)
+])
+def test_a_cpu_model_without_a_generation_gets_the_cpu_ids(text, want):
+    assert machine.cpu_model_from(text) == want
+
+
+def test_two_generations_behind_one_generic_name_are_two_machine_types(host_file, monkeypatch):
+    ids = []
+    for fam in ("25", "26"):
+        text = ZEN5_VM.replace("cpu family\t: 26", f"cpu family\t: {fam}")
+        monkeypatch.setattr(machine, "_cpu_model", lambda t=text: machine.cpu_model_from(t))
+        host_file(f"zen-{fam}")
+        m = machine.machine_info()
+        ids.append(m["machine_id"])
+        assert m["cpu_model"].endswith(f"(family {fam} model 2 stepping 1)")
+    assert ids[0] != ids[1]

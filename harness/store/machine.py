@@ -40,11 +40,34 @@ def _run(cmd: list[str], timeout: float = 10.0) -> str:
         return ""
 
 
+def cpu_model_from(cpuinfo: str) -> str | None:
+    """The CPU model of a /proc/cpuinfo text: its first 'model name'. A name without a
+    digit names no generation (a virtual machine's 'AMD EPYC' covers Zen 2 to Zen 5), so
+    the first CPU's family, model and stepping are added to it: hosts of different CPUs
+    are then different machine types, and the reports tell them apart."""
+    fields: dict[str, str] = {}
+    for line in cpuinfo.splitlines():
+        if not line.strip():
+            break                      # the first CPU's block only
+        key, sep, val = line.partition(":")
+        if sep:
+            fields.setdefault(key.strip(), val.strip())
+    name = fields.get("model name")
+    if not name:
+        return None
+    if not re.search(r"[0-9]", name):
+        ids = [f"{k.split()[-1]} {fields[k]}" for k in ("cpu family", "model", "stepping")
+               if fields.get(k)]
+        if ids:
+            name = f"{name} ({' '.join(ids)})"
+    return name
+
+
 def _cpu_model() -> str:
     try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
+        name = cpu_model_from(Path("/proc/cpuinfo").read_text()[:1 << 20])
+        if name:
+            return name
     except OSError:
         pass
     return platform.processor() or platform.machine()
