@@ -441,3 +441,44 @@ def test_a_quick_record_does_not_set_a_full_runs_horizon(monkeypatch):
     recs = [r for r in load_records() if r["id"] != full["id"]]
     assert bench._estimate_step_s(job, case, case.data["run"]["precision"], recs,
                                   m["host_id"], profile="full")[1] == "record fullslow0001"
+
+
+def test_a_busy_core_run_never_stands_for_the_plain_run(tmp_path):
+    """The strong-scaling series and every 'best record' of a group whose keys leave the
+    options out take the plain 2T run, even where the busy-core run of the same plan is
+    newer; a series with only a busy-core 2T run has no 2T point."""
+    from emps_bench.harness.report.report import Report
+    from emps_bench.harness.store import rows as tables
+    recs = [r for r in load_records(ROOT / "results")
+            if r.get("status") == "ok" and r["impl"]["name"] == "openmp"
+            and r["case"]["name"] == "dam_break_3d" and r.get("steps") == 10000
+            and (r.get("tags") or {}).get("bench") == "table1" and tables.is_current(r)
+            and not (r["impl"].get("extra") or {}).get("phase_timing")]
+    busy = next(r for r in recs if (r["tags"].get("conditions") or {}).get("busy_cores"))
+    mid = busy["machine"]["machine_id"]
+    one, two = (next(r for r in recs if r["impl"]["threads"] == t and r["machine"]["machine_id"] == mid
+                     and not r["tags"].get("conditions")) for t in (1, 2))
+    late = copy.deepcopy(busy)
+    late["date"] = "2999-01-01T00:00:00+00:00"             # the newest of its group
+    late["id"] = "busy00000000"
+    keys = ["machine_id", "impl", "case_hash", "threads", "precision"]
+    best = tables.best(tables.frame([one, two, late]), keys)
+    assert sorted(best["record_id"]) == sorted([one["id"], two["id"]])
+    res = tmp_path / "results" / "records" / "m"
+    res.mkdir(parents=True)
+    for r in (one, two, late):
+        r = {k: v for k, v in r.items() if k != "_source"}
+        append_record(r, res / "dam_break_3d__table1.jsonl")
+    Report(tmp_path / "results", tmp_path / "out").build()
+    strong = [r for r in _csv(tmp_path / "out" / "scaling.csv") if r["kind"] == "strong"]
+    assert sorted(r["record_id"] for r in strong) == sorted([one["id"], two["id"]])
+    two_row = next(r for r in strong if r["threads"] == "2")
+    ms = lambda x: x["timings"]["per_step_s"]["median"]
+    assert float(two_row["speedup"]) == pytest.approx(ms(one) / ms(two), rel=1e-6)
+    # only the busy-core run at 2T: no strong-scaling series at all (one thread count left)
+    (res / "dam_break_3d__table1.jsonl").unlink()
+    for r in (one, late):
+        append_record({k: v for k, v in r.items() if k != "_source"}, res / "dam_break_3d__table1.jsonl")
+    Report(tmp_path / "results", tmp_path / "out2").build()
+    assert not [r for r in _csv(tmp_path / "out2" / "scaling.csv")
+                if r["kind"] == "strong" and r["record_id"] == late["id"]]

@@ -83,9 +83,12 @@ def _rows(table) -> list[dict]:
 
 def _pref(r, timing_group: str | None = None) -> tuple:
     """Best record of a group: from the timing plan `timing_group` when given (a long
-    validation run of another plan may have shared the machine), then full profile, not
-    extrapolated, most steps, latest."""
-    return ((timing_group is None or r.get("group") == timing_group), r.get("profile") == "full",
+    validation run of another plan may have shared the machine), then a plain run (no
+    solver option, no condition such as a core kept busy: where a group's keys leave the
+    options out, a busy-core or speed-device run never stands for the plain one), then
+    full profile, not extrapolated, most steps, latest."""
+    return ((timing_group is None or r.get("group") == timing_group), _plain(r),
+            r.get("profile") == "full",
             not r.get("extrapolated"), r.get("steps") or 0, r.get("repeat") or 0,
             r.get("date") or "")
 

@@ -42,7 +42,9 @@ class Figure8:
         md = []
         if not d.empty:
             strong_h, weak_pts = scaling_keys(ctx)
-            st = d[(d["group"].eq("strong") | d["case_hash"].isin(strong_h)) & (~d["phase_timing"])]
+            plain = d["options"].fillna("").eq("")      # no busy core, no speed device off
+            st = d[(d["group"].eq("strong") | d["case_hash"].isin(strong_h)) & (~d["phase_timing"])
+                   & plain]
             st = tables.best(st, ["machine_id", "impl", "case_hash", "threads", "precision"])
             for (mid, impl, h), g in st.groupby(["machine_id", "impl", "case_hash"]):
                 g = g.sort_values("threads")
@@ -71,7 +73,7 @@ class Figure8:
                            short_machine(g["machine_title"].iloc[0]),
                            ", ".join(f"{int(t)}T {s:.2f}x" for t, s in zip(g["threads"], S)),
                            fmt.fnum(P, "{:.3f}")])
-            wk = d[~d["phase_timing"]].copy()
+            wk = d[~d["phase_timing"] & plain].copy()
             wk["_series"] = [weak_pts.get((r["machine_id"], r["case_hash"], r["threads"]))
                              or ("weak" if r["group"] == "weak" else None) for _, r in wk.iterrows()]
             wk = wk[wk["_series"].notna()]
