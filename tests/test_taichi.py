@@ -41,6 +41,24 @@ def test_reinit_keeps_other_solvers(case2d, ref2d):
     b.close()
 
 
+def test_rebuild_count_survives_a_reinit():
+    """A solver whose runtime another solver reset (another thread count) counts its
+    rebuilds on from where it was: the same count and state as a run left alone."""
+    from tests.skin_checks import dam_break_at_dt_5e4
+    p, s = dam_break_at_dt_5e4()
+    solo, so = _run("taichi-cpu-tuned", p, s, 60)
+    n_solo = solo.info()["rebuilds"]
+    solo.close()
+    a, _ = _run("taichi-cpu-tuned", p, s, 30)
+    b, _ = _run("taichi-cpu-tuned", p, s, 5, threads=2)
+    a.advance(30)                       # re-initialises for 1 thread: a's fields rebuilt
+    assert a.info()["evictions"] >= 1 and n_solo > 0
+    assert a.info()["rebuilds"] == n_solo
+    assert np.abs(a.state().pos - so.pos).max() < 1e-12
+    a.close()
+    b.close()
+
+
 # The solvers' own guards: built without the Driver on purpose (the Driver checks the
 # registry's schema first, with its own message: test_contract.py), so what is tested is
 # that the solver refuses a bad value handed to it directly.

@@ -192,6 +192,7 @@ class _TaichiSolver(_HostState, Solver):
             self._host = self._read_raw()
             if self.TUNED:
                 self._skin_state = self._read_skin()
+                self._nreb_base = self._nreb    # the new fields count rebuilds from 0
             self._evictions += 1
         self._k = None
 
