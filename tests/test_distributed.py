@@ -116,7 +116,9 @@ def _executing(dask_worker):
 
 
 def _kill_when_running(client, killed: list, after: float = 0.3) -> None:
-    """SIGKILL the process of the first worker seen executing a run, once, while it runs."""
+    """SIGKILL the process of the first worker seen executing a run, once, while it runs;
+    killed gets (its address, the ids of the records it had written before: a fast host
+    may finish a run on it before the kill lands in the next one)."""
     t_end = time.time() + 60
     while time.time() < t_end:
         busy = [a for a, n in client.run(_executing).items() if n]
@@ -124,8 +126,9 @@ def _kill_when_running(client, killed: list, after: float = 0.3) -> None:
             time.sleep(after)
             if client.run(_executing, workers=busy[:1]).get(busy[0]):
                 pid = client.run(os.getpid, workers=busy[:1])[busy[0]]
+                before = {r["id"] for r in _records()[0] if r["tags"].get("worker") == busy[0]}
                 os.kill(pid, 9)
-                killed.append(busy[0])
+                killed.append((busy[0], before))
                 return
         time.sleep(0.05)
 
@@ -149,7 +152,9 @@ def test_killed_worker_mid_sweep_loses_nothing_and_duplicates_nothing():
             assert len(_by_key(recs)) == 4                           # none duplicated
             assert all(r["status"] == "ok" for r in recs), [r.get("failure") for r in recs]
             assert res.ran == 4
-            assert killed[0] not in {r["tags"]["worker"] for r in recs}   # its run ran elsewhere
+            addr, before = killed[0]            # nothing of it after the kill: its run ran elsewhere
+            assert {r["id"] for r in recs if r["tags"]["worker"] == addr} == before
+            assert len(before) < 4
             again = run_sweep(sw)
         assert (again.ran, again.resumed) == (0, 4)
         assert len(_records()[0]) == 4
