@@ -108,6 +108,23 @@ def test_info_fields(case2d):
     sv.close()
 
 
+def test_cpu_loops_serial_at_one_thread_and_the_same_flow(case2d):
+    """At one thread every loop of the tuned CPU kernels runs in the launching thread, at two
+    only the short ones do; the flow is the same bit for bit either way."""
+    p, s = case2d
+    states = {}
+    for t, loops, every in ((1, "serial (one thread)", True),
+                            (2, "thread pool; short loops serial", False)):
+        d, st = _run("taichi-cpu-tuned", p, s, 30, threads=t)
+        k = d.solver._k
+        assert d.solver.info()["cpu_loops"] == loops
+        assert (k.serial_all, k.serial_small) == (every, True)
+        states[t] = st
+        d.close()
+    assert np.array_equal(states[1].pos, states[2].pos)
+    assert np.array_equal(states[1].vel, states[2].vel)
+
+
 _IR_SCRIPT = r"""
 from emps_bench.harness.case.case import load_case
 from emps_bench.harness.case.params import derive_params

@@ -32,9 +32,17 @@ class _TunedKernels(_Rebuild):
     Verlet lists of candidates within re + skin, rebuilt when a particle moved more
     than the skin allows (d1 + d2 > skin) or became a ghost."""
 
-    def __init__(self, ns: int, nw: int, nb: int, cap: int, fp):
+    def __init__(self, ns: int, nw: int, nb: int, cap: int, fp, serial_small: bool = False,
+                 serial_all: bool = False):
         self.fp = fp
         self.cap = cap
+        # loops run in the launching thread (ti.loop_config(serialize=True)) rather than
+        # through Taichi's CPU thread pool, whose every dispatch wakes sleeping workers:
+        # serial_small the short ones (scans over cell chunks, one-iteration loops, the
+        # zeroing of counts), serial_all every loop (one thread: the pool would only add
+        # the hand-over)
+        self.serial_small = bool(serial_small or serial_all)
+        self.serial_all = bool(serial_all)
         nfc = max(ns - nw, 1)
         nwc = max(nw, 1)
         fb = ti.FieldsBuilder()
@@ -82,6 +90,7 @@ class _TunedKernels(_Rebuild):
     def f_visc(self, gated: ti.template()):
         """2. a = A1 sum (u_j - u_i) w + g over the list (r < re exact)."""
         nw = self.ci[I_NW]
+        ti.loop_config(serialize=self.serial_all)
         for k in range(self.live(gated)):
             s = nw + k
             a = ti.Vector([0.0, 0.0, 0.0])
@@ -106,6 +115,7 @@ class _TunedKernels(_Rebuild):
     def f_pred(self, gated: ti.template()):
         """3. u += a dt; x += u dt; domain check; rebuild test."""
         nw = self.ci[I_NW]
+        ti.loop_config(serialize=self.serial_all)
         for k in range(self.live(gated)):
             s = nw + k
             dt = self.cf[F_DT]
@@ -122,6 +132,7 @@ class _TunedKernels(_Rebuild):
         neighbour) for the walls, the neighbours and their weights in list order into
         the exact list E / WE (ne[k] of them) for the gradient."""
         nw = self.ci[I_NW]
+        ti.loop_config(serialize=self.serial_all)
         for k in range(self.st[S_NLIVE]):
             s = nw + k
             re = self.cf[F_RE]
@@ -178,6 +189,7 @@ class _TunedKernels(_Rebuild):
     def f_walls(self):
         """5. / 8. walls near fluid: the constant wall-wall density plus the fluid's
         weights stored by f_collpres (-1 entries add 0)."""
+        ti.loop_config(serialize=self.serial_all)
         for a in range(self.st[S_NACT]):
             w = self.act[a]
             ni = self.nww[w]
@@ -193,6 +205,7 @@ class _TunedKernels(_Rebuild):
         """6. p_hat = min(p_i, p_j); a = (A3 / rho) sum (p_j - p_hat) r / r^2 w over the
         exact list of f_collpres (in list order); then the corrector's u = u' + a dt."""
         nw = self.ci[I_NW]
+        ti.loop_config(serialize=self.serial_all)
         for k in range(self.st[S_NLIVE]):
             s = nw + k
             base = k * self.ci[I_CAP]
@@ -220,6 +233,7 @@ class _TunedKernels(_Rebuild):
     def f_corr(self):
         """7. x += a dt^2 (u was updated by f_grad); domain check; rebuild test."""
         nw = self.ci[I_NW]
+        ti.loop_config(serialize=self.serial_all)
         for k in range(self.st[S_NLIVE]):
             s = nw + k
             self.X[s] = self.X[s] + self.A[s] * self.cf[F_DT2]
@@ -230,6 +244,7 @@ class _TunedKernels(_Rebuild):
     @ti.kernel
     def wall_density(self):
         """Once at load: each wall's wall-wall number density and constant pressure."""
+        ti.loop_config(serialize=self.serial_all)
         for k in range(self.ci[I_NW]):
             re = self.cf[F_RE]
             re2 = self.cf[F_RE2]
@@ -256,6 +271,7 @@ class _TunedKernels(_Rebuild):
 
     @ti.kernel
     def force_rebuild(self):
+        ti.loop_config(serialize=self.serial_small)
         for _ in range(1):
             self.st[S_FLAG] = 1
         self.f_rebuild()
@@ -326,6 +342,7 @@ class _TunedKernels(_Rebuild):
         """save: the state of the start of an advance() into the snapshot (the steps are
         redone from it after a list overflow) and the overflow count reset; else the
         snapshot back into the state."""
+        ti.loop_config(serialize=self.serial_all)
         for s in range(self.ci[I_NS]):
             for a, b in ti.static(((self.X, self.Xs), (self.U, self.Us), (self.P, self.Ps),
                                    (self.ids, self.ids_s), (self.gh, self.gh_s))):
@@ -334,5 +351,6 @@ class _TunedKernels(_Rebuild):
                 else:
                     a[s] = b[s]
         if ti.static(save):
+            ti.loop_config(serialize=self.serial_small)
             for _ in range(1):
                 self.st[S_OVF] = 0

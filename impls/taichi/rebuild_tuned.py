@@ -46,16 +46,19 @@ class _Rebuild:
         sums, a short serial scan, two parallel down-sweeps); g = 0 skips it."""
         nch = (nkeys + CHUNK - 1) // CHUNK
         nsc = (nch + CHUNK - 1) // CHUNK
+        ti.loop_config(serialize=self.serial_small)
         for ch in range(nch * g):
             s = 0
             for b in range(ch * CHUNK, ti.min((ch + 1) * CHUNK, nkeys)):
                 s += cnt[b]
             chunk[ch] = s
+        ti.loop_config(serialize=self.serial_small)
         for sc in range(nsc * g):
             s = 0
             for ch in range(sc * CHUNK, ti.min((sc + 1) * CHUNK, nch)):
                 s += chunk[ch]
             chunk2[sc] = s
+        ti.loop_config(serialize=self.serial_small)
         for _ in range(g):
             s = base
             for sc in range(nsc):
@@ -63,12 +66,14 @@ class _Rebuild:
                 chunk2[sc] = s
                 s += t
             start[nkeys] = s
+        ti.loop_config(serialize=self.serial_small)
         for sc in range(nsc * g):
             s = chunk2[sc]
             for ch in range(sc * CHUNK, ti.min((sc + 1) * CHUNK, nch)):
                 t = chunk[ch]
                 chunk[ch] = s
                 s += t
+        ti.loop_config(serialize=self.serial_small)
         for ch in range(nch * g):
             s = chunk[ch]
             for b in range(ch * CHUNK, ti.min((ch + 1) * CHUNK, nkeys)):
@@ -112,6 +117,7 @@ class _Rebuild:
         rebuild test d1 + d2 > skin (always with skin 0); d1 + d2 and the count of updates
         since the build kept for the adaptive skin; the reductions restart."""
         nw = self.ci[I_NW]
+        ti.loop_config(serialize=self.serial_all)
         for k in range(n):
             d = self.dsp[nw + k]
             d1 = self.sf[SF_D1]
@@ -120,6 +126,7 @@ class _Rebuild:
                     ti.atomic_max(self.sf[SF_D2], d)
             elif d >= 0.0:
                 ti.atomic_add(self.st[S_NTOP], 1)
+        ti.loop_config(serialize=self.serial_small)
         for _ in range(ti.min(n, 1)):
             d1 = self.sf[SF_D1]
             d2 = self.sf[SF_D2]
@@ -141,6 +148,7 @@ class _Rebuild:
         updates a step): the balanced skin of impls/skin.py when its cost is > 0, else
         N * rate, clamped to [skin_min, skin_max]; the first lists keep the initial skin.
         Then the count restarts."""
+        ti.loop_config(serialize=self.serial_small)
         for _ in range(g):
             if self.sf[SF_N] > 0.0 and self.st[S_UPD] > 0:
                 rate = self.sf[SF_DSUM] / (0.5 * ti.cast(self.st[S_UPD], self.fp))
@@ -175,8 +183,10 @@ class _Rebuild:
         cap = self.ci[I_CAP]
         fe = nw + (ns - nw) * g
         self.adapt_skin(g)
+        ti.loop_config(serialize=self.serial_small)
         for b in range((nb + 1) * g):
             self.cnt[b] = 0
+        ti.loop_config(serialize=self.serial_all)
         for s in range(nw, fe):
             key = nb                                # ghosts: after every cell
             if self.gh[s] == 0:
@@ -189,10 +199,13 @@ class _Rebuild:
             self.idt[s] = self.ids[s]
             self.ght[s] = self.gh[s]
         self.prefix(self.cnt, self.fstart, self.chunk, self.chunk2, nb + 1, nw, g)
+        ti.loop_config(serialize=self.serial_all)
         for s in range(nw, fe):
             self.perm[self.fstart[self.cell[s]] + self.slot[s]] = s
+        ti.loop_config(serialize=self.serial_all)
         for b in range(nb * g):                     # order each cell by the old slot
             self.sort_run(self.perm, self.fstart[b], self.fstart[b + 1])
+        ti.loop_config(serialize=self.serial_all)
         for d in range(nw, fe):
             s = self.perm[d]
             self.X[d] = self.Xt[s]
@@ -201,11 +214,13 @@ class _Rebuild:
             self.P[d] = self.Pt[s]
             self.ids[d] = self.idt[s]
             self.gh[d] = self.ght[s]
+        ti.loop_config(serialize=self.serial_small)
         for _ in range(g):
             self.st[S_NLIVE] = self.fstart[nb] - nw
             self.st[S_NACT] = 0
             self.st[S_NREB] += 1
         nl = self.st[S_NLIVE] * g
+        ti.loop_config(serialize=self.serial_all)
         for k in range(nl):                         # the lists: walls, then fluid
             s = nw + k
             xi = self.X[s]
@@ -239,18 +254,22 @@ class _Rebuild:
                     self.lw[k] = m
             self.lm[k] = m
             ti.atomic_max(self.st[S_OVF], m)
+        ti.loop_config(serialize=self.serial_small)
         for w in range(nw * g):
             self.tcnt[w] = 0
+        ti.loop_config(serialize=self.serial_all)
         for k in range(nl):
             base = k * cap
             for q in range(ti.min(self.lw[k], cap)):
                 self.tslot[base + q] = ti.atomic_add(self.tcnt[self.L[base + q]], 1)
         self.prefix(self.tcnt, self.tstart, self.tchunk, self.tchunk2, nw, 0, g)
+        ti.loop_config(serialize=self.serial_all)
         for k in range(nl):
             base = k * cap
             for q in range(ti.min(self.lw[k], cap)):
                 e = base + q
                 self.tent[self.tstart[self.L[e]] + self.tslot[e]] = e
+        ti.loop_config(serialize=self.serial_all)
         for w in range(nw * g):
             a = self.tstart[w]
             b = self.tstart[w + 1]
@@ -259,5 +278,6 @@ class _Rebuild:
                 self.act[ti.atomic_add(self.st[S_NACT], 1)] = w
             else:
                 self.P[w] = self.pst[w]
+        ti.loop_config(serialize=self.serial_small)
         for _ in range(g):
             self.st[S_FLAG] = 0

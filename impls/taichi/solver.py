@@ -42,7 +42,12 @@ Two variants:
     when it is set; steps 4-7 of one step and 2-3 of the next are one launch,
     the latter's loops bounded by zero when the corrector set the flag (they
     then run after the rebuild), so a step is one launch unless a rebuild
-    falls in it. List radius and cell width carry a relative margin of 1e-5;
+    falls in it. A dispatch hands the loop to sleeping workers and waits for
+    them (tens of microseconds where an idle core halts, as in a VM), so on
+    the CPU the short loops (the scans over cell chunks, the one-iteration
+    loops, the zeroing of counts) run in the launching thread, and at one
+    thread every loop does; the order of the results does not depend on it.
+    List radius and cell width carry a relative margin of 1e-5;
   * the rebuild: cells of width (re + skin) / M (options.extra['cells_per_re']
     = M, default 2) by a parallel counting sort (atomic counts, 3-level prefix
     sum, scatter, each cell ordered by the previous slot: stable, so the order
@@ -206,7 +211,9 @@ class _TaichiSolver(_HostState, Solver):
             raise RuntimeError(f"{self.NAME}: load() a state first")
         fp = ti.f64 if self.options.precision == "f64" else ti.f32
         if self.TUNED:
-            self._k = _TunedKernels(self.n, self._nw, self._tg["nb"], self._cap, fp)
+            cpu = self.ARCH == "cpu"
+            self._k = _TunedKernels(self.n, self._nw, self._tg["nb"], self._cap, fp,
+                                    serial_small=cpu, serial_all=cpu and self.threads == 1)
         else:
             self._k = _Kernels(self.n, self.nb, fp)
         self._gen = _Runtime.gen
@@ -478,6 +485,9 @@ class _TaichiSolver(_HostState, Solver):
                 "fluid renumbered along the cells" if self.TUNED
                 else "linked-list buckets, serialised build, 27 buckets"),
             "particle_order": self.particle_order,
+            "cpu_loops": (None if self.ARCH != "cpu" or not self.TUNED
+                          else "serial (one thread)" if self.threads == 1
+                          else "thread pool; short loops serial"),
             "kernel_launches_per_step": (6 if self.phase_timing else 1)
                                         if self.TUNED else 9,
             "final_pressure": "after the last step of advance(n)" if self.TUNED else "every step",
