@@ -19,7 +19,7 @@ order (equal to the reference to rounding); 2D runs as 3D with y = 0.
 import taichi as ti
 
 from .rebuild_tuned import _Rebuild
-from .slots import (CHUNK, F_A1, F_A2, F_A3, F_DT, F_DT2, F_E1, F_GX, F_GY, F_GZ, F_N0,
+from .slots import (CHUNK, TOPB, F_A1, F_A2, F_A3, F_DT, F_DT2, F_E1, F_GX, F_GY, F_GZ, F_N0,
                     F_RE, F_RE2, F_RHOF, F_RHOW, F_RLIM2, I_CAP, I_M, I_NBX, I_NBY, I_NS,
                     I_NW, I_VISC, I_YD, N_CF, N_CI_T, N_SF, S_FLAG, S_HELD, S_NACT,
                     S_NLIVE, S_OVF, field_makers)
@@ -43,6 +43,9 @@ class _TunedKernels(_Rebuild):
         # the hand-over)
         self.serial_small = bool(serial_small or serial_all)
         self.serial_all = bool(serial_all)
+        # the rebuild test's two largest displacements by blocks of TOPB slots (one loop
+        # an update) where the short loops are serial (the CPU), else by atomics
+        self.block_top2 = self.serial_small
         nfc = max(ns - nw, 1)
         nwc = max(nw, 1)
         fb = ti.FieldsBuilder()
@@ -63,6 +66,7 @@ class _TunedKernels(_Rebuild):
         self.st = scal(ti.i32, 8)
         self.sf = scal(fp, N_SF)
         self.dsp = scal(fp, ns)
+        self.top = scal(fp, 2 * ((nfc + TOPB - 1) // TOPB))
         self.ids, self.idt, self.ids_s = scal(ti.i32, ns), scal(ti.i32, ns), scal(ti.i32, ns)
         self.gh, self.ght, self.gh_s = scal(ti.i32, ns), scal(ti.i32, ns), scal(ti.i32, ns)
         self.cell, self.slot, self.perm = scal(ti.i32, ns), scal(ti.i32, ns), scal(ti.i32, ns)
@@ -112,18 +116,20 @@ class _TunedKernels(_Rebuild):
             self.A[s] = a * self.cf[F_A1] + g
 
     @ti.func
+    def step_move(self, s, kind: ti.template()):
+        """Slot s's position update: kind 0 the predictor's (3. u += a dt; x += u dt), 1 the
+        corrector's (7. x += a dt^2; f_grad updated u)."""
+        if ti.static(kind == 0):
+            u = self.U[s] + self.A[s] * self.cf[F_DT]
+            self.U[s] = u
+            self.X[s] = self.X[s] + u * self.cf[F_DT]
+        else:
+            self.X[s] = self.X[s] + self.A[s] * self.cf[F_DT2]
+
+    @ti.func
     def f_pred(self, gated: ti.template()):
         """3. u += a dt; x += u dt; domain check; rebuild test."""
-        nw = self.ci[I_NW]
-        ti.loop_config(serialize=self.serial_all)
-        for k in range(self.live(gated)):
-            s = nw + k
-            dt = self.cf[F_DT]
-            u = self.U[s] + self.A[s] * dt
-            self.U[s] = u
-            self.X[s] = self.X[s] + u * dt
-            self.moved(s)
-        self.f_trigger(self.live(gated))
+        self.f_move(self.live(gated), 0)
 
     @ti.func
     def f_collpres(self, coll: ti.template()):
@@ -232,13 +238,7 @@ class _TunedKernels(_Rebuild):
     @ti.func
     def f_corr(self):
         """7. x += a dt^2 (u was updated by f_grad); domain check; rebuild test."""
-        nw = self.ci[I_NW]
-        ti.loop_config(serialize=self.serial_all)
-        for k in range(self.st[S_NLIVE]):
-            s = nw + k
-            self.X[s] = self.X[s] + self.A[s] * self.cf[F_DT2]
-            self.moved(s)
-        self.f_trigger(self.st[S_NLIVE])
+        self.f_move(self.st[S_NLIVE], 1)
 
     # --- kernels ----------------------------------------------------------------
     @ti.kernel

@@ -13,7 +13,7 @@ a list tests r < re exactly, so the neighbour set is the spec's); 2D runs as 3D 
 
 import taichi as ti
 
-from .slots import (CHUNK, F_RL2, F_SKIN, I_ALWAYS, I_CAP, I_M, I_NB, I_NBX, I_NBY, I_NBZ,
+from .slots import (CHUNK, TOPB, F_RL2, F_SKIN, I_ALWAYS, I_CAP, I_M, I_NB, I_NBX, I_NBY, I_NBZ,
                     I_NS, I_NW, I_YD, S_FLAG, S_NACT, S_NLIVE, S_NREB, S_NTOP, S_OVF, S_UPD,
                     SF_COST, SF_D1, SF_D2, SF_DIM, SF_DSUM, SF_MARGIN, SF_MAX, SF_MIN, SF_N, SF_RE,
                     inside_domain)
@@ -92,44 +92,81 @@ class _Rebuild:
             a[m + 1] = v
 
     @ti.func
-    def moved(self, s):
-        """Domain check of slot s (ghost: u = 0, p = 0, the flag set), else its
-        displacement since the build into dsp and the running largest (an atomic only
-        where it beats the value read: a few per pass)."""
+    def moved(self, s, atom: ti.template()):
+        """Domain check of slot s (ghost: u = 0, p = 0, the flag set; -1 returned), else
+        its displacement since the build, returned; atom: kept in dsp and the running
+        largest by an atomic (only where it beats the value read: a few per pass)."""
         x = self.X[s]
+        d = -1.0
         if not inside_domain(self.cf, x):
             self.gh[s] = 1
             self.U[s] = ti.Vector([0.0, 0.0, 0.0])
             self.P[s] = 0.0
-            self.dsp[s] = -1.0
             self.st[S_FLAG] = 1
         else:
             e = x - self.Xb[s]
             d = ti.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+            if ti.static(atom):
+                if d > self.sf[SF_D1]:
+                    ti.atomic_max(self.sf[SF_D1], d)
+        if ti.static(atom):
             self.dsp[s] = d
-            if d > self.sf[SF_D1]:
-                ti.atomic_max(self.sf[SF_D1], d)
+        return d
 
     @ti.func
-    def f_trigger(self, n):
-        """After a position update of n live fluid slots: d2, the second largest
-        displacement (of another particle: d1 again where two share the largest), and the
-        rebuild test d1 + d2 > skin (always with skin 0); d1 + d2 and the count of updates
-        since the build kept for the adaptive skin; the reductions restart."""
+    def f_move(self, n, kind: ti.template()):
+        """A position update of the n live fluid slots (kind 0: the predictor's, 1: the
+        corrector's; step_move), the domain check, and the rebuild test: d1 >= d2 the two
+        largest displacements since the build (of two particles: d1 again where two share
+        the largest), the flag set when d1 + d2 > skin (always with skin 0); d1 + d2 and
+        the count of updates since the build kept for the adaptive skin. With block_top2
+        (the CPU) the slots run in blocks of TOPB, each keeping its two largest, which one
+        serial loop merges: one dispatch. Otherwise (the GPU) d1 by an atomic max, then a
+        second loop for d2 below d1 and the count of slots at d1."""
         nw = self.ci[I_NW]
-        ti.loop_config(serialize=self.serial_all)
-        for k in range(n):
-            d = self.dsp[nw + k]
-            d1 = self.sf[SF_D1]
-            if d < d1:
-                if d > self.sf[SF_D2]:
-                    ti.atomic_max(self.sf[SF_D2], d)
-            elif d >= 0.0:
-                ti.atomic_add(self.st[S_NTOP], 1)
+        nbk = (n + TOPB - 1) // TOPB
+        if ti.static(self.block_top2):
+            ti.loop_config(serialize=self.serial_all)
+            for b in range(nbk):
+                t1 = 0.0
+                t2 = 0.0
+                for k in range(b * TOPB, ti.min((b + 1) * TOPB, n)):
+                    s = nw + k
+                    self.step_move(s, kind)
+                    d = self.moved(s, False)
+                    if d > t1:
+                        t2 = t1
+                        t1 = d
+                    elif d > t2:
+                        t2 = d
+                self.top[2 * b] = t1
+                self.top[2 * b + 1] = t2
+        else:
+            for k in range(n):
+                s = nw + k
+                self.step_move(s, kind)
+                self.moved(s, True)
+            for k in range(n):
+                d = self.dsp[nw + k]
+                d1 = self.sf[SF_D1]
+                if d < d1:
+                    if d > self.sf[SF_D2]:
+                        ti.atomic_max(self.sf[SF_D2], d)
+                elif d >= 0.0:
+                    ti.atomic_add(self.st[S_NTOP], 1)
         ti.loop_config(serialize=self.serial_small)
         for _ in range(ti.min(n, 1)):
             d1 = self.sf[SF_D1]
             d2 = self.sf[SF_D2]
+            if ti.static(self.block_top2):
+                for b in range(nbk):
+                    for h in ti.static(range(2)):
+                        d = self.top[2 * b + h]
+                        if d > d1:
+                            d2 = d1
+                            d1 = d
+                        elif d > d2:
+                            d2 = d
             if self.st[S_NTOP] >= 2:
                 d2 = d1
             dsum = d1 + d2

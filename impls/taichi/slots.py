@@ -21,6 +21,7 @@ import taichi as ti
 (I_N, I_NBX, I_NBY, I_NBZ, I_NB, I_YD, I_VISC, I_COLL, I_NCHUNK) = range(9)
 N_CF, N_CI = 24, 12
 CHUNK = 32                        # fan-in of the tuned prefix sum's levels
+TOPB = 64                         # slots per block of the CPU's rebuild test
 
 # neighbour-loop modes
 M_VISC, M_COLL, M_N, M_PMIN, M_GRAD = range(5)
