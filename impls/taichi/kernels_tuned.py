@@ -38,8 +38,8 @@ class _TunedKernels(_Rebuild):
         self.cap = cap
         # loops run in the launching thread (ti.loop_config(serialize=True)) rather than
         # through Taichi's CPU thread pool, whose every dispatch wakes sleeping workers:
-        # serial_small the short ones (scans over cell chunks, one-iteration loops, the
-        # zeroing of counts), serial_all every loop (one thread: the pool would only add
+        # serial_small the light ones (the position updates, scans over cell chunks,
+        # one-iteration loops, the zeroing of counts), serial_all every loop (one thread: the pool would only add
         # the hand-over)
         self.serial_small = bool(serial_small or serial_all)
         self.serial_all = bool(serial_all)

@@ -121,12 +121,13 @@ class _Rebuild:
         the largest), the flag set when d1 + d2 > skin (always with skin 0); d1 + d2 and
         the count of updates since the build kept for the adaptive skin. With block_top2
         (the CPU) the slots run in blocks of TOPB, each keeping its two largest, which one
-        serial loop merges: one dispatch. Otherwise (the GPU) d1 by an atomic max, then a
+        serial loop merges: no dispatch (a pass this light costs less than the hand-over
+        to the thread pool). Otherwise (the GPU) d1 by an atomic max, then a
         second loop for d2 below d1 and the count of slots at d1."""
         nw = self.ci[I_NW]
         nbk = (n + TOPB - 1) // TOPB
         if ti.static(self.block_top2):
-            ti.loop_config(serialize=self.serial_all)
+            ti.loop_config(serialize=self.serial_small)
             for b in range(nbk):
                 t1 = 0.0
                 t2 = 0.0

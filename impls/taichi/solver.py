@@ -44,9 +44,10 @@ Two variants:
     then run after the rebuild), so a step is one launch unless a rebuild
     falls in it. A dispatch hands the loop to sleeping workers and waits for
     them (tens of microseconds where an idle core halts, as in a VM), so on
-    the CPU the short loops (the scans over cell chunks, the one-iteration
-    loops, the zeroing of counts) run in the launching thread, and at one
-    thread every loop does; the order of the results does not depend on it.
+    the CPU the light loops (the position updates with the rebuild test, the
+    scans over cell chunks, the one-iteration loops, the zeroing of counts)
+    run in the launching thread, and at one thread every loop does; the
+    results do not depend on it.
     List radius and cell width carry a relative margin of 1e-5;
   * the rebuild: cells of width (re + skin) / M (options.extra['cells_per_re']
     = M, default 2) by a parallel counting sort (atomic counts, 3-level prefix
