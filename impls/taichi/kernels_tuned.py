@@ -5,8 +5,11 @@ ghosts; Verlet lists of the candidates within re + skin, rebuilt when a particle
 further than the skin allows (d1 + d2 > skin) or became a ghost (by a parallel counting sort: atomic counts, a
 3-level prefix sum, scatter, each cell ordered by the previous slot, so the order is the
 same for every thread count); wall pressure from the constant wall-wall density plus the
-weights the fluid pass stored. The stages are ti.funcs with flat top-level loops over
-the live fluid (the rebuild's in rebuild_tuned.py); solver.py says which kernels each
+weights the fluid pass stored (w_ij = w_ji bit for bit; the walls away from the fluid
+keep their constant pressure), the walls' lists being the wall part of the fluid lists
+transposed; collision and pressure are one pass, and the gradient pass applies the
+corrector's u += a dt. The stages are ti.funcs with flat top-level loops over
+the live fluid (the rebuild's in rebuild_tuned.py); stepping.py says which kernels each
 architecture launches.
 
 Scheme: docs/EMPS-SPEC.md section 2. Deviations: none in the arithmetic (every use of

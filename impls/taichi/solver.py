@@ -3,9 +3,9 @@
 One Taichi source for every architecture (ti.cpu with cpu_max_num_threads, or
 ti.cuda; never ti.gpu; the runtime in runtime.py), fast_math off unless
 options.extra['fast_math'], float64 by default (default_fp) or float32
-(options.precision 'f32'). This module is the Solver class: which kernels each step
-launches, the list-stride growth, the runtime's life cycle; host.py copies the state and
-the parameters in and out of the fields.
+(options.precision 'f32'). This module is the Solver class: the list-stride growth, the
+runtime's life cycle; stepping.py launches each step's kernels, host.py copies the state
+and the parameters in and out of the fields.
 Scheme: docs/EMPS-SPEC.md section 2, in the order and with the arithmetic
 of the python reference (impls/python/solver.py), so float64 results agree
 with it to rounding.
@@ -35,32 +35,20 @@ Two variants:
     load for the range's top (the walls keep their static order) and the list
     stride grows as below. On CUDA the
     rebuild runs inside the step kernel, its loops' bounds multiplied by the
-    flag (one launch per step, no host round trip). On the CPU every top-level
-    loop is a thread-pool dispatch even with no iterations, so the rebuild's
-    two dozen loops would cost more per step than the work of the step's six:
+    flag (one launch per step, no host round trip). On the CPU a parallel
+    loop is a dispatch to the thread pool's sleeping workers even with no
+    iterations (tens of microseconds where an idle core halts, as in a VM):
     the host reads the flag after each launch and launches the rebuild only
     when it is set; steps 4-7 of one step and 2-3 of the next are one launch,
     the latter's loops bounded by zero when the corrector set the flag (they
-    then run after the rebuild), so a step is one launch unless a rebuild
-    falls in it. A dispatch hands the loop to sleeping workers and waits for
-    them (tens of microseconds where an idle core halts, as in a VM), so on
-    the CPU the light loops (the position updates with the rebuild test, the
-    scans over cell chunks, the one-iteration loops, the zeroing of counts)
-    run in the launching thread, and at one thread every loop does; the
-    results do not depend on it.
+    then run after the rebuild); the light loops (the position updates, the
+    scans over cell chunks, one-iteration loops, zeroing) run in the launching
+    thread, and at one thread every loop does (the results do not change).
     List radius and cell width carry a relative margin of 1e-5;
-  * the rebuild: cells of width (re + skin) / M (options.extra['cells_per_re']
-    = M, default 2) by a parallel counting sort (atomic counts, 3-level prefix
-    sum, scatter, each cell ordered by the previous slot: stable, so the order
-    is the same for every thread count), the lists (flat loops over
-    (2M+1)^(d-1) rows of 2M+1 cells), then the walls' lists by transposing the
-    wall part of the fluid lists the same way;
-  * wall pressure: the wall-wall number density is constant (summed once at
-    load); a wall near fluid adds the weights w_ij that the fluid pass stored
-    (w_ij = w_ji bit for bit), the other walls keep the constant pressure;
-  * collision and pressure are one pass (storing the weights); the gradient
-    pass applies the corrector's u += a dt; stages are ti.func, inlined into
-    the step kernels as flat top-level loops over the live fluid;
+  * the rebuild (cells of width (re + skin) / M, options.extra['cells_per_re']
+    = M, default 2), the wall pressure and the fused passes: kernels_tuned.py
+    and rebuild_tuned.py, whose stages are ti.funcs inlined into the step
+    kernels as flat top-level loops over the live fluid;
   * the list stride (slots per particle) starts at CAP0; a longer list is
     detected after advance(n) (one read of a small field, no per-step host
     round trip for it) and the steps are redone from a snapshot with a longer
@@ -96,7 +84,8 @@ from .host import _HostState
 from .kernels_paper import _Kernels
 from .kernels_tuned import _TunedKernels
 from .runtime import _dir_listing, _Runtime, _ti_init, cache_dir, cache_verdict
-from .slots import S_FLAG, S_HELD, S_NREB, S_OVF
+from .slots import S_NREB, S_OVF
+from .stepping import _Stepping
 
 PHASES = ("neighbour_build", "viscosity_predictor", "collision", "pressure",
           "gradient_corrector")
@@ -108,7 +97,7 @@ SKIN_STEPS_DEFAULT = 16           # tuned: target steps between rebuilds (0: the
 CAP0 = {2: 20, 3: 64}             # tuned: first list stride (grown after an overflow)
 CAP_GROW = 16
 SOURCES = ("runtime.py", "slots.py", "kernels_paper.py", "rebuild_tuned.py", "kernels_tuned.py",
-           "host.py", "solver.py")
+           "host.py", "stepping.py", "solver.py")
 
 
 def _number_option(extra: dict, key: str, default, lo: float, hi: float):
@@ -132,7 +121,7 @@ def make_solver_class(arch: str, tuned: bool):
     return TaichiSolver
 
 
-class _TaichiSolver(_HostState, Solver):
+class _TaichiSolver(_HostState, _Stepping, Solver):
     ARCH = "cpu"
     TUNED = False
     NAME = "taichi-cpu"
@@ -295,120 +284,6 @@ class _TaichiSolver(_HostState, Solver):
             ti.__version__, src, self.ARCH, self.options.precision, self.fast_math, self.TUNED,
             self.particle_order, self.phase_timing, self.threads if self.ARCH == "cpu" else 0, self.n, self.nb,
             self._k.tree.id))
-
-    def _step_once(self, timing: bool, last: bool = True):
-        if self.TUNED:
-            return self._step_tuned(timing, last)
-        k = self._k
-        if not timing:
-            if not self._fresh:
-                k.make_buckets()
-            k.calculate_a()
-            k.move_predictor()
-            k.make_buckets()
-            if self.params.collision:
-                k.collision()
-            k.calculate_p()
-            k.pressure_gradient()
-            k.move_corrector()
-            k.make_buckets()
-            k.calculate_p()
-            self._fresh = True
-            return
-        t = self._times
-        pc = time.perf_counter
-
-        def run(phase, fn):
-            ti.sync()
-            t0 = pc()
-            fn()
-            ti.sync()
-            t[phase] += pc() - t0
-
-        if not self._fresh:
-            run("neighbour_build", k.make_buckets)
-        run("viscosity_predictor", k.calculate_a)
-        run("viscosity_predictor", k.move_predictor)
-        run("neighbour_build", k.make_buckets)
-        if self.params.collision:
-            run("collision", k.collision)
-        run("pressure", k.calculate_p)
-        run("gradient_corrector", k.pressure_gradient)
-        run("gradient_corrector", k.move_corrector)
-        run("neighbour_build", k.make_buckets)
-        run("pressure", k.calculate_p)
-        self._fresh = True
-
-    def _step_tuned(self, timing: bool, last: bool):
-        """One step of the tuned variant, plus the end-of-step pressure after the last
-        step: one kernel launch (the rebuilds are decided and run inside it), or, with
-        phase timing, one a phase and the rebuild when the flag is set."""
-        k = self._k
-        coll = bool(self.params.collision)
-        if not timing:
-            if not self._fresh:
-                k.force_rebuild()
-            k.step_fused(coll)
-            if last:
-                k.final_pressure()
-            self._fresh = True
-            return
-        t = self._times
-        pc = time.perf_counter
-
-        def run(phase, fn, *a):
-            ti.sync()
-            t0 = pc()
-            fn(*a)
-            ti.sync()
-            t[phase] += pc() - t0
-
-        if not self._fresh:
-            run("neighbour_build", k.force_rebuild)
-        run("viscosity_predictor", k.k_visc_pred)
-        if k.st[S_FLAG]:
-            run("neighbour_build", k.k_rebuild)
-        run("collision_pressure", k.k_collpres, coll)
-        run("wall_pressure", k.k_walls)
-        run("gradient_corrector", k.k_grad_corr)
-        if k.st[S_FLAG]:
-            run("neighbour_build", k.k_rebuild)
-        if last:
-            run("pressure", k.final_pressure)
-        self._fresh = True
-
-    def _steps(self, n: int) -> None:
-        if self.TUNED and self.ARCH == "cpu" and not self.phase_timing:
-            return self._steps_cpu(n)
-        for s in range(n):
-            self._step_once(self.phase_timing, last=(s == n - 1))
-
-    def _steps_cpu(self, n: int) -> None:
-        """n steps of the tuned variant on the CPU: steps 4-7 of one step and 2-3 of the
-        next are one launch unless a rebuild falls between them; after each launch the
-        host reads the flag and launches the rebuild when it is set."""
-        if n <= 0:
-            return
-        k, st, coll = self._k, self._k.st, bool(self.params.collision)
-        if not self._fresh:
-            k.force_rebuild()
-        k.k_visc_pred()
-        if st[S_FLAG]:
-            k.k_rebuild()
-        for _ in range(n - 1):
-            k.k_rest_next(coll)
-            code = st[S_HELD]
-            if code:
-                k.k_rebuild()
-                if code > 1:                    # held: steps 2-3 after the rebuild
-                    k.k_visc_pred()
-                    if st[S_FLAG]:
-                        k.k_rebuild()
-        k.k_rest(coll)
-        if st[S_FLAG]:
-            k.k_rebuild()
-        k.final_pressure()
-        self._fresh = True
 
     def advance(self, nsteps: int) -> None:
         self._ensure()
