@@ -118,7 +118,13 @@ def best(df, keys: list[str], timing_group: str | None = None):
 
 
 def _plain(r: dict) -> bool:
+    """A run with no solver option and no condition (no busy core, no speed device off)."""
     return (r.get("options") if not _missing(r.get("options")) else "") == ""
+
+
+def plain_mask(df):
+    """The rows of a records frame that are plain runs (`_plain`), as a boolean Series."""
+    return df["options"].map(lambda v: _plain({"options": v})).astype(bool)
 
 
 def _sorted(rows: list[dict], cols: tuple) -> list[dict]:

@@ -10,6 +10,7 @@ from emps_bench.harness.core.present import no_data, pyplot, save_figure, short_
 from emps_bench.harness.report.common import DPI
 from emps_bench.harness.report.context import Context, Part
 from emps_bench.harness.store import rows as tables
+from emps_bench.harness.store.side_by_side import plain_mask
 
 
 def scaling_keys(ctx: Context) -> tuple:
@@ -42,7 +43,7 @@ class Figure8:
         md = []
         if not d.empty:
             strong_h, weak_pts = scaling_keys(ctx)
-            plain = d["options"].fillna("").eq("")      # no busy core, no speed device off
+            plain = plain_mask(d)
             st = d[(d["group"].eq("strong") | d["case_hash"].isin(strong_h)) & (~d["phase_timing"])
                    & plain]
             st = tables.best(st, ["machine_id", "impl", "case_hash", "threads", "precision"])
